@@ -1,0 +1,1 @@
+"""dbee: energy-aware control of the DoubleBee hybrid aerial-ground robot on Newton + Warp."""

@@ -1,0 +1,616 @@
+"""The DoubleBee USD asset: authoring, reading dbee's own attributes, listing, override edits, validation.
+
+UsdPhysics carries bodies, mass properties, colliders, joints, limits and the friction material; what it
+has no schema for lives as ``dbee:*`` custom attributes on the prim it belongs to, each documented with
+its unit (:data:`ATTRIBUTES`). Newton reads the physics; :func:`load_robot_params` reads the rest from
+the same composed stage, so a user's override layer changes both.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade
+
+from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE, RotorChoice, WheelPowerModel
+from dbee.description import RobotDescription
+
+ROOT = "/DoubleBee"
+SIDES = ("left", "right")
+BODIES = ("base", "left_wheel", "right_wheel", "left_arm", "right_arm")
+JOINTS = ("left_wheel_joint", "right_wheel_joint", "left_tilt_joint", "right_tilt_joint")
+
+
+class AssetError(ValueError):
+    """An asset that cannot be simulated; the message names the prim, the attribute and the fix."""
+
+
+@dataclass(frozen=True)
+class AttributeSpec:
+    """One dbee custom attribute: where it lives, its USD type, unit and meaning."""
+
+    name: str
+    prim: str  # "arm", "wheel_joint", "tilt_joint" or "root"
+    type_name: str
+    unit: str
+    doc: str
+
+
+ATTRIBUTES: tuple[AttributeSpec, ...] = (
+    AttributeSpec("dbee:control:rate", "root", "Double", "Hz", "policy/control rate"),
+    AttributeSpec("dbee:rotor:pwmOffset", "root", "Double", "us", "pwm = clip(offset + gain*|w|, min, max)"),
+    AttributeSpec("dbee:rotor:pwmGain", "root", "Double", "us*s/rad", "PWM per rotor speed command"),
+    AttributeSpec("dbee:rotor:pwmLimits", "root", "Double2", "us", "ESC PWM range [min, max]"),
+    AttributeSpec(
+        "dbee:rotor:thrustPolynomial",
+        "arm",
+        "DoubleArray",
+        "N",
+        "thrust = sum_k c_k x^(4-k), x = (pwm - 1500 us)/500 us; highest power first",
+    ),
+    AttributeSpec(
+        "dbee:rotor:powerPolynomial",
+        "arm",
+        "DoubleArray",
+        "W",
+        "electrical power = sum_k c_k x^(4-k), x = (pwm - 1500 us)/500 us",
+    ),
+    AttributeSpec("dbee:rotor:validPwmRange", "arm", "Double2", "us", "PWM range the polynomials were fitted on"),
+    AttributeSpec("dbee:rotor:calibrationSource", "arm", "String", "-", "bench run and fit quality"),
+    AttributeSpec("dbee:rotor:position", "arm", "Double3", "m", "propeller hub in the arm frame"),
+    AttributeSpec(
+        "dbee:rotor:spinDirection",
+        "arm",
+        "Int",
+        "-",
+        "+1 spins counter-clockwise seen from above the disc (+z), -1 clockwise",
+    ),
+    AttributeSpec("dbee:rotor:timeConstant", "arm", "Double", "s", "first-order lag of rotor speed"),
+    AttributeSpec(
+        "dbee:rotor:commandDelay", "arm", "Double", "s", "pure delay of the speed command (<= 1 control period)"
+    ),
+    AttributeSpec(
+        "dbee:rotor:dragTorqueCoefficient",
+        "arm",
+        "Double",
+        "m",
+        "rotor drag reaction torque per unit thrust (switchable effect)",
+    ),
+    AttributeSpec("dbee:servo:kp", "tilt_joint", "Double", "N*m/rad", "servo position stiffness"),
+    AttributeSpec("dbee:servo:kd", "tilt_joint", "Double", "N*m*s/rad", "servo damping"),
+    AttributeSpec("dbee:servo:torqueLimit", "tilt_joint", "Double", "N*m", "servo torque saturation"),
+    AttributeSpec("dbee:servo:speedLimit", "tilt_joint", "Double", "rad/s", "servo setpoint slew limit"),
+    AttributeSpec(
+        "dbee:servo:commandDelay", "tilt_joint", "Double", "s", "pure delay of the tilt command (<= 1 control period)"
+    ),
+    AttributeSpec("dbee:wheel:kp", "wheel_joint", "Double", "N*m*s/rad", "PI speed loop proportional gain"),
+    AttributeSpec("dbee:wheel:ki", "wheel_joint", "Double", "N*m/rad", "PI speed loop integral gain"),
+    AttributeSpec("dbee:wheel:torqueLimit", "wheel_joint", "Double", "N*m", "wheel motor torque saturation"),
+    AttributeSpec("dbee:wheel:torqueRateLimit", "wheel_joint", "Double", "N*m/s", "wheel torque slew limit"),
+    AttributeSpec(
+        "dbee:wheel:powerPolynomialRpm",
+        "wheel_joint",
+        "DoubleArray",
+        "W",
+        "P_rpm(n) = c0 n^2 + c1 n + c2, n = |wheel speed reference| in 1/min",
+    ),
+)
+
+
+def _prim_paths(role: str) -> list[str]:
+    if role == "root":
+        return [ROOT]
+    if role == "arm":
+        return [f"{ROOT}/{side}_arm" for side in SIDES]
+    if role == "wheel_joint":
+        return [f"{ROOT}/joints/{side}_wheel_joint" for side in SIDES]
+    if role == "tilt_joint":
+        return [f"{ROOT}/joints/{side}_tilt_joint" for side in SIDES]
+    raise KeyError(role)
+
+
+def _set(prim: Usd.Prim, spec: AttributeSpec, value) -> None:
+    attr = prim.CreateAttribute(spec.name, getattr(Sdf.ValueTypeNames, spec.type_name), custom=True)
+    attr.SetDocumentation(f"[{spec.unit}] {spec.doc}")
+    attr.SetCustomDataByKey("unit", spec.unit)
+    if spec.type_name == "DoubleArray":
+        value = list(value)
+    elif spec.type_name.startswith("Double") and spec.type_name[-1].isdigit():
+        value = getattr(Gf, f"Vec{spec.type_name[-1]}d")(*value)
+    attr.Set(value)
+
+
+def _spec(name: str) -> AttributeSpec:
+    for spec in ATTRIBUTES:
+        if spec.name == name:
+            return spec
+    raise KeyError(name)
+
+
+def _box_inertia(mass: float, half: tuple[float, float, float]) -> np.ndarray:
+    lx, ly, lz = (2 * h for h in half)
+    return mass / 12.0 * np.array([ly**2 + lz**2, lx**2 + lz**2, lx**2 + ly**2])
+
+
+def _set_mass(prim: Usd.Prim, mass: float, com, inertia_diag) -> None:
+    api = UsdPhysics.MassAPI.Apply(prim)
+    api.CreateMassAttr(float(mass))
+    api.CreateCenterOfMassAttr(Gf.Vec3f(*map(float, com)))
+    api.CreateDiagonalInertiaAttr(Gf.Vec3f(*map(float, inertia_diag)))
+    api.CreatePrincipalAxesAttr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
+
+
+def author_asset(
+    path: str | Path, description: RobotDescription, rotor: RotorChoice, wheel_power: WheelPowerModel
+) -> Usd.Stage:
+    """Write the DoubleBee asset to ``path`` from its description and the bench calibration."""
+    d = description
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdPhysics.SetStageKilogramsPerUnit(stage, 1.0)
+    root = UsdGeom.Xform.Define(stage, ROOT).GetPrim()
+    stage.SetDefaultPrim(root)
+    UsdPhysics.ArticulationRootAPI.Apply(root)
+    root.SetDocumentation("DoubleBee bicopter on two tilt servos and two wheels; authored by scripts/build_asset.py")
+    scene = UsdPhysics.Scene.Define(stage, "/physicsScene")
+    scene.CreateGravityDirectionAttr(Gf.Vec3f(0.0, 0.0, -1.0))
+    scene.CreateGravityMagnitudeAttr(9.81)
+
+    material = UsdShade.Material.Define(stage, f"{ROOT}/materials/rubber")
+    mat_api = UsdPhysics.MaterialAPI.Apply(material.GetPrim())
+    mat_api.CreateStaticFrictionAttr(float(d.friction.value))
+    mat_api.CreateDynamicFrictionAttr(float(d.friction.value))
+    mat_api.CreateRestitutionAttr(0.0)
+    mat_prim = material.GetPrim()
+    mat_prim.CreateAttribute("newton:contactStiffness", Sdf.ValueTypeNames.Float).Set(float(d.contact_stiffness.value))
+    mat_prim.CreateAttribute("newton:contactDamping", Sdf.ValueTypeNames.Float).Set(float(d.contact_damping.value))
+    mat_prim.CreateAttribute("newton:contactFrictionGain", Sdf.ValueTypeNames.Float).Set(
+        float(d.friction_stiffness.value)
+    )
+
+    def collider(geom) -> None:
+        UsdPhysics.CollisionAPI.Apply(geom.GetPrim())
+        binding = UsdShade.MaterialBindingAPI.Apply(geom.GetPrim())
+        binding.Bind(material, UsdShade.Tokens.weakerThanDescendants, "physics")
+
+    def body(name: str, position) -> Usd.Prim:
+        xf = UsdGeom.Xform.Define(stage, f"{ROOT}/{name}")
+        xf.AddTranslateOp().Set(Gf.Vec3d(*position))
+        UsdPhysics.RigidBodyAPI.Apply(xf.GetPrim())
+        return xf.GetPrim()
+
+    axle_height = d.wheel.radius.value
+    base = body("base", (0.0, 0.0, axle_height))
+    box_half = d.base.box_half_extents.value
+    box = UsdGeom.Cube.Define(stage, f"{ROOT}/base/collision")
+    box.CreateSizeAttr(1.0)
+    box.AddTranslateOp().Set(Gf.Vec3d(*d.base.box_center.value))
+    box.AddScaleOp().Set(Gf.Vec3f(*(2 * h for h in box_half)))
+    collider(box)
+    # Base inertia: the box plus two thin booms along y out to the servo axes, about the base COM.
+    box_mass, boom_mass = d.base.box_mass.value, d.base.boom_mass.value
+    inertia = _box_inertia(box_mass, box_half)
+    pivot = np.array(d.arm.pivot.value)
+    boom_inner, boom_outer = box_half[1], pivot[1]
+    boom_len, boom_mid = boom_outer - boom_inner, 0.5 * (boom_inner + boom_outer)
+    boom_i = boom_mass * (boom_len**2 / 12.0 + boom_mid**2)
+    inertia = inertia + 2 * np.array([boom_i, 0.0, boom_i])
+    _set_mass(base, box_mass + 2 * boom_mass, d.base.com.value, inertia)
+
+    r, w_mass = d.wheel.radius.value, d.wheel.mass.value
+    width = d.wheel.width.value
+    wheel_inertia = (w_mass * (r**2 / 4 + width**2 / 12), w_mass * r**2 / 2, w_mass * (r**2 / 4 + width**2 / 12))
+    arm_mass = d.arm.mass.value
+    arm_inertia = _box_inertia(arm_mass, (0.014, 0.014, 0.02))
+    arm_com = np.array(d.arm.com.value)
+    for side, sign in zip(SIDES, (1.0, -1.0)):
+        y = sign * d.wheel.lateral_offset.value
+        wheel = body(f"{side}_wheel", (0.0, y, axle_height))
+        sphere = UsdGeom.Sphere.Define(stage, f"{ROOT}/{side}_wheel/collision")
+        sphere.CreateRadiusAttr(r)
+        collider(sphere)
+        visual = UsdGeom.Cylinder.Define(stage, f"{ROOT}/{side}_wheel/visual")
+        visual.CreateRadiusAttr(r)
+        visual.CreateHeightAttr(width)
+        visual.CreateAxisAttr("Y")
+        visual.CreatePurposeAttr(UsdGeom.Tokens.render)
+        _set_mass(wheel, w_mass, (0.0, 0.0, 0.0), wheel_inertia)
+
+        arm_pos = (pivot[0], sign * pivot[1], axle_height + pivot[2])
+        arm = body(f"{side}_arm", arm_pos)
+        disc = UsdGeom.Cylinder.Define(stage, f"{ROOT}/{side}_arm/propeller")
+        disc.CreateRadiusAttr(d.arm.propeller_radius.value)
+        disc.CreateHeightAttr(0.008)
+        disc.CreateAxisAttr("Z")
+        disc.AddTranslateOp().Set(Gf.Vec3d(*d.arm.rotor_position.value))
+        collider(disc)
+        _set_mass(arm, arm_mass, arm_com, arm_inertia)
+
+        cal = rotor.calibration
+        values = {
+            "dbee:rotor:thrustPolynomial": cal.thrust.coefficients,
+            "dbee:rotor:powerPolynomial": cal.power.coefficients,
+            "dbee:rotor:validPwmRange": cal.thrust.pwm_range,
+            "dbee:rotor:calibrationSource": (
+                f"bench/strawson/{cal.run}.csv at {cal.voltage:.2f} V: thrust RMSE {cal.thrust.rmse:.4f} N "
+                f"(max {cal.thrust.max_error:.4f} N), power RMSE {cal.power.rmse:.3f} W "
+                f"(max {cal.power.max_error:.3f} W), {cal.thrust.samples} points"
+            ),
+            "dbee:rotor:position": d.arm.rotor_position.value,
+            # Counter-rotation (SPEC §2: w_p1 = +500 a, w_p2 = -500 a): left spins +z, right -z.
+            "dbee:rotor:spinDirection": 1 if side == "left" else -1,
+            "dbee:rotor:timeConstant": d.arm.rotor_time_constant.value,
+            "dbee:rotor:commandDelay": d.arm.rotor_delay.value,
+            "dbee:rotor:dragTorqueCoefficient": d.arm.drag_torque_coefficient.value,
+        }
+        for name, value in values.items():
+            _set(arm, _spec(name), value)
+
+        for kind, child, anchor in (("wheel", f"{side}_wheel", (0.0, y, 0.0)), ("tilt", f"{side}_arm", None)):
+            joint = UsdPhysics.RevoluteJoint.Define(stage, f"{ROOT}/joints/{side}_{kind}_joint")
+            joint.CreateBody0Rel().SetTargets([base.GetPath()])
+            joint.CreateBody1Rel().SetTargets([Sdf.Path(f"{ROOT}/{child}")])
+            joint.CreateAxisAttr("Y")
+            local0 = anchor if anchor is not None else (pivot[0], sign * pivot[1], pivot[2])
+            joint.CreateLocalPos0Attr(Gf.Vec3f(*local0))
+            joint.CreateLocalPos1Attr(Gf.Vec3f(0.0, 0.0, 0.0))
+            joint.CreateLocalRot0Attr(Gf.Quatf(1.0))
+            joint.CreateLocalRot1Attr(Gf.Quatf(1.0))
+            prim = joint.GetPrim()
+            if kind == "tilt":
+                limit = d.arm.tilt_limit.value
+                joint.CreateLowerLimitAttr(-limit)
+                joint.CreateUpperLimitAttr(limit)
+                for name, value in (
+                    ("dbee:servo:kp", d.arm.servo_kp.value),
+                    ("dbee:servo:kd", d.arm.servo_kd.value),
+                    ("dbee:servo:torqueLimit", d.arm.servo_torque_limit.value),
+                    ("dbee:servo:speedLimit", d.arm.servo_speed_limit.value),
+                    ("dbee:servo:commandDelay", d.arm.servo_delay.value),
+                ):
+                    _set(prim, _spec(name), value)
+            else:
+                for name, value in (
+                    ("dbee:wheel:kp", d.wheel.kp.value),
+                    ("dbee:wheel:ki", d.wheel.ki.value),
+                    ("dbee:wheel:torqueLimit", d.wheel.torque_limit.value),
+                    ("dbee:wheel:torqueRateLimit", d.wheel.torque_rate_limit.value),
+                    ("dbee:wheel:powerPolynomialRpm", wheel_power.coefficients),
+                ):
+                    _set(prim, _spec(name), value)
+
+    for name, value in (
+        ("dbee:control:rate", d.control_rate.value),
+        ("dbee:rotor:pwmOffset", d.pwm_offset.value),
+        ("dbee:rotor:pwmGain", d.pwm_per_rad_per_s.value),
+        ("dbee:rotor:pwmLimits", d.pwm_limits.value),
+    ):
+        _set(root, _spec(name), value)
+    stage.GetRootLayer().Save()
+    return stage
+
+
+# ----------------------------------------------------------------------------------------------------
+# Reading, listing, editing
+
+
+def open_stage(path: str | Path) -> Usd.Stage:
+    """Open an asset (or an override layer over one); a clear error if it does not exist or parse."""
+    path = Path(path)
+    if not path.is_file():
+        raise AssetError(f"{path}: asset file not found")
+    stage = Usd.Stage.Open(str(path))
+    if stage is None:
+        raise AssetError(f"{path}: not a readable USD layer")
+    return stage
+
+
+def _prim(stage: Usd.Stage, path: str) -> Usd.Prim:
+    prim = stage.GetPrimAtPath(path)
+    if not prim or not prim.IsValid():
+        raise AssetError(f"missing prim {path}: the asset must define it (rebuild with scripts/build_asset.py)")
+    return prim
+
+
+def _get(stage: Usd.Stage, path: str, name: str):
+    attr = _prim(stage, path).GetAttribute(name)
+    if not attr or not attr.HasAuthoredValue():
+        raise AssetError(f"{path}: attribute {name} is missing; author it (see dbee.asset.ATTRIBUTES)")
+    value = attr.Get()
+    if (
+        isinstance(value, (Gf.Vec2d, Gf.Vec3d, Gf.Vec2f, Gf.Vec3f))
+        or hasattr(value, "__len__")
+        and not isinstance(value, str)
+    ):
+        return tuple(float(v) for v in value)
+    return value
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """dbee's actuator parameters read from a stage; per-side tuples are (left, right)."""
+
+    control_rate: float  # [Hz]
+    pwm_offset: float  # [µs]
+    pwm_gain: float  # [µs·s/rad]
+    pwm_limits: tuple[float, float]  # [µs]
+    thrust_polynomial: tuple[tuple[float, ...], tuple[float, ...]]  # [N] in x=(pwm-1500)/500
+    power_polynomial: tuple[tuple[float, ...], tuple[float, ...]]  # [W]
+    valid_pwm_range: tuple[tuple[float, float], tuple[float, float]]  # [µs]
+    rotor_position: tuple[tuple[float, ...], tuple[float, ...]]  # [m] arm frame
+    spin_direction: tuple[int, int]  # [-]
+    rotor_time_constant: tuple[float, float]  # [s]
+    rotor_delay: tuple[float, float]  # [s]
+    drag_torque_coefficient: tuple[float, float]  # [m]
+    servo_kp: tuple[float, float]  # [N·m/rad]
+    servo_kd: tuple[float, float]  # [N·m·s/rad]
+    servo_torque_limit: tuple[float, float]  # [N·m]
+    servo_speed_limit: tuple[float, float]  # [rad/s]
+    servo_delay: tuple[float, float]  # [s]
+    tilt_limits: tuple[tuple[float, float], tuple[float, float]]  # [rad]
+    wheel_kp: tuple[float, float]  # [N·m·s/rad]
+    wheel_ki: tuple[float, float]  # [N·m/rad]
+    wheel_torque_limit: tuple[float, float]  # [N·m]
+    wheel_torque_rate_limit: tuple[float, float]  # [N·m/s]
+    wheel_power_polynomial: tuple[tuple[float, ...], tuple[float, ...]]  # [W] in rpm
+    wheel_radius: tuple[float, float]  # [m]
+    total_mass: float  # [kg]
+
+    def thrust(self, pwm: float, side: int = 0) -> float:
+        """Static thrust [N] of one rotor at ``pwm`` [µs] (host-side, for checks and hover estimates)."""
+        return max(0.0, float(np.polyval(self.thrust_polynomial[side], (pwm - PWM_CENTER) / PWM_HALF_RANGE)))
+
+    def hover_pwm(self) -> float:
+        """PWM [µs] at which the two rotors together carry the robot's weight at g = 9.81 m/s²."""
+        lo, hi = self.valid_pwm_range[0]
+        grid = np.linspace(lo, hi, 10001)
+        thrust = np.array([self.thrust(p, 0) + self.thrust(p, 1) for p in grid])
+        need = self.total_mass * 9.81
+        if thrust.max() < need:
+            raise AssetError(f"rotors give at most {thrust.max():.2f} N, below the weight {need:.2f} N")
+        return float(grid[np.argmax(thrust >= need)])
+
+
+def load_robot_params(stage: Usd.Stage) -> RobotParams:
+    """Read every dbee attribute, the tilt limits, wheel radii and total mass from a (validated) stage."""
+    validate_stage(stage)
+
+    def pair(role: str, name: str):
+        return tuple(_get(stage, p, name) for p in _prim_paths(role))
+
+    tilt = []
+    for side in SIDES:
+        joint = UsdPhysics.RevoluteJoint(_prim(stage, f"{ROOT}/joints/{side}_tilt_joint"))
+        tilt.append((math.radians(joint.GetLowerLimitAttr().Get()), math.radians(joint.GetUpperLimitAttr().Get())))
+    radius = tuple(
+        float(UsdGeom.Sphere(_prim(stage, f"{ROOT}/{s}_wheel/collision")).GetRadiusAttr().Get()) for s in SIDES
+    )
+    mass = sum(float(UsdPhysics.MassAPI(_prim(stage, f"{ROOT}/{b}")).GetMassAttr().Get()) for b in BODIES)
+    return RobotParams(
+        control_rate=float(_get(stage, ROOT, "dbee:control:rate")),
+        pwm_offset=float(_get(stage, ROOT, "dbee:rotor:pwmOffset")),
+        pwm_gain=float(_get(stage, ROOT, "dbee:rotor:pwmGain")),
+        pwm_limits=_get(stage, ROOT, "dbee:rotor:pwmLimits"),
+        thrust_polynomial=pair("arm", "dbee:rotor:thrustPolynomial"),
+        power_polynomial=pair("arm", "dbee:rotor:powerPolynomial"),
+        valid_pwm_range=pair("arm", "dbee:rotor:validPwmRange"),
+        rotor_position=pair("arm", "dbee:rotor:position"),
+        spin_direction=tuple(int(v) for v in pair("arm", "dbee:rotor:spinDirection")),
+        rotor_time_constant=pair("arm", "dbee:rotor:timeConstant"),
+        rotor_delay=pair("arm", "dbee:rotor:commandDelay"),
+        drag_torque_coefficient=pair("arm", "dbee:rotor:dragTorqueCoefficient"),
+        servo_kp=pair("tilt_joint", "dbee:servo:kp"),
+        servo_kd=pair("tilt_joint", "dbee:servo:kd"),
+        servo_torque_limit=pair("tilt_joint", "dbee:servo:torqueLimit"),
+        servo_speed_limit=pair("tilt_joint", "dbee:servo:speedLimit"),
+        servo_delay=pair("tilt_joint", "dbee:servo:commandDelay"),
+        tilt_limits=tuple(tilt),
+        wheel_kp=pair("wheel_joint", "dbee:wheel:kp"),
+        wheel_ki=pair("wheel_joint", "dbee:wheel:ki"),
+        wheel_torque_limit=pair("wheel_joint", "dbee:wheel:torqueLimit"),
+        wheel_torque_rate_limit=pair("wheel_joint", "dbee:wheel:torqueRateLimit"),
+        wheel_power_polynomial=pair("wheel_joint", "dbee:wheel:powerPolynomialRpm"),
+        wheel_radius=radius,
+        total_mass=mass,
+    )
+
+
+@dataclass(frozen=True)
+class ParameterEntry:
+    """One editable parameter as listed by ``edit_asset.py --list``."""
+
+    prim: str
+    attribute: str
+    value: object
+    unit: str
+    doc: str
+
+
+_PHYSICS_UNITS = {
+    "physics:mass": "kg",
+    "physics:centerOfMass": "m",
+    "physics:diagonalInertia": "kg*m^2",
+    "physics:lowerLimit": "deg",
+    "physics:upperLimit": "deg",
+    "physics:staticFriction": "-",
+    "physics:dynamicFriction": "-",
+    "physics:restitution": "-",
+    "radius": "m",
+    "height": "m",
+    "size": "m",
+    "newton:contactStiffness": "N/m",
+    "newton:contactDamping": "N*s/m",
+    "newton:contactFrictionGain": "N*s/m",
+}
+
+
+def list_parameters(stage: Usd.Stage) -> list[ParameterEntry]:
+    """Every physical parameter of the asset: dbee attributes and the UsdPhysics/geometry values."""
+    entries = []
+    for prim in stage.Traverse():
+        for attr in prim.GetAttributes():
+            name = attr.GetName()
+            if not attr.HasAuthoredValue():
+                continue
+            if name.startswith("dbee:"):
+                unit = attr.GetCustomDataByKey("unit") or "?"
+                doc = attr.GetDocumentation()
+            elif name in _PHYSICS_UNITS:
+                unit, doc = _PHYSICS_UNITS[name], ""
+            else:
+                continue
+            value = attr.Get()
+            if hasattr(value, "__len__") and not isinstance(value, str):
+                value = tuple(round(float(v), 12) for v in value)
+            entries.append(ParameterEntry(str(prim.GetPath()), name, value, unit, doc))
+    return entries
+
+
+def resolve_prim(stage: Usd.Stage, prim_or_name: str) -> Usd.Prim:
+    """A prim by absolute path, by path below the default prim, or by a unique prim name."""
+    if prim_or_name.startswith("/"):
+        return _prim(stage, prim_or_name)
+    candidate = stage.GetPrimAtPath(f"{ROOT}/{prim_or_name}")
+    if candidate:
+        return candidate
+    matches = [p for p in stage.Traverse() if p.GetName() == prim_or_name]
+    if len(matches) != 1:
+        where = ", ".join(str(p.GetPath()) for p in matches) or "none"
+        raise AssetError(f"prim name {prim_or_name!r} matches {len(matches)} prims ({where}); use a full path")
+    return matches[0]
+
+
+def _parse_value(attr: Usd.Attribute, text: str):
+    type_name = attr.GetTypeName()
+    scalar = type_name.scalarType
+    if type_name.isArray or str(type_name).startswith(("double2", "double3", "float2", "float3")):
+        items = [float(v) for v in text.replace("(", "").replace(")", "").replace("[", "").replace("]", "").split(",")]
+        if type_name.isArray:
+            return items
+        return type_name.type.pythonClass(*items)
+    if scalar == Sdf.ValueTypeNames.Int:
+        return int(text)
+    if scalar == Sdf.ValueTypeNames.String:
+        return text
+    if scalar == Sdf.ValueTypeNames.Bool:
+        return text.lower() in ("1", "true", "yes")
+    return float(text)
+
+
+def write_override(base_path: str | Path, edits: dict[str, str], out_path: str | Path) -> Usd.Stage:
+    """Write ``edits`` (``PRIM_OR_NAME.ATTR`` -> value text) as an override layer over ``base_path``.
+
+    The base file is not touched: ``out_path`` sublayers it and holds only ``over`` opinions. The
+    composed result is validated before the layer is saved, so a bad edit never reaches disk.
+    """
+    base_path, out_path = Path(base_path).resolve(), Path(out_path).resolve()
+    open_stage(base_path)
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.subLayerPaths.append(str(base_path))
+    stage = Usd.Stage.Open(layer)
+    stage.SetEditTarget(Usd.EditTarget(layer))
+    for key, text in edits.items():
+        prim_part, sep, attr_name = key.rpartition(".")
+        if not sep or not prim_part or not attr_name:
+            raise AssetError(f"bad edit {key!r}: expected PRIM_OR_NAME.ATTRIBUTE=VALUE, e.g. base.physics:mass=0.3")
+        prim = resolve_prim(stage, prim_part)
+        attr = prim.GetAttribute(attr_name)
+        if not attr:
+            raise AssetError(f"{prim.GetPath()} has no attribute {attr_name}; list them with edit_asset.py --list")
+        try:
+            value = _parse_value(attr, text)
+        except (TypeError, ValueError) as exc:
+            raise AssetError(f"{prim.GetPath()}.{attr_name}: cannot parse {text!r} as {attr.GetTypeName()}") from exc
+        attr.Set(value)
+    validate_stage(stage)
+    # The written layer points at the base by a path relative to itself, so the pair can be moved together.
+    layer.subLayerPaths[0] = os.path.relpath(base_path, out_path.parent)
+    text = layer.ExportToString()
+    tmp = out_path.with_suffix(out_path.suffix + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(out_path)
+    return open_stage(out_path)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Validation
+
+
+def validate_stage(stage: Usd.Stage) -> None:
+    """Raise :class:`AssetError` naming the prim and attribute of the first problem found."""
+    for name in BODIES:
+        prim = _prim(stage, f"{ROOT}/{name}")
+        if not prim.HasAPI(UsdPhysics.RigidBodyAPI):
+            raise AssetError(f"{prim.GetPath()}: not a rigid body; apply UsdPhysics.RigidBodyAPI")
+        mass_api = UsdPhysics.MassAPI(prim)
+        mass = mass_api.GetMassAttr().Get() if prim.HasAPI(UsdPhysics.MassAPI) else None
+        if mass is None or not mass > 0.0:
+            raise AssetError(f"{prim.GetPath()}.physics:mass = {mass}: must be a positive mass in kg")
+        inertia = mass_api.GetDiagonalInertiaAttr().Get()
+        if inertia is None:
+            raise AssetError(f"{prim.GetPath()}.physics:diagonalInertia missing: author it in kg*m^2")
+        i = sorted(float(v) for v in inertia)
+        if i[0] <= 0.0 or i[0] + i[1] < i[2] * (1.0 - 1e-6):
+            raise AssetError(
+                f"{prim.GetPath()}.physics:diagonalInertia = {tuple(inertia)}: must be positive and satisfy the "
+                "triangle inequality (a physical, positive-definite inertia)"
+            )
+    for name in JOINTS:
+        prim = _prim(stage, f"{ROOT}/joints/{name}")
+        if not prim.IsA(UsdPhysics.RevoluteJoint):
+            raise AssetError(f"{prim.GetPath()}: must be a UsdPhysics.RevoluteJoint")
+        if "tilt" in name:
+            joint = UsdPhysics.RevoluteJoint(prim)
+            lo, hi = joint.GetLowerLimitAttr().Get(), joint.GetUpperLimitAttr().Get()
+            if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)) or not lo < 0.0 < hi:
+                raise AssetError(
+                    f"{prim.GetPath()}: physics:lowerLimit/upperLimit = {lo}/{hi}; a tilt servo needs finite "
+                    "limits in degrees around 0 (e.g. -100/100)"
+                )
+    for spec in ATTRIBUTES:
+        for path in _prim_paths(spec.prim):
+            _get(stage, path, spec.name)
+    for side in SIDES:
+        path = f"{ROOT}/{side}_arm"
+        lo_valid, hi_valid = _get(stage, path, "dbee:rotor:validPwmRange")
+        for name in ("dbee:rotor:thrustPolynomial", "dbee:rotor:powerPolynomial"):
+            coeffs = _get(stage, path, name)
+            if len(coeffs) != 5:
+                raise AssetError(f"{path}.{name}: needs 5 coefficients (degree 4), got {len(coeffs)}")
+        thrust = np.polyval(
+            _get(stage, path, "dbee:rotor:thrustPolynomial"), (np.linspace(1000, 2000, 201) - 1500) / 500
+        )
+        if np.any(np.diff(thrust) <= 0.0):
+            raise AssetError(
+                f"{path}.dbee:rotor:thrustPolynomial: thrust is not increasing over 1000-2000 us; refit it "
+                "(dbee.calibration) or fix the coefficients"
+            )
+        if not lo_valid <= 1000.0 + 1e-6 or not hi_valid >= 2000.0 - 1e-6:
+            raise AssetError(
+                f"{path}.dbee:rotor:validPwmRange = ({lo_valid}, {hi_valid}): the simulator evaluates 1000-2000 us; "
+                "calibrate on a sweep that covers it instead of extrapolating"
+            )
+        for name in ("dbee:rotor:timeConstant",):
+            if not _get(stage, path, name) > 0.0:
+                raise AssetError(f"{path}.{name}: must be a positive time in s")
+        if _get(stage, path, "dbee:rotor:spinDirection") not in (-1, 1):
+            raise AssetError(f"{path}.dbee:rotor:spinDirection: must be +1 or -1")
+    rate = _get(stage, ROOT, "dbee:control:rate")
+    for role, name in (("arm", "dbee:rotor:commandDelay"), ("tilt_joint", "dbee:servo:commandDelay")):
+        for path in _prim_paths(role):
+            delay = _get(stage, path, name)
+            if not 0.0 <= delay <= 1.0 / rate:
+                raise AssetError(f"{path}.{name} = {delay} s: must lie in [0, {1.0 / rate:.3f}] s (one control period)")
+    for role, names in (
+        ("tilt_joint", ("dbee:servo:torqueLimit", "dbee:servo:speedLimit", "dbee:servo:kp")),
+        ("wheel_joint", ("dbee:wheel:torqueLimit", "dbee:wheel:torqueRateLimit")),
+    ):
+        for path in _prim_paths(role):
+            for name in names:
+                if not _get(stage, path, name) > 0.0:
+                    raise AssetError(f"{path}.{name}: must be positive")

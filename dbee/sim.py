@@ -1,0 +1,560 @@
+"""Batched, differentiable Newton simulation of the DoubleBee.
+
+Model / State / Control, as Newton has them:
+
+- :class:`Simulator` builds one Newton model from the USD asset, replicated into ``world_count`` worlds
+  over shared static ground (world -1), and owns the solver, the contact pipeline and the actuator
+  parameter buffers. It advances one 50 Hz control step with :meth:`Simulator.step` (``decimation``
+  physics steps, CUDA-graph captured on the GPU).
+- :class:`SimState` is one physics step's full state: Newton's ``State`` plus the actuator states
+  (rotor speeds, servo setpoints, wheel PI integrals and torques, PWM, thrust, power, energy).
+- The command, shape (world_count, 6), holds ``[rotor_speed_1, rotor_speed_2, wheel_speed_ref_1,
+  wheel_speed_ref_2, tilt_ref_1, tilt_ref_2]`` in rad/s, rad/s, rad (left first). The paper's command
+  vector (eq. u_channels) has PWM in the first two channels; :func:`dbee.actuation.command_channels`
+  converts.
+
+Differentiable use: build with ``SimConfig(requires_grad=True)`` and call :meth:`Simulator.rollout`
+inside a ``wp.Tape``: it allocates one :class:`SimState` per physics step, as Warp's tape requires.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import newton
+import numpy as np
+import warp as wp
+
+from dbee.asset import ROOT, SIDES, RobotParams, load_robot_params, open_stage
+from dbee.bridge import TorchViews
+from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
+from dbee.kernels.drives import servo_step, wheel_step
+from dbee.kernels.power import power_step
+from dbee.kernels.rotor import rotor_step
+
+DEFAULT_ASSET = Path(__file__).resolve().parents[1] / "assets" / "doublebee" / "doublebee.usda"
+COMMAND_SIZE = 6
+ROTOR, WHEEL, TILT = 0, 2, 4  # offsets of the three channel pairs in the command
+JOINT_AXIS = (0.0, 1.0, 0.0)  # wheels and servos turn about the body's lateral axis
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Every setting of the simulator; the defaults are the measured decision in docs/design.md."""
+
+    asset: Path = DEFAULT_ASSET
+    world_count: int = 1
+    device: str | None = None  # None: Warp's default device (CUDA when present)
+    solver: str = "featherstone"  # "featherstone" or "semi_implicit" (see docs/design.md)
+    physics_dt: float = 5.0e-4  # [s]; the control period must be an even multiple of it
+    requires_grad: bool = False
+    rotor_drag_torque: bool = False  # the paper applies no rotor torque; a declared, switchable effect
+    use_cuda_graph: bool = True  # capture one control step on CUDA devices
+    gravity: float = 9.81  # [m/s^2]
+    spawn_height: float = 0.0  # [m] extra base height above resting on the wheels
+    # SemiImplicit holds joints together with penalty springs that also act on angular errors; with the
+    # 3.6e-6 kg*m^2 wheels, kd 1e2 diverges at any dt tried, kd 10 with ke 1e3 is stable at 5e-5 s.
+    semi_implicit_joint_ke: float = 1.0e3  # [N/m, N*m/rad] joint attachment stiffness (1.2 mm sag)
+    semi_implicit_joint_kd: float = 1.0e1  # [N*s/m, N*m*s/rad] joint attachment damping
+    semi_implicit_angular_damping: float = 0.0  # [1/s] Newton's default 0.05 would drain spin energy
+    ground: bool = True
+
+    @staticmethod
+    def for_gradients(**overrides) -> SimConfig:
+        """The configuration whose tape gradients agree with finite differences (docs/design.md)."""
+        values = dict(solver="semi_implicit", physics_dt=5.0e-5, requires_grad=True)
+        values.update(overrides)
+        return SimConfig(**values)
+
+
+@dataclass
+class ActuatorState:
+    """Actuator state of one physics step; every array has shape (world_count, 2) unless noted."""
+
+    rotor_speed: wp.array  # [rad/s] lagged rotor speed magnitude
+    pwm: wp.array  # [µs]
+    thrust: wp.array  # [N]
+    servo_setpoint: wp.array  # [rad] slew-limited servo setpoint
+    tilt: wp.array  # [rad] measured servo angle
+    wheel_integral: wp.array  # [rad] PI integral of the wheel speed error
+    wheel_torque: wp.array  # [N*m] applied wheel torque
+    wheel_speed: wp.array  # [rad/s] encoder (relative) wheel speed
+    rotor_power: wp.array  # [W]
+    wheel_power: wp.array  # [W]
+    energy: wp.array  # [J] electrical energy since reset, shape (world_count,)
+
+    @staticmethod
+    def allocate(world_count: int, device, requires_grad: bool) -> ActuatorState:
+        def pair():
+            return wp.zeros((world_count, 2), dtype=float, device=device, requires_grad=requires_grad)
+
+        return ActuatorState(
+            rotor_speed=pair(),
+            pwm=pair(),
+            thrust=pair(),
+            servo_setpoint=pair(),
+            tilt=pair(),
+            wheel_integral=pair(),
+            wheel_torque=pair(),
+            wheel_speed=pair(),
+            rotor_power=pair(),
+            wheel_power=pair(),
+            energy=wp.zeros(world_count, dtype=float, device=device, requires_grad=requires_grad),
+        )
+
+    def assign(self, other: ActuatorState) -> None:
+        for name in self.__dataclass_fields__:
+            getattr(self, name).assign(getattr(other, name))
+
+
+@dataclass
+class SimState:
+    """The state of all worlds after one physics step."""
+
+    physics: newton.State
+    actuators: ActuatorState
+
+    def assign(self, other: SimState) -> None:
+        for name in ("body_q", "body_qd", "joint_q", "joint_qd"):
+            getattr(self.physics, name).assign(getattr(other.physics, name))
+        self.actuators.assign(other.actuators)
+
+
+@dataclass
+class _Indices:
+    base_body: wp.array  # (N,)
+    arm_body: wp.array  # (N, 2)
+    wheel_body: wp.array  # (N, 2)
+    free_q_start: np.ndarray  # (N,) start of each world's free-joint coordinates in joint_q
+    free_qd_start: np.ndarray  # (N,)
+
+
+@dataclass
+class ActuatorParams:
+    """Actuator parameters on the device: per side (2,), or per (world, side) where randomised."""
+
+    rotor_position: wp.array
+    spin_direction: wp.array
+    rotor_time_constant: wp.array
+    rotor_delay: wp.array
+    drag_torque_coefficient: wp.array
+    thrust_polynomial: wp.array  # (2, 5)
+    power_polynomial: wp.array  # (2, 5)
+    thrust_scale: wp.array  # (N, 2) [-], 1 by default; domain randomisation scales it
+    servo_kp: wp.array
+    servo_kd: wp.array
+    servo_torque_limit: wp.array
+    servo_speed_limit: wp.array  # (N, 2) [rad/s]
+    servo_delay: wp.array
+    tilt_lower: wp.array
+    tilt_upper: wp.array
+    wheel_kp: wp.array
+    wheel_ki: wp.array
+    wheel_torque_limit: wp.array
+    wheel_torque_rate_limit: wp.array
+    wheel_power_polynomial: wp.array  # (2, 3)
+
+    @staticmethod
+    def from_robot(p: RobotParams, world_count: int, device) -> ActuatorParams:
+        def side(values, dtype=float):
+            return wp.array(np.asarray(values, dtype=np.float32), dtype=dtype, device=device)
+
+        def per_world(values):
+            return wp.array(np.tile(np.asarray(values, dtype=np.float32), (world_count, 1)), dtype=float, device=device)
+
+        return ActuatorParams(
+            rotor_position=side(p.rotor_position, wp.vec3),
+            spin_direction=side(p.spin_direction),
+            rotor_time_constant=side(p.rotor_time_constant),
+            rotor_delay=side(p.rotor_delay),
+            drag_torque_coefficient=side(p.drag_torque_coefficient),
+            thrust_polynomial=wp.array(np.asarray(p.thrust_polynomial, np.float32), dtype=float, device=device),
+            power_polynomial=wp.array(np.asarray(p.power_polynomial, np.float32), dtype=float, device=device),
+            thrust_scale=per_world((1.0, 1.0)),
+            servo_kp=side(p.servo_kp),
+            servo_kd=side(p.servo_kd),
+            servo_torque_limit=side(p.servo_torque_limit),
+            servo_speed_limit=per_world(p.servo_speed_limit),
+            servo_delay=side(p.servo_delay),
+            tilt_lower=side([lim[0] for lim in p.tilt_limits]),
+            tilt_upper=side([lim[1] for lim in p.tilt_limits]),
+            wheel_kp=side(p.wheel_kp),
+            wheel_ki=side(p.wheel_ki),
+            wheel_torque_limit=side(p.wheel_torque_limit),
+            wheel_torque_rate_limit=side(p.wheel_torque_rate_limit),
+            wheel_power_polynomial=wp.array(
+                np.asarray(p.wheel_power_polynomial, np.float32), dtype=float, device=device
+            ),
+        )
+
+
+class SimulationError(RuntimeError):
+    """The simulation produced non-finite values or was driven with bad input."""
+
+
+class Simulator:
+    """The DoubleBee in ``world_count`` Newton worlds; one :meth:`step` is one control period."""
+
+    def __init__(self, config: SimConfig = SimConfig()):
+        self.config = config
+        self.device = wp.get_device(config.device)
+        stage = open_stage(config.asset)
+        self.robot: RobotParams = load_robot_params(stage)
+        self.control_dt = 1.0 / self.robot.control_rate
+        decimation = self.control_dt / config.physics_dt
+        self.decimation = int(round(decimation))
+        if abs(decimation - self.decimation) > 1e-6 or self.decimation % 2:
+            raise ValueError(
+                f"SimConfig.physics_dt = {config.physics_dt} s: the control period {self.control_dt} s must be an "
+                "even multiple of it (e.g. 1e-3, 5e-4, 1e-4) so the state double-buffer returns to its start"
+            )
+        if config.world_count < 1:
+            raise ValueError(f"SimConfig.world_count = {config.world_count}: need at least one world")
+        if config.solver not in ("featherstone", "semi_implicit"):
+            raise ValueError(f"SimConfig.solver = {config.solver!r}: choose 'featherstone' or 'semi_implicit'")
+
+        robot = newton.ModelBuilder(gravity=(0.0, 0.0, -config.gravity))
+        result = robot.add_usd(stage, enable_self_collisions=False, load_visual_shapes=False)
+        self._body_local = {path.rsplit("/", 1)[-1]: i for path, i in result["path_body_map"].items()}
+        wheel_shape = result["path_shape_map"][f"{ROOT}/left_wheel/collision"]
+        scene = newton.ModelBuilder(gravity=(0.0, 0.0, -config.gravity))
+        if config.ground:
+            # The ground takes the robot's contact material so the pair's averaged parameters are the asset's.
+            cfg = newton.ModelBuilder.ShapeConfig(
+                mu=robot.shape_material_mu[wheel_shape],
+                ke=robot.shape_material_ke[wheel_shape],
+                kd=robot.shape_material_kd[wheel_shape],
+                kf=robot.shape_material_kf[wheel_shape],
+            )
+            scene.add_ground_plane(cfg=cfg)
+        scene.replicate(robot, config.world_count)
+        self.model = scene.finalize(device=self.device, requires_grad=config.requires_grad)
+        self.world_count = config.world_count
+        self.index = self._find_indices()
+        self.params = ActuatorParams.from_robot(self.robot, self.world_count, self.device)
+
+        if config.solver == "featherstone":
+            self.solver = newton.solvers.SolverFeatherstone(self.model)
+        else:
+            self.solver = newton.solvers.SolverSemiImplicit(
+                self.model,
+                joint_attach_ke=config.semi_implicit_joint_ke,
+                joint_attach_kd=config.semi_implicit_joint_kd,
+                angular_damping=config.semi_implicit_angular_damping,
+            )
+        self.collision = newton.CollisionPipeline(self.model, reduce_contacts=False, requires_grad=config.requires_grad)
+        self.contacts = self.collision.contacts()
+        self.control = self.model.control()
+
+        self.states = [self.new_state(), self.new_state()]
+        self.initial = self.new_state()
+        self.command = wp.zeros((self.world_count, COMMAND_SIZE), dtype=float, device=self.device)
+        self.previous_command = wp.zeros_like(self.command)
+        self._graph = None
+        self.reset()
+        self.views = TorchViews(self)
+
+    # ------------------------------------------------------------------------------------------------
+    # construction helpers
+
+    def _find_indices(self) -> _Indices:
+        model = self.model
+        per_world = len(self._body_local)
+        if model.body_count != per_world * self.world_count:
+            raise RuntimeError(f"expected {per_world} bodies per world, model has {model.body_count} in total")
+        offsets = np.arange(self.world_count) * per_world
+        local = self._body_local
+        base = offsets + local["base"]
+        arms = np.stack([offsets + local[f"{s}_arm"] for s in SIDES], axis=1)
+        wheels = np.stack([offsets + local[f"{s}_wheel"] for s in SIDES], axis=1)
+        body_world = model.body_world.numpy()
+        if not (body_world[base] == np.arange(self.world_count)).all():
+            raise RuntimeError("replicated bodies are not laid out world by world")
+        joint_type = model.joint_type.numpy()
+        free = np.flatnonzero(joint_type == int(newton.JointType.FREE))
+        if len(free) != self.world_count:
+            raise RuntimeError(f"expected one free root joint per world, found {len(free)}")
+
+        def arr(a):
+            return wp.array(a.astype(np.int32), dtype=int, device=self.device)
+
+        return _Indices(
+            base_body=arr(base),
+            arm_body=arr(arms),
+            wheel_body=arr(wheels),
+            free_q_start=model.joint_q_start.numpy()[free],
+            free_qd_start=model.joint_qd_start.numpy()[free],
+        )
+
+    def new_state(self) -> SimState:
+        """A fresh, zeroed state buffer of this simulator's shape."""
+        grad = self.config.requires_grad
+        return SimState(
+            physics=self.model.state(requires_grad=grad),
+            actuators=ActuatorState.allocate(self.world_count, self.device, grad),
+        )
+
+    # ------------------------------------------------------------------------------------------------
+    # reset
+
+    def reset(
+        self,
+        base_position: np.ndarray | None = None,
+        base_velocity: np.ndarray | None = None,
+        base_orientation: np.ndarray | None = None,
+        command: np.ndarray | None = None,
+    ) -> SimState:
+        """Put every world at rest on its wheels (or at ``base_position`` [m], (N, 3) or (3,)), servos at 0.
+
+        ``base_velocity`` [m/s] (N, 3) sets the initial linear velocity, ``base_orientation`` (N, 4) the
+        base quaternion (x, y, z, w). ``command`` (N, 6) or (6,) starts the worlds as if that command had
+        long been in force (rotor speeds at its magnitudes, servo setpoints at its tilt references, command
+        history filled with it), e.g. a hover start; otherwise actuators start at rest with a zero command.
+        Clears energy and the wheel PI states.
+        """
+        n = self.world_count
+        joint_q = self.model.joint_q.numpy().copy()
+        joint_qd = np.zeros(self.model.joint_dof_count, dtype=np.float32)
+        q0 = self.index.free_q_start
+        default = joint_q[q0[0] : q0[0] + 3].copy()
+        default[2] += self.config.spawn_height
+        pos = np.broadcast_to(default if base_position is None else np.asarray(base_position, np.float32), (n, 3))
+        for i in range(3):
+            joint_q[q0 + i] = pos[:, i]
+        if base_orientation is not None:
+            quat = np.broadcast_to(np.asarray(base_orientation, np.float32), (n, 4))
+            for i in range(4):
+                joint_q[q0 + 3 + i] = quat[:, i]
+        if base_velocity is not None:
+            vel = np.broadcast_to(np.asarray(base_velocity, np.float32), (n, 3))
+            for i in range(3):
+                # Free-joint qd is (v, w) of the base in the world frame.
+                joint_qd[self.index.free_qd_start + i] = vel[:, i]
+        for name in ("rotor_speed", "servo_setpoint", "wheel_integral", "wheel_torque", "energy", "pwm", "thrust"):
+            getattr(self.initial.actuators, name).zero_()
+        start_command = np.zeros((n, COMMAND_SIZE), np.float32)
+        if command is not None:
+            start_command = self._checked_command(command)
+            self.initial.actuators.rotor_speed.assign(np.abs(start_command[:, ROTOR : ROTOR + 2]))
+            self.initial.actuators.servo_setpoint.assign(start_command[:, TILT : TILT + 2].copy())
+        self.initial.physics.joint_q.assign(joint_q)
+        self.initial.physics.joint_qd.assign(joint_qd)
+        newton.eval_fk(self.model, self.initial.physics.joint_q, self.initial.physics.joint_qd, self.initial.physics)
+        self.states[0].assign(self.initial)
+        self.command.assign(start_command)
+        self.previous_command.assign(start_command)
+        return self.states[0]
+
+    @property
+    def state(self) -> SimState:
+        """The current state (after the last control step)."""
+        return self.states[0]
+
+    # ------------------------------------------------------------------------------------------------
+    # stepping
+
+    def physics_step(
+        self,
+        state_in: SimState,
+        state_out: SimState,
+        command: wp.array,
+        previous_command: wp.array,
+        substep: int,
+        contacts: newton.Contacts | None = None,
+    ) -> None:
+        """One physics step: actuators -> forces -> contacts -> solver, ``state_in`` -> ``state_out``."""
+        cfg, p, idx = self.config, self.params, self.index
+        dt = cfg.physics_dt
+        since = substep * dt
+        n = self.world_count
+        contacts = contacts if contacts is not None else self.contacts
+        phys_in, act_in, act_out = state_in.physics, state_in.actuators, state_out.actuators
+        r = self.robot
+        phys_in.clear_forces()
+        wp.launch(
+            rotor_step,
+            dim=(n, 2),
+            inputs=[
+                command,
+                previous_command,
+                act_in.rotor_speed,
+                phys_in.body_q,
+                self.model.body_com,
+                idx.arm_body,
+                p.rotor_position,
+                p.spin_direction,
+                p.rotor_time_constant,
+                p.rotor_delay,
+                p.drag_torque_coefficient,
+                p.thrust_polynomial,
+                p.thrust_scale,
+                since,
+                dt,
+                r.pwm_offset,
+                r.pwm_gain,
+                r.pwm_limits[0],
+                r.pwm_limits[1],
+                PWM_CENTER,
+                PWM_HALF_RANGE,
+                int(cfg.rotor_drag_torque),
+            ],
+            outputs=[act_out.rotor_speed, act_out.pwm, act_out.thrust, phys_in.body_f],
+            device=self.device,
+        )
+        axis = wp.vec3(*JOINT_AXIS)
+        wp.launch(
+            wheel_step,
+            dim=(n, 2),
+            inputs=[
+                command,
+                phys_in.body_q,
+                phys_in.body_qd,
+                idx.base_body,
+                idx.wheel_body,
+                act_in.wheel_integral,
+                act_in.wheel_torque,
+                p.wheel_kp,
+                p.wheel_ki,
+                p.wheel_torque_limit,
+                p.wheel_torque_rate_limit,
+                axis,
+                WHEEL,
+                dt,
+            ],
+            outputs=[act_out.wheel_integral, act_out.wheel_torque, act_out.wheel_speed, phys_in.body_f],
+            device=self.device,
+        )
+        wp.launch(
+            servo_step,
+            dim=(n, 2),
+            inputs=[
+                command,
+                previous_command,
+                phys_in.body_q,
+                phys_in.body_qd,
+                idx.base_body,
+                idx.arm_body,
+                act_in.servo_setpoint,
+                p.servo_kp,
+                p.servo_kd,
+                p.servo_torque_limit,
+                p.servo_speed_limit,
+                p.servo_delay,
+                p.tilt_lower,
+                p.tilt_upper,
+                axis,
+                TILT,
+                since,
+                dt,
+            ],
+            outputs=[act_out.servo_setpoint, act_out.tilt, phys_in.body_f],
+            device=self.device,
+        )
+        wp.launch(
+            power_step,
+            dim=n,
+            inputs=[
+                act_out.pwm,
+                command,
+                act_in.energy,
+                p.power_polynomial,
+                p.wheel_power_polynomial,
+                WHEEL,
+                PWM_CENTER,
+                PWM_HALF_RANGE,
+                dt,
+            ],
+            outputs=[act_out.rotor_power, act_out.wheel_power, act_out.energy],
+            device=self.device,
+        )
+        self.collision.collide(phys_in, contacts)
+        self.solver.step(phys_in, state_out.physics, self.control, contacts, dt)
+
+    def _control_step(self) -> None:
+        a, b = self.states
+        for i in range(self.decimation):
+            src, dst = (a, b) if i % 2 == 0 else (b, a)
+            self.physics_step(src, dst, self.command, self.previous_command, i)
+        wp.copy(self.previous_command, self.command)
+
+    def step(self) -> SimState:
+        """Advance one control period with the current :attr:`command`; returns the new state."""
+        if self.config.requires_grad:
+            raise SimulationError("a requires_grad simulator steps through rollout() on a wp.Tape, not step()")
+        if self.device.is_cuda and self.config.use_cuda_graph:
+            if self._graph is None:
+                self._control_step()  # warm-up: compile kernels, allocate lazy buffers
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._control_step()
+                self._graph = capture.graph
+                return self.states[0]
+            wp.capture_launch(self._graph)
+        else:
+            self._control_step()
+        return self.states[0]
+
+    def set_command(self, command: np.ndarray) -> None:
+        """Write the (world_count, 6) command from host memory; rejects wrong shapes and non-finite values."""
+        self.command.assign(self._checked_command(command))
+
+    def _checked_command(self, command: np.ndarray) -> np.ndarray:
+        command = np.asarray(command, dtype=np.float32)
+        if command.shape == (COMMAND_SIZE,):
+            command = np.broadcast_to(command, (self.world_count, COMMAND_SIZE))
+        if command.shape != (self.world_count, COMMAND_SIZE):
+            raise SimulationError(
+                f"command has shape {command.shape}; expected ({self.world_count}, {COMMAND_SIZE}) = "
+                "[rotor_speed_1, rotor_speed_2, wheel_ref_1, wheel_ref_2, tilt_ref_1, tilt_ref_2]"
+            )
+        if not np.isfinite(command).all():
+            bad = np.argwhere(~np.isfinite(command))[0]
+            raise SimulationError(f"command[{bad[0]}, {bad[1]}] is not finite; refusing to simulate it")
+        return np.ascontiguousarray(command)
+
+    def rollout(self, commands: list[wp.array], start: SimState | None = None) -> list[SimState]:
+        """Run ``len(commands)`` control steps on fresh per-step buffers (tape-friendly); returns all states.
+
+        ``commands[t]`` has shape (world_count, 6) and is held for control step t; the command before
+        the first is the simulator's :attr:`previous_command`. Contacts get one buffer per physics step.
+        """
+        start = start if start is not None else self.states[0]
+        states = [start]
+        previous = self.previous_command
+        for command in commands:
+            for i in range(self.decimation):
+                nxt = self.new_state()
+                contacts = self.collision.contacts() if self.config.requires_grad else self.contacts
+                self.physics_step(states[-1], nxt, command, previous, i, contacts)
+                states.append(nxt)
+            previous = command
+        return states
+
+    def check_finite(self, state: SimState | None = None) -> None:
+        """Raise :class:`SimulationError` naming the worlds whose state went non-finite."""
+        state = state or self.states[0]
+        q = state.physics.body_q.numpy().reshape(self.world_count, -1)
+        bad = np.flatnonzero(~np.isfinite(q).all(axis=1))
+        if len(bad):
+            raise SimulationError(
+                f"simulation diverged in {len(bad)} world(s), first {bad[:8].tolist()}: reduce physics_dt or "
+                "check the asset's gains against docs/design.md"
+            )
+
+
+@dataclass
+class Readout:
+    """Host copies of the quantities a plot or test wants, one row per world."""
+
+    base_position: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    base_velocity: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    base_quaternion: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+
+
+def read_base(sim: Simulator, state: SimState | None = None) -> Readout:
+    """Base pose [m, quat xyzw] and COM velocity [m/s] of every world, on the host."""
+    state = state or sim.state
+    idx = sim.index.base_body.numpy()
+    q = state.physics.body_q.numpy()[idx]
+    qd = state.physics.body_qd.numpy()[idx]
+    return Readout(base_position=q[:, :3], base_velocity=qd[:, :3], base_quaternion=q[:, 3:])

@@ -1,0 +1,92 @@
+"""Rotor kernels: speed command -> delay -> first-order lag -> PWM -> thrust -> wrench on the arm body.
+
+Pure Warp. One thread per (world, rotor). Polynomials are evaluated in the normalised PWM
+``x = (pwm - pwm_center) / pwm_half_range`` (float32 conditioning; see ``dbee.calibration``).
+"""
+
+import warp as wp
+
+
+@wp.func
+def poly4(c: wp.array2d(dtype=float), row: int, x: float):
+    """Horner evaluation of ``c[row,0] x^4 + ... + c[row,4]``."""
+    return (((c[row, 0] * x + c[row, 1]) * x + c[row, 2]) * x + c[row, 3]) * x + c[row, 4]
+
+
+@wp.func
+def delayed(previous: float, current: float, time_since_command: float, delay: float):
+    """The command in force ``time_since_command`` [s] after the last update, under a pure ``delay`` [s]."""
+    if time_since_command < delay:
+        return previous
+    return current
+
+
+@wp.func
+def rotor_pwm(rotor_speed: float, pwm_offset: float, pwm_gain: float, pwm_min: float, pwm_max: float):
+    """PWM [µs] from rotor speed [rad/s]: clip(offset + gain*|w|, min, max) (eq. omegatopwm)."""
+    return wp.clamp(pwm_offset + pwm_gain * wp.abs(rotor_speed), pwm_min, pwm_max)
+
+
+@wp.kernel
+def rotor_step(
+    command: wp.array2d(dtype=float),
+    previous_command: wp.array2d(dtype=float),
+    rotor_speed_in: wp.array2d(dtype=float),
+    body_q: wp.array(dtype=wp.transform),
+    body_com: wp.array(dtype=wp.vec3),
+    arm_body: wp.array2d(dtype=int),
+    rotor_position: wp.array(dtype=wp.vec3),
+    spin_direction: wp.array(dtype=float),
+    time_constant: wp.array(dtype=float),
+    delay: wp.array(dtype=float),
+    drag_torque_coefficient: wp.array(dtype=float),
+    thrust_polynomial: wp.array2d(dtype=float),
+    thrust_scale: wp.array2d(dtype=float),
+    time_since_command: float,
+    dt: float,
+    pwm_offset: float,
+    pwm_gain: float,
+    pwm_min: float,
+    pwm_max: float,
+    pwm_center: float,
+    pwm_half_range: float,
+    drag_torque_enabled: int,
+    # outputs
+    rotor_speed_out: wp.array2d(dtype=float),
+    pwm: wp.array2d(dtype=float),
+    thrust: wp.array2d(dtype=float),
+    body_f: wp.array(dtype=wp.spatial_vector),
+):
+    """Advance rotor speed [rad/s] by one physics step and add its thrust wrench to ``body_f``.
+
+    ``command[w, k]`` is rotor k's signed speed command [rad/s] (channel k of the (N, 6) command); only
+    its magnitude sets the PWM, the spin direction is the asset's. Outputs have shape (world_count, 2):
+    ``pwm`` [µs], ``thrust`` [N] along the arm's +z at the hub, and ``body_f`` gains the force at the
+    arm's COM plus the torque of its lever arm (and the drag reaction torque when enabled), world frame.
+    """
+    w, k = wp.tid()
+    target = wp.abs(delayed(previous_command[w, k], command[w, k], time_since_command, delay[k]))
+    speed = rotor_speed_in[w, k]
+    # Exact discretisation of the first-order lag: stable for any dt/tau.
+    alpha = 1.0 - wp.exp(-dt / time_constant[k])
+    speed = speed + alpha * (target - speed)
+    rotor_speed_out[w, k] = speed
+
+    u = rotor_pwm(speed, pwm_offset, pwm_gain, pwm_min, pwm_max)
+    pwm[w, k] = u
+    x = (u - pwm_center) / pwm_half_range
+    # An ESC cannot push air backwards: the fitted curve's small negative dip at idle is clipped.
+    f = wp.max(poly4(thrust_polynomial, k, x), 0.0) * thrust_scale[w, k]
+    thrust[w, k] = f
+
+    b = arm_body[w, k]
+    X = body_q[b]
+    axis = wp.transform_vector(X, wp.vec3(0.0, 0.0, 1.0))
+    force = axis * f
+    hub = wp.transform_point(X, rotor_position[k])
+    com = wp.transform_point(X, body_com[b])
+    torque = wp.cross(hub - com, force)
+    if drag_torque_enabled != 0:
+        # The spinning propeller's drag pushes back on the motor: opposite to its spin.
+        torque = torque - axis * (spin_direction[k] * drag_torque_coefficient[k] * f)
+    wp.atomic_add(body_f, b, wp.spatial_vector(force, torque))

@@ -208,7 +208,7 @@ def author_asset(
     arm_mass = d.arm.mass.value
     arm_inertia = _box_inertia(arm_mass, (0.014, 0.014, 0.02))
     arm_com = np.array(d.arm.com.value)
-    for side, sign in zip(SIDES, (1.0, -1.0)):
+    for side, sign in zip(SIDES, (1.0, -1.0), strict=True):
         y = sign * d.wheel.lateral_offset.value
         wheel = body(f"{side}_wheel", (0.0, y, axle_height))
         sphere = UsdGeom.Sphere.Define(stage, f"{ROOT}/{side}_wheel/collision")

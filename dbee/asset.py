@@ -529,8 +529,10 @@ def write_override(base_path: str | Path, edits: dict[str, str], out_path: str |
         attr.Set(value)
     validate_stage(stage)
     # The written layer points at the base by a path relative to itself, so the pair can be moved together.
-    layer.subLayerPaths[0] = os.path.relpath(base_path, out_path.parent)
-    text = layer.ExportToString()
+    written = Sdf.Layer.CreateAnonymous(".usda")
+    written.TransferContent(layer)  # a copy no stage composes, so the relative path is not resolved here
+    written.subLayerPaths[0] = os.path.relpath(base_path, out_path.parent)
+    text = written.ExportToString()
     tmp = out_path.with_suffix(out_path.suffix + ".tmp")
     tmp.write_text(text)
     tmp.replace(out_path)

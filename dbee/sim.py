@@ -36,7 +36,8 @@ from dbee.kernels.rotor import rotor_step
 DEFAULT_ASSET = Path(__file__).resolve().parents[1] / "assets" / "doublebee" / "doublebee.usda"
 COMMAND_SIZE = 6
 ROTOR, WHEEL, TILT = 0, 2, 4  # offsets of the three channel pairs in the command
-JOINT_AXIS = (0.0, 1.0, 0.0)  # wheels and servos turn about the body's lateral axis
+JOINT_AXIS = (0.0, 1.0, 0.0)
+SOLVERS = ("featherstone", "semi_implicit", "mujoco")  # wheels and servos turn about the body's lateral axis
 
 
 @dataclass(frozen=True)
@@ -46,8 +47,8 @@ class SimConfig:
     asset: Path = DEFAULT_ASSET
     world_count: int = 1
     device: str | None = None  # None: Warp's default device (CUDA when present)
-    solver: str = "featherstone"  # "featherstone" or "semi_implicit" (see docs/design.md)
-    physics_dt: float = 5.0e-4  # [s]; the control period must be an even multiple of it
+    solver: str = "mujoco"  # "mujoco", "featherstone" or "semi_implicit" (measured choice: docs/design.md)
+    physics_dt: float = 1.0e-3  # [s]; the control period must be an even multiple of it
     requires_grad: bool = False
     rotor_drag_torque: bool = False  # the paper applies no rotor torque; a declared, switchable effect
     use_cuda_graph: bool = True  # capture one control step on CUDA devices
@@ -211,8 +212,10 @@ class Simulator:
             )
         if config.world_count < 1:
             raise ValueError(f"SimConfig.world_count = {config.world_count}: need at least one world")
-        if config.solver not in ("featherstone", "semi_implicit"):
-            raise ValueError(f"SimConfig.solver = {config.solver!r}: choose 'featherstone' or 'semi_implicit'")
+        if config.solver not in SOLVERS:
+            raise ValueError(f"SimConfig.solver = {config.solver!r}: choose one of {SOLVERS}")
+        if config.solver == "mujoco" and config.requires_grad:
+            raise ValueError("SimConfig.solver = 'mujoco' is not differentiable; use SimConfig.for_gradients()")
 
         robot = newton.ModelBuilder(gravity=(0.0, 0.0, -config.gravity))
         result = robot.add_usd(stage, enable_self_collisions=False, load_visual_shapes=False)
@@ -234,8 +237,12 @@ class Simulator:
         self.index = self._find_indices()
         self.params = ActuatorParams.from_robot(self.robot, self.world_count, self.device)
 
+        self.collision = None
         if config.solver == "featherstone":
             self.solver = newton.solvers.SolverFeatherstone(self.model)
+        elif config.solver == "mujoco":
+            # MuJoCo-Warp with its own contacts (the non-differentiable peer); body_f is applied as xfrc.
+            self.solver = newton.solvers.SolverMuJoCo(self.model, use_mujoco_contacts=True)
         else:
             self.solver = newton.solvers.SolverSemiImplicit(
                 self.model,
@@ -468,7 +475,8 @@ class Simulator:
             outputs=[act_out.rotor_power, act_out.wheel_power, act_out.energy],
             device=self.device,
         )
-        self.collision.collide(phys_in, contacts)
+        if self.collision is not None:
+            self.collision.collide(phys_in, contacts)
         self.solver.step(phys_in, state_out.physics, self.control, contacts, dt)
 
     def _control_step(self) -> None:

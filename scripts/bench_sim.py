@@ -1,0 +1,227 @@
+"""Simulator throughput: physics and 50 Hz control steps/s per solver and world count, graph capture on/off,
+peak GPU memory, and the forward+backward cost of a differentiable horizon.
+
+    python scripts/bench_sim.py --device cpu --worlds 1 64 1024 --json runs/bench_cpu.json
+    python scripts/bench_sim.py --device cuda --worlds 1024 4096 16384 65536 --json runs/bench_gpu.json
+
+Each (solver, worlds) case builds its own simulator on the shipped asset, drives every world on its
+wheels with a tilt sweep and rotors at 1300 µs (all actuator kernels active, wheel-ground contact),
+warms up (compile, graph capture), then times ``--control-steps`` control steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import subprocess
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from dbee.actuation import rotor_speed_for_pwm
+from dbee.sim import SOLVERS, SimConfig, Simulator
+
+DEFAULT_DT = {"featherstone": 5e-4, "semi_implicit": 5e-5, "mujoco": 1e-3}  # [s], see docs/design.md
+
+
+@dataclass(frozen=True)
+class Args:
+    device: str = "cpu"
+    worlds: tuple[int, ...] = (1, 64, 1024)
+    solvers: tuple[str, ...] = ("mujoco", "featherstone", "semi_implicit")
+    control_steps: int = 10
+    graph: tuple[bool, ...] = (True, False)  # graph capture on/off (CUDA only; CPU runs eager)
+    grad_worlds: tuple[int, ...] = (1,)
+    grad_control_steps: int = 1  # horizon of the differentiable case [control steps]
+    time_budget: float = 240.0  # [s] per case: fewer timed steps when one step is slow
+    json: Path | None = None
+
+
+def _commit() -> str:
+    try:
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
+            ).stdout.strip()
+            or "unknown"
+        )
+    except OSError:
+        return "unknown"
+
+
+def _command(sim: Simulator) -> np.ndarray:
+    w = float(rotor_speed_for_pwm(1300.0, sim.robot))
+    cmd = np.zeros((sim.world_count, 6), np.float32)
+    cmd[:, 0:2] = (w, -w)
+    cmd[:, 2:4] = 20.0
+    cmd[:, 4:6] = np.linspace(-0.5, 0.5, sim.world_count)[:, None]
+    return cmd
+
+
+def _memory(device) -> float | None:
+    return wp.get_mempool_used_mem_high(device) / 2**20 if device.is_cuda and wp.is_mempool_enabled(device) else None
+
+
+def forward_case(solver: str, worlds: int, graph: bool, args: Args) -> dict:
+    dt = DEFAULT_DT[solver]
+    sim = Simulator(
+        SimConfig(world_count=worlds, device=args.device, solver=solver, physics_dt=dt, use_cuda_graph=graph)
+    )
+    sim.set_command(_command(sim))
+    started = time.perf_counter()
+    sim.step()  # compile + capture
+    wp.synchronize_device(sim.device)
+    warmup = time.perf_counter() - started
+    sim.step()
+    wp.synchronize_device(sim.device)
+    one = time.perf_counter() - started - warmup
+    steps = max(1, min(args.control_steps, int(args.time_budget / max(one, 1e-6))))
+    started = time.perf_counter()
+    for _ in range(steps):
+        sim.step()
+    wp.synchronize_device(sim.device)
+    elapsed = time.perf_counter() - started
+    sim.check_finite()
+    row = {
+        "solver": solver,
+        "physics_dt": dt,
+        "worlds": worlds,
+        "graph": bool(graph and sim.device.is_cuda),
+        "timed_control_steps": steps,
+        "s_per_control_step": elapsed / steps,
+        "physics_steps_per_s": steps * sim.decimation / elapsed,
+        "world_physics_steps_per_s": steps * sim.decimation * worlds / elapsed,
+        "world_control_steps_per_s": steps * worlds / elapsed,
+        "warmup_s": warmup,
+        "peak_gpu_mem_MiB": _memory(sim.device),
+    }
+    del sim
+    gc.collect()
+    return row
+
+
+@wp.kernel
+def _sum_x(body_q: wp.array(dtype=wp.transform), base: wp.array(dtype=int), loss: wp.array(dtype=float)):
+    w = wp.tid()
+    wp.atomic_add(loss, 0, wp.transform_get_translation(body_q[base[w]])[0])
+
+
+def gradient_case(worlds: int, args: Args) -> dict:
+    cfg = SimConfig.for_gradients(world_count=worlds, device=args.device)
+    sim = Simulator(cfg)
+    cmd = _command(sim)
+
+    def once() -> float:
+        cmds = [
+            wp.array(cmd, dtype=float, device=sim.device, requires_grad=True) for _ in range(args.grad_control_steps)
+        ]
+        loss = wp.zeros(1, dtype=float, device=sim.device, requires_grad=True)
+        tape = wp.Tape()
+        started = time.perf_counter()
+        with tape:
+            states = sim.rollout(cmds)
+            wp.launch(
+                _sum_x,
+                worlds,
+                inputs=[states[-1].physics.body_q, sim.index.base_body],
+                outputs=[loss],
+                device=sim.device,
+            )
+        wp.synchronize_device(sim.device)
+        forward = time.perf_counter() - started
+        tape.backward(loss)
+        wp.synchronize_device(sim.device)
+        total = time.perf_counter() - started
+        finite = bool(np.isfinite(cmds[0].grad.numpy()).all())
+        tape.reset()
+        return forward, total, finite
+
+    once()  # compile
+    forward, total, finite = once()
+    horizon = args.grad_control_steps * sim.decimation
+    return {
+        "solver": cfg.solver,
+        "physics_dt": cfg.physics_dt,
+        "worlds": worlds,
+        "horizon_physics_steps": horizon,
+        "forward_s": forward,
+        "forward_backward_s": total,
+        "backward_over_forward": (total - forward) / forward,
+        "gradient_finite": finite,
+        "peak_gpu_mem_MiB": _memory(sim.device),
+    }
+
+
+def main(args: Args) -> dict:
+    wp.config.quiet = True
+    device = wp.get_device(args.device)
+    result = {
+        "date": time.strftime("%Y-%m-%d"),
+        "commit": _commit(),
+        "device": device.name if device.is_cuda else "cpu",
+        "warp": wp.__version__,
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
+        "forward": [],
+        "gradient": [],
+    }
+    graphs = args.graph if device.is_cuda else (False,)
+    for solver in args.solvers:
+        if solver not in SOLVERS:
+            raise SystemExit(f"--solvers: unknown solver {solver!r}; choose from {SOLVERS}")
+        for worlds in args.worlds:
+            for graph in graphs:
+                try:
+                    row = forward_case(solver, worlds, graph, args)
+                except Exception as exc:  # a case that cannot run (e.g. out of memory) is reported, not hidden
+                    row = {"solver": solver, "worlds": worlds, "graph": graph, "error": f"{type(exc).__name__}: {exc}"}
+                result["forward"].append(row)
+                print(json.dumps(row), flush=True)
+    for worlds in args.grad_worlds:
+        try:
+            row = gradient_case(worlds, args)
+        except Exception as exc:
+            row = {"worlds": worlds, "error": f"{type(exc).__name__}: {exc}"}
+        result["gradient"].append(row)
+        print(json.dumps(row), flush=True)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.json.with_name(args.json.name + ".tmp")
+        tmp.write_text(json.dumps(result, indent=2))
+        os.replace(tmp, args.json)
+    return result
+
+
+def parse(argv: list[str] | None = None) -> Args:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default=Args.device, help="cpu or cuda")
+    parser.add_argument("--worlds", type=int, nargs="+", default=list(Args.worlds))
+    parser.add_argument("--solvers", nargs="+", default=list(Args.solvers))
+    parser.add_argument("--control-steps", type=int, default=Args.control_steps)
+    parser.add_argument("--no-graph", action="store_true", help="only eager stepping")
+    parser.add_argument("--graph-only", action="store_true", help="only graph-captured stepping")
+    parser.add_argument("--grad-worlds", type=int, nargs="*", default=list(Args.grad_worlds))
+    parser.add_argument("--grad-control-steps", type=int, default=Args.grad_control_steps)
+    parser.add_argument("--time-budget", type=float, default=Args.time_budget)
+    parser.add_argument("--json", type=Path, default=None)
+    ns = parser.parse_args(argv)
+    graph = (False,) if ns.no_graph else (True,) if ns.graph_only else (True, False)
+    return Args(
+        device=ns.device,
+        worlds=tuple(ns.worlds),
+        solvers=tuple(ns.solvers),
+        control_steps=ns.control_steps,
+        graph=graph,
+        grad_worlds=tuple(ns.grad_worlds),
+        grad_control_steps=ns.grad_control_steps,
+        time_budget=ns.time_budget,
+        json=ns.json,
+    )
+
+
+if __name__ == "__main__":
+    main(parse())

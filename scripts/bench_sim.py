@@ -43,6 +43,8 @@ class Args:
 
 
 def _commit() -> str:
+    if os.environ.get("DBEE_COMMIT"):  # the GPU machine's copy of the tree has no .git
+        return os.environ["DBEE_COMMIT"]
     try:
         return (
             subprocess.run(

@@ -129,6 +129,7 @@ class _Indices:
     wheel_body: wp.array  # (N, 2)
     free_q_start: np.ndarray  # (N,) start of each world's free-joint coordinates in joint_q
     free_qd_start: np.ndarray  # (N,)
+    tilt_q: np.ndarray  # (N, 2) joint_q index of each world's left and right tilt joint
 
 
 @dataclass
@@ -236,6 +237,8 @@ class Simulator:
         self.world_count = config.world_count
         self.index = self._find_indices()
         self.params = ActuatorParams.from_robot(self.robot, self.world_count, self.device)
+        self.params_tilt_lower = np.array([lim[0] for lim in self.robot.tilt_limits], np.float32)
+        self.params_tilt_upper = np.array([lim[1] for lim in self.robot.tilt_limits], np.float32)
 
         self.collision = None
         if config.solver == "featherstone":
@@ -250,8 +253,11 @@ class Simulator:
                 joint_attach_kd=config.semi_implicit_joint_kd,
                 angular_damping=config.semi_implicit_angular_damping,
             )
-        self.collision = newton.CollisionPipeline(self.model, reduce_contacts=False, requires_grad=config.requires_grad)
-        self.contacts = self.collision.contacts()
+        if config.solver != "mujoco":  # MuJoCo finds its own contacts
+            self.collision = newton.CollisionPipeline(
+                self.model, reduce_contacts=False, requires_grad=config.requires_grad
+            )
+        self.contacts = self.collision.contacts() if self.collision is not None else None
         self.control = self.model.control()
 
         self.states = [self.new_state(), self.new_state()]
@@ -283,6 +289,15 @@ class Simulator:
         if len(free) != self.world_count:
             raise RuntimeError(f"expected one free root joint per world, found {len(free)}")
 
+        labels = list(model.joint_label)
+        q_start = model.joint_q_start.numpy()
+        tilt_q = np.zeros((self.world_count, 2), np.int64)
+        for k, side in enumerate(SIDES):
+            joints = [j for j, label in enumerate(labels) if label.endswith(f"/{side}_tilt_joint")]
+            if len(joints) != self.world_count:
+                raise RuntimeError(f"expected one {side}_tilt_joint per world, found {len(joints)}")
+            tilt_q[:, k] = q_start[joints]
+
         def arr(a):
             return wp.array(a.astype(np.int32), dtype=int, device=self.device)
 
@@ -292,6 +307,7 @@ class Simulator:
             wheel_body=arr(wheels),
             free_q_start=model.joint_q_start.numpy()[free],
             free_qd_start=model.joint_qd_start.numpy()[free],
+            tilt_q=tilt_q,
         )
 
     def new_state(self) -> SimState:
@@ -343,8 +359,11 @@ class Simulator:
         start_command = np.zeros((n, COMMAND_SIZE), np.float32)
         if command is not None:
             start_command = self._checked_command(command)
+            tilt = np.clip(start_command[:, TILT : TILT + 2], self.params_tilt_lower, self.params_tilt_upper)
             self.initial.actuators.rotor_speed.assign(np.abs(start_command[:, ROTOR : ROTOR + 2]))
-            self.initial.actuators.servo_setpoint.assign(start_command[:, TILT : TILT + 2].copy())
+            self.initial.actuators.servo_setpoint.assign(np.ascontiguousarray(tilt))
+            for k in range(2):  # the arms already stand at their references
+                joint_q[self.index.tilt_q[:, k]] = tilt[:, k]
         self.initial.physics.joint_q.assign(joint_q)
         self.initial.physics.joint_qd.assign(joint_qd)
         newton.eval_fk(self.model, self.initial.physics.joint_q, self.initial.physics.joint_qd, self.initial.physics)

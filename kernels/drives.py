@@ -30,7 +30,10 @@ def joint_angle(body_q: wp.array(dtype=wp.transform), parent: int, child: int, a
     """Relative rotation angle [rad] of child about the joint axis, in (-pi, pi]."""
     q_rel = wp.mul(wp.quat_inverse(wp.transform_get_rotation(body_q[parent])), wp.transform_get_rotation(body_q[child]))
     along = q_rel[0] * axis_local[0] + q_rel[1] * axis_local[1] + q_rel[2] * axis_local[2]
-    return 2.0 * wp.atan2(along, q_rel[3])
+    # q and -q are one rotation: take the representative with w >= 0 so the angle lands in (-pi, pi].
+    if q_rel[3] < 0.0:
+        along = -along
+    return 2.0 * wp.atan2(along, wp.abs(q_rel[3]))
 
 
 @wp.func

@@ -160,7 +160,7 @@ def gradient_case(worlds: int, args: Args) -> dict:
 
 
 def main(args: Args) -> dict:
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
     device = wp.get_device(args.device)
     result = {
         "date": time.strftime("%Y-%m-%d"),

@@ -125,7 +125,7 @@ def gradient_case(solver: str, dt: float, horizon: int, args: Args) -> dict:
 
 
 def main(args: Args) -> dict:
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
     results = {
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()},
         "forward": [],

@@ -1,8 +1,10 @@
 """Shared fixtures: Warp set-up, the device parametrisation, the measured-data folder and the one shared simulator.
 
-Newton's kernels dominate the suite's run time when the Warp kernel cache is cold (the first Featherstone
-collide + step compiles for ~20 s on two cores), so physics tests share ONE session-scoped Featherstone
-simulator per device and reset it between tests; the gradient tests build one small SemiImplicit simulator.
+Newton's kernels dominate the suite's run time when the Warp kernel cache is cold (a solver's first
+collide + step compiles for ~20 s on two cores), so the physics tests share one session-scoped simulator
+per device and forward configuration, and reset it between tests: the default SimConfig (the forward
+solver of docs/design.md's decision, MuJoCo-Warp at 1 ms) and Featherstone at 5e-4 s, which stays
+available. The gradient tests build one small SemiImplicit simulator.
 
 Set ``DBEE_WARP_CACHE`` to a folder to use it as Warp's kernel cache (e.g. ``DBEE_WARP_CACHE=$(mktemp -d)``
 for a cold-cache run); ``DBEE_DATA`` points at the measured data (default ``../shared/data``).
@@ -17,12 +19,12 @@ import warp as wp
 # Before anything initialises Warp: the cache folder is read once, at wp.init().
 if os.environ.get("DBEE_WARP_CACHE"):
     wp.config.kernel_cache_dir = os.environ["DBEE_WARP_CACHE"]
-wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING  # warp 1.19 reports module loads at LOG_INFO; keep test output clean
 
 import pytest  # noqa: E402
 
 from dbee.calibration import DATA_ENV, data_dir  # noqa: E402
+from dbee.sim import SimConfig, Simulator  # noqa: E402
 
 DEVICES = ["cpu"] + (["cuda"] if wp.is_cuda_available() else [])
 WORLD_COUNT = 4  # worlds of the shared simulator: enough to check that worlds do not interact
@@ -43,12 +45,17 @@ def bench_dir():
     return path
 
 
-@pytest.fixture(scope="session")
-def sim(device):
-    """One Featherstone simulator (default SimConfig) with WORLD_COUNT worlds, shared by the physics tests.
+# Forward configurations the physics tests run on: the default, and Featherstone at the dt that
+# docs/design.md measured for it (at the default 1 ms its explicit friction chatters) unless it is the default.
+FORWARD_CONFIGS = {"default": {}}
+if SimConfig().solver != "featherstone":
+    FORWARD_CONFIGS["featherstone"] = {"solver": "featherstone", "physics_dt": 5.0e-4}
+
+
+@pytest.fixture(scope="session", params=list(FORWARD_CONFIGS))
+def sim(request, device):
+    """One simulator with WORLD_COUNT worlds per forward configuration, shared by the physics tests.
 
     Tests must call ``sim.reset(...)`` (and set their command) before stepping.
     """
-    from dbee.sim import SimConfig, Simulator
-
-    return Simulator(SimConfig(world_count=WORLD_COUNT, device=device))
+    return Simulator(SimConfig(world_count=WORLD_COUNT, device=device, **FORWARD_CONFIGS[request.param]))

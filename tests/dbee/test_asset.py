@@ -1,0 +1,197 @@
+"""dbee.asset: the shipped DoubleBee asset, its validation, override layers and the parameter listing."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd
+
+from dbee.asset import (
+    ATTRIBUTES,
+    BODIES,
+    ROOT,
+    AssetError,
+    _prim_paths,
+    list_parameters,
+    load_robot_params,
+    open_stage,
+    validate_stage,
+    write_override,
+)
+from dbee.description import RobotDescription
+from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
+
+
+@pytest.fixture
+def base_copy(tmp_path):
+    """A private copy of the shipped asset (so in-memory edits never reach the shared layer registry)."""
+    folder = tmp_path / "base"
+    folder.mkdir()
+    path = folder / "doublebee.usda"
+    shutil.copy(DEFAULT_ASSET, path)
+    return path
+
+
+def edited_copy(path, edit):
+    """Open ``path`` (a private copy), apply ``edit(stage)`` in memory, return the stage."""
+    stage = Usd.Stage.Open(str(path))
+    edit(stage)
+    return stage
+
+
+def test_load_robot_params_of_shipped_asset():
+    d = RobotDescription()
+    p = load_robot_params(open_stage(DEFAULT_ASSET))
+    # Sums and conversions of the description's float values, written as float32 by UsdPhysics: 1e-6.
+    assert p.total_mass == pytest.approx(d.total_mass, rel=1e-6)
+    assert p.control_rate == 50.0
+    assert (p.pwm_offset, p.pwm_gain, p.pwm_limits) == (1000.0, 2.0, (1000.0, 2000.0))
+    assert p.spin_direction == (1, -1)  # counter-rotating rotors
+    limit = math.radians(d.arm.tilt_limit.value)
+    for lo, hi in p.tilt_limits:  # the USD limits are degrees; RobotParams holds radians
+        assert lo == pytest.approx(-limit, rel=1e-6) and hi == pytest.approx(limit, rel=1e-6)
+    assert p.wheel_radius == pytest.approx((0.03, 0.03), rel=1e-12)
+    assert p.servo_speed_limit == (d.arm.servo_speed_limit.value,) * 2
+    assert p.rotor_delay == (d.arm.rotor_delay.value,) * 2
+    assert p.wheel_kp == (d.wheel.kp.value,) * 2
+    assert p.rotor_position == (tuple(d.arm.rotor_position.value),) * 2
+    # Hover needs 0.38 kg * 9.81 / 2 = 1.86 N per rotor, which f4_11 gives at ~1593 us.
+    assert 2.0 * p.thrust(p.hover_pwm()) == pytest.approx(p.total_mass * 9.81, rel=2e-3)
+    assert 1500.0 < p.hover_pwm() < 1700.0
+
+
+# ------------------------------------------------------------------------------------------------------
+# validation: each error names the prim and the attribute
+
+
+@pytest.mark.parametrize(
+    ("edits", "where"),
+    [
+        ({"base.physics:mass": "-0.1"}, "/DoubleBee/base.physics:mass"),
+        # Principal moments 1e-4, 1e-4, 1e-3 violate the triangle inequality: no physical body has them.
+        ({"left_wheel.physics:diagonalInertia": "(1e-4, 1e-4, 1e-3)"}, "/DoubleBee/left_wheel.physics:diagonalInertia"),
+        ({"right_arm.physics:diagonalInertia": "(-1e-6, 9e-6, 6e-6)"}, "/DoubleBee/right_arm.physics:diagonalInertia"),
+        # -x^2 + 2 rises then falls over x in [-1, 1].
+        (
+            {"left_arm.dbee:rotor:thrustPolynomial": "[0, 0, -1, 0, 2]"},
+            "/DoubleBee/left_arm.dbee:rotor:thrustPolynomial",
+        ),
+        # 30 ms is more than one 20 ms control period.
+        ({"right_arm.dbee:rotor:commandDelay": "0.03"}, "/DoubleBee/right_arm.dbee:rotor:commandDelay"),
+        (
+            {"left_tilt_joint.dbee:servo:commandDelay": "0.021"},
+            "/DoubleBee/joints/left_tilt_joint.dbee:servo:commandDelay",
+        ),
+        ({"left_tilt_joint.dbee:servo:speedLimit": "0"}, "/DoubleBee/joints/left_tilt_joint.dbee:servo:speedLimit"),
+    ],
+)
+def test_bad_override_is_refused_and_never_written(base_copy, tmp_path, edits, where):
+    out = tmp_path / "bad.usda"
+    with pytest.raises(AssetError) as info:
+        write_override(base_copy, edits, out)
+    prim, attribute = where.rsplit(".", 1)
+    assert prim in str(info.value) and attribute in str(info.value), str(info.value)
+    assert not out.exists()  # validation runs before the layer is saved
+
+
+def test_missing_prim_is_named(base_copy):
+    stage = edited_copy(base_copy, lambda s: s.RemovePrim(f"{ROOT}/left_wheel"))
+    with pytest.raises(AssetError, match="missing prim /DoubleBee/left_wheel"):
+        validate_stage(stage)
+
+
+def test_tilt_joint_without_limits_is_named(base_copy):
+    path = f"{ROOT}/joints/right_tilt_joint"
+    stage = edited_copy(base_copy, lambda s: s.GetPrimAtPath(path).RemoveProperty("physics:lowerLimit"))
+    with pytest.raises(AssetError) as info:
+        validate_stage(stage)
+    assert path in str(info.value) and "physics:lowerLimit" in str(info.value)
+
+
+def test_missing_dbee_attribute_is_named(base_copy):
+    path = f"{ROOT}/joints/left_wheel_joint"
+    stage = edited_copy(base_copy, lambda s: s.GetPrimAtPath(path).RemoveProperty("dbee:wheel:ki"))
+    with pytest.raises(AssetError) as info:
+        validate_stage(stage)
+    assert path in str(info.value) and "dbee:wheel:ki" in str(info.value)
+
+
+def test_body_without_mass_api_is_named(base_copy):
+    stage = edited_copy(base_copy, lambda s: s.GetPrimAtPath(f"{ROOT}/base").RemoveProperty("physics:mass"))
+    with pytest.raises(AssetError, match=r"/DoubleBee/base\.physics:mass"):
+        validate_stage(stage)
+
+
+def test_missing_asset_file_raises(tmp_path):
+    with pytest.raises(AssetError, match="not found"):
+        open_stage(tmp_path / "nope.usda")
+
+
+# ------------------------------------------------------------------------------------------------------
+# override layers
+
+
+def test_write_override_layer(base_copy, tmp_path, device):
+    before = base_copy.read_bytes()
+    out_dir = tmp_path / "edits"
+    out_dir.mkdir()
+    out = out_dir / "heavier.usda"
+    edits = {"base.physics:mass": "0.30", "left_tilt_joint.dbee:servo:kp": "0.7"}
+    write_override(base_copy, edits, out)
+
+    # The base is untouched, byte for byte.
+    assert base_copy.read_bytes() == before
+
+    # The override sublayers the base by a relative path and holds only 'over' opinions.
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    assert list(layer.subLayerPaths) == ["../base/doublebee.usda"]
+    specs = []
+    layer.Traverse(Sdf.Path.absoluteRootPath, lambda p: specs.append(p) if p.IsPrimPath() else None)
+    assert specs, "override layer holds no prim opinions"
+    for path in specs:
+        assert layer.GetPrimAtPath(path).specifier == Sdf.SpecifierOver, f"{path} is not an over"
+    authored = {str(p) for p in _authored_properties(layer)}
+    assert authored == {"/DoubleBee/base.physics:mass", "/DoubleBee/joints/left_tilt_joint.dbee:servo:kp"}
+
+    # The pair moves together: relative sublayer still resolves after moving both folders.
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    shutil.copytree(base_copy.parent, moved / "base")
+    shutil.copytree(out_dir, moved / "edits")
+    assert load_robot_params(open_stage(moved / "edits" / "heavier.usda")).servo_kp == (0.7, 0.5)
+
+    # A simulator built from the override sees both changes: Newton's model (mass) and dbee's params (gain).
+    sim = Simulator(SimConfig(asset=out, world_count=2, device=device))
+    base_idx = sim.index.base_body.numpy()
+    np.testing.assert_allclose(sim.model.body_mass.numpy()[base_idx], 0.30, rtol=1e-6)
+    assert sim.robot.servo_kp == (0.7, 0.5)
+    np.testing.assert_allclose(sim.params.servo_kp.numpy(), [0.7, 0.5], rtol=1e-6)
+    # Total mass: 0.38 kg + 0.04 kg heavier base.
+    assert sim.robot.total_mass == pytest.approx(RobotDescription().total_mass + 0.04, rel=1e-6)
+
+
+def _authored_properties(layer):
+    found = []
+    layer.Traverse(Sdf.Path.absoluteRootPath, lambda p: found.append(p) if p.IsPropertyPath() else None)
+    return found
+
+
+def test_list_parameters_lists_every_dbee_attribute_with_its_unit():
+    entries = list_parameters(open_stage(DEFAULT_ASSET))
+    index = {(e.prim, e.attribute): e for e in entries}
+    for spec in ATTRIBUTES:
+        for path in _prim_paths(spec.prim):
+            entry = index.get((path, spec.name))
+            assert entry is not None, f"{path}.{spec.name} not listed"
+            assert entry.unit == spec.unit and entry.unit not in ("", "?")
+            assert entry.doc.startswith(f"[{spec.unit}]")
+    # Nothing listed without a unit, and the dbee attributes listed are exactly the specified ones.
+    assert all(e.unit and e.unit != "?" for e in entries)
+    dbee = {k for k in index if k[1].startswith("dbee:")}
+    assert dbee == {(p, s.name) for s in ATTRIBUTES for p in _prim_paths(s.prim)}
+    # The UsdPhysics values are listed too, e.g. every body's mass in kg.
+    for body in BODIES:
+        assert index[(f"{ROOT}/{body}", "physics:mass")].unit == "kg"

@@ -1,0 +1,91 @@
+"""Tape gradients of the differentiable configuration (SimConfig.for_gradients) against finite differences.
+
+SemiImplicit at 5e-5 s needs 400 physics steps per 20 ms control step, each with its own state on the tape,
+so the horizons are kept to three control steps and the simulator is built once for the module.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from dbee.actuation import rotor_speed_for_pwm
+from dbee.sim import SimConfig, SimulationError, Simulator
+
+
+@pytest.fixture(scope="module")
+def grad_sim(device):
+    return Simulator(SimConfig.for_gradients(world_count=1, device=device))
+
+
+@wp.kernel
+def pick_coordinate(body_q: wp.array(dtype=wp.transform), body: int, axis: int, loss: wp.array(dtype=float)):
+    loss[0] = wp.transform_get_translation(body_q[body])[axis]
+
+
+def loss_and_commands(sim, command: np.ndarray, steps: int, axis: int, tape: wp.Tape | None = None):
+    """Roll out ``steps`` control steps holding ``command``; loss = base coordinate ``axis`` at the end."""
+    commands = [
+        wp.array(command[None, :].astype(np.float32), dtype=float, device=sim.device, requires_grad=True)
+        for _ in range(steps)
+    ]
+    loss = wp.zeros(1, dtype=float, device=sim.device, requires_grad=True)
+    base = int(sim.index.base_body.numpy()[0])
+
+    def forward():
+        states = sim.rollout(commands)
+        wp.launch(pick_coordinate, 1, inputs=[states[-1].physics.body_q, base, axis], outputs=[loss], device=sim.device)
+
+    if tape is None:
+        forward()
+    else:
+        with tape:
+            forward()
+    return float(loss.numpy()[0]), commands, loss
+
+
+def tape_and_fd(sim, command, direction, steps, axis, eps):
+    """Directional derivative of the loss along ``direction`` (applied to every step's command): tape, FD."""
+    tape = wp.Tape()
+    value, commands, loss = loss_and_commands(sim, command, steps, axis, tape)
+    tape.backward(loss)
+    grad = sum(float(c.grad.numpy()[0] @ direction) for c in commands)
+    tape.zero()
+    plus, *_ = loss_and_commands(sim, command + eps * direction, steps, axis)
+    minus, *_ = loss_and_commands(sim, command - eps * direction, steps, axis)
+    return value, grad, (plus - minus) / (2.0 * eps)
+
+
+def test_driving_gradient_matches_finite_differences(grad_sim):
+    # d(final base x) / d(wheel reference) over 60 ms of driving from rest, both wheels together.
+    grad_sim.reset()
+    command = np.array([0.0, 0.0, 20.0, 20.0, 0.0, 0.0])
+    direction = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0])
+    x, grad, fd = tape_and_fd(grad_sim, command, direction, steps=3, axis=0, eps=0.5)
+    assert x > 0.005  # it really drove forward (measured 11.6 mm)
+    assert fd > 0.0  # a faster reference goes further
+    # Through penalty contacts, friction and the PI's clamps the tape is not the FD slope exactly:
+    # measured 3 % at 60 ms (12 % at 100 ms); 20 % allowed.
+    assert grad == pytest.approx(fd, rel=0.20)
+
+
+def test_flight_gradient_matches_finite_differences(grad_sim):
+    # d(final base z) / d(rotor speed) from hover at 0.5 m over 60 ms; no contacts, so a tight 5 %.
+    # The right rotor's command is negative (counter-rotation): "faster" is -1 on its channel.
+    robot = grad_sim.robot
+    w = float(rotor_speed_for_pwm(robot.hover_pwm(), robot))
+    command = np.array([w, -w, 0.0, 0.0, 0.0, 0.0])
+    direction = np.array([1.0, -1.0, 0.0, 0.0, 0.0, 0.0])
+    grad_sim.reset(base_position=(0.0, 0.0, 0.5), command=command)
+    # eps = 5 rad/s (10 us of PWM): smaller steps drown in float32 rounding of z ~ 0.5 m; the thrust
+    # curve is smooth over it (measured FD 2.779e-5 vs tape 2.771e-5 m/(rad/s)).
+    z, grad, fd = tape_and_fd(grad_sim, command, direction, steps=3, axis=2, eps=5.0)
+    assert abs(z - 0.5) < 1e-3  # still hovering
+    assert fd > 0.0  # more rotor speed, higher
+    assert grad == pytest.approx(fd, rel=0.05)
+
+
+def test_requires_grad_simulator_refuses_step(grad_sim):
+    with pytest.raises(SimulationError, match="rollout"):
+        grad_sim.step()

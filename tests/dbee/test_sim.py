@@ -1,0 +1,268 @@
+"""dbee.sim physics on the shared simulators (conftest: the default SimConfig, i.e. MuJoCo-Warp at 1 ms, and
+Featherstone at 0.5 ms; conftest.WORLD_COUNT worlds each).
+
+Every test resets the shared simulator first. One control step is 20 ms. Measured values quoted in comments
+are "MuJoCo / Featherstone" on the CPU.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dbee.actuation import rotor_speed_for_pwm
+from dbee.asset import AssetError
+from dbee.calibration import rpm_from_rad_per_s
+from dbee.sim import SimConfig, SimulationError, Simulator, read_base
+
+
+def hover_command(sim) -> np.ndarray:
+    w = float(rotor_speed_for_pwm(sim.robot.hover_pwm(), sim.robot))
+    return np.array([w, -w, 0.0, 0.0, 0.0, 0.0])
+
+
+def run(sim, steps: int) -> dict[str, np.ndarray]:
+    """Step ``steps`` control periods with the current command; per-step host copies, shape (steps, ...)."""
+    log: dict[str, list] = {k: [] for k in ("position", "velocity", "quaternion", "wheel_speed")}
+    for _ in range(steps):
+        state = sim.step()
+        base = read_base(sim, state)
+        log["position"].append(base.base_position.copy())
+        log["velocity"].append(base.base_velocity.copy())
+        log["quaternion"].append(base.base_quaternion.copy())
+        log["wheel_speed"].append(state.actuators.wheel_speed.numpy().copy())
+    sim.check_finite()
+    return {k: np.array(v) for k, v in log.items()}
+
+
+def test_hover_holds_altitude(sim):
+    # At the hover PWM the two rotors carry the weight (to the 0.1 us PWM grid of hover_pwm); starting at
+    # hover speed, the robot should stay put. Measured drift 3.2 / 3.3 mm in 2 s; 1 cm allowed.
+    sim.reset(base_position=(0.0, 0.0, 0.5), command=hover_command(sim))
+    log = run(sim, 100)
+    z = log["position"][:, :, 2]
+    assert np.abs(z - 0.5).max() < 0.01
+    assert np.abs(log["position"][:, :, :2]).max() < 0.01  # symmetric thrust: no sideways drift either
+
+
+def test_free_fall_with_idle_motors(sim):
+    # Motors idle (PWM 1000) still make T_idle = thrust(1000) each, so a = g - 2 T_idle / m.
+    # With a horizontal start velocity (reset's base_velocity), which nothing acts on.
+    sim.reset(base_position=(0.0, 0.0, 1.0), base_velocity=(1.0, -0.5, 0.0))
+    robot = sim.robot
+    a = sim.config.gravity - 2.0 * robot.thrust(1000.0) / robot.total_mass
+    log = run(sim, 10)  # 0.2 s, 0.2 m of fall: no contact
+    t = sim.control_dt * np.arange(1, 11)
+    z = log["position"][:, :, 2]
+    # Continuous solution: semi-implicit Euler (velocity first) lags it by 0.5*a*dt*t, 0.98 mm at 1 ms and
+    # 0.49 mm at 0.5 ms after 0.2 s; allowed: that lag + 0.2 mm.
+    lag = 0.5 * a * sim.config.physics_dt * t[-1]
+    np.testing.assert_allclose(z, (1.0 - 0.5 * a * t**2)[:, None].repeat(sim.world_count, 1), atol=lag + 2e-4)
+    # The integrator's own discrete solution z_n = z0 - a dt^2 n(n+1)/2, within 50 um (float32 position
+    # sums over 200-400 steps): this tells a wrong force apart from the integrator's known lag.
+    n = np.arange(1, 11) * sim.decimation
+    discrete = 1.0 - a * sim.config.physics_dt**2 * n * (n + 1) / 2
+    np.testing.assert_allclose(z, discrete[:, None].repeat(sim.world_count, 1), atol=5e-5)
+    # Horizontal: uniform motion, x = t, y = -0.5 t (float32 sums: 10 um).
+    np.testing.assert_allclose(log["position"][:, :, 0], t[:, None].repeat(sim.world_count, 1), atol=1e-5)
+    np.testing.assert_allclose(log["position"][:, :, 1], -0.5 * t[:, None].repeat(sim.world_count, 1), atol=1e-5)
+
+
+def test_wheel_speed_tracking_and_rolling(sim):
+    # Each world starts with its own heading (yaw), so reset's base_orientation is exercised too: the robot
+    # must roll along its own body x axis.
+    yaw = np.array([0.0, np.pi / 2, -3 * np.pi / 4, np.pi])[np.arange(sim.world_count) % 4]
+    quat = np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)], axis=1)
+    sim.reset(base_orientation=quat)
+    sim.set_command([0.0, 0.0, 20.0, 20.0, 0.0, 0.0])
+    log = run(sim, 75)  # 1.5 s
+    last = slice(-25, None)  # the last 0.5 s; the body pitches and the speed ripples, so use the mean
+    wheel = log["wheel_speed"][last].mean(axis=0)
+    # PI tracking of the 20 rad/s reference: measured (20.01, 20.01) / (20.05, 19.74) rad/s; 5 % allowed.
+    np.testing.assert_allclose(wheel, 20.0, rtol=0.05)
+    # Rolling without slip on flat ground: v = w * r = 0.6 m/s along the body's current heading (measured
+    # 0.599 / 0.592); 5 % allowed. No side slip: measured < 3e-5 m/s across it; 5 mm/s allowed.
+    q = log["quaternion"][last]  # (steps, world, xyzw)
+    x, y, z, w = (q[..., i] for i in range(4))
+    heading = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + z * w)], axis=-1)  # body x axis, world xy
+    heading /= np.linalg.norm(heading, axis=-1, keepdims=True)
+    lateral = np.stack([-heading[..., 1], heading[..., 0]], axis=-1)
+    v = log["velocity"][last, :, :2]
+    np.testing.assert_allclose((v * heading).sum(-1).mean(0), 20.0 * sim.robot.wheel_radius[0], rtol=0.05)
+    np.testing.assert_allclose((v * lateral).sum(-1).mean(0), 0.0, atol=5e-3)
+    # And the heading is still the one reset gave: measured drift 0 / <= 0.015 rad (Featherstone's wheels run
+    # 1.5 % apart) after 1.5 s; 0.05 rad allowed.
+    start = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+    assert np.all((heading[-1] * start).sum(-1) > np.cos(0.05))
+
+
+def test_servo_tracks_within_its_speed_limit(sim):
+    sim.reset()
+    sim.set_command([0.0, 0.0, 0.0, 0.0, 0.8, 0.8])
+    states = sim.rollout([sim.command] * 12)  # every physics step of 0.24 s
+    tilt = np.array([s.actuators.tilt.numpy() for s in states[1:]])  # (steps, world, joint)
+    dt = sim.config.physics_dt
+    limit = sim.robot.servo_speed_limit[0]
+    # The setpoint slews at 10.5 rad/s and the PD follows it with a small lag; the arm's rate overshoots
+    # the slew rate by at most ~3 % (measured 10.63 / 10.78 rad/s per physics step); 10 % allowed.
+    rate = np.diff(tilt, axis=0) / dt
+    assert np.abs(rate).max() <= limit * 1.10
+    # The slew really binds: the arm moves near its limit at some point (so the bound above is tested).
+    assert np.abs(rate).max() >= limit * 0.9
+    # Reached within 0.03 rad after slew time + command delay + 0.1 s for the PD to settle (gravity droop of
+    # the arm on kp = 0.5 N*m/rad is ~0.013 rad at 0.8 rad).
+    settle = 0.8 / limit + sim.robot.servo_delay[0] + 0.1
+    after = int(np.ceil(settle / dt))
+    assert np.abs(tilt[after:] - 0.8).max() < 0.03
+
+
+def test_reset_with_tilt_command_starts_settled(sim):
+    # Regression: reset(command=...) once set the servo setpoints to the tilt references but left the arms at
+    # 0 rad, so the PD snapped them over at 37 rad/s, 3.5x the servo's speed limit.
+    sim.reset(command=[0.0, 0.0, 0.0, 0.0, 0.5, -0.3])
+    states = sim.rollout([sim.command])
+    tilt = np.array([s.actuators.tilt.numpy() for s in states[1:]])
+    # A command long in force has the arms at their references (to the 0.03 rad of gravity droop and PD
+    # settling used in test_servo_tracks_within_its_speed_limit) and moving no faster than the servo can.
+    np.testing.assert_allclose(tilt[0], np.tile([0.5, -0.3], (sim.world_count, 1)), atol=0.03)
+    rate = np.abs(np.diff(tilt, axis=0)).max() / sim.config.physics_dt
+    assert rate <= 1.1 * sim.robot.servo_speed_limit[0]
+
+
+def test_energy_is_the_integral_of_power(sim):
+    # Hover with wheels spinning in the air: both power models contribute.
+    command = hover_command(sim)
+    command[2:4] = (20.0, -20.0)
+    sim.reset(base_position=(0.0, 0.0, 0.5), command=command)
+    states = sim.rollout([sim.command] * 3)
+    dt = sim.config.physics_dt
+    power = np.array(
+        [s.actuators.rotor_power.numpy().sum(1) + s.actuators.wheel_power.numpy().sum(1) for s in states[1:]],
+        np.float64,
+    )
+    energy = states[-1].actuators.energy.numpy().astype(np.float64)
+    # Sum of power*dt over the 60 / 120 physics steps vs the float32 running energy: as many roundings of
+    # a ~4 J sum (~2.4e-7 J each), relative 1e-5 allowed.
+    np.testing.assert_allclose(energy, power.sum(axis=0) * dt, rtol=1e-5)
+    # And the power is the bench fit at the hover PWM plus P_rpm of the wheels (the rotors start at their
+    # commanded speed, so the PWM is constant): float32 polynomial evaluation, 1e-4 relative.
+    robot = sim.robot
+    x = (robot.hover_pwm() - 1500.0) / 500.0
+    rotor = sum(np.polyval(robot.power_polynomial[k], x) for k in range(2))
+    rpm = rpm_from_rad_per_s(20.0)
+    wheel = sum(np.polyval(robot.wheel_power_polynomial[k], rpm) for k in range(2))
+    t = 3 * sim.control_dt
+    np.testing.assert_allclose(energy, (rotor + wheel) * t, rtol=1e-4)
+    assert energy.min() > 3.0  # ~73 W for 60 ms = 4.4 J: a real integral, not zeros
+
+
+def _trajectory(sim, commands, base_position=None, steps=10) -> np.ndarray:
+    sim.reset(base_position=base_position)
+    sim.set_command(commands)
+    out = []
+    for _ in range(steps):
+        out.append(sim.step().physics.body_q.numpy().copy())
+    return np.array(out).reshape(steps, sim.world_count, -1, 7)  # (step, world, body, 7)
+
+
+def test_worlds_are_independent_and_runs_are_deterministic(sim):
+    # Driving on the ground (contacts in play) with tilted arms.
+    n = sim.world_count
+    assert n >= 3
+    command = np.tile([0.0, 0.0, 20.0, 15.0, 0.3, -0.2], (n, 1))
+    start = np.tile([0.0, 0.0, 0.03], (n, 1))
+    reference = _trajectory(sim, command, start)
+    # Determinism: the same inputs give bit-identical poses.
+    again = _trajectory(sim, command, start)
+    np.testing.assert_array_equal(again, reference)
+    # Perturb world n-2's command and world n-1's start height: the other worlds do not change by one bit.
+    command2, start2 = command.copy(), start.copy()
+    command2[n - 2, 2:4] = (-10.0, 25.0)
+    start2[n - 1, 2] = 0.05
+    perturbed = _trajectory(sim, command2, start2)
+    np.testing.assert_array_equal(perturbed[:, : n - 2], reference[:, : n - 2])
+    # ... while the perturbed worlds did change (the check above could fail).
+    for w in (n - 2, n - 1):
+        assert np.abs(perturbed[:, w] - reference[:, w]).max() > 1e-3
+
+
+def test_torch_views_are_zero_copy(sim):
+    sim.reset()
+    views = sim.views
+    assert views.command.data_ptr() == sim.command.ptr  # same memory, not a copy
+    views.command.zero_()
+    views.command[:, 2:4] = torch.tensor([20.0, 20.0], device=views.command.device)
+    np.testing.assert_array_equal(sim.command.numpy()[:, 2:4], 20.0)
+    assert float(views.energy.sum()) == 0.0  # reset clears energy
+    sim.step()
+    state = sim.state.actuators
+    # The views read the state after step: energy, wheel speed and pwm equal the state's arrays.
+    np.testing.assert_array_equal(views.energy.cpu().numpy(), state.energy.numpy())
+    np.testing.assert_array_equal(views.wheel_speed.cpu().numpy(), state.wheel_speed.numpy())
+    # One 20 ms step at idle rotors (2 x 1.45 W) plus two wheels at 20 rad/s (2 x 1.13 W): ~0.1 J.
+    assert np.all(views.energy.cpu().numpy() > 0.05)
+    assert np.all(views.wheel_speed.cpu().numpy() > 1.0)  # the torch-written reference drove the wheels
+
+
+def test_bad_command_is_rejected(sim):
+    sim.reset()
+    with pytest.raises(SimulationError, match=r"shape \(5,\)"):
+        sim.set_command(np.zeros(5))
+    with pytest.raises(SimulationError, match="shape"):
+        sim.set_command(np.zeros((sim.world_count + 1, 6)))
+    bad = np.zeros((sim.world_count, 6))
+    bad[1, 3] = np.nan
+    with pytest.raises(SimulationError, match=r"command\[1, 3\] is not finite"):
+        sim.set_command(bad)
+    with pytest.raises(SimulationError, match="not finite"):
+        sim.reset(command=[np.inf, 0, 0, 0, 0, 0])
+    sim.reset()
+    np.testing.assert_array_equal(sim.command.numpy(), 0.0)  # nothing bad got through
+
+
+def test_check_finite_names_the_diverged_world(sim):
+    sim.reset()
+    q = sim.state.physics.body_q.numpy()
+    q[sim.index.base_body.numpy()[1], 2] = np.nan
+    sim.state.physics.body_q.assign(q)
+    with pytest.raises(SimulationError, match=r"1 world\(s\), first \[1\]"):
+        sim.check_finite()
+    sim.reset()
+    sim.check_finite()
+
+
+def test_bad_config_is_refused(tmp_path):
+    # All of these are refused before any model is built (cheap).
+    with pytest.raises(ValueError, match="physics_dt"):
+        Simulator(SimConfig(physics_dt=0.02 / 3, device="cpu"))  # 3 physics steps per control step: odd
+    with pytest.raises(ValueError, match="physics_dt"):
+        Simulator(SimConfig(physics_dt=3.0e-3, device="cpu"))  # 6.67 steps: not a whole multiple
+    with pytest.raises(AssetError, match="not found"):
+        Simulator(SimConfig(asset=tmp_path / "missing.usda", device="cpu"))
+    with pytest.raises(ValueError, match="solver"):
+        Simulator(SimConfig(solver="bullet", device="cpu"))
+    with pytest.raises(ValueError, match="not differentiable"):
+        Simulator(SimConfig(solver="mujoco", requires_grad=True, device="cpu"))
+
+
+@pytest.mark.parametrize("bad", [0, -1])
+def test_world_count_must_be_positive(bad):
+    with pytest.raises(ValueError, match="world_count"):
+        Simulator(SimConfig(world_count=bad, device="cpu"))
+
+
+def test_thrust_scale_changes_only_its_world(sim):
+    # Domain randomisation hook: thrust_scale is per (world, rotor). 1.1x thrust in world 0 lifts it.
+    sim.reset(base_position=(0.0, 0.0, 0.5), command=hover_command(sim))
+    scale = np.ones((sim.world_count, 2), np.float32)
+    scale[0] = 1.1
+    sim.params.thrust_scale.assign(scale)
+    try:
+        log = run(sim, 10)
+    finally:
+        sim.params.thrust_scale.assign(np.ones((sim.world_count, 2), np.float32))
+    z = log["position"][-1, :, 2]
+    # 10 % extra thrust: a = 0.1 g ~ 0.98 m/s^2, 0.5 a t^2 = 2 cm after 0.2 s; others hover (< 3 mm).
+    assert z[0] - 0.5 > 0.015
+    assert np.abs(z[1:] - 0.5).max() < 0.003

@@ -1,0 +1,97 @@
+"""dbee.kernels.power: power_step against the closed forms of SPEC §1 (rotor P_poly, wheel P_rpm, energy)."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+import warp.autograd
+from dbee.kernels.power import power_step
+
+PWM_CENTER, PWM_HALF = 1500.0, 500.0
+WHEEL = 2
+# Rotor 0: the shipped asset's f4_11 power fit; rotor 1: a curve negative at idle (clipped to 0 W).
+POWER_POLY = np.array(
+    [
+        [-11.402682890029817, 0.6500389399899064, 33.45427117152613, 45.73024742521908, 25.776237632394263],
+        [0.0, 0.0, 10.0, 40.0, -5.0],
+    ]
+)
+# Wheel 0: the asset's P_rpm; wheel 1: a curve whose constant term is negative (clipped at 0 W near 0 rpm).
+WHEEL_POLY = np.array([[2.75e-6, 2.75e-3, 0.5], [1.0e-6, 1.0e-3, -0.05]])
+
+
+def arrays(device, pwm, command, energy, grad=False):
+    def arr(a):
+        return wp.array(np.asarray(a, np.float32), dtype=float, device=device, requires_grad=grad)
+
+    n = len(energy)
+    inputs = [arr(pwm), arr(command), arr(energy), arr(POWER_POLY), arr(WHEEL_POLY), WHEEL, PWM_CENTER, PWM_HALF]
+    outputs = [arr(np.zeros((n, 2))), arr(np.zeros((n, 2))), arr(np.zeros(n))]
+    return inputs, outputs
+
+
+def expected(pwm, command, energy, dt):
+    x = (pwm - PWM_CENTER) / PWM_HALF
+    rotor = np.maximum(np.stack([np.polyval(POWER_POLY[k], x[:, k]) for k in range(2)], axis=1), 0.0)
+    n = 60.0 / (2.0 * np.pi) * np.abs(command[:, WHEEL : WHEEL + 2])
+    wheel = np.maximum(WHEEL_POLY[:, 0] * n**2 + WHEEL_POLY[:, 1] * n + WHEEL_POLY[:, 2], 0.0)
+    return rotor, wheel, energy + (rotor.sum(1) + wheel.sum(1)) * dt
+
+
+def test_power_and_energy_closed_form(device):
+    # World 0: mid-range PWMs, wheels at +-20 rad/s (|w| counts). World 1: rotor 1 at idle where its
+    # curve is negative, wheel 1 at rest where its curve is negative: both clipped to 0 W.
+    pwm = np.array([[1592.75, 1700.0], [2000.0, 1000.0]])
+    command = np.array([[0, 0, 20.0, -20.0, 0, 0], [0, 0, 95.0, 0.0, 0, 0]])
+    energy = np.array([12.5, 0.0])
+    dt = 5.0e-4
+    inputs, outputs = arrays(device, pwm, command, energy)
+    wp.launch(power_step, dim=2, inputs=[*inputs, dt], outputs=outputs, device=device)
+    rotor, wheel, energy_out = (o.numpy().astype(np.float64) for o in outputs)
+    r_exp, w_exp, e_exp = expected(pwm, command, energy, dt)
+    assert rotor[1, 1] == 0.0 and wheel[1, 1] == 0.0  # the clips hold exactly
+    # float32 Horner on |x| <= 1 with coefficients up to 46 W: 1e-5 relative, 1e-5 W absolute.
+    np.testing.assert_allclose(rotor, r_exp, rtol=1e-5, atol=1e-5)
+    # P_rpm at n up to ~900 rpm (c0 n^2 ~ 2 W): float32, 1e-5 relative.
+    np.testing.assert_allclose(wheel, w_exp, rtol=1e-5, atol=1e-7)
+    # energy_in + P*dt: the increment (~0.04 J) sits on 12.5 J, whose float32 ulp is 1e-6 J.
+    np.testing.assert_allclose(energy_out, e_exp, rtol=0, atol=2e-6)
+    assert energy_out[0] > energy[0] + 0.01  # the increment is really there
+
+
+def test_energy_accumulates_over_steps(device):
+    # Fed back 1000 times at constant power, energy grows linearly: E = P * n * dt (float32 sum of
+    # 1000 increments of ~0.04 J: relative error a few 1e-6; 2e-5 allowed).
+    pwm = np.array([[1592.75, 1592.75]])
+    command = np.array([[0, 0, 20.0, 20.0, 0, 0]])
+    dt, n = 5.0e-4, 1000
+    energy = np.zeros(1)
+    for _ in range(n):
+        inputs, outputs = arrays(device, pwm, command, energy)
+        wp.launch(power_step, dim=1, inputs=[*inputs, dt], outputs=outputs, device=device)
+        energy = outputs[2].numpy().astype(np.float64)
+        rotor, wheel = outputs[0].numpy(), outputs[1].numpy()
+    total = float(rotor.sum() + wheel.sum())
+    np.testing.assert_allclose(energy[0], total * n * dt, rtol=2e-5)
+
+
+def test_power_gradients(device):
+    # Away from the clips: every curve positive at these PWMs and wheel speeds.
+    pwm = np.array([[1450.0, 1700.0]])
+    command = np.array([[0, 0, 30.0, -25.0, 0, 0]])
+    inputs, outputs = arrays(device, pwm, command, np.array([3.0]), grad=True)
+    for name, eps in {"pwm": 0.5, "command": 1e-2, "energy_in": 1e-2, "power_polynomial": 1e-3}.items():
+        ok = warp.autograd.gradcheck(
+            power_step,
+            dim=1,
+            inputs=[*inputs, 0.02],  # dt 20 ms so dE/dP = dt is large against float32 rounding
+            outputs=outputs,
+            eps=eps,
+            atol=2e-3,  # float32 central differences: output rounding / eps
+            rtol=1e-2,
+            input_output_mask=[(name, o) for o in ("rotor_power", "wheel_power", "energy_out")],
+            raise_exception=False,
+            show_summary=False,
+            device=device,
+        )
+        assert ok, f"power_step adjoint disagrees with finite differences for input {name}"

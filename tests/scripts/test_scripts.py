@@ -1,0 +1,99 @@
+"""Smoke runs of the entry points: each one end to end on a tiny budget, checking what it writes."""
+
+from __future__ import annotations
+
+import filecmp
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+ASSET = REPO / "assets" / "doublebee" / "doublebee.usda"
+sys.path.insert(0, str(REPO / "scripts"))
+
+import bench_sim  # noqa: E402
+import build_asset  # noqa: E402
+import demo  # noqa: E402
+import edit_asset  # noqa: E402
+
+
+def test_build_asset_reproduces_the_shipped_asset(bench_dir, tmp_path):
+    """The committed asset is exactly what build_asset makes from the description and the data."""
+    out = tmp_path / "doublebee.usda"
+    report = build_asset.main(build_asset.Args(out=out, bench=bench_dir))
+    assert report["bench_run"] == "f4_11"
+    assert 1500.0 < report["hover_pwm_us"] < 1700.0  # assumed 0.38 kg on 5-inch props: see docs/design.md
+    assert filecmp.cmp(out, ASSET, shallow=False), "assets/doublebee/doublebee.usda is stale: rerun build_asset.py"
+
+
+def test_edit_asset_list_and_set(tmp_path, capsys):
+    base = tmp_path / "base.usda"
+    shutil.copy(ASSET, base)
+    before = base.read_bytes()
+    assert edit_asset.main(edit_asset.parse([str(base), "--list"])) == 0
+    listed = capsys.readouterr().out
+    assert "/DoubleBee/left_arm.dbee:rotor:thrustPolynomial" in listed and "[N]" in listed
+    out = tmp_path / "heavy.usda"
+    args = edit_asset.parse([str(base), "--set", "base.physics:mass=0.31", "--out", str(out)])
+    assert edit_asset.main(args) == 0
+    assert base.read_bytes() == before
+    assert "0.31" in out.read_text() and "over" in out.read_text()
+
+
+def test_edit_asset_rejects_bad_value(tmp_path):
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "scripts" / "edit_asset.py"),
+            str(ASSET),
+            "--set",
+            "base.physics:mass=-1",
+            "--out",
+            str(tmp_path / "bad.usda"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2
+    assert "physics:mass" in result.stderr and "positive" in result.stderr
+    assert not (tmp_path / "bad.usda").exists()
+
+
+def test_demo_tiny_run(tmp_path):
+    cfg = demo.parse(["--duration", "0.2", "--out", str(tmp_path)])
+    report = demo.main(cfg)
+    assert (tmp_path / "demo.png").stat().st_size > 10_000
+    saved = json.loads((tmp_path / "demo.json").read_text())
+    assert saved["config"]["duration"] == 0.2
+    # The drive world moved forward, the hover world spent more energy than the ground worlds.
+    assert report["worlds"]["drive"]["position_m"][0] > 0.01
+    assert report["worlds"]["hover"]["energy_J"] > report["worlds"]["drive"]["energy_J"]
+
+
+@pytest.mark.parametrize("solver", ["mujoco"])
+def test_bench_sim_tiny(tmp_path, solver):
+    out = tmp_path / "bench.json"
+    args = bench_sim.parse(
+        [
+            "--device",
+            "cpu",
+            "--worlds",
+            "2",
+            "--solvers",
+            solver,
+            "--control-steps",
+            "1",
+            "--grad-worlds",
+            "--json",
+            str(out),
+        ]
+    )
+    result = bench_sim.main(args)
+    row = result["forward"][0]
+    assert "error" not in row, row
+    assert row["world_control_steps_per_s"] > 0 and row["worlds"] == 2
+    assert json.loads(out.read_text())["forward"][0]["solver"] == solver

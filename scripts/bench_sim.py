@@ -159,6 +159,43 @@ def gradient_case(worlds: int, args: Args) -> dict:
     }
 
 
+def to_markdown(result: dict) -> str:
+    """The result as the tables docs/results.md holds."""
+    lines = [
+        f"{result['device']}, {result['date']}, commit {result['commit']}, warp {result['warp']}",
+        "",
+        "| solver | dt [s] | worlds | graph | s / control step | world control steps/s | world physics steps/s "
+        "| peak GPU MiB |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["forward"]:
+        if "error" in r:
+            lines.append(f"| {r['solver']} | | {r['worlds']} | {r['graph']} | error: {r['error'][:80]} | | | |")
+            continue
+        mem = "" if r["peak_gpu_mem_MiB"] is None else f"{r['peak_gpu_mem_MiB']:.0f}"
+        lines.append(
+            f"| {r['solver']} | {r['physics_dt']:g} | {r['worlds']} | {r['graph']} | {r['s_per_control_step']:.4g} "
+            f"| {r['world_control_steps_per_s']:.4g} | {r['world_physics_steps_per_s']:.4g} | {mem} |"
+        )
+    if result["gradient"]:
+        lines += [
+            "",
+            "| solver | dt [s] | worlds | horizon [physics steps] | forward [s] | forward+backward [s] "
+            "| peak GPU MiB |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in result["gradient"]:
+            if "error" in r:
+                lines.append(f"| | | {r['worlds']} | error: {r['error'][:80]} | | | |")
+                continue
+            mem = "" if r["peak_gpu_mem_MiB"] is None else f"{r['peak_gpu_mem_MiB']:.0f}"
+            lines.append(
+                f"| {r['solver']} | {r['physics_dt']:g} | {r['worlds']} | {r['horizon_physics_steps']} "
+                f"| {r['forward_s']:.4g} | {r['forward_backward_s']:.4g} | {mem} |"
+            )
+    return "\n".join(lines)
+
+
 def main(args: Args) -> dict:
     wp.config.log_level = wp.LOG_WARNING  # no per-module load lines
     device = wp.get_device(args.device)
@@ -195,6 +232,7 @@ def main(args: Args) -> dict:
         tmp = args.json.with_name(args.json.name + ".tmp")
         tmp.write_text(json.dumps(result, indent=2))
         os.replace(tmp, args.json)
+    print(to_markdown(result))
     return result
 
 

@@ -89,3 +89,30 @@ def test_flight_gradient_matches_finite_differences(grad_sim):
 def test_requires_grad_simulator_refuses_step(grad_sim):
     with pytest.raises(SimulationError, match="rollout"):
         grad_sim.step()
+
+
+def test_initial_state_gradient_is_the_ballistic_lever(grad_sim):
+    # d(final base z) / d(initial climb rate of the whole robot) while hovering is the horizon T itself:
+    # hover thrust cancels gravity, so a rigid upward velocity v0 just adds v0*T. Tape and FD both.
+    robot = grad_sim.robot
+    w = float(rotor_speed_for_pwm(robot.hover_pwm(), robot))
+    command = np.array([w, -w, 0.0, 0.0, 0.0, 0.0])
+    steps = 3
+    horizon = steps * grad_sim.control_dt
+    grad_sim.reset(base_position=(0.0, 0.0, 0.5), command=command)
+    start = grad_sim.state
+    tape = wp.Tape()
+    _, _, loss = loss_and_commands(grad_sim, command, steps, axis=2, tape=tape)
+    tape.backward(loss)
+    # A rigid translation moves every body's COM velocity alike: the directional derivative sums them.
+    grad = float(start.physics.body_qd.grad.numpy()[:, 2].sum())
+    tape.zero()
+    eps = 0.05  # [m/s]
+    z = []
+    for v in (eps, -eps):
+        grad_sim.reset(base_position=(0.0, 0.0, 0.5), base_velocity=(0.0, 0.0, v), command=command)
+        z.append(loss_and_commands(grad_sim, command, steps, axis=2)[0])
+    fd = (z[0] - z[1]) / (2 * eps)
+    # Small joint-spring transients aside the lever is T (0.06 s): 2 % from theory, 2 % tape vs FD.
+    assert fd == pytest.approx(horizon, rel=0.02)
+    assert grad == pytest.approx(fd, rel=0.02)

@@ -43,6 +43,8 @@ class Args:
     drive_steps: int = 50  # control steps (1 s)
     gradient_horizons: tuple[int, ...] = (5, 25)  # control steps (0.1 s, 0.5 s)
     fd_step: float = 0.5  # [rad/s]
+    forward: tuple[tuple[str, float], ...] = FORWARD  # (solver, physics dt [s]) cases
+    gradient: tuple[tuple[str, float], ...] = GRADIENT
 
 
 def forward_case(solver: str, dt: float, args: Args) -> dict:
@@ -131,11 +133,11 @@ def main(args: Args) -> dict:
         "forward": [],
         "gradient": [],
     }
-    for solver, dt in FORWARD:
+    for solver, dt in args.forward:
         row = forward_case(solver, dt, args)
         results["forward"].append(row)
         print(json.dumps(row), flush=True)
-    for solver, dt in GRADIENT:
+    for solver, dt in args.gradient:
         for horizon in args.gradient_horizons:
             row = gradient_case(solver, dt, horizon, args)
             results["gradient"].append(row)
@@ -153,10 +155,24 @@ def parse(argv: list[str] | None = None) -> Args:
     parser.add_argument("--device", default=Args.device)
     parser.add_argument("--drive-steps", type=int, default=Args.drive_steps)
     parser.add_argument("--gradient-horizons", type=int, nargs="+", default=list(Args.gradient_horizons))
+    parser.add_argument("--forward", nargs="*", type=_case, default=list(FORWARD), metavar="SOLVER:DT")
+    parser.add_argument("--gradient", nargs="*", type=_case, default=list(GRADIENT), metavar="SOLVER:DT")
     ns = parser.parse_args(argv)
     return Args(
-        json=ns.json, device=ns.device, drive_steps=ns.drive_steps, gradient_horizons=tuple(ns.gradient_horizons)
+        json=ns.json,
+        device=ns.device,
+        drive_steps=ns.drive_steps,
+        gradient_horizons=tuple(ns.gradient_horizons),
+        forward=tuple(ns.forward),
+        gradient=tuple(ns.gradient),
     )
+
+
+def _case(text: str) -> tuple[str, float]:
+    solver, sep, dt = text.partition(":")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected SOLVER:DT, e.g. mujoco:1e-3")
+    return solver, float(dt)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
@@ -97,3 +98,28 @@ def test_bench_sim_tiny(tmp_path, solver):
     assert "error" not in row, row
     assert row["world_control_steps_per_s"] > 0 and row["worlds"] == 2
     assert json.loads(out.read_text())["forward"][0]["solver"] == solver
+
+
+def test_compare_solvers_tiny(tmp_path):
+    import compare_solvers
+
+    out = tmp_path / "compare.json"
+    args = compare_solvers.parse(
+        [
+            "--json",
+            str(out),
+            "--drive-steps",
+            "4",
+            "--forward",
+            "mujoco:2e-3",
+            "--gradient",
+            "semi_implicit:5e-5",
+            "--gradient-horizons",
+            "1",
+        ]
+    )
+    result = compare_solvers.main(args)
+    forward, gradient = result["forward"][0], result["gradient"][0]
+    assert forward["finite"] and forward["x_1s_m"] > 0.0  # 80 ms of driving moved the robot forward
+    assert np.isfinite(gradient["tape_gradient"]) and gradient["fd_gradient"] > 0.0
+    assert json.loads(out.read_text())["config"]["drive_steps"] == 4

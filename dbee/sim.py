@@ -59,7 +59,8 @@ class SimConfig:
     semi_implicit_joint_ke: float = 1.0e3  # [N/m, N*m/rad] joint attachment stiffness (1.2 mm sag)
     semi_implicit_joint_kd: float = 1.0e1  # [N*s/m, N*m*s/rad] joint attachment damping
     semi_implicit_angular_damping: float = 0.0  # [1/s] Newton's default 0.05 would drain spin energy
-    ground: bool = True
+    ground: bool = True  # a flat ground plane at z = 0, when no terrain is given
+    terrain: Path | None = None  # a terrain USD (dbee.terrain.write_usd), static in world -1, replaces the plane
 
     @staticmethod
     def for_gradients(**overrides) -> SimConfig:
@@ -223,15 +224,26 @@ class Simulator:
         self._body_local = {path.rsplit("/", 1)[-1]: i for path, i in result["path_body_map"].items()}
         wheel_shape = result["path_shape_map"][f"{ROOT}/left_wheel/collision"]
         scene = newton.ModelBuilder(gravity=(0.0, 0.0, -config.gravity))
-        if config.ground:
-            # The ground takes the robot's contact material so the pair's averaged parameters are the asset's.
-            cfg = newton.ModelBuilder.ShapeConfig(
-                mu=robot.shape_material_mu[wheel_shape],
-                ke=robot.shape_material_ke[wheel_shape],
-                kd=robot.shape_material_kd[wheel_shape],
-                kf=robot.shape_material_kf[wheel_shape],
+        # The ground takes the robot's contact material so the pair's averaged parameters are the asset's;
+        # a terrain keeps its own friction.
+        contact = {
+            "ke": robot.shape_material_ke[wheel_shape],
+            "kd": robot.shape_material_kd[wheel_shape],
+            "kf": robot.shape_material_kf[wheel_shape],
+        }
+        if config.terrain is not None:
+            terrain_path = Path(config.terrain)
+            if not terrain_path.is_file():
+                raise ValueError(f"SimConfig.terrain = {terrain_path}: file not found (write one with dbee.terrain)")
+            first = len(scene.shape_type)
+            scene.add_usd(str(terrain_path))
+            for i in range(first, len(scene.shape_type)):
+                for key, value in contact.items():
+                    getattr(scene, f"shape_material_{key}")[i] = value
+        elif config.ground:
+            scene.add_ground_plane(
+                cfg=newton.ModelBuilder.ShapeConfig(mu=robot.shape_material_mu[wheel_shape], **contact)
             )
-            scene.add_ground_plane(cfg=cfg)
         scene.replicate(robot, config.world_count)
         self.model = scene.finalize(device=self.device, requires_grad=config.requires_grad)
         self.world_count = config.world_count

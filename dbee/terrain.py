@@ -1,0 +1,194 @@
+"""Terrain tiles for the stair task (SPEC §2), as axis-aligned boxes, a triangle mesh and USD.
+
+Geometry follows the inverted-pyramid stairs of Isaac Lab's terrain generator, which the paper trained
+on: a flat border frame of width ``border_width`` on top (z = 0), then rings of width ``step_width``
+each one step height ``h`` lower towards the centre, and the central platform lowest, at
+``-(n + 1) h``. The ring count is Isaac Lab's ``n = floor((size - 2 border - platform) / (2 step)) + 1``,
+so with SPEC's 10 m tile, 2 m border, 0.40 m steps and 4.0 m nominal platform there are 3 rings and the
+platform comes out 3.6 m wide (the nominal 4.0 m does not divide into whole 0.40 m rings).
+
+Every box is a convex collider: MuJoCo collides a triangle mesh as its convex hull, so the boxes, not the
+mesh, are what the simulator collides with; the mesh is for looking at and editing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TerrainConfig:
+    """Inverted-pyramid tile parameters (SPEC §2)."""
+
+    size: float = 10.0  # [m] tile edge
+    border_width: float = 2.0  # [m] flat frame at the top
+    step_width: float = 0.40  # [m] ring width
+    platform_width: float = 4.0  # [m] nominal central platform (actual: see module docstring)
+    step_height_min: float = 0.01  # [m] at difficulty 0
+    step_height_max: float = 0.18  # [m] at difficulty 1 (SPEC: h = 0.01 + d*(0.18 - 0.01))
+    difficulty_range: tuple[float, float] = (0.01, 0.70)  # [-]
+    friction: float = 0.8  # [-] static and dynamic (SPEC §2)
+
+    def step_height(self, difficulty: float) -> float:
+        """Step height [m] at ``difficulty`` in [0, 1]."""
+        if not 0.0 <= difficulty <= 1.0:
+            raise ValueError(f"difficulty = {difficulty}: must lie in [0, 1]")
+        return self.step_height_min + difficulty * (self.step_height_max - self.step_height_min)
+
+    @property
+    def ring_count(self) -> int:
+        """Number of rings between platform and border (Isaac Lab's rounding)."""
+        return int((self.size - 2 * self.border_width - self.platform_width) // (2 * self.step_width)) + 1
+
+
+@dataclass(frozen=True)
+class Terrain:
+    """A tile as boxes: ``centers`` and ``half_extents`` of shape (box_count, 3) [m]; ``spawn`` [m]."""
+
+    name: str
+    centers: np.ndarray
+    half_extents: np.ndarray
+    spawn: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    friction: float = 0.8
+
+    def height_at(self, xy: np.ndarray) -> np.ndarray:
+        """Top surface height [m] at points ``xy`` (..., 2); ``-inf`` where no box covers the point."""
+        xy = np.asarray(xy, dtype=np.float64)
+        lo = self.centers[:, :2] - self.half_extents[:, :2]
+        hi = self.centers[:, :2] + self.half_extents[:, :2]
+        top = self.centers[:, 2] + self.half_extents[:, 2]
+        inside = np.all((xy[..., None, :] >= lo - 1e-12) & (xy[..., None, :] <= hi + 1e-12), axis=-1)
+        return np.where(inside, top, -np.inf).max(axis=-1)
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """Triangle mesh of all boxes: vertices (8 B, 3) [m] and triangles (12 B, 3), CCW seen from outside."""
+        corners = np.array([[x, y, z] for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], dtype=np.float64)
+        faces = np.array([
+            [0, 2, 1], [1, 2, 3],  # bottom (-z)
+            [4, 5, 6], [5, 7, 6],  # top (+z)
+            [0, 1, 4], [1, 5, 4],  # -y
+            [2, 6, 3], [3, 6, 7],  # +y
+            [0, 4, 2], [2, 4, 6],  # -x
+            [1, 3, 5], [3, 7, 5],  # +x
+        ])  # fmt: skip
+        vertices = (self.centers[:, None, :] + corners[None] * self.half_extents[:, None, :]).reshape(-1, 3)
+        triangles = (faces[None] + 8 * np.arange(len(self.centers))[:, None, None]).reshape(-1, 3)
+        return vertices, triangles
+
+
+def _ring(center: np.ndarray, outer: float, inner: float, top: float, bottom: float) -> list[tuple]:
+    """Four boxes of a square frame between half-sizes ``inner`` and ``outer`` [m], from bottom to top."""
+    half_t = 0.5 * (outer - inner)
+    mid = 0.5 * (outer + inner)
+    hz, cz = 0.5 * (top - bottom), 0.5 * (top + bottom)
+    cx, cy = center
+    return [
+        ((cx, cy + mid, cz), (outer, half_t, hz)),
+        ((cx, cy - mid, cz), (outer, half_t, hz)),
+        ((cx + mid, cy, cz), (half_t, inner, hz)),
+        ((cx - mid, cy, cz), (half_t, inner, hz)),
+    ]
+
+
+def _terrain(name: str, boxes: list[tuple], spawn, friction: float) -> Terrain:
+    centers = np.array([b[0] for b in boxes], dtype=np.float64)
+    halves = np.array([b[1] for b in boxes], dtype=np.float64)
+    if np.any(halves <= 0.0):
+        raise ValueError(f"terrain {name}: a box has a non-positive extent")
+    return Terrain(name, centers, halves, np.asarray(spawn, dtype=np.float64), friction)
+
+
+def inverted_pyramid(difficulty: float, cfg: TerrainConfig = TerrainConfig(), origin=(0.0, 0.0)) -> Terrain:
+    """The inverted-pyramid tile centred at ``origin`` [m]; spawn at the platform centre."""
+    h = cfg.step_height(difficulty)
+    n = cfg.ring_count
+    half = 0.5 * cfg.size
+    inner = half - cfg.border_width
+    floor = -(n + 1) * h - h  # every box reaches one step below the platform top
+    center = np.asarray(origin, dtype=np.float64)
+    boxes = _ring(center, half, inner, 0.0, floor)
+    for k in range(n):
+        outer_k = inner - k * cfg.step_width
+        boxes += _ring(center, outer_k, outer_k - cfg.step_width, -(k + 1) * h, floor)
+    platform = inner - n * cfg.step_width
+    if platform <= 0.0:
+        raise ValueError(f"TerrainConfig leaves no central platform ({2 * platform:.2f} m)")
+    top = -(n + 1) * h
+    boxes.append(((center[0], center[1], 0.5 * (top + floor)), (platform, platform, 0.5 * (top - floor))))
+    return _terrain(f"pyramid_d{difficulty:.3f}", boxes, (center[0], center[1], top), cfg.friction)
+
+
+def single_stair(height: float, distance: float = 1.0, size: float = 10.0, friction: float = 0.8) -> Terrain:
+    """Flat ground at z = 0 with one step of ``height`` [m] rising ``distance`` [m] ahead (+x) of the spawn."""
+    if not height > 0.0:
+        raise ValueError(f"single_stair height = {height}: must be positive")
+    half = 0.5 * size
+    if not 0.0 < distance < half:
+        raise ValueError(f"single_stair distance = {distance}: the step must lie inside the tile, in (0, {half})")
+    depth = 0.1  # [m] slab thickness below z = 0; any positive value serves
+    boxes = [
+        ((0.5 * (distance - half), 0.0, -0.5 * depth), (0.5 * (distance + half), half, 0.5 * depth)),
+        (
+            (0.5 * (distance + half), 0.0, 0.5 * (height - depth)),
+            (0.5 * (half - distance), half, 0.5 * (height + depth)),
+        ),
+    ]
+    return _terrain(f"stair_{height:.3f}", boxes, (0.0, 0.0, 0.0), friction)
+
+
+def gap8(distance: float = 1.0, friction: float = 0.8) -> Terrain:
+    """The hardware experiment's 8 cm gap: a single 0.08 m step (SPEC §4)."""
+    terrain = single_stair(0.08, distance, friction=friction)
+    return Terrain("gap8", terrain.centers, terrain.half_extents, terrain.spawn, friction)
+
+
+def flat(size: float = 10.0, friction: float = 0.8) -> Terrain:
+    """A flat slab with its top at z = 0."""
+    return _terrain("flat", [((0.0, 0.0, -0.05), (0.5 * size, 0.5 * size, 0.05))], (0.0, 0.0, 0.0), friction)
+
+
+def write_usd(terrain: Terrain, path: str | Path) -> None:
+    """Write the tile to USD: one Cube collider per box and one render-only triangle Mesh of them all."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
+
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    stage = Usd.Stage.CreateNew(str(tmp))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    root = UsdGeom.Xform.Define(stage, "/Terrain").GetPrim()
+    stage.SetDefaultPrim(root)
+    root.CreateAttribute("dbee:terrain:name", Sdf.ValueTypeNames.String, custom=True).Set(terrain.name)
+    root.CreateAttribute("dbee:terrain:spawn", Sdf.ValueTypeNames.Double3, custom=True).Set(Gf.Vec3d(*terrain.spawn))
+    material = UsdShade.Material.Define(stage, "/Terrain/material")
+    api = UsdPhysics.MaterialAPI.Apply(material.GetPrim())
+    api.CreateStaticFrictionAttr(float(terrain.friction))
+    api.CreateDynamicFrictionAttr(float(terrain.friction))
+    for i, (c, h) in enumerate(zip(terrain.centers, terrain.half_extents, strict=True)):
+        cube = UsdGeom.Cube.Define(stage, f"/Terrain/colliders/box_{i:03d}")
+        cube.CreateSizeAttr(1.0)
+        cube.AddTranslateOp().Set(Gf.Vec3d(*c))
+        cube.AddScaleOp().Set(Gf.Vec3f(*(2.0 * h)))
+        cube.CreatePurposeAttr(UsdGeom.Tokens.guide)
+        UsdPhysics.CollisionAPI.Apply(cube.GetPrim())
+        UsdShade.MaterialBindingAPI.Apply(cube.GetPrim()).Bind(
+            material, UsdShade.Tokens.weakerThanDescendants, "physics"
+        )
+    vertices, triangles = terrain.mesh()
+    mesh = UsdGeom.Mesh.Define(stage, "/Terrain/surface")
+    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, v)) for v in vertices]))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(triangles)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray([int(i) for i in triangles.ravel()]))
+    mesh.CreatePurposeAttr(UsdGeom.Tokens.render)
+    stage.GetRootLayer().Save()
+    tmp.replace(path)
+
+
+def step_height_table(cfg: TerrainConfig = TerrainConfig(), levels: int = 10) -> list[tuple[float, float]]:
+    """(difficulty, step height [m]) for ``levels`` evenly spaced difficulties over the configured range."""
+    lo, hi = cfg.difficulty_range
+    values = np.linspace(lo, hi, levels) if levels > 1 else np.array([lo])
+    return [(float(d), cfg.step_height(float(d))) for d in values]

@@ -59,3 +59,27 @@ def sim(request, device):
     Tests must call ``sim.reset(...)`` (and set their command) before stepping.
     """
     return Simulator(SimConfig(world_count=WORLD_COUNT, device=device, **FORWARD_CONFIGS[request.param]))
+
+
+def assert_adjoints_match(kernel, dim, inputs, outputs, steps: dict, outs, device, atol: float = 1e-3) -> None:
+    """``warp.autograd.gradcheck`` of ``kernel`` one input at a time, each with its own FD step ``steps[name]``.
+
+    Central differences in float32: ``atol`` covers output rounding / eps, ``rtol`` 1e-2 the O(eps^2) term.
+    """
+    import warp.autograd
+
+    for name, eps in steps.items():
+        ok = warp.autograd.gradcheck(
+            kernel,
+            dim=dim,
+            inputs=inputs,
+            outputs=outputs,
+            eps=eps,
+            atol=atol,
+            rtol=1e-2,
+            input_output_mask=[(name, o) for o in outs],
+            raise_exception=False,
+            show_summary=False,
+            device=device,
+        )
+        assert ok, f"{kernel.key} adjoint disagrees with finite differences for input {name}"

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
-import warp.autograd
+from conftest import assert_adjoints_match
 from dbee.kernels.drives import servo_step, wheel_step
 
 AXIS = np.array([0.0, 1.0, 0.0])
@@ -199,21 +199,7 @@ def test_wheel_gradients(device):
     )
     steps = {"command": 1e-2, "body_q": 1e-3, "body_qd": 1e-2, "integral_in": 1e-3, "kp": 1e-4, "ki": 1e-4}
     outs = ("integral_out", "torque_out", "wheel_speed", "body_f")
-    for name, eps in steps.items():
-        ok = warp.autograd.gradcheck(
-            wheel_step,
-            dim=(1, 2),
-            inputs=inputs,
-            outputs=outputs,
-            eps=eps,
-            atol=1e-3,  # float32 central differences: output rounding / eps
-            rtol=1e-2,
-            input_output_mask=[(name, o) for o in outs],
-            raise_exception=False,
-            show_summary=False,
-            device=device,
-        )
-        assert ok, f"wheel_step adjoint disagrees with finite differences for input {name}"
+    assert_adjoints_match(wheel_step, (1, 2), inputs, outputs, steps, outs, device, atol=1e-3)
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -372,18 +358,4 @@ def test_servo_gradients(device):
     )
     steps = {"body_q": 1e-3, "body_qd": 1e-2, "setpoint_in": 1e-3, "kp": 1e-3, "kd": 1e-4, "command": 1e-3}
     outs = ("setpoint_out", "tilt", "body_f")
-    for name, eps in steps.items():
-        ok = warp.autograd.gradcheck(
-            servo_step,
-            dim=(1, 2),
-            inputs=inputs,
-            outputs=outputs,
-            eps=eps,
-            atol=1e-3,  # float32 central differences: output rounding / eps
-            rtol=1e-2,
-            input_output_mask=[(name, o) for o in outs],
-            raise_exception=False,
-            show_summary=False,
-            device=device,
-        )
-        assert ok, f"servo_step adjoint disagrees with finite differences for input {name}"
+    assert_adjoints_match(servo_step, (1, 2), inputs, outputs, steps, outs, device, atol=1e-3)

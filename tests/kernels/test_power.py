@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import warp as wp
-import warp.autograd
+from conftest import assert_adjoints_match
 from dbee.kernels.power import power_step
 
 PWM_CENTER, PWM_HALF = 1500.0, 500.0
@@ -80,18 +80,7 @@ def test_power_gradients(device):
     pwm = np.array([[1450.0, 1700.0]])
     command = np.array([[0, 0, 30.0, -25.0, 0, 0]])
     inputs, outputs = arrays(device, pwm, command, np.array([3.0]), grad=True)
-    for name, eps in {"pwm": 0.5, "command": 1e-2, "energy_in": 1e-2, "power_polynomial": 1e-3}.items():
-        ok = warp.autograd.gradcheck(
-            power_step,
-            dim=1,
-            inputs=[*inputs, 0.02],  # dt 20 ms so dE/dP = dt is large against float32 rounding
-            outputs=outputs,
-            eps=eps,
-            atol=2e-3,  # float32 central differences: output rounding / eps
-            rtol=1e-2,
-            input_output_mask=[(name, o) for o in ("rotor_power", "wheel_power", "energy_out")],
-            raise_exception=False,
-            show_summary=False,
-            device=device,
-        )
-        assert ok, f"power_step adjoint disagrees with finite differences for input {name}"
+    steps = {"pwm": 0.5, "command": 1e-2, "energy_in": 1e-2, "power_polynomial": 1e-3}
+    outs = ("rotor_power", "wheel_power", "energy_out")
+    # dt 20 ms so dE/dP = dt is large against float32 rounding.
+    assert_adjoints_match(power_step, 1, [*inputs, 0.02], outputs, steps, outs, device, atol=2e-3)

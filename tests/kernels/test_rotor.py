@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
-import warp.autograd
+from conftest import assert_adjoints_match
 from dbee.kernels.rotor import rotor_step
 
 PWM_OFFSET, PWM_GAIN, PWM_MIN, PWM_MAX = 1000.0, 2.0, 1000.0, 2000.0
@@ -225,19 +225,4 @@ def test_gradients_match_finite_differences(device):
         "thrust_scale": 1e-3,
     }
     outs = ("rotor_speed_out", "pwm", "thrust", "body_f")
-    for name, eps in steps.items():
-        ok = warp.autograd.gradcheck(
-            rotor_step,
-            dim=(1, 2),
-            inputs=inputs,
-            outputs=outputs,
-            eps=eps,
-            # Central differences in float32: atol covers output rounding / eps, rtol the O(eps^2) term.
-            atol=2e-3,
-            rtol=1e-2,
-            input_output_mask=[(name, o) for o in outs],
-            raise_exception=False,
-            show_summary=False,
-            device=device,
-        )
-        assert ok, f"rotor_step adjoint disagrees with finite differences for input {name}"
+    assert_adjoints_match(rotor_step, (1, 2), inputs, outputs, steps, outs, device, atol=2e-3)

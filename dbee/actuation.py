@@ -1,6 +1,10 @@
-"""Mapping between the simulator's command and the hardware channels (shared by tasks and deployment)."""
+"""Mappings shared by the task and the deployment runtime: policy action -> simulator command -> hardware
+channels (SPEC §2 action mapping, eq. omegatopwm, eq. u_channels)."""
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,3 +35,49 @@ def command_channels(command: np.ndarray, robot: RobotParams) -> np.ndarray:
     out = command.copy()
     out[..., :2] = pwm_for_rotor_speed(command[..., :2], robot)
     return out
+
+
+ACTUATION_MODES = ("hybrid", "wheels_only", "propellers_only")
+
+
+@dataclass(frozen=True)
+class ActionMapping:
+    """Scales of the action mapping (SPEC §2) and which actuator groups an actuation mode enables.
+
+    Disabled groups hold a neutral: rotors at zero speed (1000 µs, no thrust), tilts at 0 rad, wheels at
+    a zero speed reference under their PI loop (braked, as a motor driver holding zero speed would).
+    """
+
+    wheel_scale: float = 500.0  # [rad/s] per unit action
+    tilt_scale: float = math.pi / 2  # [rad] per unit action
+    rotor_scale: float = 500.0  # [rad/s] per unit action
+    mode: str = "hybrid"
+
+    def __post_init__(self) -> None:
+        if self.mode not in ACTUATION_MODES:
+            raise ValueError(f"ActionMapping.mode = {self.mode!r}: choose one of {ACTUATION_MODES}")
+
+    @property
+    def enabled(self) -> tuple[float, float, float]:
+        """(wheels, servos, rotors) enable factors of the mode."""
+        return {
+            "hybrid": (1.0, 1.0, 1.0),
+            "wheels_only": (1.0, 0.0, 0.0),
+            "propellers_only": (0.0, 1.0, 1.0),
+        }[self.mode]
+
+    def command(self, action: np.ndarray) -> np.ndarray:
+        """Host-side mapping, identical to ``dbee.kernels.actuation.action_to_command``, shape (..., 6)."""
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape[-1] != 6:
+            raise ValueError(f"action has {action.shape[-1]} values in its last axis; expected 6")
+        if not np.isfinite(action).all():
+            raise ValueError("action holds NaN or inf; refusing to map it to actuator commands")
+        a = np.clip(action, -1.0, 1.0)
+        wheels, servos, rotors = self.enabled
+        out = np.empty_like(a)
+        out[..., 0] = rotors * self.rotor_scale * a[..., 4]
+        out[..., 1] = -rotors * self.rotor_scale * a[..., 5]
+        out[..., 2:4] = wheels * self.wheel_scale * a[..., 0:2]
+        out[..., 4:6] = servos * self.tilt_scale * a[..., 2:4]
+        return out

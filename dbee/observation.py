@@ -1,0 +1,95 @@
+"""The observation layout (SPEC §2), declared once for the task, export and the deployment runtime.
+
+Default (58 values): wheel speeds, body-frame linear and angular velocity, projected gravity, wheel
+contact flags, goal command, the 6x6 height scan, previous action. The paper states 23 values, which is
+its variant with one speed-aligned terrain height instead of the scan; both are supported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ObservationTerm:
+    """One named block of the observation vector."""
+
+    name: str
+    size: int
+    unit: str
+    source: str  # where the value comes from on the robot (deployment reads this)
+
+
+_COMMON_HEAD = (
+    ObservationTerm("wheel_speed", 2, "rad/s", "wheel encoders (left, right), relative to the base"),
+    ObservationTerm("base_linear_velocity", 3, "m/s", "base velocity in the body frame (motion capture / EKF)"),
+    ObservationTerm("base_angular_velocity", 3, "rad/s", "base angular velocity in the body frame (gyro)"),
+    ObservationTerm("projected_gravity", 3, "-", "unit gravity direction in the body frame (attitude)"),
+    ObservationTerm("wheel_contact", 2, "-", "1 if the wheel's contact force exceeded 1 N over a short history"),
+    ObservationTerm("goal_command", 3, "-, -, -", "(d_x^B, d_y^B, sin(alpha)) from pose and goal"),
+)
+_PREVIOUS_ACTION = ObservationTerm("previous_action", 6, "-", "the policy's last action in [-1, 1]")
+
+LAYOUTS: dict[str, tuple[ObservationTerm, ...]] = {
+    "scan6x6": (
+        *_COMMON_HEAD,
+        ObservationTerm("height_scan", 36, "m", "base height minus terrain height on a 6x6 yaw-aligned grid"),
+        _PREVIOUS_ACTION,
+    ),
+    "paper23": (
+        *_COMMON_HEAD,
+        ObservationTerm("terrain_height_ahead", 1, "m", "base height minus terrain height one step ahead along v"),
+        _PREVIOUS_ACTION,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Names, slices and units of one observation variant."""
+
+    variant: str = "scan6x6"
+
+    def __post_init__(self) -> None:
+        if self.variant not in LAYOUTS:
+            raise ValueError(f"ObservationLayout.variant = {self.variant!r}: choose one of {tuple(LAYOUTS)}")
+
+    @property
+    def terms(self) -> tuple[ObservationTerm, ...]:
+        return LAYOUTS[self.variant]
+
+    @property
+    def size(self) -> int:
+        """Length of the observation vector."""
+        return sum(t.size for t in self.terms)
+
+    def slices(self) -> dict[str, slice]:
+        """Where each term sits in the vector."""
+        out, start = {}, 0
+        for term in self.terms:
+            out[term.name] = slice(start, start + term.size)
+            start += term.size
+        return out
+
+    def check(self, observation: np.ndarray) -> np.ndarray:
+        """Raise a clear error for a wrong size or non-finite values; returns the array."""
+        observation = np.asarray(observation)
+        if observation.shape[-1] != self.size:
+            raise ValueError(
+                f"observation has {observation.shape[-1]} values; the {self.variant} layout has {self.size}: "
+                + ", ".join(f"{t.name}[{t.size}]" for t in self.terms)
+            )
+        if not np.isfinite(observation).all():
+            bad = np.argwhere(~np.isfinite(observation.reshape(-1, self.size)))[0][1]
+            name = next(n for n, s in self.slices().items() if s.start <= bad < s.stop)
+            raise ValueError(f"observation value {bad} ({name}) is not finite")
+        return observation
+
+    def describe(self) -> list[dict]:
+        """The layout as plain data (for policy.json and logs)."""
+        return [
+            {"name": t.name, "start": s.start, "stop": s.stop, "unit": t.unit, "source": t.source}
+            for t, s in zip(self.terms, self.slices().values(), strict=True)
+        ]

@@ -192,3 +192,79 @@ def step_height_table(cfg: TerrainConfig = TerrainConfig(), levels: int = 10) ->
     lo, hi = cfg.difficulty_range
     values = np.linspace(lo, hi, levels) if levels > 1 else np.array([lo])
     return [(float(d), cfg.step_height(float(d))) for d in values]
+
+
+@dataclass(frozen=True)
+class MicroGeometry:
+    """Micro-geometry randomisation: edge irregularities and small bumps (SPEC §2), all in metres."""
+
+    edge_jitter: float = 0.01  # [m] max growth of each box's horizontal half-extents (moves step edges)
+    height_jitter: float = 0.003  # [m] max change of each box's top height
+    bump_count: int = 40  # per tile
+    bump_height: float = 0.006  # [m] max bump height above the local surface
+    bump_size: tuple[float, float] = (0.05, 0.20)  # [m] range of bump half-widths
+
+
+def roughen(terrain: Terrain, rng: np.random.Generator, micro: MicroGeometry = MicroGeometry()) -> Terrain:
+    """A copy of ``terrain`` with jittered box edges and tops plus small bumps; bottoms stay put, no gaps."""
+    centers, halves = terrain.centers.copy(), terrain.half_extents.copy()
+    n = len(centers)
+    # Boxes only grow: a higher box growing moves its riser edge, a lower one hides under its neighbour,
+    # and no crack ever opens between neighbours.
+    halves[:, :2] += rng.uniform(0.0, micro.edge_jitter, (n, 2))
+    bottom = centers[:, 2] - halves[:, 2]
+    top = centers[:, 2] + halves[:, 2] + rng.uniform(-micro.height_jitter, micro.height_jitter, n)
+    centers[:, 2], halves[:, 2] = 0.5 * (top + bottom), 0.5 * (top - bottom)
+    jittered = Terrain(terrain.name, centers, halves, terrain.spawn, terrain.friction)
+    lo = (terrain.centers[:, :2] - terrain.half_extents[:, :2]).min(axis=0)
+    hi = (terrain.centers[:, :2] + terrain.half_extents[:, :2]).max(axis=0)
+    xy = rng.uniform(lo, hi, (micro.bump_count, 2))
+    surface = jittered.height_at(xy)
+    keep = np.isfinite(surface)
+    xy, surface = xy[keep], surface[keep]
+    size = rng.uniform(*micro.bump_size, (len(xy), 2))
+    rise = rng.uniform(0.0, micro.bump_height, len(xy))
+    embed = 0.02  # [m] bumps reach below the surface so no gap opens under them
+    bump_c = np.column_stack([xy, surface + 0.5 * (rise - embed)])
+    bump_h = np.column_stack([size, 0.5 * (rise + embed)])
+    return Terrain(
+        terrain.name, np.vstack([centers, bump_c]), np.vstack([halves, bump_h]), terrain.spawn, terrain.friction
+    )
+
+
+@dataclass(frozen=True)
+class TerrainGrid:
+    """Tiles laid out as difficulty levels (along x) × variations (along y), as terrain curricula do."""
+
+    terrain: Terrain  # all tiles' boxes together
+    origins: np.ndarray  # (levels, variations, 3) [m] spawn point of each tile
+    difficulty: np.ndarray  # (levels,) [-]
+
+
+def pyramid_grid(
+    levels: int,
+    variations: int,
+    cfg: TerrainConfig = TerrainConfig(),
+    micro: MicroGeometry | None = MicroGeometry(),
+    seed: int = 0,
+) -> TerrainGrid:
+    """``levels`` difficulties spread over the configured range × ``variations`` roughened copies each."""
+    if levels < 1 or variations < 1:
+        raise ValueError(f"pyramid_grid needs levels >= 1 and variations >= 1 (got {levels}, {variations})")
+    rng = np.random.default_rng(seed)
+    lo, hi = cfg.difficulty_range
+    difficulty = np.linspace(lo, hi, levels) if levels > 1 else np.array([lo])
+    centers, halves = [], []
+    origins = np.zeros((levels, variations, 3))
+    for i, d in enumerate(difficulty):
+        for j in range(variations):
+            origin = ((i - 0.5 * (levels - 1)) * cfg.size, (j - 0.5 * (variations - 1)) * cfg.size)
+            tile = inverted_pyramid(float(d), cfg, origin)
+            if micro is not None:
+                tile = roughen(tile, rng, micro)
+            centers.append(tile.centers)
+            halves.append(tile.half_extents)
+            origins[i, j] = tile.spawn
+    terrain = Terrain(f"pyramid_grid_{levels}x{variations}", np.vstack(centers), np.vstack(halves),
+                      origins[0, 0], cfg.friction)  # fmt: skip
+    return TerrainGrid(terrain, origins, difficulty)

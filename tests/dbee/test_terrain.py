@@ -86,3 +86,38 @@ def test_robot_rests_on_a_terrain_loaded_from_usd(tmp_path):
     # It stands on the platform (axle one wheel radius above it), not on z = 0 or fallen through:
     # contact penetration under the robot's weight is below 1 mm.
     np.testing.assert_allclose(z, tile.spawn[2] + radius, atol=1e-3)
+
+
+def test_roughened_tile_stays_near_the_formula():
+    from dbee.terrain import MicroGeometry, roughen
+
+    micro = MicroGeometry()
+    nominal = inverted_pyramid(0.5)
+    rough = roughen(nominal, np.random.default_rng(3), micro)
+    # Away from edges (farther than the edge jitter), the surface is the nominal one plus at most the
+    # height jitter or a bump; never lower than nominal minus the height jitter.
+    xy = np.random.default_rng(4).uniform(-4.9, 4.9, size=(4000, 2))
+    ring_edges = np.array([1.8, 2.2, 2.6, 3.0])
+    assert np.isfinite(rough.height_at(xy)).all()  # no crack opened anywhere on the tile
+    far = np.abs(np.abs(xy).max(axis=1)[:, None] - ring_edges).min(axis=1) > 2 * micro.edge_jitter
+    delta = rough.height_at(xy[far]) - nominal.height_at(xy[far])
+    assert delta.min() >= -micro.height_jitter - 1e-12
+    assert delta.max() <= micro.height_jitter + micro.bump_height + 1e-12
+    assert (np.abs(delta) > 1e-6).mean() > 0.5  # it really is rough, not the nominal tile
+    again = roughen(nominal, np.random.default_rng(3), micro)
+    np.testing.assert_array_equal(again.centers, rough.centers)  # same seed, same tile
+
+
+def test_pyramid_grid_layout():
+    from dbee.terrain import pyramid_grid
+
+    grid = pyramid_grid(levels=3, variations=2, micro=None)
+    np.testing.assert_allclose(grid.difficulty, [0.01, 0.355, 0.70])
+    assert grid.origins.shape == (3, 2, 3)
+    np.testing.assert_allclose(grid.origins[:, 0, 0], [-10.0, 0.0, 10.0])  # one 10 m tile per level along x
+    np.testing.assert_allclose(grid.origins[0, :, 1], [-5.0, 5.0])
+    cfg = TerrainConfig()
+    for i, d in enumerate(grid.difficulty):
+        h = cfg.step_height(d)
+        assert grid.origins[i, 1, 2] == pytest.approx(-4 * h)  # the platform of that level
+        assert grid.terrain.height_at(grid.origins[i, 1, :2]) == pytest.approx(-4 * h)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from dbee.kernels.height_scan import height_scan
+from dbee.kernels.height_scan import height_ahead, height_scan
 from dbee.terrain import Terrain
 
 
@@ -21,6 +21,8 @@ class HeightScanConfig:
     ray_start_height: float = 1.0  # [m] above the base, above any step the robot faces
     max_distance: float = 5.0  # [m]
     miss_value: float = 1.0  # [m] reported where no terrain lies under a ray (off the tile)
+    ahead_distance: float = 0.30  # [m] of the single speed-aligned ray (paper's 23-value variant; assumed)
+    ahead_min_speed: float = 0.05  # [m/s] below it the ray follows the heading instead of the velocity
 
     def offsets(self) -> np.ndarray:
         """Ray offsets in the yaw frame [m], shape (rows*columns, 2), row-major from rear-right to front-left."""
@@ -41,6 +43,7 @@ class HeightScanner:
         )
         self.offsets = wp.array(config.offsets(), dtype=wp.vec2, device=device)
         self.values = wp.zeros((world_count, len(config.offsets())), dtype=float, device=device)
+        self.ahead_values = wp.zeros((world_count, 1), dtype=float, device=device)
         self.device = device
 
     def scan(self, body_q: wp.array, base_body: wp.array) -> wp.array:
@@ -54,3 +57,25 @@ class HeightScanner:
             device=self.device,
         )
         return self.values
+
+    def ahead(self, body_q: wp.array, body_qd: wp.array, base_body: wp.array) -> wp.array:
+        """The single speed-aligned height [m], shape (world_count, 1)."""
+        c = self.config
+        wp.launch(
+            height_ahead,
+            dim=self.ahead_values.shape[0],
+            inputs=[
+                self.mesh.id,
+                body_q,
+                body_qd,
+                base_body,
+                c.ahead_distance,
+                c.ahead_min_speed,
+                c.ray_start_height,
+                c.max_distance,
+                c.miss_value,
+            ],
+            outputs=[self.ahead_values],
+            device=self.device,
+        )
+        return self.ahead_values

@@ -38,3 +38,38 @@ def height_scan(
     if hit.result:
         value = p[2] - (origin[2] - hit.t)
     scan[w, i] = value
+
+
+@wp.kernel
+def height_ahead(
+    terrain: wp.uint64,
+    body_q: wp.array(dtype=wp.transform),
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    base_body: wp.array(dtype=int),
+    distance: float,
+    min_speed: float,
+    ray_start_height: float,
+    max_distance: float,
+    miss_value: float,
+    # outputs
+    value: wp.array2d(dtype=float),
+):
+    """The paper's single speed-aligned height, shape (world_count, 1) [m]: base height minus terrain
+    height ``distance`` [m] ahead along the horizontal velocity, or along the heading below ``min_speed``
+    [m/s]."""
+    w = wp.tid()
+    b = base_body[w]
+    X = body_q[b]
+    p = wp.transform_get_translation(X)
+    v = wp.spatial_top(body_qd[b])
+    direction = wp.vec3(v[0], v[1], 0.0)
+    if wp.length(direction) < min_speed:
+        heading = wp.quat_rotate(wp.transform_get_rotation(X), wp.vec3(1.0, 0.0, 0.0))
+        direction = wp.vec3(heading[0], heading[1], 0.0)
+    direction = wp.normalize(direction)
+    origin = wp.vec3(p[0] + distance * direction[0], p[1] + distance * direction[1], p[2] + ray_start_height)
+    hit = wp.mesh_query_ray(terrain, origin, wp.vec3(0.0, 0.0, -1.0), max_distance)
+    out = miss_value
+    if hit.result:
+        out = p[2] - (origin[2] - hit.t)
+    value[w, 0] = out

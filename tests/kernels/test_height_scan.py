@@ -55,3 +55,17 @@ def test_grid_layout():
     assert offsets.shape == (36, 2)
     np.testing.assert_allclose(offsets[0], [-0.25, -0.25])
     np.testing.assert_allclose(offsets[-1], [0.25, 0.25])
+
+
+def test_speed_aligned_height_follows_the_velocity(device):
+    step = single_stair(0.05, distance=1.0)
+    cfg = HeightScanConfig(ahead_distance=0.3)
+    scanner = HeightScanner(step, world_count=3, device=device, config=cfg)
+    # All stand 0.2 m before the edge facing +x; world 0 moves +x (ray lands on the step), world 1 moves
+    # -x (ray behind it, flat), world 2 stands still (ray along the heading, on the step).
+    body_q = wp.array(poses([(0.8, 0.0, 0.03)] * 3, [0.0] * 3), dtype=wp.transform, device=device)
+    qd = np.zeros((3, 6), np.float32)
+    qd[0, 0], qd[1, 0] = 0.5, -0.5
+    body_qd = wp.array(qd, dtype=wp.spatial_vector, device=device)
+    base = wp.array(np.arange(3, dtype=np.int32), dtype=int, device=device)
+    np.testing.assert_allclose(scanner.ahead(body_q, body_qd, base).numpy()[:, 0], [-0.02, 0.03, -0.02], atol=1e-5)

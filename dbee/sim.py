@@ -19,7 +19,7 @@ inside a ``wp.Tape``: it allocates one :class:`SimState` per physics step, as Wa
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import newton
@@ -585,9 +585,9 @@ class Simulator:
 class Readout:
     """Host copies of the quantities a plot or test wants, one row per world."""
 
-    base_position: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    base_velocity: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    base_quaternion: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    base_position: np.ndarray  # (N, 3) [m]
+    base_velocity: np.ndarray  # (N, 3) [m/s], COM velocity in the world frame
+    base_quaternion: np.ndarray  # (N, 4) (x, y, z, w)
 
 
 def read_base(sim: Simulator, state: SimState | None = None) -> Readout:

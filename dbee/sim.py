@@ -31,6 +31,7 @@ from dbee.bridge import TorchViews
 from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
 from dbee.kernels.drives import servo_step, wheel_step
 from dbee.kernels.power import power_step
+from dbee.kernels.reset import reset_worlds
 from dbee.kernels.rotor import rotor_step
 
 DEFAULT_ASSET = Path(__file__).resolve().parents[1] / "assets" / "doublebee" / "doublebee.usda"
@@ -277,6 +278,7 @@ class Simulator:
         self.command = wp.zeros((self.world_count, COMMAND_SIZE), dtype=float, device=self.device)
         self.previous_command = wp.zeros_like(self.command)
         self._graph = None
+        self._reset_starts = None
         self.reset()
         self.views = TorchViews(self)
 
@@ -383,6 +385,39 @@ class Simulator:
         self.command.assign(start_command)
         self.previous_command.assign(start_command)
         return self.states[0]
+
+    def reset_worlds(self, mask: wp.array, base_position: wp.array) -> None:
+        """Reset only the worlds with ``mask`` (bool, (N,)) to rest at ``base_position`` (vec3, (N,)) [m],
+        on the device: default joint coordinates, zero velocities, actuators at rest, energy 0, command
+        history cleared. The caller writes the new command rows. Works inside a CUDA graph."""
+        n, q0, qd0 = self.world_count, self.index.free_q_start, self.index.free_qd_start
+        q_count = self.model.joint_coord_count // n
+        qd_count = self.model.joint_dof_count // n
+        if not (np.diff(q0) == q_count).all() or not (np.diff(qd0) == qd_count).all():
+            raise RuntimeError("reset_worlds needs each world's joint coordinates in one block, free joint first")
+        if self._reset_starts is None:
+            self._reset_starts = (
+                wp.array(q0.astype(np.int32), dtype=int, device=self.device),
+                wp.array(qd0.astype(np.int32), dtype=int, device=self.device),
+            )
+        phys, act = self.states[0].physics, self.states[0].actuators
+        wp.launch(
+            reset_worlds,
+            dim=n,
+            inputs=[mask, self.model.joint_q, base_position, *self._reset_starts, q_count, qd_count],
+            outputs=[
+                phys.joint_q,
+                phys.joint_qd,
+                self.previous_command,
+                act.rotor_speed,
+                act.servo_setpoint,
+                act.wheel_integral,
+                act.wheel_torque,
+                act.energy,
+            ],
+            device=self.device,
+        )
+        newton.eval_fk(self.model, phys.joint_q, phys.joint_qd, phys, mask=mask)
 
     @property
     def state(self) -> SimState:

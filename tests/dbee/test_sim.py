@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+import warp as wp
 
 from dbee.actuation import rotor_speed_for_pwm
 from dbee.asset import AssetError
@@ -266,3 +267,35 @@ def test_thrust_scale_changes_only_its_world(sim):
     # 10 % extra thrust: a = 0.1 g ~ 0.98 m/s^2, 0.5 a t^2 = 2 cm after 0.2 s; others hover (< 3 mm).
     assert z[0] - 0.5 > 0.015
     assert np.abs(z[1:] - 0.5).max() < 0.003
+
+
+def test_reset_worlds_touches_only_the_masked_worlds(sim):
+    # Drive every world for 0.2 s, then reset world 1 only on the device.
+    sim.reset()
+    for _ in range(10):
+        sim.set_command([0.0, 0.0, 20.0, 20.0, 0.3, 0.3])
+        sim.step()
+    before_q = sim.state.physics.body_q.numpy().reshape(sim.world_count, -1, 7).copy()
+    before_e = sim.state.actuators.energy.numpy().copy()
+    mask = np.zeros(sim.world_count, bool)
+    mask[1] = True
+    spawn = np.tile([0.0, 0.0, 0.0], (sim.world_count, 1)).astype(np.float32)
+    spawn[1] = [1.0, -2.0, sim.robot.wheel_radius[0] + 0.01]
+    sim.reset_worlds(wp.array(mask, dtype=bool, device=sim.device), wp.array(spawn, dtype=wp.vec3, device=sim.device))
+    after_q = sim.state.physics.body_q.numpy().reshape(sim.world_count, -1, 7)
+    after_e = sim.state.actuators.energy.numpy()
+    others = ~mask
+    np.testing.assert_array_equal(after_q[others], before_q[others])  # bit-identical: not touched
+    np.testing.assert_array_equal(after_e[others], before_e[others])
+    base = int(sim.index.base_body.numpy()[0])  # base is body 0 of each world's block
+    np.testing.assert_allclose(after_q[1, base, :3], spawn[1], atol=1e-6)
+    np.testing.assert_allclose(after_q[1, base, 3:], [0, 0, 0, 1], atol=1e-6)  # upright, arms at 0
+    assert after_e[1] == 0.0 and before_e[1] > 0.0
+    np.testing.assert_array_equal(sim.state.actuators.rotor_speed.numpy()[1], 0.0)
+    assert not sim.state.physics.body_qd.numpy().reshape(sim.world_count, -1, 6)[1].any()  # at rest
+    # It then simulates like a fresh world: it settles on its wheels where it was put.
+    sim.set_command(np.zeros(6))
+    for _ in range(10):
+        sim.step()
+    z = read_base(sim).base_position[1, 2]
+    assert abs(z - sim.robot.wheel_radius[0]) < 1e-3

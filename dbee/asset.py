@@ -322,11 +322,7 @@ def _get(stage: Usd.Stage, path: str, name: str):
     if not attr or not attr.HasAuthoredValue():
         raise AssetError(f"{path}: attribute {name} is missing; author it (see dbee.asset.ATTRIBUTES)")
     value = attr.Get()
-    if (
-        isinstance(value, (Gf.Vec2d, Gf.Vec3d, Gf.Vec2f, Gf.Vec3f))
-        or hasattr(value, "__len__")
-        and not isinstance(value, str)
-    ):
+    if hasattr(value, "__len__") and not isinstance(value, str):  # Gf vectors and arrays
         return tuple(float(v) for v in value)
     return value
 

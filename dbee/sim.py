@@ -250,8 +250,6 @@ class Simulator:
         self.world_count = config.world_count
         self.index = self._find_indices()
         self.params = ActuatorParams.from_robot(self.robot, self.world_count, self.device)
-        self.params_tilt_lower = np.array([lim[0] for lim in self.robot.tilt_limits], np.float32)
-        self.params_tilt_upper = np.array([lim[1] for lim in self.robot.tilt_limits], np.float32)
 
         self.collision = None
         if config.solver == "featherstone":
@@ -373,7 +371,8 @@ class Simulator:
         start_command = np.zeros((n, COMMAND_SIZE), np.float32)
         if command is not None:
             start_command = self._checked_command(command)
-            tilt = np.clip(start_command[:, TILT : TILT + 2], self.params_tilt_lower, self.params_tilt_upper)
+            lower, upper = np.asarray(self.robot.tilt_limits, np.float32).T
+            tilt = np.clip(start_command[:, TILT : TILT + 2], lower, upper)
             self.initial.actuators.rotor_speed.assign(np.abs(start_command[:, ROTOR : ROTOR + 2]))
             self.initial.actuators.servo_setpoint.assign(np.ascontiguousarray(tilt))
             for k in range(2):  # the arms already stand at their references

@@ -187,13 +187,6 @@ def write_usd(terrain: Terrain, path: str | Path) -> None:
     tmp.replace(path)
 
 
-def step_height_table(cfg: TerrainConfig = TerrainConfig(), levels: int = 10) -> list[tuple[float, float]]:
-    """(difficulty, step height [m]) for ``levels`` evenly spaced difficulties over the configured range."""
-    lo, hi = cfg.difficulty_range
-    values = np.linspace(lo, hi, levels) if levels > 1 else np.array([lo])
-    return [(float(d), cfg.step_height(float(d))) for d in values]
-
-
 @dataclass(frozen=True)
 class MicroGeometry:
     """Micro-geometry randomisation: edge irregularities and small bumps (SPEC §2), all in metres."""

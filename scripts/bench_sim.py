@@ -1,5 +1,5 @@
 """Simulator throughput: physics and 50 Hz control steps/s per solver and world count, graph capture on/off,
-peak GPU memory, and the forward+backward cost of a differentiable horizon.
+the GPU memory each case holds, and the forward+backward cost of a differentiable horizon.
 
     python scripts/bench_sim.py --device cpu --worlds 1 64 1024 --json runs/bench_cpu.json
     python scripts/bench_sim.py --device cuda --worlds 1024 4096 16384 65536 --json runs/bench_gpu.json
@@ -66,11 +66,19 @@ def _command(sim: Simulator) -> np.ndarray:
 
 
 def _memory(device) -> float | None:
-    return wp.get_mempool_used_mem_high(device) / 2**20 if device.is_cuda and wp.is_mempool_enabled(device) else None
+    """GPU memory [MiB] held from Warp's pool right now (None on the CPU). Warp cannot reset its high-water
+    mark, so each case reports what it holds after its run, minus what was held before it was built."""
+    return wp.get_mempool_used_mem_current(device) / 2**20 if device.is_cuda and wp.is_mempool_enabled(device) else None
+
+
+def _held_since(device, before: float | None) -> float | None:
+    now = _memory(device)
+    return None if now is None or before is None else now - before
 
 
 def forward_case(solver: str, worlds: int, graph: bool, args: Args) -> dict:
     dt = DEFAULT_DT[solver]
+    held_before = _memory(wp.get_device(args.device))
     sim = Simulator(
         SimConfig(world_count=worlds, device=args.device, solver=solver, physics_dt=dt, use_cuda_graph=graph)
     )
@@ -100,7 +108,7 @@ def forward_case(solver: str, worlds: int, graph: bool, args: Args) -> dict:
         "world_physics_steps_per_s": steps * sim.decimation * worlds / elapsed,
         "world_control_steps_per_s": steps * worlds / elapsed,
         "warmup_s": warmup,
-        "peak_gpu_mem_MiB": _memory(sim.device),
+        "gpu_mem_MiB": _held_since(sim.device, held_before),
     }
     del sim
     gc.collect()
@@ -115,6 +123,7 @@ def _sum_x(body_q: wp.array(dtype=wp.transform), base: wp.array(dtype=int), loss
 
 def gradient_case(worlds: int, args: Args) -> dict:
     cfg = SimConfig.for_gradients(world_count=worlds, device=args.device)
+    held_before = _memory(wp.get_device(args.device))
     sim = Simulator(cfg)
     cmd = _command(sim)
 
@@ -155,7 +164,7 @@ def gradient_case(worlds: int, args: Args) -> dict:
         "forward_backward_s": total,
         "backward_over_forward": (total - forward) / forward,
         "gradient_finite": finite,
-        "peak_gpu_mem_MiB": _memory(sim.device),
+        "gpu_mem_MiB": _held_since(sim.device, held_before),
     }
 
 
@@ -165,14 +174,14 @@ def to_markdown(result: dict) -> str:
         f"{result['device']}, {result['date']}, commit {result['commit']}, warp {result['warp']}",
         "",
         "| solver | dt [s] | worlds | graph | s / control step | world control steps/s | world physics steps/s "
-        "| peak GPU MiB |",
+        "| GPU MiB held |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in result["forward"]:
         if "error" in r:
             lines.append(f"| {r['solver']} | | {r['worlds']} | {r['graph']} | error: {r['error'][:80]} | | | |")
             continue
-        mem = "" if r["peak_gpu_mem_MiB"] is None else f"{r['peak_gpu_mem_MiB']:.0f}"
+        mem = "" if r["gpu_mem_MiB"] is None else f"{r['gpu_mem_MiB']:.0f}"
         lines.append(
             f"| {r['solver']} | {r['physics_dt']:g} | {r['worlds']} | {r['graph']} | {r['s_per_control_step']:.4g} "
             f"| {r['world_control_steps_per_s']:.4g} | {r['world_physics_steps_per_s']:.4g} | {mem} |"
@@ -181,14 +190,14 @@ def to_markdown(result: dict) -> str:
         lines += [
             "",
             "| solver | dt [s] | worlds | horizon [physics steps] | forward [s] | forward+backward [s] "
-            "| peak GPU MiB |",
+            "| GPU MiB held |",
             "|---|---|---|---|---|---|---|",
         ]
         for r in result["gradient"]:
             if "error" in r:
                 lines.append(f"| | | {r['worlds']} | error: {r['error'][:80]} | | | |")
                 continue
-            mem = "" if r["peak_gpu_mem_MiB"] is None else f"{r['peak_gpu_mem_MiB']:.0f}"
+            mem = "" if r["gpu_mem_MiB"] is None else f"{r['gpu_mem_MiB']:.0f}"
             lines.append(
                 f"| {r['solver']} | {r['physics_dt']:g} | {r['worlds']} | {r['horizon_physics_steps']} "
                 f"| {r['forward_s']:.4g} | {r['forward_backward_s']:.4g} | {mem} |"

@@ -1,7 +1,7 @@
 """Measure the solver choices the simulator's defaults rest on (docs/design.md, "Solver decision").
 
 For each (solver, physics dt): forward stability and fidelity on the wheels (0.6 m/s drive for 1 s:
-distance, wheel-speed mean and chatter, against the finest Featherstone run as reference), hover hold,
+distance at 0.5 s and 1 s, wheel-speed mean and chatter; convergence is read across the dt rows), hover hold,
 CPU cost per control step; for the differentiable solvers, the tape gradient of the base's travel
 w.r.t. the wheel reference against central finite differences over growing horizons.
 

@@ -21,6 +21,7 @@ if os.environ.get("DBEE_WARP_CACHE"):
     wp.config.kernel_cache_dir = os.environ["DBEE_WARP_CACHE"]
 wp.config.log_level = wp.LOG_WARNING  # warp 1.19 reports module loads at LOG_INFO; keep test output clean
 
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from dbee.calibration import DATA_ENV, data_dir  # noqa: E402
@@ -83,3 +84,35 @@ def assert_adjoints_match(kernel, dim, inputs, outputs, steps: dict, outs, devic
             device=device,
         )
         assert ok, f"{kernel.key} adjoint disagrees with finite differences for input {name}"
+
+
+# Quaternion helpers in the Warp/Newton convention (x, y, z, w), shared by the kernel tests.
+
+
+def quat_axis_angle(axis, angle) -> np.ndarray:
+    axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
+    return np.concatenate([axis * np.sin(angle / 2), [np.cos(angle / 2)]])
+
+
+def quat_mul(a, b) -> np.ndarray:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def quat_matrix(q) -> np.ndarray:
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )

@@ -9,40 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
-from conftest import assert_adjoints_match
+from conftest import assert_adjoints_match, quat_axis_angle, quat_matrix, quat_mul
 from dbee.kernels.drives import servo_step, wheel_step
 
 AXIS = np.array([0.0, 1.0, 0.0])
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
-
-
-def quat_axis_angle(axis, angle) -> np.ndarray:
-    axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-    return np.concatenate([axis * np.sin(angle / 2), [np.cos(angle / 2)]])
-
-
-def quat_mul(a, b) -> np.ndarray:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ]
-    )
-
-
-def quat_matrix(q) -> np.ndarray:
-    x, y, z, w = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def build_bodies(parent_q, child_angles, parent_omega, rel_rates, off_axis=None):

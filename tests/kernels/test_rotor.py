@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
-from conftest import assert_adjoints_match
+from conftest import assert_adjoints_match, quat_axis_angle, quat_matrix
 from dbee.kernels.rotor import rotor_step
 
 PWM_OFFSET, PWM_GAIN, PWM_MIN, PWM_MAX = 1000.0, 2.0, 1000.0, 2000.0
@@ -18,23 +18,6 @@ POLY = np.array(
         [0.0, 0.0, 0.5, 2.0, -0.3],
     ]
 )
-
-
-def quat_axis_angle(axis, angle) -> np.ndarray:
-    """Warp/Newton quaternion (x, y, z, w) of a rotation by ``angle`` [rad] about ``axis``."""
-    axis = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-    return np.concatenate([axis * np.sin(angle / 2), [np.cos(angle / 2)]])
-
-
-def quat_matrix(q) -> np.ndarray:
-    x, y, z, w = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def make_inputs(device, **over):

@@ -355,6 +355,7 @@ class RobotParams:
     wheel_torque_rate_limit: tuple[float, float]  # [N·m/s]
     wheel_power_polynomial: tuple[tuple[float, ...], tuple[float, ...]]  # [W] in rpm
     wheel_radius: tuple[float, float]  # [m]
+    propeller_radius: tuple[float, float]  # [m] of the propeller disc colliders
     total_mass: float  # [kg]
 
     def thrust(self, pwm: float, side: int = 0) -> float:
@@ -386,6 +387,9 @@ def load_robot_params(stage: Usd.Stage) -> RobotParams:
     radius = tuple(
         float(UsdGeom.Sphere(_prim(stage, f"{ROOT}/{s}_wheel/collision")).GetRadiusAttr().Get()) for s in SIDES
     )
+    propeller = tuple(
+        float(UsdGeom.Cylinder(_prim(stage, f"{ROOT}/{s}_arm/propeller")).GetRadiusAttr().Get()) for s in SIDES
+    )
     mass = sum(float(UsdPhysics.MassAPI(_prim(stage, f"{ROOT}/{b}")).GetMassAttr().Get()) for b in BODIES)
     return RobotParams(
         control_rate=float(_get(stage, ROOT, "dbee:control:rate")),
@@ -412,6 +416,7 @@ def load_robot_params(stage: Usd.Stage) -> RobotParams:
         wheel_torque_rate_limit=pair("wheel_joint", "dbee:wheel:torqueRateLimit"),
         wheel_power_polynomial=pair("wheel_joint", "dbee:wheel:powerPolynomialRpm"),
         wheel_radius=radius,
+        propeller_radius=propeller,
         total_mass=mass,
     )
 

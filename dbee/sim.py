@@ -385,9 +385,9 @@ class Simulator:
         self.previous_command.assign(start_command)
         return self.states[0]
 
-    def reset_worlds(self, mask: wp.array, base_position: wp.array) -> None:
-        """Reset only the worlds with ``mask`` (bool, (N,)) to rest at ``base_position`` (vec3, (N,)) [m],
-        on the device: default joint coordinates, zero velocities, actuators at rest, energy 0, command
+    def reset_worlds(self, mask: wp.array, base_position: wp.array, base_orientation: wp.array | None = None) -> None:
+        """Reset only the worlds with ``mask`` (bool, (N,)) to rest at ``base_position`` (vec3, (N,)) [m]
+        with ``base_orientation`` (quat xyzw, (N,); default upright, heading +x), on the device: default joint coordinates, zero velocities, actuators at rest, energy 0, command
         history cleared. The caller writes the new command rows. Works inside a CUDA graph."""
         n, q0, qd0 = self.world_count, self.index.free_q_start, self.index.free_qd_start
         q_count = self.model.joint_coord_count // n
@@ -398,12 +398,15 @@ class Simulator:
             self._reset_starts = (
                 wp.array(q0.astype(np.int32), dtype=int, device=self.device),
                 wp.array(qd0.astype(np.int32), dtype=int, device=self.device),
+                wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)).astype(np.float32), dtype=wp.quat, device=self.device),
             )
+        q_starts, qd_starts, upright = self._reset_starts
+        base_orientation = upright if base_orientation is None else base_orientation
         phys, act = self.states[0].physics, self.states[0].actuators
         wp.launch(
             reset_worlds,
             dim=n,
-            inputs=[mask, self.model.joint_q, base_position, *self._reset_starts, q_count, qd_count],
+            inputs=[mask, self.model.joint_q, base_position, base_orientation, q_starts, qd_starts, q_count, qd_count],
             outputs=[
                 phys.joint_q,
                 phys.joint_qd,
@@ -412,6 +415,9 @@ class Simulator:
                 act.servo_setpoint,
                 act.wheel_integral,
                 act.wheel_torque,
+                act.wheel_speed,
+                act.tilt,
+                act.thrust,
                 act.energy,
             ],
             device=self.device,
@@ -544,7 +550,9 @@ class Simulator:
             self.collision.collide(phys_in, contacts)
         self.solver.step(phys_in, state_out.physics, self.control, contacts, dt)
 
-    def _control_step(self) -> None:
+    def control_step(self) -> None:
+        """One control period of physics, launched eagerly (no graph of its own): for callers that capture
+        a larger step, such as a task, in their own CUDA graph. :meth:`step` is the usual entry point."""
         a, b = self.states
         for i in range(self.decimation):
             src, dst = (a, b) if i % 2 == 0 else (b, a)
@@ -557,14 +565,14 @@ class Simulator:
             raise SimulationError("a requires_grad simulator steps through rollout() on a wp.Tape, not step()")
         if self.device.is_cuda and self.config.use_cuda_graph:
             if self._graph is None:
-                self._control_step()  # warm-up: compile kernels, allocate lazy buffers
+                self.control_step()  # warm-up: compile kernels, allocate lazy buffers
                 with wp.ScopedCapture(device=self.device) as capture:
-                    self._control_step()
+                    self.control_step()
                 self._graph = capture.graph
                 return self.states[0]
             wp.capture_launch(self._graph)
         else:
-            self._control_step()
+            self.control_step()
         return self.states[0]
 
     def set_command(self, command: np.ndarray) -> None:

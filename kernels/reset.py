@@ -8,6 +8,7 @@ def reset_worlds(
     mask: wp.array(dtype=bool),
     default_joint_q: wp.array(dtype=float),
     base_position: wp.array(dtype=wp.vec3),
+    base_orientation: wp.array(dtype=wp.quat),
     q_start: wp.array(dtype=int),
     qd_start: wp.array(dtype=int),
     q_count: int,
@@ -20,9 +21,13 @@ def reset_worlds(
     servo_setpoint: wp.array2d(dtype=float),
     wheel_integral: wp.array2d(dtype=float),
     wheel_torque: wp.array2d(dtype=float),
+    wheel_speed: wp.array2d(dtype=float),
+    tilt: wp.array2d(dtype=float),
+    thrust: wp.array2d(dtype=float),
     energy: wp.array(dtype=float),
 ):
     """For each world with ``mask[w]``: default joint coordinates with the base at ``base_position[w]`` [m]
+    and orientation ``base_orientation[w]`` (x, y, z, w)
     (the world's free joint comes first in its block of ``q_count`` coordinates), zero joint velocities,
     actuators at rest, energy 0 [J], command history cleared. Other worlds are not touched."""
     w = wp.tid()
@@ -35,6 +40,9 @@ def reset_worlds(
     joint_q[q0 + 0] = p[0]
     joint_q[q0 + 1] = p[1]
     joint_q[q0 + 2] = p[2]
+    r = base_orientation[w]
+    for i in range(4):
+        joint_q[q0 + 3 + i] = r[i]
     for i in range(qd_count):
         joint_qd[qd_start[w] + i] = 0.0
     for c in range(previous_command.shape[1]):
@@ -44,4 +52,7 @@ def reset_worlds(
         servo_setpoint[w, k] = 0.0
         wheel_integral[w, k] = 0.0
         wheel_torque[w, k] = 0.0
+        wheel_speed[w, k] = 0.0  # the sensed values too: the new episode's first observation reads them
+        tilt[w, k] = 0.0
+        thrust[w, k] = 0.0
     energy[w] = 0.0

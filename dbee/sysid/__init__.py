@@ -1,0 +1,1 @@
+"""System identification on measured data: log readers, replay, residual analysis, effect identification."""

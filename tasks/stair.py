@@ -1,0 +1,492 @@
+"""The stair-traversal task (SPEC §2) on the batched simulator: ``world_count`` episodes at once.
+
+One :meth:`StairTask.step` is one 50 Hz control step, all on the device (one CUDA graph on the GPU):
+action -> command, the physics substeps, goal command, propeller strike, reward and terminations,
+episode bookkeeping, in-kernel resets of finished worlds (curricula, spawn, goal, domain randomisation),
+wheel contact flags, height scan and the observation. Torch sees the buffers through zero-copy views.
+
+Two interfaces: a gymnasium-style vector API (:meth:`reset`, :meth:`step` returning ``obs, reward,
+terminated, truncated, info``, finished worlds reset in the same step) and rsl-rl-lib's ``VecEnv``
+(:func:`dbee.tasks.rsl.RslVecEnv`).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import newton
+import numpy as np
+import torch
+import warp as wp
+from dbee.kernels.actuation import action_to_command
+from dbee.kernels.contact import propeller_strike, wheel_contact
+from dbee.kernels.episode import advance_counter, randomize_world, sample_episode
+from dbee.kernels.goal import goal_command
+from dbee.kernels.observation import assemble_observation
+from dbee.kernels.reward import TERM_COUNT, task_reward
+from dbee.kernels.statistics import TOTALS_HEAD, accumulate_episodes, store_action
+
+from dbee import terrain as terrains
+from dbee.actuation import ActionMapping
+from dbee.bridge import to_torch
+from dbee.observation import ObservationLayout
+from dbee.sensors import HeightScanConfig, HeightScanner
+from dbee.sim import SimConfig, Simulator
+
+TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
+TERM_NAMES = ("align", "target", "energy", "heading", "tilt", "speed", "terminal")
+END_REASONS = ("running", "goal", "collision", "out_of_bounds", "timeout", "non_finite")
+TOTALS = (
+    "episodes", "goal", "collision", "out_of_bounds", "timeout", "non_finite", "timeout_asymmetric_contact",
+    "energy_j", "length_steps", "success_energy_j", "success_length_steps",
+)  # fmt: skip
+assert len(TOTALS) == TOTALS_HEAD
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the seven reward terms (SPEC §2, paper Table tab:rewards)."""
+
+    align: float = 0.2
+    target: float = 1.0
+    energy: float = 0.05
+    heading: float = 0.3
+    tilt: float = 0.3
+    speed: float = 0.1
+    terminal: float = 1.0
+
+    def as_array(self) -> np.ndarray:
+        return np.array([getattr(self, n) for n in TERM_NAMES], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class StairTaskConfig:
+    """Every setting of the task; SPEC §2 values unless a comment says why otherwise."""
+
+    world_count: int = 4096
+    device: str | None = None  # None: Warp's default device
+    seed: int = 0
+    terrain: str = "pyramid"  # one of TERRAINS
+    # Pyramid grid: difficulty levels x variations. MuJoCo checks every robot geom against every terrain
+    # box, so the box count sets the contact cost (docs/design.md): 8 x 2 tiles with 8 bumps each.
+    terrain_levels: int = 8
+    terrain_variations: int = 2
+    micro_geometry: bool = True
+    bumps_per_tile: int = 8
+    initial_max_level: int = 2  # worlds start on levels 0..this (terrain curriculum)
+    terrain_curriculum: bool = True
+    stair_height: float = 0.10  # [m] single_stair's step (gap8 is 0.08 m)
+    stair_distance: float = 1.0  # [m] from the spawn to the step, single_stair and gap8
+    goal_distance: float | None = None  # [m]; None: the paper's curriculum (pyramid, flat), 2.0 on the stairs
+    distance_min: float = 0.5  # [m] curriculum lower bound
+    distance_scale: float = 10.0  # [m] curriculum upper bound scale: 10 exp(-1/(k+1))
+    goal_margin: float = 0.5  # [m] goals stay this far inside the tile's outer edge (the 10 m bound exceeds it)
+    observation: str = "scan6x6"  # ObservationLayout variant
+    actuation: str = "hybrid"  # ActionMapping mode
+    episode_length_s: float = 20.0  # [s] the paper gives none; Isaac Lab's usual locomotion length
+    goal_radius: float = 0.2  # [m]
+    out_of_bounds_height: float = 3.0  # [m]
+    out_of_bounds_extent: float = 10.0  # [m] from the tile centre in x or y
+    terminal_reward: float = 10.0
+    align_speed: float = 2.0  # [m/s] speed at which the align term saturates
+    energy_scale: float = 20.0  # [J]
+    speed_limit: float = 3.0  # [m/s]
+    tilt_gains: tuple[float, float] = (3.0, 7.0)  # [-] on sqrt|g_x|, sqrt|g_y|
+    weights: RewardWeights = field(default_factory=RewardWeights)
+    randomization: float = 0.2  # [-] half-width of the uniform factors (mass, inertia, friction, thrust, servo speed)
+    spawn_clearance: float = 0.015  # [m] above resting height, over micro-geometry bumps (<= 9 mm)
+    contact_margin: float = 0.005  # [m] wheel-terrain distance that counts as contact
+    contact_history: int = 3  # [control steps] a flag stays up this long after the last touch
+    propeller_margin: float = 0.003  # [m] rim-terrain distance that counts as a strike
+    propeller_rim_points: int = 8
+    propeller_ray_height: float = 0.2  # [m] above a rim point: finds terrain it has sunk into (steps <= 0.13 m)
+    validate_actions: bool = True  # one host check per step that actions are finite (a clear error on NaN)
+    log_every: int = 24  # [control steps] how often info["log"] carries episode statistics
+    solver: str = "mujoco"
+    physics_dt: float = 1.0e-3  # [s]
+    use_cuda_graph: bool = True
+    scan: HeightScanConfig = field(default_factory=HeightScanConfig)
+    terrain_dir: Path | None = None  # where the terrain USD is written; None: a temporary folder
+
+    def __post_init__(self) -> None:
+        if self.terrain not in TERRAINS:
+            raise ValueError(f"StairTaskConfig.terrain = {self.terrain!r}: choose one of {TERRAINS}")
+        if self.world_count < 1:
+            raise ValueError(f"StairTaskConfig.world_count = {self.world_count}: need at least one world")
+        if not 0.0 <= self.randomization < 1.0:
+            raise ValueError(f"StairTaskConfig.randomization = {self.randomization}: must lie in [0, 1)")
+        ObservationLayout(self.observation)
+        ActionMapping(mode=self.actuation)
+
+    def to_dict(self) -> dict:
+        """Plain data for run records."""
+        out = asdict(self)
+        out["terrain_dir"] = None if self.terrain_dir is None else str(self.terrain_dir)
+        return out
+
+
+def build_terrain(cfg: StairTaskConfig) -> tuple[terrains.Terrain, np.ndarray, np.ndarray]:
+    """The task's terrain, its tile origins (levels, variations, 3) [m] and each level's step height [m]."""
+    if cfg.terrain == "pyramid":
+        micro = terrains.MicroGeometry(bump_count=cfg.bumps_per_tile) if cfg.micro_geometry else None
+        grid = terrains.pyramid_grid(cfg.terrain_levels, cfg.terrain_variations, micro=micro, seed=cfg.seed)
+        heights = np.array([terrains.TerrainConfig().step_height(float(d)) for d in grid.difficulty])
+        return grid.terrain, grid.origins, heights
+    if cfg.terrain == "single_stair":
+        tile, height = terrains.single_stair(cfg.stair_height, cfg.stair_distance), cfg.stair_height
+    elif cfg.terrain == "gap8":
+        tile, height = terrains.gap8(cfg.stair_distance), 0.08
+    else:
+        tile, height = terrains.flat(), 0.0
+    if cfg.micro_geometry:
+        micro = terrains.MicroGeometry(bump_count=cfg.bumps_per_tile)
+        tile = terrains.roughen(tile, np.random.default_rng(cfg.seed), micro)
+    return tile, tile.spawn.reshape(1, 1, 3), np.array([height])
+
+
+class StairTask:
+    """The task in ``world_count`` worlds; observations (N, layout.size), actions (N, 6) in [-1, 1]."""
+
+    def __init__(self, cfg: StairTaskConfig = StairTaskConfig()):
+        self.cfg = cfg
+        self.layout = ObservationLayout(cfg.observation)
+        self.mapping = ActionMapping(mode=cfg.actuation)
+        self.terrain, origins, self.level_step_height = build_terrain(cfg)
+        folder = (
+            Path(cfg.terrain_dir) if cfg.terrain_dir is not None else Path(tempfile.mkdtemp(prefix="dbee-terrain-"))
+        )
+        folder.mkdir(parents=True, exist_ok=True)
+        self.terrain_path = folder / f"{self.terrain.name}.usda"
+        terrains.write_usd(self.terrain, self.terrain_path)
+        self.sim = Simulator(
+            SimConfig(
+                world_count=cfg.world_count,
+                device=cfg.device,
+                solver=cfg.solver,
+                physics_dt=cfg.physics_dt,
+                use_cuda_graph=cfg.use_cuda_graph,
+                terrain=self.terrain_path,
+            )
+        )
+        sim, n, dev = self.sim, cfg.world_count, self.sim.device
+        self.device = dev
+        self.world_count = n
+        self.control_dt = sim.control_dt
+        self.max_episode_steps = int(round(cfg.episode_length_s / sim.control_dt))
+        self.scanner = HeightScanner(self.terrain, n, dev, cfg.scan)
+        self.tile_origins = wp.array(origins.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.level_count = origins.shape[0]
+        stairs = cfg.terrain in ("single_stair", "gap8")
+        if cfg.terrain == "pyramid":
+            platform = 0.5 * terrains.TerrainConfig().size - terrains.TerrainConfig().border_width
+            platform -= terrains.TerrainConfig().ring_count * terrains.TerrainConfig().step_width
+            self.spawn_half_width = platform - 0.5  # [m] keep the spawn on the flat platform, off its edge
+        else:
+            self.spawn_half_width = 0.0 if stairs else 1.0
+        self.goal_heading = 0.0 if stairs else math.nan
+        self.goal_distance = cfg.goal_distance if cfg.goal_distance is not None else (2.0 if stairs else 0.0)
+        self.random_yaw = 0 if stairs else 1
+        self.goal_extent = 0.5 * terrains.TerrainConfig().size - cfg.goal_margin
+        q0 = sim.index.free_q_start[0]
+        self.rest_height = float(sim.model.joint_q.numpy()[q0 + 2]) + cfg.spawn_clearance
+
+        def zeros(shape, dtype=float):
+            return wp.zeros(shape, dtype=dtype, device=dev)
+
+        self.action = zeros((n, 6))
+        self.previous_action = zeros((n, 6))
+        self.goal_cmd = zeros((n, 3))
+        self.goal = zeros(n, wp.vec3)
+        self.tile_origin = zeros(n, wp.vec3)
+        self.start_distance = zeros(n)
+        self.spawn_position = zeros(n, wp.vec3)
+        self.spawn_orientation = zeros(n, wp.quat)
+        self.energy_before = zeros(n)
+        self.strike = zeros(n, int)
+        self.reward = zeros(n)
+        self.terms = zeros((n, TERM_COUNT))
+        self.reason = zeros(n, int)
+        self.done = zeros(n, bool)
+        self.time_out = zeros(n, bool)
+        self.episode_step = zeros(n, int)
+        self.episode_count = zeros(n, int)
+        self.variation = zeros(n, int)
+        self.contact_bits = zeros((n, 2), int)
+        self.wheel_flag = zeros((n, 2))
+        self.episode_sums = zeros((n, TERM_COUNT))
+        self.totals = zeros(TOTALS_HEAD + TERM_COUNT)
+        self.level_totals = zeros((self.level_count, 3))
+        self.last_reason = zeros(n, int)
+        self.last_energy = zeros(n)
+        self.last_length = zeros(n, int)
+        self.counter = zeros(1, int)
+        self.observation = zeros((n, self.layout.size))
+        self.weights = wp.array(cfg.weights.as_array(), dtype=float, device=dev)
+        rng = np.random.default_rng(cfg.seed)
+        top = min(cfg.initial_max_level, self.level_count - 1) if cfg.terrain_curriculum else self.level_count - 1
+        self.level = wp.array(rng.integers(0, top + 1, n).astype(np.int32), dtype=int, device=dev)
+        self._init_randomization()
+        r = sim.robot
+        self.wheel_radius = wp.array(np.asarray(r.wheel_radius, np.float32), dtype=float, device=dev)
+        self.propeller_radius = wp.array(np.asarray(r.propeller_radius, np.float32), dtype=float, device=dev)
+
+        # Zero-copy torch views.
+        self.obs_t = to_torch(self.observation)
+        self.action_t = to_torch(self.action)
+        self.reward_t = to_torch(self.reward)
+        self.done_t = to_torch(self.done)
+        self.time_out_t = to_torch(self.time_out)
+        self.episode_step_t = to_torch(self.episode_step)
+        self.reason_t = to_torch(self.reason)
+        self._graph = None
+        self._steps = 0
+        self.reset()
+
+    # ------------------------------------------------------------------------------------------------
+    # set-up
+
+    def _init_randomization(self) -> None:
+        sim, model, n = self.sim, self.sim.model, self.world_count
+        body_world = model.body_world.numpy()
+        shape_world = model.shape_world.numpy()
+        bodies = np.stack([np.flatnonzero(body_world == w) for w in range(n)])
+        shapes = np.stack([np.flatnonzero(shape_world == w) for w in range(n)])
+        self.world_bodies = wp.array(bodies.astype(np.int32), dtype=int, device=self.device)
+        self.world_shapes = wp.array(shapes.astype(np.int32), dtype=int, device=self.device)
+        self.nominal_mass = wp.clone(model.body_mass)
+        self.nominal_inertia = wp.clone(model.body_inertia)
+        if self.cfg.randomization > 0.0 and self.cfg.solver == "mujoco":
+            # MuJoCo takes the larger friction of a pair: the terrain goes to the bottom of the randomised
+            # range so that each world's robot friction is the pair's (nominal 0.8 -> 0.64 .. 0.96).
+            mu = model.shape_material_mu.numpy()
+            mu[shape_world == -1] = self.terrain.friction * (1.0 - self.cfg.randomization)
+            model.shape_material_mu.assign(mu)
+        self.nominal_friction = wp.clone(model.shape_material_mu)
+        self.nominal_servo_speed = wp.array(
+            np.asarray(sim.robot.servo_speed_limit, np.float32), dtype=float, device=self.device
+        )
+
+    # ------------------------------------------------------------------------------------------------
+    # the step, in launch order
+
+    def _start_episodes(self, mask: wp.array) -> None:
+        """New episodes in the worlds of ``mask``: sample, randomise, reset the simulator's worlds."""
+        cfg, sim, dev = self.cfg, self.sim, self.device
+        wp.launch(
+            sample_episode,
+            dim=self.world_count,
+            inputs=[
+                mask, self.reason, sim.state.physics.body_q, sim.index.base_body, self.goal, self.start_distance,
+                self.tile_origins, self.counter, cfg.seed, int(cfg.terrain_curriculum), self.spawn_half_width,
+                self.rest_height, self.random_yaw, self.goal_heading, self.goal_distance, cfg.distance_min,
+                cfg.distance_scale, self.goal_extent,
+            ],
+            outputs=[
+                self.level, self.variation, self.episode_count, self.episode_step, self.tile_origin,
+                self.spawn_position, self.spawn_orientation, self.goal, self.start_distance,
+            ],
+            device=dev,
+        )  # fmt: skip
+        if cfg.randomization > 0.0:
+            model, params = sim.model, sim.params
+            wp.launch(
+                randomize_world,
+                dim=self.world_count,
+                inputs=[
+                    mask, self.counter, self.world_bodies, self.world_shapes, self.nominal_mass,
+                    self.nominal_inertia, self.nominal_friction, self.nominal_servo_speed, cfg.seed,
+                    cfg.randomization,
+                ],
+                outputs=[
+                    model.body_mass, model.body_inv_mass, model.body_inertia, model.body_inv_inertia,
+                    model.shape_material_mu, params.thrust_scale, params.servo_speed_limit,
+                ],
+                device=dev,
+            )  # fmt: skip
+            if cfg.solver == "mujoco":  # the other solvers read the model arrays directly
+                sim.solver.notify_model_changed(
+                    newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
+                )
+        sim.reset_worlds(mask, self.spawn_position, self.spawn_orientation)
+        wp.copy(self.energy_before, sim.state.actuators.energy)
+
+    def _observe(self, restart: wp.array) -> None:
+        cfg, sim, dev = self.cfg, self.sim, self.device
+        phys = sim.state.physics
+        wp.launch(goal_command, dim=self.world_count, inputs=[phys.body_q, sim.index.base_body, self.goal, 1e-6],
+                  outputs=[self.goal_cmd], device=dev)  # fmt: skip
+        wp.launch(
+            wheel_contact,
+            dim=(self.world_count, 2),
+            inputs=[self.scanner.mesh.id, phys.body_q, sim.index.wheel_body, self.wheel_radius, restart,
+                    cfg.contact_margin, cfg.contact_history],
+            outputs=[self.contact_bits, self.wheel_flag],
+            device=dev,
+        )  # fmt: skip
+        if self.layout.variant == "scan6x6":
+            heights = self.scanner.scan(phys.body_q, sim.index.base_body)
+        else:
+            heights = self.scanner.ahead(phys.body_q, phys.body_qd, sim.index.base_body)
+        wp.launch(store_action, dim=(self.world_count, 6), inputs=[self.action, restart],
+                  outputs=[self.previous_action], device=dev)  # fmt: skip
+        wp.launch(
+            assemble_observation,
+            dim=self.world_count,
+            inputs=[phys.body_q, phys.body_qd, sim.index.base_body, sim.state.actuators.wheel_speed, self.wheel_flag,
+                    self.goal_cmd, heights, self.previous_action],
+            outputs=[self.observation],
+            device=dev,
+        )  # fmt: skip
+
+    def _step_device(self) -> None:
+        cfg, sim, dev = self.cfg, self.sim, self.device
+        wheels, servos, rotors = self.mapping.enabled
+        m = self.mapping
+        wp.launch(
+            action_to_command,
+            dim=self.world_count,
+            inputs=[self.action, m.wheel_scale, m.tilt_scale, m.rotor_scale, wheels, servos, rotors],
+            outputs=[sim.command],
+            device=dev,
+        )
+        sim.control_step()
+        wp.launch(advance_counter, dim=1, inputs=[], outputs=[self.counter], device=dev)
+        phys, act = sim.state.physics, sim.state.actuators
+        wp.launch(goal_command, dim=self.world_count, inputs=[phys.body_q, sim.index.base_body, self.goal, 1e-6],
+                  outputs=[self.goal_cmd], device=dev)  # fmt: skip
+        wp.launch(
+            propeller_strike,
+            dim=self.world_count,
+            inputs=[self.scanner.mesh.id, phys.body_q, sim.index.arm_body, sim.params.rotor_position,
+                    self.propeller_radius, cfg.propeller_rim_points, cfg.propeller_margin, cfg.propeller_ray_height],
+            outputs=[self.strike],
+            device=dev,
+        )  # fmt: skip
+        wp.launch(
+            task_reward,
+            dim=self.world_count,
+            inputs=[
+                phys.body_q, phys.body_qd, sim.index.base_body, self.goal, self.tile_origin, self.start_distance,
+                self.goal_cmd, act.energy, self.energy_before, self.strike, self.episode_step, self.weights,
+                self.max_episode_steps, cfg.goal_radius, cfg.out_of_bounds_height, cfg.out_of_bounds_extent,
+                cfg.terminal_reward, cfg.align_speed, cfg.energy_scale, cfg.speed_limit, *cfg.tilt_gains,
+            ],
+            outputs=[self.reward, self.terms, self.reason, self.done, self.time_out, self.episode_step],
+            device=dev,
+        )  # fmt: skip
+        wp.copy(self.energy_before, act.energy)
+        wp.launch(
+            accumulate_episodes,
+            dim=self.world_count,
+            inputs=[self.terms, self.weights, self.done, self.reason, self.episode_step, act.energy, self.wheel_flag,
+                    self.level],
+            outputs=[self.episode_sums, self.totals, self.level_totals, self.last_reason, self.last_energy,
+                     self.last_length],
+            device=dev,
+        )  # fmt: skip
+        self._start_episodes(self.done)
+        self._observe(self.done)
+
+    # ------------------------------------------------------------------------------------------------
+    # public API
+
+    @property
+    def observation_size(self) -> int:
+        return self.layout.size
+
+    def reset(self) -> tuple[torch.Tensor, dict]:
+        """Start a new episode in every world; returns the observation (N, size) and an empty info dict."""
+        everyone = wp.full(self.world_count, True, dtype=bool, device=self.device)
+        self.reason.zero_()
+        self.action.zero_()
+        self.episode_sums.zero_()
+        self._start_episodes(everyone)
+        self._observe(everyone)
+        self.reason.zero_()
+        self.done.zero_()
+        self.time_out.zero_()
+        return self.obs_t, {}
+
+    def step(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+        """Apply ``actions`` (N, 6) in [-1, 1] for one control step.
+
+        Returns ``(observation, reward, terminated, truncated, info)``: shapes (N, size), (N,), (N,), (N,).
+        Finished worlds are already reset: their observation is the new episode's first. ``truncated`` marks
+        timeouts (bootstrap them), ``terminated`` goal, collision, out of bounds and non-finite states.
+        ``info["log"]`` holds episode statistics every ``log_every`` steps. The returned tensors are views
+        that the next step overwrites.
+        """
+        actions = torch.as_tensor(actions)
+        if actions.shape != (self.world_count, 6):
+            raise ValueError(f"actions have shape {tuple(actions.shape)}; expected ({self.world_count}, 6)")
+        if self.cfg.validate_actions and not bool(torch.isfinite(actions).all()):
+            bad = torch.nonzero(~torch.isfinite(actions))[0].tolist()
+            raise ValueError(f"actions[{bad[0]}, {bad[1]}] is not finite; the policy produced NaN or inf")
+        self.action_t.copy_(actions)
+        if self.device.is_cuda and self.cfg.use_cuda_graph:
+            if self._graph is None:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._step_device()
+                self._graph = capture.graph
+            wp.capture_launch(self._graph)
+        else:
+            self._step_device()
+        self._steps += 1
+        info: dict = {"time_outs": self.time_out_t, "reason": self.reason_t}
+        if self._steps % self.cfg.log_every == 0:
+            info["log"] = self.episode_statistics(clear=True, as_log=True)
+        terminated = self.done_t & ~self.time_out_t
+        return self.obs_t, self.reward_t, terminated, self.time_out_t, info
+
+    def episode_statistics(self, clear: bool = True, as_log: bool = False) -> dict:
+        """Means over the episodes finished since the last clear (one host copy). ``as_log``: the keys
+        rsl-rl logs (``reward/<term>``, ``episode/...``, ``curriculum/...``), omitted when none finished."""
+        totals = self.totals.numpy().astype(np.float64)
+        levels = self.level_totals.numpy().astype(np.float64)
+        level = self.level.numpy()
+        if clear:
+            self.totals.zero_()
+            self.level_totals.zero_()
+        raw = dict(zip(TOTALS, totals[:TOTALS_HEAD], strict=True))
+        episodes = raw["episodes"]
+        out: dict = {"episodes": int(episodes), "level_mean": float(level.mean())}
+        if episodes > 0:
+            valid = max(episodes - raw["non_finite"], 1.0)
+            out.update(
+                success_rate=raw["goal"] / episodes,
+                collision_rate=raw["collision"] / episodes,
+                out_of_bounds_rate=raw["out_of_bounds"] / episodes,
+                timeout_rate=raw["timeout"] / episodes,
+                timeout_asymmetric_contact_rate=raw["timeout_asymmetric_contact"] / episodes,
+                non_finite=int(raw["non_finite"]),
+                energy_j=raw["energy_j"] / valid,
+                length_s=raw["length_steps"] / episodes * self.control_dt,
+            )
+            if raw["goal"] > 0:
+                out["success_energy_j"] = raw["success_energy_j"] / raw["goal"]
+                out["time_to_goal_s"] = raw["success_length_steps"] / raw["goal"] * self.control_dt
+            for i, name in enumerate(TERM_NAMES):
+                out[f"reward_{name}"] = totals[TOTALS_HEAD + i] / episodes
+        out["per_level"] = [
+            {
+                "level": i,
+                "step_height_m": float(self.level_step_height[i]),
+                "episodes": int(levels[i, 0]),
+                "success_rate": float(levels[i, 1] / levels[i, 0]) if levels[i, 0] else None,
+                "energy_j": float(levels[i, 2] / levels[i, 0]) if levels[i, 0] else None,
+            }
+            for i in range(self.level_count)
+        ]
+        if not as_log:
+            return out
+        log = {"/curriculum/level_mean": out["level_mean"]}
+        if episodes > 0:
+            for name in TERM_NAMES:
+                log[f"/reward/{name}"] = out[f"reward_{name}"]
+            for key in ("success_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate", "energy_j", "length_s"):
+                log[f"/episode/{key}"] = out[key]
+            log["/episode/non_finite"] = out["non_finite"]
+        return log

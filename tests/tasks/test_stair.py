@@ -1,0 +1,194 @@
+"""The stair task end to end: create, reset, step, shapes, resets of finished worlds only, non-finite
+worlds, domain randomisation in the model, bad actions, and the rsl-rl VecEnv adapter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from dbee.kernels.reward import GOAL, NON_FINITE, TIMEOUT
+from dbee.tasks.stair import StairTask, StairTaskConfig
+
+WORLDS = 4
+EPISODE_S = 0.5  # [s] 25 control steps: timeouts come quickly
+
+
+@pytest.fixture(scope="module")
+def task(device, tmp_path_factory):
+    cfg = StairTaskConfig(
+        world_count=WORLDS, device=device, terrain_levels=2, terrain_variations=1, bumps_per_tile=4,
+        episode_length_s=EPISODE_S, log_every=5, terrain_dir=tmp_path_factory.mktemp("terrain"),
+    )  # fmt: skip
+    return StairTask(cfg)
+
+
+def base_positions(task) -> np.ndarray:
+    return task.sim.state.physics.body_q.numpy()[task.sim.index.base_body.numpy(), :3]
+
+
+def test_reset_and_step_shapes_and_values(task):
+    obs, info = task.reset()
+    assert obs.shape == (WORLDS, 58) and obs.dtype == torch.float32 and info == {}
+    s = task.layout.slices()
+    np.testing.assert_allclose(obs[:, s["projected_gravity"]].cpu().numpy(), [[0, 0, -1]] * WORLDS, atol=1e-4)
+    np.testing.assert_allclose(torch.linalg.norm(obs[:, s["goal_command"]][:, :2], dim=1).cpu(), 1.0, atol=1e-4)
+    assert torch.all(obs[:, s["previous_action"]] == 0)
+    # Spawned 1.5 cm above resting: the scan reads base height over the platform, about rest height.
+    scan = obs[:, s["height_scan"]].cpu().numpy()
+    assert np.all((scan > 0.0) & (scan < 0.2))
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(12):
+        action = (torch.rand(WORLDS, 6, generator=generator) * 2.4 - 1.2).to(obs.device)  # beyond [-1, 1] too
+        obs, reward, terminated, truncated, info = task.step(action)
+        assert torch.isfinite(obs).all() and torch.isfinite(reward).all()
+    assert reward.shape == terminated.shape == truncated.shape == (WORLDS,)
+    assert terminated.dtype == truncated.dtype == torch.bool
+    done = (terminated | truncated).cpu()
+    expected = action.clamp(-1, 1).cpu()
+    expected[done] = 0.0  # restarted worlds see a zero previous action
+    torch.testing.assert_close(obs[:, s["previous_action"]].cpu(), expected)
+    assert "time_outs" in info
+
+
+def test_resets_touch_only_finished_worlds(task):
+    task.reset()
+    still = torch.zeros(WORLDS, 6, device=task.obs_t.device)
+    for _ in range(3):
+        task.step(still)
+    before = base_positions(task)
+    steps_before = task.episode_step.numpy().copy()
+    goal = task.goal.numpy()
+    goal[1, :2] = before[1, :2]  # world 1 is standing on its goal
+    task.goal.assign(goal)
+    _, reward, terminated, truncated, _ = task.step(still)
+    assert terminated.cpu().tolist() == [False, True, False, False] and not truncated.any()
+    assert task.last_reason.numpy()[1] == GOAL
+    assert reward[1].item() > 9.0  # the +10 terminal reward, weighted 1
+    after = base_positions(task)
+    others = [0, 2, 3]
+    assert np.all(np.linalg.norm(after[others] - before[others], axis=1) < 0.01)  # at rest: barely moved
+    np.testing.assert_array_equal(task.episode_step.numpy()[others], steps_before[others] + 1)
+    assert task.episode_step.numpy()[1] == 0
+    spawn = task.spawn_position.numpy()[1]
+    np.testing.assert_allclose(after[1], spawn, atol=1e-4)  # world 1 restarted at its new spawn
+
+
+def test_timeouts_are_reported_as_truncations(task):
+    task.reset()
+    still = torch.zeros(WORLDS, 6, device=task.obs_t.device)
+    task.episode_statistics(clear=True)
+    for _ in range(task.max_episode_steps - 1):
+        _, _, terminated, truncated, _ = task.step(still)
+        assert not truncated.any()
+    _, _, terminated, truncated, info = task.step(still)
+    assert truncated.all() and not terminated.any()
+    assert torch.equal(info["time_outs"], truncated)
+    assert np.all(task.last_reason.numpy() == TIMEOUT)
+    stats = task.episode_statistics()
+    assert stats["episodes"] == WORLDS and stats["timeout_rate"] == 1.0
+    assert stats["length_s"] == pytest.approx(EPISODE_S)
+    assert stats["energy_j"] > 0.0  # wheel loops and idle rotors draw power
+
+
+def test_a_non_finite_world_is_reset_and_counted(task):
+    task.reset()
+    still = torch.zeros(WORLDS, 6, device=task.obs_t.device)
+    task.step(still)
+    task.episode_statistics(clear=True)
+    state = task.sim.state.physics
+    q = state.joint_q.numpy()
+    q[task.sim.index.free_q_start[2] : task.sim.index.free_q_start[2] + 3] = np.nan
+    state.joint_q.assign(q)
+    body_q = state.body_q.numpy()
+    body_q[task.sim.index.base_body.numpy()[2]] = np.nan
+    state.body_q.assign(body_q)
+    obs, reward, terminated, truncated, _ = task.step(still)
+    assert terminated.cpu().tolist() == [False, False, True, False]
+    assert task.last_reason.numpy()[2] == NON_FINITE
+    assert torch.isfinite(obs).all() and torch.isfinite(reward).all()
+    assert task.episode_statistics()["non_finite"] == 1
+    for _ in range(3):  # and it stays healthy
+        obs, *_ = task.step(still)
+    assert torch.isfinite(obs).all()
+
+
+def test_randomization_is_written_into_the_model(task):
+    task.reset()
+    factor = task.sim.model.body_mass.numpy() / task.nominal_mass.numpy()
+    assert factor.min() >= 0.8 - 1e-6 and factor.max() <= 1.2 + 1e-6 and factor.std() > 0.01
+    thrust = task.sim.params.thrust_scale.numpy()
+    assert thrust.min() >= 0.8 - 1e-6 and thrust.max() <= 1.2 + 1e-6 and thrust.std() > 0.01
+
+
+def test_bad_actions_are_refused(task):
+    task.reset()
+    bad = torch.zeros(WORLDS, 6, device=task.obs_t.device)
+    bad[3, 4] = float("nan")
+    with pytest.raises(ValueError, match=r"actions\[3, 4\] is not finite"):
+        task.step(bad)
+    with pytest.raises(ValueError, match="expected"):
+        task.step(torch.zeros(WORLDS, 5))
+
+
+def test_driving_toward_the_goal_is_rewarded(task):
+    """Physically sensible: wheels driven along the goal direction give a positive align term."""
+    task.reset()
+    s = task.layout.slices()
+    obs = task.obs_t
+    align = []
+    for _ in range(20):
+        cmd = obs[:, s["goal_command"]]
+        action = torch.zeros(WORLDS, 6, device=obs.device)
+        turn = 0.1 * cmd[:, 2]
+        action[:, 0] = 0.15 - turn
+        action[:, 1] = 0.15 + turn
+        obs, *_ = task.step(action)
+        align.append(task.terms.numpy()[:, 0].copy())
+    assert np.mean(align[-10:]) > 0.05
+
+
+def test_logs_every_few_steps(task):
+    task.reset()
+    still = torch.zeros(WORLDS, 6, device=task.obs_t.device)
+    logged = [i for i in range(10) if "log" in task.step(still)[4]]
+    assert len(logged) == 2  # log_every = 5
+
+
+def test_rsl_rl_runner_learns_one_iteration(task, tmp_path):
+    from dbee.tasks.rsl import RslVecEnv
+    from rsl_rl.runners import OnPolicyRunner
+
+    env = RslVecEnv(task)
+    cfg = {
+        "num_steps_per_env": 4, "save_interval": 100, "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "algorithm": {"class_name": "PPO", "num_learning_epochs": 1, "num_mini_batches": 1},
+        "actor": {"class_name": "MLPModel", "hidden_dims": [16], "obs_normalization": True,
+                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.5}},
+        "critic": {"class_name": "MLPModel", "hidden_dims": [16], "obs_normalization": True},
+    }  # fmt: skip
+    runner = OnPolicyRunner(env, cfg, log_dir=None, device=env.device)
+    before = [p.detach().clone() for p in runner.alg.actor.parameters()]
+    runner.learn(num_learning_iterations=1)
+    after = list(runner.alg.actor.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
+
+
+def test_paper_layout_has_23_values(device, tmp_path):
+    cfg = StairTaskConfig(world_count=2, device=device, terrain="flat", observation="paper23", terrain_dir=tmp_path)
+    task = StairTask(cfg)
+    obs, _ = task.reset()
+    assert obs.shape == (2, 23)
+    obs, *_ = task.step(torch.zeros(2, 6, device=obs.device))
+    assert torch.isfinite(obs).all()
+
+
+@pytest.mark.parametrize("field, value", [("terrain", "moon"), ("world_count", 0), ("randomization", 1.5)])
+def test_bad_config_names_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        StairTaskConfig(**{field: value})
+
+
+def test_warp_views_are_zero_copy(task):
+    assert task.obs_t.data_ptr() == task.observation.ptr
+    assert wp.get_device(task.device).is_cuda == task.obs_t.is_cuda

@@ -15,7 +15,6 @@ import argparse
 import gc
 import json
 import os
-import subprocess
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,6 +23,7 @@ import numpy as np
 import warp as wp
 
 from dbee.actuation import rotor_speed_for_pwm
+from dbee.provenance import git_commit, gpu_memory_mib
 from dbee.sim import SOLVERS, SimConfig, Simulator
 
 DEFAULT_DT = {"featherstone": 5e-4, "semi_implicit": 5e-5, "mujoco": 1e-3}  # [s], see docs/design.md
@@ -42,20 +42,6 @@ class Args:
     json: Path | None = None
 
 
-def _commit() -> str:
-    if os.environ.get("DBEE_COMMIT"):  # the GPU machine's copy of the tree has no .git
-        return os.environ["DBEE_COMMIT"]
-    try:
-        return (
-            subprocess.run(
-                ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
-            ).stdout.strip()
-            or "unknown"
-        )
-    except OSError:
-        return "unknown"
-
-
 def _command(sim: Simulator) -> np.ndarray:
     w = float(rotor_speed_for_pwm(1300.0, sim.robot))
     cmd = np.zeros((sim.world_count, 6), np.float32)
@@ -65,20 +51,14 @@ def _command(sim: Simulator) -> np.ndarray:
     return cmd
 
 
-def _memory(device) -> float | None:
-    """GPU memory [MiB] held from Warp's pool right now (None on the CPU). Warp cannot reset its high-water
-    mark, so each case reports what it holds after its run, minus what was held before it was built."""
-    return wp.get_mempool_used_mem_current(device) / 2**20 if device.is_cuda and wp.is_mempool_enabled(device) else None
-
-
 def _held_since(device, before: float | None) -> float | None:
-    now = _memory(device)
+    now = gpu_memory_mib(device)
     return None if now is None or before is None else now - before
 
 
 def forward_case(solver: str, worlds: int, graph: bool, args: Args) -> dict:
     dt = DEFAULT_DT[solver]
-    held_before = _memory(wp.get_device(args.device))
+    held_before = gpu_memory_mib(wp.get_device(args.device))
     sim = Simulator(
         SimConfig(world_count=worlds, device=args.device, solver=solver, physics_dt=dt, use_cuda_graph=graph)
     )
@@ -123,7 +103,7 @@ def _sum_x(body_q: wp.array(dtype=wp.transform), base: wp.array(dtype=int), loss
 
 def gradient_case(worlds: int, args: Args) -> dict:
     cfg = SimConfig.for_gradients(world_count=worlds, device=args.device)
-    held_before = _memory(wp.get_device(args.device))
+    held_before = gpu_memory_mib(wp.get_device(args.device))
     sim = Simulator(cfg)
     cmd = _command(sim)
 
@@ -210,7 +190,7 @@ def main(args: Args) -> dict:
     device = wp.get_device(args.device)
     result = {
         "date": time.strftime("%Y-%m-%d"),
-        "commit": _commit(),
+        "commit": git_commit(),
         "device": device.name if device.is_cuda else "cpu",
         "warp": wp.__version__,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},

@@ -241,6 +241,7 @@ class StairTask:
         self.time_out_t = to_torch(self.time_out)
         self.episode_step_t = to_torch(self.episode_step)
         self.reason_t = to_torch(self.reason)
+        self.validate_actions = cfg.validate_actions  # switchable at run time (benchmarks turn it off)
         self._graph = None
         self._steps = 0
         self.reset()
@@ -422,7 +423,7 @@ class StairTask:
         actions = torch.as_tensor(actions)
         if actions.shape != (self.world_count, 6):
             raise ValueError(f"actions have shape {tuple(actions.shape)}; expected ({self.world_count}, 6)")
-        if self.cfg.validate_actions and not bool(torch.isfinite(actions).all()):
+        if self.validate_actions and not bool(torch.isfinite(actions).all()):
             bad = torch.nonzero(~torch.isfinite(actions))[0].tolist()
             raise ValueError(f"actions[{bad[0]}, {bad[1]}] is not finite; the policy produced NaN or inf")
         self.action_t.copy_(actions)

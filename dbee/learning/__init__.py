@@ -1,0 +1,1 @@
+"""Learning on the stair task: PPO (rsl-rl-lib) and, later, gradient-based refinement."""

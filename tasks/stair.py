@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -427,11 +428,9 @@ class StairTask:
             bad = torch.nonzero(~torch.isfinite(actions))[0].tolist()
             raise ValueError(f"actions[{bad[0]}, {bad[1]}] is not finite; the policy produced NaN or inf")
         self.action_t.copy_(actions)
-        if self.device.is_cuda and self.cfg.use_cuda_graph:
-            if self._graph is None:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self._step_device()
-                self._graph = capture.graph
+        if self.device.is_cuda and self.cfg.use_cuda_graph and self._graph is None:
+            self._graph = self._capture()  # this step runs eagerly while the next ones are recorded
+        elif self._graph:
             wp.capture_launch(self._graph)
         else:
             self._step_device()
@@ -441,6 +440,18 @@ class StairTask:
             info["log"] = self.episode_statistics(clear=True, as_log=True)
         terminated = self.done_t & ~self.time_out_t
         return self.obs_t, self.reward_t, terminated, self.time_out_t, info
+
+    def _capture(self):
+        """Run one task step eagerly (compiling and allocating), then record one as a CUDA graph; returns
+        the graph, or False (eager from then on, with a warning) where a launch cannot be captured."""
+        self._step_device()
+        try:
+            with wp.ScopedCapture(device=self.device) as capture:
+                self._step_device()
+        except Exception as error:  # noqa: BLE001 - any capture failure falls back to eager stepping
+            warnings.warn(f"StairTask: CUDA graph capture failed ({error}); stepping eagerly", stacklevel=3)
+            return False
+        return capture.graph
 
     def episode_statistics(self, clear: bool = True, as_log: bool = False) -> dict:
         """Means over the episodes finished since the last clear (one host copy). ``as_log``: the keys

@@ -1,0 +1,1 @@
+"""Deployment: exported policies and the MAVLink runtime for ArduPilot."""

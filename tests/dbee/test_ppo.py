@@ -1,0 +1,136 @@
+"""PPO: GAE and time-out bootstrapping against hand computations; the training loop's files, resume and
+divergence handling on a tiny CPU run."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from types import SimpleNamespace
+
+import pytest
+import torch
+from dbee.tasks.stair import StairTaskConfig
+from tensordict import TensorDict
+
+from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError, train
+
+GAMMA, LAM = 0.9, 0.8
+
+
+def tiny_ppo(num_envs: int, steps: int):
+    from rsl_rl.algorithms import PPO
+
+    obs = TensorDict({"policy": torch.zeros(num_envs, 3), "critic": torch.zeros(num_envs, 3)}, batch_size=[num_envs])
+    cfg = replace(PPOConfig(), steps_per_env=steps, gamma=GAMMA, lam=LAM, actor_hidden=(4,), critic_hidden=(4,))
+    rsl = cfg.rsl_cfg()
+    rsl["multi_gpu"] = None
+    env = SimpleNamespace(num_envs=num_envs, num_actions=1)
+    return PPO.construct_algorithm(obs, env, rsl, "cpu"), obs
+
+
+class ConstantCritic(torch.nn.Module):
+    """Stands in for the critic's last-value forward pass: returns fixed values."""
+
+    def __init__(self, values):
+        super().__init__()
+        self.values = values
+
+    def forward(self, obs):
+        return self.values
+
+    def get_hidden_state(self):
+        return None
+
+    def reset(self, dones=None, hidden_state=None):
+        pass
+
+
+def test_gae_matches_the_hand_computation():
+    alg, obs = tiny_ppo(num_envs=1, steps=3)
+    st = alg.storage
+    st.rewards[:, 0, 0] = torch.tensor([1.0, 0.0, 2.0])
+    st.values[:, 0, 0] = torch.tensor([0.5, 1.0, 1.5])
+    st.dones[:, 0, 0] = torch.tensor([0, 1, 0], dtype=torch.uint8)  # the episode ends after step 1
+    alg.critic = ConstantCritic(torch.tensor([[3.0]]))  # V(s_3)
+    alg.normalize_advantage_per_mini_batch = True  # keep the raw advantages
+    alg.compute_returns(obs)
+    # By hand, backwards: delta_t = r_t + gamma (1 - done_t) V_{t+1} - V_t,
+    # A_t = delta_t + gamma lam (1 - done_t) A_{t+1}
+    d2 = 2.0 + 0.9 * 3.0 - 1.5  # 3.2
+    a2 = d2
+    d1 = 0.0 - 1.0  # done: no bootstrap
+    a1 = d1
+    d0 = 1.0 + 0.9 * 1.0 - 0.5  # 1.4
+    a0 = d0 + 0.9 * 0.8 * a1  # 0.68
+    expected_returns = torch.tensor([a0 + 0.5, a1 + 1.0, a2 + 1.5])
+    torch.testing.assert_close(st.returns[:, 0, 0], expected_returns)
+    torch.testing.assert_close(st.advantages[:, 0, 0], torch.tensor([a0, a1, a2]))
+
+
+def test_time_outs_are_bootstrapped_with_the_value():
+    alg, obs = tiny_ppo(num_envs=2, steps=1)
+    alg.act(obs)
+    alg.transition.values = torch.tensor([[2.0], [5.0]])
+    rewards = torch.tensor([1.0, 1.0])
+    alg.process_env_step(obs, rewards, torch.tensor([1, 1]), {"time_outs": torch.tensor([True, False])})
+    # A time-out is not a terminal state: r + gamma V(s) stands in for the cut-off tail.
+    torch.testing.assert_close(alg.storage.rewards[0, :, 0], torch.tensor([1.0 + GAMMA * 2.0, 1.0]))
+
+
+def tiny_run(tmp_path, **overrides) -> TrainConfig:
+    task = StairTaskConfig(world_count=4, device="cpu", terrain="flat", episode_length_s=0.2,
+                           terrain_dir=tmp_path / "terrain")  # fmt: skip
+    ppo = replace(PPOConfig(), steps_per_env=4, actor_hidden=(8,), critic_hidden=(8,), mini_batches=1)
+    values = dict(task=task, ppo=ppo, iterations=2, checkpoint_every=1, out=tmp_path / "run", tensorboard=False)
+    values.update(overrides)
+    return TrainConfig(**values)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ppo")
+    cfg = tiny_run(tmp)
+    return cfg, train(cfg, progress=False)
+
+
+def test_training_writes_its_files(trained):
+    cfg, summary = trained
+    out = cfg.out
+    assert summary["status"] == "completed" and summary["iterations_done"] == 2
+    assert summary["env_steps"] == 2 * 4 * 4
+    for name in ("config.json", "log.jsonl", "checkpoint.pt", "policy.pt", "summary.json"):
+        assert (out / name).is_file(), name
+    assert not list(out.glob("*.tmp*"))  # atomic writes leave no temporaries
+    rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [0, 1] and all(r["steps_per_s"] > 0 for r in rows)
+    config = json.loads((out / "config.json").read_text())
+    assert config["config"]["task"]["world_count"] == 4 and config["config"]["ppo"]["gamma"] == 0.99
+    policy = torch.jit.load(str(out / "policy.pt"))
+    obs = torch.randn(5, 58)
+    action = policy(obs)
+    assert action.shape == (5, 6) and torch.equal(action, policy(obs))  # deterministic
+
+
+def test_resume_continues_the_run(trained):
+    cfg, _ = trained
+    summary = train(replace(cfg, iterations=3, resume=True), progress=False)
+    assert summary["iterations_done"] == 3 and summary["env_steps"] == 3 * 4 * 4
+    rows = [json.loads(line) for line in (cfg.out / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [0, 1, 2]
+
+
+def test_resume_without_checkpoint_is_refused(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train(tiny_run(tmp_path, resume=True), progress=False)
+
+
+def test_divergence_stops_and_keeps_the_last_checkpoint(trained, monkeypatch):
+    from rsl_rl.algorithms import PPO
+
+    cfg, _ = trained
+    before = (cfg.out / "checkpoint.pt").read_bytes()
+    monkeypatch.setattr(PPO, "update", lambda self: {"value": float("nan"), "surrogate": 0.0})
+    with pytest.raises(TrainingDivergedError, match="diverged"):
+        train(replace(cfg, iterations=10, resume=True), progress=False)
+    assert (cfg.out / "checkpoint.pt").read_bytes() == before
+    assert json.loads((cfg.out / "summary.json").read_text())["status"] == "diverged"

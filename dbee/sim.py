@@ -237,7 +237,8 @@ class Simulator:
             if not terrain_path.is_file():
                 raise ValueError(f"SimConfig.terrain = {terrain_path}: file not found (write one with dbee.terrain)")
             first = len(scene.shape_type)
-            scene.add_usd(str(terrain_path))
+            # Colliders only: the render mesh is for viewers (loading it runs a CPU kernel for normals).
+            scene.add_usd(str(terrain_path), load_visual_shapes=False)
             for i in range(first, len(scene.shape_type)):
                 for key, value in contact.items():
                     getattr(scene, f"shape_material_{key}")[i] = value

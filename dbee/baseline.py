@@ -1,0 +1,269 @@
+"""The paper's decoupled baseline controller (SPEC §4, eq. decouple_throttle / decouple_tilt), from the
+observation vector alone, so the same object runs inside the task and behind MAVLink on the robot.
+
+    pwm_1 = pwm_2 = pwm_hold + PID(theta_ref - theta)          (eq. decouple_throttle)
+    sigma_1 = sigma_2 = -(theta + T_lead * q) + delta_sigma     (eq. decouple_tilt, "approximately -theta")
+    wheel_ref_{L,R} = forward * clip(d_x, 0, 1) -/+ turn_gain * sin(alpha)
+
+Pitch convention (measured, ``tests/dbee/test_baseline.py``): ``theta`` is the base's rotation about its
+own +y axis (y points left), ``theta = atan2(g_x, -g_z)`` from the projected gravity ``g``; a base
+rotated nose-down has ``g_x > 0``, so positive ``theta`` leans forward and negative leans back. The
+pitch rate ``q`` is the body angular velocity's y component. The paper's sign is the same: its
+Decouple-1 drifts more negative "due to the torque generated from the wheels" while climbing, and a
+forward wheel torque reacts on the base about -y, i.e. leans it back; its RL policy "leans backward"
+at a mean pitch of -38 degrees.
+
+Why the structure works in this geometry, and where it does not (all lengths from dbee.description):
+the servo axes sit d = 0.04 m above the wheel axle and the axle r = 0.03 m above the ground, the thrust
+line passes through the servo axis, and the arms tilt by sigma relative to the base. About the wheel
+contact line, with both thrusts F [N] in total and the tilt law above (T_lead = 0), the pitch torque is
+
+    tau(theta, F) = m g h sin(theta) + F [d sin(delta_sigma - theta) + r sin(delta_sigma)]
+
+(m g h: gravity's tipping moment of the base and arms, their centre of mass h above the axle; measured
+about 0.03 N m). Hence:
+
+* The tilt term ``-theta`` is what holds pitch: it turns the thrust vector against the lean and gives
+  a stiffness d F - m g h, positive once F exceeds m g h / d (about 0.75 N, ~1180 us).
+* The throttle's pitch authority is ``d sin(delta_sigma - theta) + r sin(delta_sigma)`` [m], which is
+  zero near theta = delta_sigma (1 + r/d) and changes sign across it. The paper's PID sign (more
+  throttle raises theta) is right only where theta < delta_sigma (1 + r/d); "delta_sigma is a small
+  bias used to maintain pitch control" is this lever.
+* A pitch reference theta_ref != 0 needs delta_sigma between theta_ref d/(d + r) and 0: then the
+  throttle acts with the PID's sign at theta_ref, and at theta = 0 any thrust leans the robot back
+  towards theta_ref (a positive delta_sigma tips it forward onto the box; there the PID, its sign now
+  wrong, cuts the throttle that would right it: measured stuck at +20 degrees).
+* theta_ref = 0 can only be held with delta_sigma = 0 (vertical thrust through the contact line); the
+  throttle then has no first-order authority at all and the tilt term alone holds the pitch.
+* Without the lead term the thrust-vectoring mode oscillates by +-20 degrees (the servo's 10 ms delay
+  and 10.5 rad/s slew lag the pitch); commanding the servos to the pitch predicted T_lead ahead damps it.
+
+The paper's Decouple-1 pitch of -80 degrees is not reachable here: the base box (12 x 12 x 6 cm, its
+floor 2 cm above the ground) touches the ground at about -20 degrees. ``DECOUPLE_1`` maps it to the
+deepest lean back that keeps the box clear, -15 degrees; ``DECOUPLE_2`` is the paper's 0 degrees.
+
+Hardware runtime: this module imports only dbee.observation, dbee.actuation and dbee.asset (no
+simulator, no task).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dbee.actuation import ActionMapping, rotor_speed_for_pwm
+from dbee.asset import RobotParams, load_robot_params, open_stage
+from dbee.observation import ObservationLayout
+
+DEFAULT_ASSET = Path(__file__).resolve().parents[1] / "assets" / "doublebee" / "doublebee.usda"
+
+
+@dataclass(frozen=True)
+class DecoupledConfig:
+    """Gains and references of the decoupled controller; angles in rad, PWM in µs, times in s."""
+
+    theta_ref: float = math.radians(-15.0)  # [rad] pitch reference (DECOUPLE_1's; see the module docstring)
+    # [rad] world-frame thrust tilt bias: in (theta_ref d/(d+r), 0) = (-8.6, 0) deg for -15 deg, so the
+    # throttle keeps the PID's sign at theta_ref and thrust at theta = 0 leans the robot back, not forward.
+    delta_sigma: float = math.radians(-5.0)
+    # [µs] throttle feedforward: the paper's Decouple-1 mean PWM (1355 µs, SPEC §4). Measured here: -15 deg
+    # with delta_sigma = -5 deg settles at 1344 µs, so the integral only trims. Not the hover PWM (1593 µs,
+    # RobotParams.hover_pwm()): that would carry the whole weight and lift the wheels off the ground.
+    pwm_hold: float = 1350.0
+    # [µs/rad] 26 µs/deg: on the 4.3 mm lever at -15 deg, ~0.04 N m/rad of stiffness on top of d F - m g h;
+    # 800 (no integral) left 4-7 deg of error.
+    kp: float = 1500.0
+    ki: float = 6000.0  # [µs/(rad s)] integral corner kp/ki = 0.25 s: 3000 left a 1 deg error for 1.5 s after the ramp
+    kd: float = 200.0  # [µs s/rad] on the measured pitch rate; 0 left a +-1 deg wobble, 100-300 settled alike
+    integral_limit: float = 150.0  # [µs] bound on ki * integral: +-20 % mass and thrust move the trim <= ~100 µs
+    derivative_filter: float = 0.02  # [s] first-order filter on the gyro rate: one control period (noise on hardware)
+    # [s] servo command leads the pitch by T q: damps the thrust-vectoring mode. Measured on Decouple-2: 0 s,
+    # a +-20 deg limit cycle; 0.05 s, 2.7 deg error 2 s after the start; 0.08 s, 0.5 deg; 0.1 s oscillated
+    # by +-2 deg under a wheel-speed step.
+    tilt_lead: float = 0.08
+    # [µs] throttle range. Ground mode: 1550 µs gives 3.35 N, 90 % of the 3.73 N weight, so the wheels keep
+    # their load; without the cap the PID reached 1934 µs in tests and flipped the robot off the ground.
+    pwm_min: float = 1000.0
+    pwm_max: float = 1550.0
+    # [rad/s] wheel speed towards the goal: 0.45 m/s on 3 cm wheels (the paper's Decouple-1: mean 0.31, peak
+    # 0.65 m/s). Measured on the roughened, randomised 1 cm step: 10 rad/s stalled at the edge in most worlds
+    # of two of four terrain seeds, 15 rad/s in none (final gains: 16 of 16 climbed); momentum carries it.
+    forward_speed: float = 15.0
+    # [rad/s^2] slew of the forward wheel reference: a step to 10 rad/s kicks the base back by the wheels'
+    # reaction torque (measured 20 deg, onto the box); 15 rad/s^2 = 0.45 m/s^2 reaches speed in 1 s. While
+    # it accelerates the base leans back by about m a r / (d F - m g h) = 7 deg more.
+    forward_acceleration: float = 15.0
+    # [rad/s] differential wheel speed per unit heading command sin(alpha): yaw rate 2 r k / track =
+    # 2 * 0.03 * 3 / 0.17 = 1.1 rad/s at sin(alpha) = 1.
+    turn_gain: float = 3.0
+    control_dt: float = 0.02  # [s] the policy period (50 Hz, SPEC §1)
+
+    def __post_init__(self) -> None:
+        if not self.pwm_min <= self.pwm_hold <= self.pwm_max:
+            raise ValueError(f"DecoupledConfig: pwm_hold {self.pwm_hold} µs outside [{self.pwm_min}, {self.pwm_max}]")
+        for name in ("integral_limit", "derivative_filter", "tilt_lead", "forward_acceleration", "control_dt"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"DecoupledConfig.{name} = {getattr(self, name)}: must be non-negative")
+        if not self.control_dt > 0.0:
+            raise ValueError("DecoupledConfig.control_dt must be positive")
+
+
+# Decouple-1 (paper: theta_ref = -80 deg, the successful climb) mapped to dbee's deepest clear lean back.
+DECOUPLE_1 = DecoupledConfig()
+# Decouple-2 (paper: theta_ref = 0 deg, standing). delta_sigma must be 0 (see the module docstring); the
+# throttle then has no first-order pitch authority, so the gains are small: the paper's PID sign is
+# right for a lean back (it adds the thrust that rights it) and wrong for a lean forward, where a large
+# kp would cut the thrust below m g h / d. No integral: with no authority it could only wind up
+# (measured: ki = 3000 ran the throttle into its 1550 µs cap). pwm_hold: the paper's Decouple-2 mean,
+# 1348 µs (1.8 N, stiffness d F - m g h ~ 0.04 N m/rad).
+DECOUPLE_2 = DecoupledConfig(
+    theta_ref=0.0, delta_sigma=0.0, pwm_hold=1350.0, kp=300.0, ki=0.0, kd=50.0, integral_limit=0.0
+)
+PRESETS = {1: DECOUPLE_1, 2: DECOUPLE_2}
+
+
+def load_default_robot() -> RobotParams:
+    """The shipped asset's actuator parameters (PWM map and limits)."""
+    return load_robot_params(open_stage(DEFAULT_ASSET))
+
+
+def pitch_from_gravity(projected_gravity: torch.Tensor) -> torch.Tensor:
+    """Pitch [rad] about the body +y axis (positive leans forward), shape (N,), from gravity (N, 3) in the
+    body frame: atan2(g_x, -g_z). The ZYX Euler pitch at zero roll, and it keeps its sign past 90 deg."""
+    return torch.atan2(projected_gravity[:, 0], -projected_gravity[:, 2])
+
+
+class CommandToAction:
+    """Inverse of :class:`dbee.actuation.ActionMapping` (hybrid mode): actuator references -> action.
+
+    The PWM -> rotor speed map is affine between the ESC limits (eq. omegatopwm), so it is evaluated once
+    through :func:`dbee.actuation.rotor_speed_for_pwm` at both limits and interpolated on the device.
+    Both rotors get a positive action: ActionMapping gives rotor 2 the speed -rotor_scale * a_R^p, which
+    is the counter-rotation SPEC §2 asks for.
+    """
+
+    def __init__(self, robot: RobotParams, mapping: ActionMapping | None = None):
+        mapping = mapping if mapping is not None else ActionMapping()
+        if mapping.mode != "hybrid":
+            raise ValueError(f"CommandToAction inverts the hybrid mapping; got mode {mapping.mode!r}")
+        self.mapping = mapping
+        self.pwm_limits = tuple(float(p) for p in robot.pwm_limits)  # [µs]
+        speed = rotor_speed_for_pwm(np.array(self.pwm_limits), robot)  # [rad/s] at (min, max)
+        self.speed_at_min = float(speed[0])
+        self.speed_per_pwm = float((speed[1] - speed[0]) / (self.pwm_limits[1] - self.pwm_limits[0]))  # [rad/(s µs)]
+
+    def rotor_speed(self, pwm: torch.Tensor) -> torch.Tensor:
+        """Rotor speed magnitude [rad/s] whose PWM is ``pwm`` [µs] (clipped to the ESC range), same shape."""
+        lo, hi = self.pwm_limits
+        return self.speed_at_min + (pwm.clamp(lo, hi) - lo) * self.speed_per_pwm
+
+    def __call__(self, pwm: torch.Tensor, wheel_ref: torch.Tensor, tilt_ref: torch.Tensor) -> torch.Tensor:
+        """Action in [-1, 1], shape (N, 6), from rotor PWM [µs] (N,), wheel speed references [rad/s] (N, 2)
+        (left, right) and one tilt reference [rad] (N,) for both servos."""
+        m = self.mapping
+        rotor = self.rotor_speed(pwm) / m.rotor_scale
+        tilt = tilt_ref / m.tilt_scale
+        action = torch.stack(
+            (wheel_ref[:, 0] / m.wheel_scale, wheel_ref[:, 1] / m.wheel_scale, tilt, tilt, rotor, rotor), dim=1
+        )
+        return action.clamp(-1.0, 1.0)
+
+
+class DecoupledController:
+    """The decoupled controller for ``world_count`` worlds: observation (N, layout.size) -> action (N, 6).
+
+    State per world: the PID integral [rad s], the filtered pitch rate [rad/s] and the ramped forward wheel
+    reference [rad/s]; :meth:`reset` clears them for the worlds that start a new episode. After a call,
+    ``pitch`` [rad], ``pid_output`` [µs] and ``pwm`` [µs] (each (N,)) hold what was commanded.
+    """
+
+    def __init__(
+        self,
+        cfg: DecoupledConfig,
+        layout: ObservationLayout,
+        world_count: int,
+        device: str | torch.device = "cpu",
+        robot: RobotParams | None = None,
+    ):
+        if world_count < 1:
+            raise ValueError(f"DecoupledController: world_count = {world_count}, need at least one")
+        self.cfg = cfg
+        self.layout = layout
+        self.world_count = world_count
+        self.device = torch.device(device)
+        self.robot = robot if robot is not None else load_default_robot()
+        self.to_action = CommandToAction(self.robot)
+        slices = layout.slices()
+        self._gravity = slices["projected_gravity"]
+        self._omega = slices["base_angular_velocity"]
+        self._goal = slices["goal_command"]
+        # Filter weight of the new gyro sample per control step (1 with no filter).
+        self._rate_weight = cfg.control_dt / (cfg.derivative_filter + cfg.control_dt)
+
+        def zeros() -> torch.Tensor:
+            return torch.zeros(world_count, dtype=torch.float32, device=self.device)
+
+        self.integral = zeros()  # [rad s]
+        self.rate = zeros()  # [rad/s] filtered pitch rate
+        self.forward = zeros()  # [rad/s] ramped forward wheel reference
+        self._fresh = torch.ones(world_count, dtype=torch.bool, device=self.device)
+        self.pitch = zeros()
+        self.pid_output = zeros()
+        self.pwm = zeros()
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Clear the state of the worlds in ``mask`` (bool (N,)); all worlds when None."""
+        if mask is None:
+            mask = torch.ones(self.world_count, dtype=torch.bool, device=self.device)
+        mask = torch.as_tensor(mask, device=self.device).to(torch.bool)
+        if mask.shape != (self.world_count,):
+            raise ValueError(f"reset mask has shape {tuple(mask.shape)}; expected ({self.world_count},)")
+        for state in (self.integral, self.rate, self.forward):
+            state.masked_fill_(mask, 0.0)
+        self._fresh |= mask
+
+    @torch.no_grad()
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        """Action in [-1, 1], shape (world_count, 6), from the observation (world_count, layout.size)."""
+        cfg = self.cfg
+        obs = torch.as_tensor(observation, device=self.device, dtype=torch.float32)
+        if obs.shape != (self.world_count, self.layout.size):
+            raise ValueError(
+                f"observation has shape {tuple(obs.shape)}; expected ({self.world_count}, {self.layout.size}) "
+                f"for the {self.layout.variant} layout"
+            )
+        theta = pitch_from_gravity(obs[:, self._gravity])
+        measured_rate = obs[:, self._omega][:, 1]
+        # A world's first sample after a reset initialises the filter (no derivative kick from zero).
+        weight = torch.where(self._fresh, 1.0, self._rate_weight)
+        self.rate += weight * (measured_rate - self.rate)
+        self._fresh.zero_()
+
+        error = cfg.theta_ref - theta
+        pid = cfg.kp * error - cfg.kd * self.rate  # derivative on the measurement: no kick from reference steps
+        if cfg.ki > 0.0:
+            candidate = self.integral + error * cfg.control_dt
+            unclipped = cfg.pwm_hold + pid + cfg.ki * candidate
+            # Conditional integration: hold the integral while the throttle saturates in the error's direction.
+            saturated = ((unclipped > cfg.pwm_max) & (error > 0)) | ((unclipped < cfg.pwm_min) & (error < 0))
+            bound = cfg.integral_limit / cfg.ki
+            self.integral = torch.where(saturated, self.integral, candidate).clamp(-bound, bound)
+            pid = pid + cfg.ki * self.integral
+        self.pitch = theta
+        self.pid_output = pid
+        self.pwm = (cfg.pwm_hold + pid).clamp(cfg.pwm_min, cfg.pwm_max)
+        tilt = cfg.delta_sigma - (theta + cfg.tilt_lead * self.rate)
+
+        goal = obs[:, self._goal]  # (d_x^B, d_y^B, sin(alpha))
+        target = cfg.forward_speed * goal[:, 0].clamp(0.0, 1.0)
+        step = cfg.forward_acceleration * cfg.control_dt
+        self.forward += (target - self.forward).clamp(-step, step)
+        # sin(alpha) vanishes with the goal straight behind: turn at the full rate towards its side there.
+        behind = torch.where(goal[:, 1] >= 0.0, 1.0, -1.0)
+        turn = cfg.turn_gain * torch.where(goal[:, 0] >= 0.0, goal[:, 2], behind)
+        wheels = torch.stack((self.forward - turn, self.forward + turn), dim=1)  # left slower turns left
+        return self.to_action(self.pwm, wheels, tilt)

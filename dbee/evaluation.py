@@ -1,0 +1,319 @@
+"""Evaluation of a controller on the stair task (SPEC §3, §4): success, energy, power, failure modes and
+per-difficulty results over a fixed number of finished episodes; the summary file and its plot.
+
+Controllers share one small protocol (:class:`Controller`): ``reset(mask)`` for the worlds that start a
+new episode and ``__call__(observation) -> action``, observation (N, layout.size), action (N, 6) in
+[-1, 1]. Three kinds exist: the decoupled baseline (:mod:`dbee.baseline`), uniform random actions, and a
+TorchScript policy file (:func:`load_controller`, what ``scripts/train.py`` exports as ``policy.pt``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from dbee.baseline import PRESETS, DecoupledController
+from dbee.observation import ObservationLayout
+from dbee.tasks.stair import END_REASONS, StairTask
+
+# Failure modes, disjoint: "timeout" is a timeout with both wheels in the same contact state, and
+# "timeout_asymmetric_contact" one stuck with one wheel in contact and the other not (the paper's
+# second failure mode). Together with the successes they add up to the episodes.
+FAILURE_MODES = ("timeout", "timeout_asymmetric_contact", "collision", "out_of_bounds", "non_finite")
+CONTROLLER_KINDS = ("decoupled", "random")  # or a path to a TorchScript policy
+# [m] evaluation goal distance per terrain: the stairs' 2.0 m is the task's own default (the goal sits 1 m
+# beyond a step 1 m ahead); on the pyramid 4.0 m from the central platform puts the goal on the top border.
+DEFAULT_GOAL_DISTANCE = {"pyramid": 4.0, "single_stair": 2.0, "gap8": 2.0, "flat": 2.0}
+
+
+class Controller(Protocol):
+    """What :func:`evaluate` drives: one action per world and step, state cleared per world on reset."""
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Forget the state of the worlds in ``mask`` (bool (N,)); all when None."""
+
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        """Action in [-1, 1], shape (N, 6), from the observation (N, layout.size)."""
+
+
+class RandomController:
+    """Uniform actions in [-1, 1]^6 from a seeded generator on ``device``; stateless."""
+
+    def __init__(self, world_count: int, seed: int = 0, device: str | torch.device = "cpu"):
+        self.world_count = world_count
+        self.device = torch.device(device)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        pass
+
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        """Action in [-1, 1], shape (world_count, 6)."""
+        uniform = torch.rand(self.world_count, 6, generator=self.generator, device=self.device)
+        return 2.0 * uniform - 1.0
+
+
+class PolicyLoadError(ValueError):
+    """A checkpoint that cannot serve as a controller; the message names the file and the fix."""
+
+
+class TorchScriptController:
+    """A stateless TorchScript policy: ``module(observation (N, size)) -> action (N, 6)``."""
+
+    def __init__(self, module: torch.jit.ScriptModule, layout: ObservationLayout, path: Path):
+        self.module = module
+        self.layout = layout
+        self.path = path
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        pass
+
+    @torch.no_grad()
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        """Action, shape (N, 6); the task clips it to [-1, 1]."""
+        action = self.module(observation)
+        if not isinstance(action, torch.Tensor) or action.shape != (observation.shape[0], 6):
+            shape = tuple(action.shape) if isinstance(action, torch.Tensor) else type(action).__name__
+            raise PolicyLoadError(
+                f"{self.path}: the policy returned {shape} for observations {tuple(observation.shape)}; "
+                "expected one action tensor of shape (N, 6)"
+            )
+        return action
+
+
+def load_controller(path: str | Path, layout: ObservationLayout, device: str | torch.device) -> TorchScriptController:
+    """The TorchScript policy in ``path``, on ``device``, checked on one zero observation of ``layout``."""
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyLoadError(f"{path}: checkpoint not found (give --controller decoupled, random or a policy file)")
+    try:
+        module = torch.jit.load(str(path), map_location=torch.device(device))
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise PolicyLoadError(
+            f"{path}: not a TorchScript policy; export one with torch.jit.script(policy).save(path), a module "
+            f"mapping observations (N, {layout.size}) of the {layout.variant} layout to actions (N, 6) "
+            "(scripts/train.py writes OUT/policy.pt)"
+        ) from exc
+    module.eval()
+    controller = TorchScriptController(module, layout, path)
+    try:
+        controller(torch.zeros(1, layout.size, device=torch.device(device)))
+    except PolicyLoadError:
+        raise
+    except RuntimeError as exc:
+        raise PolicyLoadError(
+            f"{path}: the policy fails on an observation of {layout.size} values ({layout.variant} layout): {exc}"
+        ) from exc
+    return controller
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def make_controller(
+    name: str,
+    layout: ObservationLayout,
+    world_count: int,
+    device: str | torch.device,
+    seed: int = 0,
+    decoupled_preset: int = 1,
+) -> tuple[Controller, dict]:
+    """A controller by name (``decoupled``, ``random``) or checkpoint path, and its description for records."""
+    if name == "decoupled":
+        if decoupled_preset not in PRESETS:
+            raise ValueError(f"decoupled preset {decoupled_preset}: choose one of {sorted(PRESETS)}")
+        cfg = PRESETS[decoupled_preset]
+        controller = DecoupledController(cfg, layout, world_count, device=device)
+        return controller, {"name": "decoupled", "preset": decoupled_preset, "config": asdict(cfg)}
+    if name == "random":
+        return RandomController(world_count, seed, device), {"name": "random", "seed": seed}
+    controller = load_controller(name, layout, device)
+    path = Path(name).resolve()
+    return controller, {"name": "torchscript", "path": str(path), "sha256": file_sha256(path)}
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One finished episode."""
+
+    world: int
+    level: int
+    reason: str  # one of END_REASONS, or "timeout_asymmetric_contact"
+    energy_j: float  # [J]
+    length_steps: int  # [control steps]
+    duration_s: float  # [s]
+
+    @property
+    def power_w(self) -> float:
+        """Average electrical power [W] over the episode."""
+        return self.energy_j / self.duration_s if self.duration_s > 0.0 else math.nan
+
+
+def evaluate(
+    task: StairTask, controller: Controller, episodes: int, progress: bool = True, progress_every_s: float = 5.0
+) -> dict:
+    """Run ``controller`` in ``task`` until ``episodes`` episodes have finished (counted per world as they
+    end); returns the summary (see :func:`summarize`). Without the terrain curriculum, worlds are spread
+    over the difficulty levels round-robin (the task keeps a world's level between episodes)."""
+    if episodes < 1:
+        raise ValueError(f"episodes = {episodes}: need at least one")
+    n = task.world_count
+    if not task.cfg.terrain_curriculum and task.level_count > 1:
+        task.level.assign((np.arange(n) % task.level_count).astype(np.int32))
+    contact = task.layout.slices()["wheel_contact"]
+    controller.reset(None)
+    obs, _ = task.reset()
+    records: list[EpisodeRecord] = []
+    started = last_report = time.monotonic()
+    steps = 0
+    while len(records) < episodes:
+        level = task.level.numpy().copy()  # the level of the episode that may end in this step
+        # The contact flags the task judges a timeout's asymmetry by are the ones in this observation.
+        flags = obs[:, contact].detach().cpu().numpy().copy()
+        action = controller(obs)
+        obs, _, terminated, truncated, _ = task.step(action)
+        steps += 1
+        done_t = terminated | truncated
+        done = done_t.cpu().numpy()
+        if done.any():
+            reasons, energy = task.last_reason.numpy(), task.last_energy.numpy()
+            lengths = task.last_length.numpy()
+            for w in np.flatnonzero(done):
+                if len(records) == episodes:
+                    break
+                reason = END_REASONS[int(reasons[w])]
+                if reason == "timeout" and flags[w, 0] != flags[w, 1]:
+                    reason = "timeout_asymmetric_contact"
+                length = int(lengths[w])
+                records.append(
+                    EpisodeRecord(int(w), int(level[w]), reason, float(energy[w]), length, length * task.control_dt)
+                )
+            controller.reset(done_t)
+        now = time.monotonic()
+        if progress and (now - last_report >= progress_every_s or len(records) == episodes):
+            print(f"[evaluate] episodes {len(records)}/{episodes}, {steps} steps, {now - started:.1f} s", flush=True)
+            last_report = now
+    summary = summarize(records, task.level_step_height, task.control_dt)
+    summary.update(steps=steps, wall_time_s=time.monotonic() - started, world_count=n)
+    return summary
+
+
+def _mean(values: Sequence[float]) -> float | None:
+    values = [v for v in values if math.isfinite(v)]
+    return float(np.mean(values)) if values else None
+
+
+def summarize(records: Sequence[EpisodeRecord], level_step_height: Sequence[float], control_dt: float) -> dict:
+    """Success rate, energy [J] and power [W] means, failure modes, time to goal [s] and per-difficulty
+    results (step height [m], episodes, success rate, mean energy [J]) of finished episodes."""
+    count = len(records)
+    valid = [r for r in records if r.reason != "non_finite"]  # their energy is not a number
+    goals = [r for r in records if r.reason == "goal"]
+    failures = {mode: sum(r.reason == mode for r in records) for mode in FAILURE_MODES}
+    per_difficulty = []
+    for level, height in enumerate(level_step_height):
+        mine = [r for r in records if r.level == level]
+        per_difficulty.append(
+            {
+                "level": level,
+                "step_height_m": float(height),
+                "episodes": len(mine),
+                "success_rate": sum(r.reason == "goal" for r in mine) / len(mine) if mine else None,
+                "energy_j_mean": _mean([r.energy_j for r in mine if r.reason != "non_finite"]),
+                "power_w_mean": _mean([r.power_w for r in mine if r.reason != "non_finite"]),
+            }
+        )
+    return {
+        "episodes": count,
+        "success_rate": len(goals) / count if count else None,
+        "energy_j_mean": _mean([r.energy_j for r in valid]),
+        "energy_j_std": float(np.std([r.energy_j for r in valid])) if valid else None,
+        "power_w_mean": _mean([r.power_w for r in valid]),
+        "duration_s_mean": _mean([r.duration_s for r in records]),
+        "time_to_goal_s_mean": _mean([r.duration_s for r in goals]),
+        "time_to_goal_s_min": min((r.duration_s for r in goals), default=None),
+        "success_energy_j_mean": _mean([r.energy_j for r in goals]),
+        "success_power_w_mean": _mean([r.power_w for r in goals]),
+        "failures": failures,
+        "failure_rates": {mode: k / count if count else None for mode, k in failures.items()},
+        "per_difficulty": per_difficulty,
+        "control_dt_s": control_dt,
+        "episode_records": [
+            {"world": r.world, "level": r.level, "reason": r.reason, "energy_j": r.energy_j, "duration_s": r.duration_s}
+            for r in records
+        ],
+    }
+
+
+# ----------------------------------------------------------------------------------------------------
+# output
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """``data`` as indented JSON at ``path`` via a temporary file and ``os.replace`` (NaN/inf become null)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_json_safe(data), indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def plot_summary(summary: dict, path: Path, title: str = "") -> None:
+    """Success rate and mean energy per difficulty level, and the outcome breakdown, as a PNG (atomic)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    levels = [row for row in summary["per_difficulty"] if row["episodes"] > 0]
+    labels = [f"{row['step_height_m'] * 100:.1f} cm\n(n={row['episodes']})" for row in levels]
+    figure = Figure(figsize=(12, 4), layout="constrained")
+    FigureCanvasAgg(figure)
+    success_axes, energy_axes, outcome_axes = figure.subplots(1, 3)
+    positions = np.arange(len(levels))
+    success_axes.bar(positions, [100.0 * row["success_rate"] for row in levels], color="tab:green")
+    success_axes.set(ylim=(0, 100), ylabel="success [%]", xlabel="step height", title="success per difficulty")
+    energy = [row["energy_j_mean"] if row["energy_j_mean"] is not None else 0.0 for row in levels]
+    energy_axes.bar(positions, energy, color="tab:orange")
+    energy_axes.set(ylabel="mean energy per episode [J]", xlabel="step height", title="energy per difficulty")
+    for axes in (success_axes, energy_axes):
+        axes.set_xticks(positions, labels)
+    outcomes = {"goal": round((summary["success_rate"] or 0.0) * summary["episodes"]), **summary["failures"]}
+    names = list(outcomes)
+    outcome_axes.barh(
+        np.arange(len(names)), list(outcomes.values()), color=["tab:green"] + ["tab:red"] * (len(names) - 1)
+    )
+    outcome_axes.set_yticks(np.arange(len(names)), [n.replace("_", " ") for n in names])
+    outcome_axes.invert_yaxis()
+    outcome_axes.set(xlabel="episodes", title=f"outcomes of {summary['episodes']} episodes")
+    figure.suptitle(
+        (f"{title}: " if title else "")
+        + f"success {100.0 * (summary['success_rate'] or 0.0):.0f} %, mean per episode: energy "
+        + f"{summary['energy_j_mean'] or 0.0:.0f} J, power {summary['power_w_mean'] or 0.0:.1f} W"
+    )
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    figure.savefig(tmp, format="png", dpi=100)
+    os.replace(tmp, path)

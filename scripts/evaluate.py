@@ -1,0 +1,169 @@
+"""Evaluate a controller on the stair task; writes OUT/summary.json and OUT/summary.png.
+
+    python scripts/evaluate.py --controller decoupled --terrain single_stair --stair-height 0.01 \\
+        --worlds 4 --episodes 8 --device cpu --seed 0 --out runs/eval/decoupled_stair1cm
+    python scripts/evaluate.py --controller runs/ppo_hybrid/policy.pt --terrain pyramid --worlds 1024 \\
+        --episodes 4096 --device cuda --out runs/eval/ppo_pyramid
+
+--controller is ``decoupled`` (the paper's baseline, --decoupled-preset 1 or 2), ``random`` (uniform
+actions) or the path of a TorchScript policy. Exit status 0 after a completed evaluation, 2 on bad
+arguments (the message says which).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import shlex
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import warp as wp
+from dbee.tasks.stair import TERRAINS, StairTask, StairTaskConfig
+
+from dbee.baseline import PRESETS
+from dbee.evaluation import (
+    DEFAULT_GOAL_DISTANCE,
+    PolicyLoadError,
+    evaluate,
+    make_controller,
+    plot_summary,
+    write_json_atomic,
+)
+from dbee.observation import LAYOUTS, ObservationLayout
+from dbee.provenance import git_commit
+
+
+@dataclass(frozen=True)
+class EvaluateArgs:
+    """The command line, one field per flag (``--episode-length`` for ``episode_length``)."""
+
+    controller: str = field(default="decoupled", metadata={"help": "decoupled, random or a TorchScript policy path"})
+    terrain: str = field(default="single_stair", metadata={"help": f"one of {', '.join(TERRAINS)}"})
+    worlds: int = field(default=4, metadata={"help": "parallel worlds"})
+    episodes: int = field(default=8, metadata={"help": "finished episodes to evaluate"})
+    device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
+    seed: int = field(default=0, metadata={"help": "task (terrain, spawn, randomisation) and random-controller seed"})
+    out: Path = field(default=Path("runs/eval"), metadata={"help": "output folder"})
+    goal_distance: float | None = field(
+        default=None, metadata={"help": "[m] fixed goal distance; default 2.0 (4.0 on the pyramid, the top border)"}
+    )
+    randomization: float = field(
+        default=0.2, metadata={"help": "[-] domain-randomisation half-width; the task's training default"}
+    )
+    episode_length: float = field(default=20.0, metadata={"help": "[s] episode timeout"})
+    stair_height: float = field(default=0.10, metadata={"help": "[m] single_stair step height (the task default)"})
+    decoupled_preset: int = field(default=1, metadata={"help": "1: lean-back Decouple-1, 2: upright Decouple-2"})
+    observation: str = field(default="scan6x6", metadata={"help": f"observation layout: {', '.join(LAYOUTS)}"})
+    quiet: bool = field(default=False, metadata={"help": "no progress lines"})
+
+
+def parse_args(argv: list[str] | None = None) -> EvaluateArgs:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in dataclasses.fields(EvaluateArgs):
+        flag = f"--{f.name.replace('_', '-')}"
+        if f.type in (bool, "bool"):
+            parser.add_argument(flag, action="store_true", help=f.metadata["help"])
+            continue
+        kind = {"int": int, "float": float, "float | None": float, "Path": Path}.get(str(f.type), str)
+        parser.add_argument(flag, type=kind, default=f.default, help=f.metadata["help"])
+    return EvaluateArgs(**vars(parser.parse_args(argv)))
+
+
+def command_line(args: EvaluateArgs) -> str:
+    """The command that repeats this evaluation."""
+    parts = ["python", "scripts/evaluate.py"]
+    for f in dataclasses.fields(EvaluateArgs):
+        value = getattr(args, f.name)
+        if isinstance(value, bool):
+            parts += [f"--{f.name.replace('_', '-')}"] if value else []
+        elif value is not None:
+            parts += [f"--{f.name.replace('_', '-')}", str(value)]
+    return shlex.join(parts)
+
+
+def check(args: EvaluateArgs) -> str | None:
+    """The first problem with ``args``, or None."""
+    if args.terrain not in TERRAINS:
+        return f"--terrain {args.terrain!r}: unknown terrain; choose one of {', '.join(TERRAINS)}"
+    if args.worlds < 1:
+        return f"--worlds {args.worlds}: need at least one world"
+    if args.episodes < 1:
+        return f"--episodes {args.episodes}: need at least one episode"
+    if args.episode_length <= 0.0:
+        return f"--episode-length {args.episode_length}: must be a positive time in s"
+    if args.goal_distance is not None and args.goal_distance <= 0.0:
+        return f"--goal-distance {args.goal_distance}: must be a positive distance in m"
+    if args.decoupled_preset not in PRESETS:
+        return f"--decoupled-preset {args.decoupled_preset}: choose one of {', '.join(map(str, PRESETS))}"
+    if args.observation not in LAYOUTS:
+        return f"--observation {args.observation!r}: choose one of {', '.join(LAYOUTS)}"
+    if not (args.device == "cpu" or args.device.startswith("cuda")):
+        return f"--device {args.device!r}: choose cpu or cuda"
+    if args.device.startswith("cuda") and not wp.is_cuda_available():
+        return f"--device {args.device}: no CUDA device is available here; use --device cpu"
+    if args.controller not in ("decoupled", "random") and not Path(args.controller).is_file():
+        return f"--controller {args.controller}: no such checkpoint file (or give decoupled / random)"
+    return None
+
+
+def task_config(args: EvaluateArgs) -> StairTaskConfig:
+    """The evaluation task: a fixed goal distance, the pyramid without its curricula."""
+    goal = args.goal_distance if args.goal_distance is not None else DEFAULT_GOAL_DISTANCE[args.terrain]
+    return StairTaskConfig(
+        world_count=args.worlds, device=args.device, seed=args.seed, terrain=args.terrain,
+        terrain_curriculum=False, goal_distance=goal, randomization=args.randomization,
+        episode_length_s=args.episode_length, stair_height=args.stair_height, observation=args.observation,
+        terrain_dir=args.out / "terrain",
+    )  # fmt: skip
+
+
+def main(args: EvaluateArgs) -> int:
+    """Run the evaluation ``args`` describe; 0 when the summary was written, 2 on bad arguments."""
+    wp.config.log_level = wp.LOG_WARNING  # warp 1.19 reports every module load at LOG_INFO
+    wp.config.quiet = args.quiet
+    problem = check(args)
+    layout = ObservationLayout(args.observation) if problem is None else None
+    controller = None
+    if problem is None:
+        try:
+            cfg = task_config(args)
+            controller, described = make_controller(
+                args.controller, layout, args.worlds, args.device, args.seed, args.decoupled_preset
+            )
+        except (PolicyLoadError, ValueError) as exc:
+            problem = str(exc)
+    if problem is not None:
+        print(f"evaluate.py: error: {problem}", file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    task = StairTask(cfg)
+    result = evaluate(task, controller, args.episodes, progress=not args.quiet)
+    summary = {
+        **result,
+        "config": {
+            "task": cfg.to_dict(),
+            "controller": described,
+            "seed": args.seed,
+            "arguments": dataclasses.asdict(args),
+            "command_line": command_line(args),
+            "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "git_commit": git_commit(),
+        },
+    }
+    write_json_atomic(args.out / "summary.json", summary)
+    name = described["name"] + (f" {described['preset']}" if "preset" in described else "")
+    plot_summary(summary, args.out / "summary.png", title=f"{name} on {args.terrain}")
+    energy, power = summary["energy_j_mean"], summary["power_w_mean"]
+    print(
+        f"{name} on {args.terrain}: success {summary['success_rate']:.2f} over {summary['episodes']} episodes, "
+        f"energy {energy if energy is not None else float('nan'):.1f} J, "
+        f"power {power if power is not None else float('nan'):.1f} W; wrote {args.out / 'summary.json'}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(parse_args()))

@@ -1,0 +1,188 @@
+"""scripts/evaluate.py and dbee.evaluation: a tiny end-to-end evaluation writes the summary and its plot,
+TorchScript checkpoints load, random actions are seeded, bad arguments fail with a message."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from dbee.tasks.stair import StairTaskConfig
+
+from dbee.evaluation import (
+    FAILURE_MODES,
+    EpisodeRecord,
+    PolicyLoadError,
+    RandomController,
+    load_controller,
+    summarize,
+)
+from dbee.observation import ObservationLayout
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "scripts"))
+
+import evaluate  # noqa: E402
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def tiny(out: Path, *extra: str) -> evaluate.EvaluateArgs:
+    """2 worlds, 3 episodes of 0.5 s (25 control steps): timeouts come quickly."""
+    argv = ["--terrain", "single_stair", "--stair-height", "0.01", "--worlds", "2", "--episodes", "3"]
+    argv += ["--episode-length", "0.5", "--device", "cpu", "--seed", "3", "--out", str(out), "--quiet", *extra]
+    return evaluate.parse_args(argv)
+
+
+class TinyPolicy(torch.nn.Module):
+    """A fixed linear policy with a tanh: drives both wheels forward, rotors idle."""
+
+    def __init__(self, size: int):
+        super().__init__()
+        self.linear = torch.nn.Linear(size, 6)
+        torch.nn.init.zeros_(self.linear.weight)
+        with torch.no_grad():
+            self.linear.bias.copy_(torch.tensor([0.05, 0.05, 0.0, 0.0, 0.0, 0.0]))
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.linear(observation))
+
+
+@pytest.fixture(scope="module")
+def policy_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("policy") / "policy.pt"
+    torch.jit.script(TinyPolicy(ObservationLayout().size)).save(str(path))
+    return path
+
+
+def test_decoupled_end_to_end_writes_summary_and_plot(tmp_path):
+    out = tmp_path / "eval"
+    assert evaluate.main(tiny(out, "--controller", "decoupled", "--decoupled-preset", "2")) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("success_rate", "energy_j_mean", "power_w_mean", "episodes", "failures", "per_difficulty",
+                "time_to_goal_s_mean", "config"):  # fmt: skip
+        assert key in summary, key
+    assert summary["episodes"] == 3
+    assert set(summary["failures"]) == set(FAILURE_MODES)
+    assert sum(summary["failures"].values()) + round(summary["success_rate"] * 3) == 3
+    assert summary["failures"]["timeout"] + summary["failures"]["timeout_asymmetric_contact"] == 3  # 0.5 s
+    records = summary["episode_records"]
+    assert all(math.isclose(r["duration_s"], 0.5) for r in records)
+    assert summary["energy_j_mean"] > 0.0
+    power = sum(r["energy_j"] / r["duration_s"] for r in records) / 3
+    assert math.isclose(summary["power_w_mean"], power, rel_tol=1e-6)
+    (level,) = summary["per_difficulty"]
+    assert level["step_height_m"] == pytest.approx(0.01) and level["episodes"] == 3
+    assert {"success_rate", "energy_j_mean"} <= set(level)
+
+    config = summary["config"]
+    task = config["task"]
+    assert set(task) == set(StairTaskConfig().to_dict())
+    assert task["terrain"] == "single_stair" and task["goal_distance"] == 2.0 and task["episode_length_s"] == 0.5
+    assert task["randomization"] == 0.2 and task["seed"] == 3
+    assert config["controller"]["name"] == "decoupled" and config["controller"]["preset"] == 2
+    assert config["seed"] == 3 and config["git_commit"] and config["date"]
+    assert "--controller decoupled" in config["command_line"] and "--episode-length 0.5" in config["command_line"]
+    assert (out / "summary.png").read_bytes()[:8] == PNG_MAGIC
+    assert not list(out.glob("*.tmp"))
+
+
+def test_torchscript_checkpoint_end_to_end(tmp_path, policy_file):
+    out = tmp_path / "eval"
+    args = tiny(out, "--controller", str(policy_file), "--randomization", "0.0")
+    assert evaluate.main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["controller"]["name"] == "torchscript"
+    assert len(summary["config"]["controller"]["sha256"]) == 64
+    assert summary["config"]["task"]["randomization"] == 0.0
+    assert (out / "summary.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_load_controller_calls_the_scripted_module(policy_file):
+    layout = ObservationLayout("paper23")
+    with pytest.raises(PolicyLoadError, match="fails on an observation of 23 values"):
+        load_controller(policy_file, layout, "cpu")  # scripted for the 58-value layout
+    controller = load_controller(policy_file, ObservationLayout(), "cpu")
+    action = controller(torch.zeros(5, 58))
+    assert action.shape == (5, 6)
+    torch.testing.assert_close(action[0], torch.tanh(torch.tensor([0.05, 0.05, 0, 0, 0, 0])))
+
+
+def test_load_controller_rejects_what_is_not_torchscript(tmp_path):
+    layout = ObservationLayout()
+    state_dict = tmp_path / "weights.pt"
+    torch.save(TinyPolicy(layout.size).state_dict(), state_dict)
+    text = tmp_path / "notes.txt"
+    text.write_text("not a policy")
+    for path in (state_dict, text):
+        with pytest.raises(PolicyLoadError, match="not a TorchScript policy; export one with") as info:
+            load_controller(path, layout, "cpu")
+        assert str(path) in str(info.value)
+    with pytest.raises(PolicyLoadError, match="checkpoint not found"):
+        load_controller(tmp_path / "missing.pt", layout, "cpu")
+
+
+def test_random_controller_is_seeded_and_in_range():
+    first = RandomController(4, seed=7)(torch.zeros(4, 58))
+    again = RandomController(4, seed=7)(torch.zeros(4, 58))
+    assert first.shape == (4, 6) and first.abs().max() <= 1.0
+    torch.testing.assert_close(first, again)
+    assert not torch.equal(first, RandomController(4, seed=8)(torch.zeros(4, 58)))
+
+
+def test_summarize_failure_modes_and_levels():
+    records = [
+        EpisodeRecord(0, 0, "goal", 100.0, 150, 3.0),
+        EpisodeRecord(1, 1, "timeout", 400.0, 1000, 20.0),
+        EpisodeRecord(2, 1, "timeout_asymmetric_contact", 300.0, 1000, 20.0),
+        EpisodeRecord(3, 1, "non_finite", math.nan, 10, 0.2),
+    ]
+    summary = summarize(records, [0.01, 0.05, 0.10], 0.02)
+    assert summary["success_rate"] == 0.25
+    assert summary["failures"] == {
+        "timeout": 1, "timeout_asymmetric_contact": 1, "collision": 0, "out_of_bounds": 0, "non_finite": 1,
+    }  # fmt: skip
+    assert summary["energy_j_mean"] == pytest.approx(800.0 / 3)  # the non-finite episode has no energy
+    assert summary["power_w_mean"] == pytest.approx((100 / 3 + 20 + 15) / 3)
+    assert summary["time_to_goal_s_mean"] == 3.0
+    levels = summary["per_difficulty"]
+    assert [row["episodes"] for row in levels] == [1, 3, 0]
+    assert levels[1]["success_rate"] == 0.0 and levels[1]["energy_j_mean"] == pytest.approx(350.0)
+    assert levels[2]["success_rate"] is None
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--controller", "no/such/policy.pt"], "no/such/policy.pt: no such checkpoint file"),
+        (["--terrain", "moon"], "unknown terrain"),
+        (["--worlds", "0"], "--worlds 0: need at least one world"),
+        (["--episodes", "0"], "--episodes 0: need at least one episode"),
+        (["--decoupled-preset", "3"], "--decoupled-preset 3"),
+    ],
+)
+def test_bad_arguments_fail_with_a_message(tmp_path, capsys, extra, message):
+    assert evaluate.main(tiny(tmp_path / "eval", *extra)) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "eval" / "summary.json").exists()
+
+
+def test_non_torchscript_checkpoint_fails_with_a_message(tmp_path, capsys):
+    bogus = tmp_path / "bogus.pt"
+    bogus.write_bytes(b"\x00" * 64)
+    assert evaluate.main(tiny(tmp_path / "eval", "--controller", str(bogus))) == 2
+    assert f"{bogus}: not a TorchScript policy" in capsys.readouterr().err
+
+
+def test_command_line_exit_status(tmp_path):
+    result = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "evaluate.py"), "--terrain", "moon", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2
+    assert "unknown terrain" in result.stderr

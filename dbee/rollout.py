@@ -1,0 +1,83 @@
+"""Record what a controller does in the stair task, step by step, for plots of its behaviour (the paper's
+Fig. sim_run): body-frame velocity, pitch, thrust against body weight, servo tilt, power."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dbee.baseline import pitch_from_gravity
+from dbee.evaluation import Controller
+from dbee.tasks.stair import END_REASONS, StairTask
+
+
+@dataclass
+class Rollout:
+    """One episode per world, arrays of shape (steps, world_count) unless noted; SI units."""
+
+    time: np.ndarray  # (steps,) [s]
+    forward_velocity: np.ndarray  # body-frame v_x [m/s]
+    vertical_velocity: np.ndarray  # body-frame v_z [m/s]
+    pitch: np.ndarray  # [rad], positive leans forward
+    thrust: np.ndarray  # both rotors together [N]
+    tilt: np.ndarray  # (steps, world_count, 2) measured servo angles [rad]
+    power: np.ndarray  # electrical, rotors + wheels [W]
+    height: np.ndarray  # base z [m]
+    weight: float  # robot weight m g [N]
+    active: np.ndarray  # bool: the world's first episode is still running at this step
+    end_reason: list[str]  # per world; "running" if the episode outlasted the recording
+
+    def thrust_over_weight_fraction(self) -> float:
+        """Fraction of active steps with total thrust above the robot's weight."""
+        over = (self.thrust > self.weight) & self.active
+        return float(over.sum() / max(self.active.sum(), 1))
+
+
+def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
+    """Reset ``task`` and run ``controller`` until every world's first episode ends (or ``max_steps``)."""
+    sim = task.sim
+    slices = task.layout.slices()
+    base = sim.index.base_body.numpy()
+    views = sim.views
+    controller.reset(None)
+    obs, _ = task.reset()
+    n = task.world_count
+    columns: dict[str, list] = {k: [] for k in ("vx", "vz", "pitch", "thrust", "tilt", "power", "height", "active")}
+    running = np.ones(n, bool)
+    end = ["running"] * n
+    for _ in range(max_steps):
+        v = obs[:, slices["base_linear_velocity"]]
+        columns["vx"].append(v[:, 0].cpu().numpy().copy())
+        columns["vz"].append(v[:, 2].cpu().numpy().copy())
+        columns["pitch"].append(pitch_from_gravity(obs[:, slices["projected_gravity"]]).cpu().numpy().copy())
+        columns["thrust"].append(views.thrust.sum(dim=1).cpu().numpy().copy())
+        columns["tilt"].append(views.tilt.cpu().numpy().copy())
+        columns["power"].append((views.rotor_power.sum(dim=1) + views.wheel_power.sum(dim=1)).cpu().numpy().copy())
+        columns["height"].append(views.body_q[base, 2].cpu().numpy().copy())
+        columns["active"].append(running.copy())
+        with torch.inference_mode():
+            action = controller(obs)
+        obs, _, terminated, truncated, _ = task.step(action)
+        done = (terminated | truncated).cpu().numpy() & running
+        reasons = task.last_reason.numpy()
+        for w in np.flatnonzero(done):
+            end[w] = END_REASONS[int(reasons[w])]
+        running &= ~done
+        if not running.any():
+            break
+    steps = len(columns["vx"])
+    return Rollout(
+        time=np.arange(steps) * task.control_dt,
+        forward_velocity=np.array(columns["vx"]),
+        vertical_velocity=np.array(columns["vz"]),
+        pitch=np.array(columns["pitch"]),
+        thrust=np.array(columns["thrust"]),
+        tilt=np.array(columns["tilt"]),
+        power=np.array(columns["power"]),
+        height=np.array(columns["height"]),
+        weight=sim.robot.total_mass * sim.config.gravity,
+        active=np.array(columns["active"]),
+        end_reason=end,
+    )

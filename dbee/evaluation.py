@@ -17,14 +17,17 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import torch
 
 from dbee.baseline import PRESETS, DecoupledController
+from dbee.kernels.reward import END_REASONS
 from dbee.observation import ObservationLayout
-from dbee.tasks.stair import END_REASONS, StairTask
+
+if TYPE_CHECKING:  # the task is passed in: dbee never imports dbee.tasks at run time
+    from dbee.tasks.stair import StairTask
 
 # Failure modes, disjoint: "timeout" is a timeout with both wheels in the same contact state, and
 # "timeout_asymmetric_contact" one stuck with one wheel in contact and the other not (the paper's

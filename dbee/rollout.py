@@ -4,13 +4,17 @@ Fig. sim_run): body-frame velocity, pitch, thrust against body weight, servo til
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from dbee.baseline import pitch_from_gravity
 from dbee.evaluation import Controller
-from dbee.tasks.stair import END_REASONS, StairTask
+from dbee.kernels.reward import END_REASONS
+
+if TYPE_CHECKING:  # the task is passed in: dbee never imports dbee.tasks at run time
+    from dbee.tasks.stair import StairTask
 
 
 @dataclass

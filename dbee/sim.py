@@ -388,8 +388,9 @@ class Simulator:
 
     def reset_worlds(self, mask: wp.array, base_position: wp.array, base_orientation: wp.array | None = None) -> None:
         """Reset only the worlds with ``mask`` (bool, (N,)) to rest at ``base_position`` (vec3, (N,)) [m]
-        with ``base_orientation`` (quat xyzw, (N,); default upright, heading +x), on the device: default joint coordinates, zero velocities, actuators at rest, energy 0, command
-        history cleared. The caller writes the new command rows. Works inside a CUDA graph."""
+        with ``base_orientation`` (quat xyzw, (N,); default upright, heading +x), on the device: default
+        joint coordinates, zero velocities, actuators at rest, energy 0, command history cleared. The caller
+        writes the new command rows. Works inside a CUDA graph."""
         n, q0, qd0 = self.world_count, self.index.free_q_start, self.index.free_qd_start
         q_count = self.model.joint_coord_count // n
         qd_count = self.model.joint_dof_count // n

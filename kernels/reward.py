@@ -10,6 +10,7 @@ import warp as wp
 TERM_COUNT = 7
 # Episode end reasons written to ``reason``; dbee.tasks.stair names them.
 RUNNING, GOAL, COLLISION, OUT_OF_BOUNDS, TIMEOUT, NON_FINITE = 0, 1, 2, 3, 4, 5
+END_REASONS = ("running", "goal", "collision", "out_of_bounds", "timeout", "non_finite")  # indexed by reason
 
 
 @wp.func

@@ -18,9 +18,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import warp as wp
+from dbee.tasks.rsl import train_stair
 from dbee.tasks.stair import StairTaskConfig
 
-from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError, train
+from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
 
 
 @dataclass(frozen=True)
@@ -41,11 +42,11 @@ class Args:
     tensorboard: bool = True
 
 
-def config(args: Args) -> TrainConfig:
+def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=args.terrain, observation=args.observation,
                            terrain_dir=args.out / "terrain")  # fmt: skip
-    return TrainConfig(task=task, ppo=replace(PPOConfig(), steps_per_env=args.steps_per_env), seed=args.seed,
+    return task, TrainConfig(ppo=replace(PPOConfig(), steps_per_env=args.steps_per_env), seed=args.seed,
                        iterations=args.iterations, time_budget_s=args.time_budget, out=args.out, resume=args.resume,
                        checkpoint_every=args.checkpoint_every, tensorboard=args.tensorboard)  # fmt: skip
 
@@ -55,7 +56,7 @@ def main(args: Args) -> int:
         print(f"--algo {args.algo}: only 'ppo' exists so far", file=sys.stderr)
         return 2
     try:
-        summary = train(config(args))
+        summary = train_stair(*config(args))
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -7,9 +7,13 @@ views that the next step overwrites.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
-from dbee.tasks.stair import StairTask
+from dbee.tasks.stair import StairTask, StairTaskConfig
 from tensordict import TensorDict
+
+from dbee.learning.ppo import TrainConfig, train
 
 try:  # subclass the library's interface where installed, so isinstance checks hold
     from rsl_rl.env import VecEnv as _Base
@@ -51,3 +55,9 @@ class RslVecEnv(_Base):
         if "log" in info:
             extras["log"] = info["log"]
         return self._group(self._obs), reward.clone(), (terminated | truncated).to(torch.long), extras
+
+
+def train_stair(task: StairTaskConfig, cfg: TrainConfig, progress: bool = True) -> dict:
+    """PPO (:func:`dbee.learning.ppo.train`) on the stair task ``task``, seeded with the run's seed."""
+    task = replace(task, seed=cfg.seed)
+    return train(cfg, lambda seed: RslVecEnv(StairTask(replace(task, seed=seed))), task.to_dict(), progress)

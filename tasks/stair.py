@@ -39,7 +39,6 @@ from dbee.sim import SimConfig, Simulator
 
 TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
 TERM_NAMES = ("align", "target", "energy", "heading", "tilt", "speed", "terminal")
-END_REASONS = ("running", "goal", "collision", "out_of_bounds", "timeout", "non_finite")
 TOTALS = (
     "episodes", "goal", "collision", "out_of_bounds", "timeout", "non_finite", "timeout_asymmetric_contact",
     "energy_j", "length_steps", "success_energy_j", "success_length_steps",

@@ -13,13 +13,13 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
 
 from dbee.provenance import record
-from dbee.tasks.stair import StairTask, StairTaskConfig
 
 
 @dataclass(frozen=True)
@@ -81,9 +81,8 @@ class PPOConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """A training run: the task, PPO, the budget and where it all goes."""
+    """A training run: PPO, the budget and where it all goes (the task comes from the caller)."""
 
-    task: StairTaskConfig = field(default_factory=StairTaskConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     seed: int = 0
     iterations: int = 1500
@@ -95,7 +94,6 @@ class TrainConfig:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["task"] = self.task.to_dict()
         d["out"] = str(self.out)
         return d
 
@@ -125,18 +123,17 @@ def export_jit(alg, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def train(cfg: TrainConfig, progress: bool = True) -> dict:
-    """Run PPO; returns the final summary (also written to ``out/summary.json``)."""
+def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict, progress: bool = True) -> dict:
+    """Run PPO on ``make_env(seed)``, an rsl-rl ``VecEnv`` (e.g. ``dbee.tasks.rsl.RslVecEnv``) whose task
+    ``task_config`` describes (it is recorded with the run, under ``config["task"]``); returns the final
+    summary, also written to ``out/summary.json``. ``dbee.tasks.rsl.train_stair`` wires the stair task."""
     from rsl_rl.runners import OnPolicyRunner
-
-    from dbee.tasks.rsl import RslVecEnv
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
-    task_cfg = replace(cfg.task, seed=cfg.seed)
-    task = StairTask(task_cfg)
-    env = RslVecEnv(task)
+    env = make_env(cfg.seed)
+    world_device = env.device
     runner = OnPolicyRunner(env, cfg.ppo.rsl_cfg(), log_dir=None, device=env.device)
     alg = runner.alg
     start_iteration, env_steps, wall_before = 0, 0, 0.0
@@ -147,7 +144,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         saved = torch.load(checkpoint, weights_only=False, map_location=env.device)
         alg.load(saved["alg"], None, True)
         start_iteration, env_steps, wall_before = saved["iteration"], saved["env_steps"], saved["wall_s"]
-    head = {**record(task.device), "config": cfg.to_dict()}
+    run_config = {**cfg.to_dict(), "task": task_config}
+    head = {**record(world_device), "config": run_config}
     _atomic_write(out / "config.json", json.dumps(head, indent=2))
     writer = None
     if cfg.tensorboard:
@@ -155,7 +153,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
 
         writer = SummaryWriter(log_dir=str(out / "tensorboard"), purge_step=start_iteration)
     log_path = out / "log.jsonl"
-    n = task.world_count
+    n = env.num_envs
     device = env.device
     ret = torch.zeros(n, device=device)
     ret_sum = torch.zeros((), device=device)
@@ -223,7 +221,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         over_budget = time.perf_counter() - started + it_time > cfg.time_budget_s
         if finished_all or over_budget or (it + 1) % cfg.checkpoint_every == 0:
             _atomic_torch_save({"alg": alg.save(), "iteration": it + 1, "env_steps": env_steps,
-                                "wall_s": wall_before + time.perf_counter() - started, "config": cfg.to_dict()},
+                                "wall_s": wall_before + time.perf_counter() - started, "config": run_config},
                                checkpoint)  # fmt: skip
             export_jit(alg, out / "policy.pt")
         if over_budget and not finished_all:

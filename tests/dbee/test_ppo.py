@@ -9,10 +9,11 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+from dbee.tasks.rsl import train_stair
 from dbee.tasks.stair import StairTaskConfig
 from tensordict import TensorDict
 
-from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError, train
+from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
 
 GAMMA, LAM = 0.9, 0.8
 
@@ -77,24 +78,24 @@ def test_time_outs_are_bootstrapped_with_the_value():
     torch.testing.assert_close(alg.storage.rewards[0, :, 0], torch.tensor([1.0 + GAMMA * 2.0, 1.0]))
 
 
-def tiny_run(tmp_path, **overrides) -> TrainConfig:
+def tiny_run(tmp_path, **overrides) -> tuple[StairTaskConfig, TrainConfig]:
     task = StairTaskConfig(world_count=4, device="cpu", terrain="flat", episode_length_s=0.2,
                            terrain_dir=tmp_path / "terrain")  # fmt: skip
     ppo = replace(PPOConfig(), steps_per_env=4, actor_hidden=(8,), critic_hidden=(8,), mini_batches=1)
-    values = dict(task=task, ppo=ppo, iterations=2, checkpoint_every=1, out=tmp_path / "run", tensorboard=False)
+    values = dict(ppo=ppo, iterations=2, checkpoint_every=1, out=tmp_path / "run", tensorboard=False)
     values.update(overrides)
-    return TrainConfig(**values)
+    return task, TrainConfig(**values)
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ppo")
-    cfg = tiny_run(tmp)
-    return cfg, train(cfg, progress=False)
+    task, cfg = tiny_run(tmp)
+    return task, cfg, train_stair(task, cfg, progress=False)
 
 
 def test_training_writes_its_files(trained):
-    cfg, summary = trained
+    _, cfg, summary = trained
     out = cfg.out
     assert summary["status"] == "completed" and summary["iterations_done"] == 2
     assert summary["env_steps"] == 2 * 4 * 4
@@ -112,8 +113,8 @@ def test_training_writes_its_files(trained):
 
 
 def test_resume_continues_the_run(trained):
-    cfg, _ = trained
-    summary = train(replace(cfg, iterations=3, resume=True), progress=False)
+    task, cfg, _ = trained
+    summary = train_stair(task, replace(cfg, iterations=3, resume=True), progress=False)
     assert summary["iterations_done"] == 3 and summary["env_steps"] == 3 * 4 * 4
     rows = [json.loads(line) for line in (cfg.out / "log.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [0, 1, 2]
@@ -121,16 +122,16 @@ def test_resume_continues_the_run(trained):
 
 def test_resume_without_checkpoint_is_refused(tmp_path):
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
-        train(tiny_run(tmp_path, resume=True), progress=False)
+        train_stair(*tiny_run(tmp_path, resume=True), progress=False)
 
 
 def test_divergence_stops_and_keeps_the_last_checkpoint(trained, monkeypatch):
     from rsl_rl.algorithms import PPO
 
-    cfg, _ = trained
+    task, cfg, _ = trained
     before = (cfg.out / "checkpoint.pt").read_bytes()
     monkeypatch.setattr(PPO, "update", lambda self: {"value": float("nan"), "surrogate": 0.0})
     with pytest.raises(TrainingDivergedError, match="diverged"):
-        train(replace(cfg, iterations=10, resume=True), progress=False)
+        train_stair(task, replace(cfg, iterations=10, resume=True), progress=False)
     assert (cfg.out / "checkpoint.pt").read_bytes() == before
     assert json.loads((cfg.out / "summary.json").read_text())["status"] == "diverged"

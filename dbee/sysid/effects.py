@@ -1,0 +1,314 @@
+"""Physically parameterised candidate effects: what the declared model may be missing.
+
+Each effect changes one measured output (``output``: "thrust" [N], "power" [W], "yaw_torque" [N·m],
+"wheel_force" [N], "wheel_torque" [N·m], ...) of a prediction ``base`` of shape (n,) that the declared model
+(plus any effects already accepted) made, using regressor columns of a table (name -> array (n,), SI units).
+
+- ``linear`` effects add ``basis(table, base) @ theta`` (basis shape (n, p)): fitted by least squares.
+- the others have exactly one parameter and ``simulate`` is their forward model: fitted by output error
+  (a 1-D search over the parameter's physical bounds, see :mod:`dbee.sysid.identify`).
+
+``starts`` (bool, shape (n,)) marks the first row of each contiguous, time-ordered segment: dynamic effects
+(lag, delay) restart there from steady state, because rows of two segments are not one signal.
+Every parameter carries its unit, physical bounds and its ``null`` value (the value at which the effect
+vanishes and ``simulate`` returns ``base`` unchanged), which the identification tests intervals against.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+Table = Mapping[str, np.ndarray]
+
+
+class EffectError(ValueError):
+    """An effect asked for a column the data does not have, or got values it cannot use."""
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One effect parameter: unit, physical bounds [lower, upper] and the value meaning "no effect"."""
+
+    name: str
+    unit: str
+    lower: float
+    upper: float
+    null: float
+    doc: str
+
+
+class Effect:
+    """Base of the candidate effects; subclasses are frozen dataclasses naming their columns."""
+
+    name = ""
+    linear = False
+    parameters: tuple[Parameter, ...] = ()
+    output = ""
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        """Table columns the effect reads."""
+        return ()
+
+    @property
+    def key(self) -> str:
+        """Unique name of the effect on its output, e.g. "supply_voltage:thrust"."""
+        return f"{self.name}:{self.output}"
+
+    def missing(self, table: Table) -> list[str]:
+        """Columns the effect needs that ``table`` lacks."""
+        return [c for c in self.regressors if c not in table]
+
+    def column(self, table: Table, name: str) -> np.ndarray:
+        if name not in table:
+            raise EffectError(f"{self.key}: needs column {name!r}; the data has {sorted(table)}")
+        return np.asarray(table[name], dtype=np.float64)
+
+    def basis(self, table: Table, base: np.ndarray) -> np.ndarray:
+        """Regressor matrix (n, p) of a linear effect: prediction = base + basis @ theta."""
+        raise EffectError(f"{self.key} is not linear in its parameters; use simulate()")
+
+    def simulate(self, params: Sequence[float], table: Table, base: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        """Prediction (n,) with the effect applied to ``base`` (n,)."""
+        return np.asarray(base, dtype=np.float64) + self.basis(table, base) @ np.asarray(params, dtype=np.float64)
+
+
+def linear_recurrence(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """y[k] = a[k] * y[k-1] + b[k] with y[-1] = 0, by an inclusive prefix scan (log2(n) numpy passes).
+
+    A Python loop would cost seconds per fit on a flight log; the scan composes (a, b) pairs instead. It is
+    stable for |a| <= 1: products of a only shrink (and underflow to the exact limit 0).
+    """
+    a, b = np.array(a, dtype=np.float64), np.array(b, dtype=np.float64)
+    shift = 1
+    while shift < len(a):
+        b[shift:] = a[shift:] * b[:-shift] + b[shift:]  # right side is built from the old b before assignment
+        a[shift:] = a[shift:] * a[:-shift]
+        shift *= 2
+    return b
+
+
+def _segment_time(table: Table, name: str, starts: np.ndarray, key: str) -> np.ndarray:
+    time = np.asarray(table[name], dtype=np.float64)
+    steps = np.diff(time)
+    if not np.all(np.isfinite(time)) or np.any(steps[~starts[1:]] < 0.0):
+        raise EffectError(f"{key}: column {name!r} must be finite and non-decreasing within each segment")
+    return time
+
+
+@dataclass(frozen=True)
+class SupplyVoltage(Effect):
+    """Thrust or power at a fixed PWM scales as (V / V_ref)^a with the supply voltage V [V].
+
+    Why this form: an ESC turns PWM into a duty cycle d, so the motor sees about d·V. For an ideal motor and
+    propeller the speed is proportional to d·V, thrust to speed² and shaft power to speed³: a = 2 for thrust,
+    3 for power. Winding resistance, ESC losses and the propeller's speed-dependent coefficients make the
+    measured exponents smaller; a power law rather than a linear correction in (V - V_ref) because a 2S pack
+    is 33 % below a 3S one, too far for a first-order expansion. ``reference`` holds V_ref [V] per row: the
+    supply voltage the declared polynomial was fitted at (for the bench, the fitted sweep's no-load voltage).
+    """
+
+    output: str = "thrust"
+    voltage: str = "voltage"
+    reference: str = "reference_voltage"
+    name = "supply_voltage"
+    parameters = (Parameter("exponent", "-", 0.0, 4.0, 0.0, "output ∝ (V/V_ref)^exponent at fixed PWM"),)
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        return (self.voltage, self.reference)
+
+    def simulate(self, params, table, base, starts):
+        ratio = self.column(table, self.voltage) / self.column(table, self.reference)
+        if not np.all(np.isfinite(ratio) & (ratio > 0.0)):
+            raise EffectError(f"{self.key}: columns {self.voltage!r}/{self.reference!r} must be positive volts")
+        return np.asarray(base, dtype=np.float64) * ratio ** float(params[0])
+
+
+@dataclass(frozen=True)
+class RotorLag(Effect):
+    """First-order lag of rotor speed with time constant tau [s]; the output is speed^``power_law``.
+
+    The asset's ``dbee:rotor:timeConstant`` lags rotor speed, not thrust: thrust ∝ speed² (power_law 2),
+    power ∝ speed³ (3), 1 for an output linear in speed. The command sampled at t_k acts over (t_{k-1}, t_k]
+    (exact discretisation for a command held over each interval), so tau = 0 reproduces ``base`` exactly.
+    Each segment starts at steady state. Bounds: small-rotor motors have tau of 10-100 ms; 0.5 s is far
+    beyond any rotor DoubleBee could carry.
+    """
+
+    output: str = "thrust"
+    time: str = "time"
+    power_law: float = 2.0
+    name = "rotor_lag"
+    parameters = (Parameter("time_constant", "s", 0.0, 0.5, 0.0, "first-order lag of rotor speed"),)
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        return (self.time,)
+
+    def simulate(self, params, table, base, starts):
+        tau = float(params[0])
+        base = np.asarray(base, dtype=np.float64)
+        if tau <= 0.0:
+            return base.copy()
+        time = _segment_time(table, self.time, starts, self.key)
+        speed = np.sign(base) * np.abs(base) ** (1.0 / self.power_law)
+        step = np.where(starts, 0.0, np.diff(time, prepend=time[0]))
+        decay = np.where(starts, 0.0, np.exp(-step / tau))  # a segment starts at steady state: y = u there
+        lagged = linear_recurrence(decay, (1.0 - decay) * speed)
+        return np.sign(lagged) * np.abs(lagged) ** self.power_law
+
+
+@dataclass(frozen=True)
+class CommandDelay(Effect):
+    """Pure delay d [s] of the command: y(t) = base(t - d), linear between samples, held before a segment.
+
+    Bounds: ESC update and autopilot output delays are a few ms to tens of ms; 0.2 s is beyond anything a
+    flying controller would survive.
+    """
+
+    output: str = "thrust"
+    time: str = "time"
+    name = "command_delay"
+    parameters = (Parameter("delay", "s", 0.0, 0.2, 0.0, "pure delay of the command"),)
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        return (self.time,)
+
+    def simulate(self, params, table, base, starts):
+        delay = float(params[0])
+        base = np.asarray(base, dtype=np.float64)
+        if delay <= 0.0:
+            return base.copy()
+        time = _segment_time(table, self.time, starts, self.key)
+        # One np.interp over all segments: shift each segment onto its own stretch of a common clock.
+        segment = np.cumsum(starts) - 1
+        first = time[starts][segment]
+        span = float(np.max(time - first)) + delay + 1.0
+        clock = (time - first) + segment * span
+        query = np.maximum(clock - delay, segment * span)
+        return np.interp(query, clock, base)
+
+
+@dataclass(frozen=True)
+class GroundEffect(Effect):
+    """Cheeseman–Bennett ground effect: T / T_inf = 1 / (1 - (R / (4 z))^2), z the rotor height [m].
+
+    The fitted parameter is the effective rotor radius R [m] (R = 0: no ground effect); compare it with the
+    propeller's radius. The image-rotor derivation holds for z >~ R/2; below that the formula diverges, so
+    (R/4z)^2 is capped at 1/4 (the value at z = R/2: at most +33 % thrust).
+    """
+
+    output: str = "thrust"
+    height: str = "rotor_height"
+    name = "ground_effect"
+    parameters = (Parameter("radius", "m", 0.0, 0.3, 0.0, "effective rotor radius in the Cheeseman-Bennett law"),)
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        return (self.height,)
+
+    def simulate(self, params, table, base, starts):
+        height = self.column(table, self.height)
+        if not np.all(np.isfinite(height)):
+            raise EffectError(f"{self.key}: column {self.height!r} [m] has non-finite rotor heights")
+        ratio = float(params[0]) / (4.0 * np.maximum(height, 1e-6))
+        return np.asarray(base, dtype=np.float64) / (1.0 - np.minimum(ratio**2, 0.25))
+
+
+@dataclass(frozen=True)
+class RotorDragTorque(Effect):
+    """Yaw reaction torque of the rotors' aerodynamic drag: Q_z = -k * sum_i s_i T_i [N·m].
+
+    ``thrusts`` name the per-rotor thrust columns [N], ``spins`` their spin directions (+1 counter-clockwise
+    seen from above, as ``dbee:rotor:spinDirection``); the body feels the reaction, hence the minus sign. k [m]
+    is ``dbee:rotor:dragTorqueCoefficient``: for small propellers about 0.01-0.02 m, 0.1 m is far beyond.
+    """
+
+    output: str = "yaw_torque"
+    thrusts: tuple[str, ...] = ("thrust_left", "thrust_right")
+    spins: tuple[int, ...] = (1, -1)
+    name = "rotor_drag_torque"
+    linear = True
+    parameters = (Parameter("drag_coefficient", "m", 0.0, 0.1, 0.0, "drag reaction torque per unit thrust"),)
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        return self.thrusts
+
+    def basis(self, table, base):
+        if len(self.spins) != len(self.thrusts):
+            raise EffectError(f"{self.key}: give one spin direction per thrust column")
+        signed = sum(s * self.column(table, c) for s, c in zip(self.spins, self.thrusts, strict=True))
+        return -np.asarray(signed, dtype=np.float64)[:, None]
+
+
+@dataclass(frozen=True)
+class RollingResistance(Effect):
+    """Wheel rolling resistance: F = -C_rr * N * sign(v) [N] (times ``radius`` [m] for a torque output).
+
+    N is the wheel normal load [N] and v the wheel speed (any unit: only its sign is used). Within
+    ``deadband`` of standstill sign(v) is replaced by v / deadband: static friction is not modelled, and a
+    jump at v = 0 would make the fit chase sensor noise. C_rr: 0.01-0.05 on hard floors, 0.3 on soft ground;
+    0.5 bounds it.
+    """
+
+    output: str = "wheel_force"
+    normal_load: str = "wheel_normal_load"
+    speed: str = "wheel_speed"
+    radius: float = 1.0
+    deadband: float = 1e-3
+    name = "rolling_resistance"
+    linear = True
+    parameters = (Parameter("rolling_coefficient", "-", 0.0, 0.5, 0.0, "rolling resistance per unit normal load"),)
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        return (self.normal_load, self.speed)
+
+    def basis(self, table, base):
+        direction = np.clip(self.column(table, self.speed) / self.deadband, -1.0, 1.0)
+        return (-self.radius * self.column(table, self.normal_load) * direction)[:, None]
+
+
+@dataclass(frozen=True)
+class BackEmfTorqueLimit(Effect):
+    """Wheel-motor torque bounded by the supply through back-EMF: tau in [-tau_s - b*w, tau_s - b*w].
+
+    For a DC motor with a voltage-limited driver, tau = k_t (V - k_e w) / R, so the available torque falls
+    linearly with speed w [rad/s] from the stall torque ``stall_torque`` tau_s [N·m] (the declared limit,
+    ``dbee:wheel:torqueLimit``) with slope b = k_t k_e / R [N·m·s/rad]; braking gets the same band shifted.
+    b = 0 is the declared constant limit. Bounds: small gear motors have b of 1e-3..0.1; 1 is far beyond.
+    """
+
+    output: str = "wheel_torque"
+    speed: str = "wheel_speed"
+    stall_torque: float = 1.0
+    name = "back_emf_torque_limit"
+    parameters = (Parameter("torque_speed_slope", "N*m*s/rad", 0.0, 1.0, 0.0, "k_t*k_e/R of the wheel motor"),)
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        return (self.speed,)
+
+    def simulate(self, params, table, base, starts):
+        if not self.stall_torque > 0.0:
+            raise EffectError(f"{self.key}: stall_torque must be > 0 N*m (the declared wheel torque limit)")
+        drop = float(params[0]) * self.column(table, self.speed)
+        return np.clip(np.asarray(base, dtype=np.float64), -self.stall_torque - drop, self.stall_torque - drop)
+
+
+LIBRARY: tuple[type[Effect], ...] = (
+    SupplyVoltage,
+    RotorLag,
+    CommandDelay,
+    GroundEffect,
+    RotorDragTorque,
+    RollingResistance,
+    BackEmfTorqueLimit,
+)
+"""Every effect class dbee knows; build instances with the columns and outputs of a data set."""

@@ -1,0 +1,293 @@
+"""Write what identification found: ``report.md``, ``summary.json``, plots and (optionally) the asset edits.
+
+Every file is written to a temporary name beside its target and moved into place with ``os.replace``, so a
+reader never sees half a report. ``summary.json`` holds ``effects`` (each: name, output, parameters,
+intervals, error_before, error_after: pooled held-out RMSE in ``error_unit``) and ``unexplained``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from dbee.sysid.bench import PACKS, SCREENED, BenchAnalysis
+from dbee.sysid.identify import Identification
+
+# Attributes the kernel term needs; not in dbee.asset.ATTRIBUTES yet (see asset_edits()).
+VOLTAGE_ATTRIBUTES = {
+    "thrust": ("dbee:rotor:thrustVoltageExponent", "-", "thrust at fixed PWM ∝ (V/V_ref)^a"),
+    "power": ("dbee:rotor:powerVoltageExponent", "-", "electrical power at fixed PWM ∝ (V/V_ref)^b"),
+}
+REFERENCE_ATTRIBUTE = ("dbee:rotor:referenceVoltage", "V", "supply voltage V_ref the rotor polynomials hold at")
+KERNEL_TERM = (
+    "thrust = poly_T(x) * (V / V_ref)^a and power = poly_P(x) * (V / V_ref)^b, x = (pwm - 1500 us)/500 us, "
+    "V the supply voltage [V] (battery model or logged), V_ref = dbee:rotor:referenceVoltage"
+)
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temporary file beside it, then os.replace)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_figure(path: Path, figure: Figure) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    figure.savefig(tmp, format="png", dpi=110)
+    os.replace(tmp, path)
+
+
+def _outputs(analysis: BenchAnalysis) -> dict:
+    data = {"thrust": analysis.data.thrust, "power": analysis.data.power}
+    out = {}
+    for name, ident in analysis.results.items():
+        d = data[name]
+        out[name] = {
+            "unit": ident.unit,
+            "rows": d.n,
+            "heldout_rmse_before": float(np.sqrt(np.mean((d.measured - ident.heldout_before) ** 2))),
+            "heldout_rmse_after": float(np.sqrt(np.mean((d.measured - ident.heldout_after) ** 2))),
+            "per_group": {g: {"before": b, "after": a} for g, (b, a) in ident.per_group.items()},
+            "screening_before": ident.screening_before.to_dict(),
+            "screening_after": ident.screening_after.to_dict(),
+            "candidates": [c.__dict__ for c in ident.candidates],
+            "skipped_candidates": ident.skipped,
+        }
+    return out
+
+
+def summary(analysis: BenchAnalysis) -> dict:
+    """The JSON summary of a bench analysis (see the module docstring for the required keys)."""
+    data = analysis.data
+    return {
+        "source": str(analysis.source),
+        "kind": "bench",
+        "declared_model": f"dbee.calibration.fit_rotor: degree-4 thrust(pwm), power(pwm) per motor/prop on "
+        f"{PACKS.get(data.fit_pack, data.fit_pack)} sweeps",
+        "fit_pack": data.fit_pack,
+        "test_pack": data.test_pack,
+        "heldout": analysis.heldout,
+        "effects": [e.to_dict(r.unit) for r in analysis.results.values() for e in r.effects],
+        "unexplained": [{"output": r.output, **u} for r in analysis.results.values() for u in r.unexplained],
+        "outputs": _outputs(analysis),
+        "excluded": data.excluded,
+    }
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.4g}"
+
+
+def _identification_md(ident: Identification) -> list[str]:
+    u = ident.unit
+    lines = [f"### {ident.output} [{u}]", ""]
+    if ident.effects:
+        lines += ["| effect | parameter | value | 95 % interval | held-out RMSE before | after | BIC drop |",
+                  "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for e in ident.effects:
+            for p, v in e.parameters.items():
+                lo, hi = e.intervals[p]
+                lines.append(
+                    f"| {e.name} | {p} [{e.units[p]}] | {_fmt(v)} | [{_fmt(lo)}, {_fmt(hi)}] | "
+                    f"{_fmt(e.error_before)} {u} | {_fmt(e.error_after)} {u} | {e.bic_drop:.0f} |"
+                )
+    else:
+        lines.append("No effect proposed: no candidate passed BIC, the held-out check and the physical bounds.")
+    lines += ["", "Candidates tried (step, candidate, estimate, BIC drop, held-out RMSE before -> after, verdict):", ""]
+    for c in ident.candidates:
+        est = ", ".join(f"{k}={_fmt(v)}" for k, v in c.parameters.items())
+        lines.append(
+            f"- step {c.step}: `{c.key}` {est}; BIC drop {c.bic_drop:.1f}; "
+            f"{_fmt(c.heldout_before)} -> {_fmt(c.heldout_after)} {u}; **{c.verdict}**"
+        )
+    for key, missing in ident.skipped.items():
+        lines.append(f"- `{key}` not tried: the data has no column(s) {missing}")
+    lines += ["", "Screening of the residual (before: declared model; after: held-out prediction of the final model):",
+              "", "| | RMSE | mean | Ljung–Box Q (dof) | p | " + " | ".join(
+                  f"{name}: held-out R² (p)" for name in [s.name for s in ident.screening_before.scores]) + " |",
+              "|---" * (5 + len(ident.screening_before.scores)) + "|"]  # fmt: skip
+    for label, s in (("before", ident.screening_before), ("after", ident.screening_after)):
+        scores = {x.name: x for x in s.scores}
+        picked = [scores[n.name] for n in ident.screening_before.scores]
+        cells = " | ".join(f"{x.heldout_r2:.3f} ({x.p_value:.3f}){' **S**' if x.structured else ''}" for x in picked)
+        w = s.whiteness
+        lines.append(f"| {label} | {_fmt(s.rmse)} | {_fmt(s.mean)} | {w.q:.1f} ({w.dof}) | {w.p_value:.2g} | {cells} |")
+    for label, s in (("before", ident.screening_before), ("after", ident.screening_after)):
+        for name, (lags, ccf) in s.cross_correlations.items():
+            k = int(np.argmax(np.abs(ccf)))
+            lines.append(
+                f"\nCross-correlation {label} with {name}: largest |ccf| {abs(ccf[k]):.3f} at lag {lags[k]} "
+                f"(white-residual 95 % band ±{s.band:.3f})."
+            )
+    lines.append("")
+    if ident.unexplained:
+        names = ", ".join(f"{x['regressor']} (held-out R² {x['heldout_r2']:.3f})" for x in ident.unexplained)
+        lines.append(f"**Unexplained:** the remaining residual is still structured in {names}; no candidate of the "
+                     "library explains it (their held-out error does not drop enough, see above).")  # fmt: skip
+    else:
+        lines.append("Remaining residual: no regressor carries significant held-out structure.")
+    return lines + [""]
+
+
+def report_markdown(analysis: BenchAnalysis, plots: list[str], asset: dict | None) -> str:
+    data = analysis.data
+    lines = [
+        "# System identification: thrust-stand data", "",
+        f"Source: `{analysis.source}`. Declared model: dbee.calibration's PWM-only degree-4 polynomials fitted per "
+        f"motor/prop on the {PACKS.get(data.fit_pack, data.fit_pack)} sweeps ({len(data.calibrations)} combo(s)); "
+        f"identification on the {PACKS.get(data.test_pack, data.test_pack)} sweeps ({data.thrust.n} rows). "
+        f"Held-out: {analysis.heldout}; intervals: bootstrap over sweeps (runs), 95 % percentile. "
+        "Screened regressors: " + ", ".join(SCREENED) + ".", "",
+        "## Error per held-out motor (RMSE)", "",
+        "| motor | thrust before [N] | thrust after [N] | power before [W] | power after [W] |",
+        "|---|---|---|---|---|",
+    ]  # fmt: skip
+    thrust, power = analysis.results["thrust"].per_group, analysis.results["power"].per_group
+    for g in sorted(thrust):
+        lines.append(
+            f"| {g} | {_fmt(thrust[g][0])} | {_fmt(thrust[g][1])} | {_fmt(power[g][0])} | {_fmt(power[g][1])} |"
+        )
+    lines += ["", "## Effects, candidates and screening", ""]
+    for ident in analysis.results.values():
+        lines += _identification_md(ident)
+    lines += ["## Plots", ""] + [f"![{p}]({p})" for p in plots] + [""]
+    if asset is not None:
+        lines += ["## Asset", "", f"Edits for `{asset['base']}` (override format of dbee.asset.write_override):", ""]
+        lines += [f"- `{k}` = {v}" for k, v in asset["edits"].items()]
+        if not asset["edits"]:
+            lines.append("No supply-voltage effect identified: nothing to store in the asset.")
+        elif asset["missing_attributes"]:
+            missing = ", ".join(asset["missing_attributes"])
+            lines += ["", f"Not written: the asset has no attribute(s) {missing} yet (they need an entry in "
+                      f"dbee.asset.ATTRIBUTES and the kernel term: {KERNEL_TERM})."]  # fmt: skip
+        else:
+            lines += ["", f"Written as override layer `{asset['written_override']}`."]
+        lines.append("")
+    if data.excluded:
+        lines += ["## Rows and runs left out", ""] + [f"- {x}" for x in data.excluded] + [""]
+    return "\n".join(lines)
+
+
+def plot_files(analysis: BenchAnalysis, out: Path) -> list[str]:
+    """residual_vs_voltage.png, predicted_vs_measured.png, residual_vs_pwm.png (held-out predictions)."""
+    data = analysis.data
+    sets = [("thrust", data.thrust), ("power", data.power)]
+    fig = Figure(figsize=(11, 4.2))
+    for i, (name, d) in enumerate(sets):
+        ident, ax = analysis.results[name], fig.add_subplot(1, 2, i + 1)
+        ax.scatter(
+            data.in_sample["voltage"],
+            data.in_sample[name],
+            s=6,
+            c="0.6",
+            label=f"pack {data.fit_pack}: fit rows, in-sample",
+        )
+        ax.scatter(
+            d.columns["voltage"],
+            d.measured - ident.heldout_before,
+            s=6,
+            c="tab:red",
+            label=f"pack {data.test_pack}: declared",
+        )
+        ax.scatter(
+            d.columns["voltage"],
+            d.measured - ident.heldout_after,
+            s=6,
+            c="tab:blue",
+            label=f"pack {data.test_pack}: with effects (held-out)",
+        )
+        ax.axhline(0.0, c="k", lw=0.6)
+        ax.set(xlabel="supply voltage [V]", ylabel=f"{name} residual [{d.unit}]", title=f"{name}: measured - model")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    write_figure(out / "residual_vs_voltage.png", fig)
+    fig = Figure(figsize=(11, 4.2))
+    for i, (name, d) in enumerate(sets):
+        ident, ax = analysis.results[name], fig.add_subplot(1, 2, i + 1)
+        ax.scatter(d.measured, ident.heldout_before, s=6, c="tab:red", label="declared (PWM only)")
+        ax.scatter(d.measured, ident.heldout_after, s=6, c="tab:blue", label="with effects (held-out)")
+        top = float(max(d.measured.max(), ident.heldout_before.max()))
+        ax.plot([0, top], [0, top], c="k", lw=0.6)
+        ax.set(xlabel=f"measured {name} [{d.unit}]", ylabel=f"predicted [{d.unit}]", title=name)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    write_figure(out / "predicted_vs_measured.png", fig)
+    fig = Figure(figsize=(11, 4.2))
+    for i, (name, d) in enumerate(sets):
+        ident, ax = analysis.results[name], fig.add_subplot(1, 2, i + 1)
+        ax.scatter(d.columns["pwm"], d.measured - ident.heldout_after, s=6, c="tab:blue")
+        score = {s.name: s for s in ident.screening_after.scores}["pwm"]
+        ax.plot(score.centers, score.means, "k.-", label=f"bin means, held-out R² {score.heldout_r2:.2f}")
+        ax.set(xlabel="PWM [µs]", ylabel=f"{name} residual after [{d.unit}]", title=f"{name}: what is left")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    write_figure(out / "residual_vs_pwm.png", fig)
+    return ["residual_vs_voltage.png", "predicted_vs_measured.png", "residual_vs_pwm.png"]
+
+
+def asset_edits(analysis: BenchAnalysis, asset_path: Path) -> dict:
+    """Edits storing the voltage effect on both arms, and whether the asset can take them yet.
+
+    V_ref is the voltage the asset's rotor polynomials were fitted at, read from its calibrationSource.
+    """
+    from dbee.asset import list_parameters, open_stage  # pxr is heavy; only --asset needs it
+
+    stage = open_stage(asset_path)
+    entries = list_parameters(stage)
+    present = {e.attribute for e in entries}
+    source = next((str(e.value) for e in entries if e.attribute == "dbee:rotor:calibrationSource"), "")
+    match = re.search(r"at ([0-9.]+) V", source)
+    reference = (
+        float(match.group(1)) if match else float(np.median([c.voltage for c in analysis.data.calibrations.values()]))
+    )
+    edits, specs = {}, []
+    exponents = {e.output: e.parameters["exponent"] for e in analysis.effects if e.name == "supply_voltage"}
+    for output, value in exponents.items():
+        name, unit, doc = VOLTAGE_ATTRIBUTES[output]
+        specs.append({"name": name, "prim": "arm", "type_name": "Double", "unit": unit, "doc": doc})
+        for arm in ("left_arm", "right_arm"):
+            edits[f"{arm}.{name}"] = f"{value:.6g}"
+    if exponents:
+        name, unit, doc = REFERENCE_ATTRIBUTE
+        specs.append({"name": name, "prim": "arm", "type_name": "Double", "unit": unit, "doc": doc})
+        for arm in ("left_arm", "right_arm"):
+            edits[f"{arm}.{name}"] = f"{reference:.6g}"
+    missing = sorted({s["name"] for s in specs} - present)
+    return {
+        "base": str(asset_path),
+        "edits": edits,
+        "reference_voltage_source": source or "median no-load voltage of the fitted sweeps",
+        "attribute_specs": specs,
+        "missing_attributes": missing,
+        "kernel_term": KERNEL_TERM,
+        "written_override": None,
+    }
+
+
+def write_report(analysis: BenchAnalysis, out: str | Path, asset: str | Path | None = None) -> dict[str, Path]:
+    """Write report.md, summary.json, the plots and (with ``asset``) asset_edits.json into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plots = plot_files(analysis, out)
+    written = {p: out / p for p in plots}
+    edits = None
+    if asset is not None:
+        edits = asset_edits(analysis, Path(asset))
+        if edits["edits"] and not edits["missing_attributes"]:
+            from dbee.asset import write_override
+
+            target = out / f"{Path(asset).stem}_sysid.usda"
+            write_override(asset, edits["edits"], target)
+            edits["written_override"], written["override"] = str(target), target
+        write_text(out / "asset_edits.json", json.dumps(edits, indent=2) + "\n")
+        written["asset_edits"] = out / "asset_edits.json"
+    write_text(out / "summary.json", json.dumps(summary(analysis), indent=2) + "\n")
+    write_text(out / "report.md", report_markdown(analysis, plots, edits))
+    written["summary"], written["report"] = out / "summary.json", out / "report.md"
+    return written

@@ -1,0 +1,94 @@
+"""Identify what the declared model misses from measured data, and write a report.
+
+    python scripts/sysid.py ../shared/data/bench/strawson --out runs/sysid_bench
+    python scripts/sysid.py ../shared/data/bench/strawson --out runs/sysid_bench --asset assets/doublebee/doublebee.usda
+
+PATH is a thrust-stand .csv (analysed with its siblings of the same motor/prop at other packs), a directory of
+them (one bench data set: the declared PWM-only model fitted on --fit-pack sweeps, the residual of the
+--test-pack sweeps screened and explained), or a flight log (.tlog / .bin). Writes DIR/report.md,
+DIR/summary.json, PNG plots and, with --asset, DIR/asset_edits.json (write_override edits format).
+Exit status: 0 done, 2 bad input, 3 flight logs (they need dbee.sysid.replay, not yet available).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from dbee.sysid.bench import BenchError, analyse_bench
+from dbee.sysid.report import write_report
+
+FLIGHT_SUFFIXES = (".tlog", ".bin")
+
+
+@dataclass(frozen=True)
+class Args:
+    path: Path
+    out: Path
+    asset: Path | None = None
+    fit_pack: str = "11"
+    test_pack: str = "7"
+    bootstrap: int = 200
+    seed: int = 0
+
+
+def main(args: Args) -> int:
+    path = Path(args.path)
+    if not path.exists():
+        print(
+            f"error: {path}: not found; give a .tlog, .bin, thrust-stand .csv or a directory of .csv", file=sys.stderr
+        )
+        return 2
+    if path.suffix.lower() in FLIGHT_SUFFIXES:
+        print(
+            f"error: {path}: flight-log identification needs dbee.sysid.replay (replaying the log through the "
+            "simulator to get the declared prediction), which is not yet available; bench .csv data works now",
+            file=sys.stderr,
+        )
+        return 3
+    if not (path.is_dir() or path.suffix.lower() == ".csv"):
+        print(f"error: {path}: unsupported input; give a .tlog, .bin, thrust-stand .csv or a directory of .csv",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if args.asset is not None and not Path(args.asset).is_file():
+        print(f"error: --asset {args.asset}: file not found; give the base asset, e.g. assets/doublebee/doublebee.usda",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    try:
+        analysis = analyse_bench(
+            path, fit_pack=args.fit_pack, test_pack=args.test_pack, bootstrap=args.bootstrap, seed=args.seed
+        )
+    except BenchError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    written = write_report(analysis, args.out, args.asset)
+    for effect in analysis.effects:
+        ((name, value),) = effect.parameters.items()
+        lo, hi = effect.intervals[name]
+        print(f"{effect.output}: {effect.name} {name} = {value:.4g} [{lo:.4g}, {hi:.4g}]; held-out RMSE "
+              f"{effect.error_before:.4g} -> {effect.error_after:.4g}")  # fmt: skip
+    if not analysis.effects:
+        print("no effect proposed")
+    print(f"wrote {written['report']} and {len(written) - 1} more file(s) in {args.out}")
+    return 0
+
+
+def parse(argv: list[str] | None = None) -> Args:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("path", type=Path, help=".tlog, .bin, thrust-stand .csv or a directory of .csv")
+    parser.add_argument("--out", type=Path, required=True, help="report directory (created)")
+    parser.add_argument("--asset", type=Path, help="base asset (.usda) to prepare the effect's edits for")
+    parser.add_argument("--fit-pack", default="11", help="pack the declared model is fitted on (default 11 = 3S)")
+    parser.add_argument("--test-pack", default="7", help="pack the residual is analysed on (default 7 = 2S)")
+    parser.add_argument("--bootstrap", type=int, default=200, help="bootstrap replicates for the intervals")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (bootstrap, permutations)")
+    ns = parser.parse_args(argv)
+    if ns.bootstrap < 10:
+        parser.error(f"--bootstrap {ns.bootstrap}: need at least 10 replicates for a 95 % interval")
+    return Args(ns.path, ns.out, ns.asset, ns.fit_pack, ns.test_pack, ns.bootstrap, ns.seed)
+
+
+if __name__ == "__main__":
+    sys.exit(main(parse()))

@@ -1,0 +1,85 @@
+"""The deployment entry points end to end on tiny budgets: export_policy (and its errors), deploy.py in
+real time against a simulated vehicle on a test stand (dry run: nothing sent), hil_demo on the gap."""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "scripts"))
+sys.path.insert(0, str(REPO / "tests" / "dbee" / "deploy"))
+
+import deploy  # noqa: E402
+import export_policy  # noqa: E402
+import hil_demo  # noqa: E402
+from test_hil import untrained_checkpoint  # noqa: E402
+
+from dbee.deploy.hil import free_udp_port  # noqa: E402
+from dbee.deploy.link import MonotonicClock  # noqa: E402
+from dbee.deploy.sim_vehicle import STREAMS, SimVehicle, VehicleConfig  # noqa: E402
+from dbee.deploy.vehicle_backend import StaticBackend  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def policy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scripts")
+    untrained_checkpoint(root / "checkpoint.pt")
+    args = export_policy.parse([str(root / "checkpoint.pt"), "--out", str(root / "deploy"), "--recorded", "40",
+                                "--random", "200"])  # fmt: skip
+    assert export_policy.main(args) == 0
+    return root / "deploy" / "policy.onnx"
+
+
+def test_export_policy_rejects_a_non_checkpoint(tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_text("hello")
+    assert export_policy.main(export_policy.parse([str(bad), "--out", str(tmp_path / "x")])) == 2
+    assert "not a torch checkpoint" in capsys.readouterr().err
+
+
+def test_deploy_dry_run_in_real_time(policy, tmp_path, capsys):
+    port = free_udp_port()
+    cfg = VehicleConfig(connect=f"udpout:127.0.0.1:{port}")
+    cfg.rates_hz.update({name: 50.0 for name in STREAMS})  # a dry run requests nothing: the SRn rates apply
+    vehicle = SimVehicle(cfg, StaticBackend(), MonotonicClock())
+    stop = threading.Event()
+    thread = threading.Thread(target=vehicle.serve, kwargs={"stop": stop.is_set}, daemon=True)
+    thread.start()
+    try:
+        args = deploy.parse(["--policy", str(policy), "--connect", f"udpin:127.0.0.1:{port}", "--dry-run",
+                             "--duration", "2", "--log-dir", str(tmp_path), "--quiet", "--wait", "10"])  # fmt: skip
+        assert deploy.main(args) == 0
+    finally:
+        stop.set()
+        thread.join(5)
+        vehicle.close()
+    out = capsys.readouterr().out
+    assert "period jitter p50" in out and "dry run" in out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["counts"]["sent"] == 0 and summary["timing"]["cycles"] > 50
+    assert not [k for k in vehicle.counts if k.startswith("rx_")]  # nothing reached the vehicle
+    assert (tmp_path / "runtime.tlog").is_file() and (tmp_path / "runtime.csv").is_file()
+
+
+def test_deploy_reports_missing_policy(tmp_path, capsys):
+    args = deploy.parse(["--policy", str(tmp_path / "none.onnx"), "--log-dir", str(tmp_path), "--wait", "0"])
+    assert deploy.main(args) == 2
+    assert "policy.json" in capsys.readouterr().err
+
+
+def test_hil_demo_writes_summary_and_figure(policy, tmp_path):
+    args = hil_demo.parse(["--policy", str(policy), "--out", str(tmp_path), "--controllers", "policy,decouple1",
+                           "--duration", "1.6", "--stair-distance", "0.4", "--physics-dt", "0.002",
+                           "--quiet"])  # fmt: skip
+    assert hil_demo.main(args) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    for name in ("rl", "decouple_1"):
+        m = summary["controllers"][name]
+        assert {"energy_j", "power_w_mean", "success", "pitch_deg_mean", "pitch_deg_std", "pwm_mean"} <= set(m)
+    assert (tmp_path / "comparison.png").stat().st_size > 10_000
+    assert hil_demo.main(hil_demo.parse(["--out", str(tmp_path), "--controllers", "policy"])) == 2

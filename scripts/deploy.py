@@ -42,7 +42,7 @@ class Args:
     goal: tuple[float, float] = (2.0, 0.0)  # [m] in the terrain map
     map_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] terrain-map origin in the EKF's NED frame
     telemetry_timeout: float = 0.1  # [s]
-    action_limit: float = 3.0
+    action_limit: float = 8.0  # [-] see dbee.deploy.runtime.RuntimeConfig
     time_scale: float = 1.0
     wait: float = 30.0  # [s] for the autopilot's heartbeat
     log_dir: Path = Path("runs/deploy")

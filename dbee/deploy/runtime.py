@@ -60,7 +60,9 @@ class RuntimeConfig:
     map_origin_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] terrain-map origin in the EKF's NED frame
     telemetry_timeout_s: float = 0.1  # [s] issue #6's deadline: five control periods, two 50 Hz samples lost
     link_timeout_s: float = 2.5  # [s] 2.5 missed 1 Hz autopilot heartbeats
-    action_limit: float = 3.0  # [-] |action| beyond this is a failsafe; up to it, clipped to [-1, 1]
+    # [-] |action| beyond this is a failsafe; up to it, clipped to [-1, 1] as in training. A trained Gaussian-mean
+    # policy saturates well past 1 (the H100-trained hybrid policy reached 4.7 in simulation); past 8 it is not sane.
+    action_limit: float = 8.0
     latch_failsafe: bool = True
     heartbeat_period_s: float = 1.0
     streams_hz: tuple[tuple[str, float], ...] = STREAMS_HZ

@@ -100,7 +100,7 @@ def test_telemetry_cut_goes_neutral_within_one_period_after_the_deadline(contrac
 
 @pytest.mark.parametrize(
     ("bad", "reason"),
-    [(np.full(6, np.nan), "non_finite_action"), (np.array([0, 0, 0, 0, 10.0, 0]), "action_out_of_range")],
+    [(np.full(6, np.nan), "non_finite_action"), (np.array([0, 0, 0, 0, 20.0, 0]), "action_out_of_range")],
 )
 def test_bad_action_goes_neutral_in_the_same_cycle(contract, tmp_path, bad, reason):
     vehicle, rt, clock, controller, records = _pair(contract, tmp_path)

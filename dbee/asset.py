@@ -61,6 +61,23 @@ ATTRIBUTES: tuple[AttributeSpec, ...] = (
     ),
     AttributeSpec("dbee:rotor:validPwmRange", "arm", "Double2", "us", "PWM range the polynomials were fitted on"),
     AttributeSpec("dbee:rotor:calibrationSource", "arm", "String", "-", "bench run and fit quality"),
+    AttributeSpec(
+        "dbee:rotor:referenceVoltage", "arm", "Double", "V", "supply voltage V_ref the rotor polynomials hold at"
+    ),
+    AttributeSpec(
+        "dbee:rotor:thrustVoltageExponent",
+        "arm",
+        "Double",
+        "-",
+        "thrust at fixed PWM scales as (V/V_ref)^a; 0 = PWM-only (scripts/sysid.py identifies it)",
+    ),
+    AttributeSpec(
+        "dbee:rotor:powerVoltageExponent",
+        "arm",
+        "Double",
+        "-",
+        "electrical power at fixed PWM scales as (V/V_ref)^b; 0 = PWM-only (scripts/sysid.py identifies it)",
+    ),
     AttributeSpec("dbee:rotor:position", "arm", "Double3", "m", "propeller hub in the arm frame"),
     AttributeSpec(
         "dbee:rotor:spinDirection",
@@ -241,6 +258,10 @@ def author_asset(
                 f"(max {cal.thrust.max_error:.4f} N), power RMSE {cal.power.rmse:.3f} W "
                 f"(max {cal.power.max_error:.3f} W), {cal.thrust.samples} points"
             ),
+            "dbee:rotor:referenceVoltage": cal.voltage,
+            # The PWM-only model the paper uses: supply voltage not declared until sysid adds it.
+            "dbee:rotor:thrustVoltageExponent": 0.0,
+            "dbee:rotor:powerVoltageExponent": 0.0,
             "dbee:rotor:position": d.arm.rotor_position.value,
             # Counter-rotation (SPEC §2: w_p1 = +500 a, w_p2 = -500 a): left spins +z, right -z.
             "dbee:rotor:spinDirection": 1 if side == "left" else -1,
@@ -338,6 +359,9 @@ class RobotParams:
     thrust_polynomial: tuple[tuple[float, ...], tuple[float, ...]]  # [N] in x=(pwm-1500)/500
     power_polynomial: tuple[tuple[float, ...], tuple[float, ...]]  # [W]
     valid_pwm_range: tuple[tuple[float, float], tuple[float, float]]  # [µs]
+    reference_voltage: tuple[float, float]  # [V] supply voltage the polynomials hold at
+    thrust_voltage_exponent: tuple[float, float]  # [-] thrust ∝ (V/V_ref)^a at fixed PWM
+    power_voltage_exponent: tuple[float, float]  # [-] power ∝ (V/V_ref)^b at fixed PWM
     rotor_position: tuple[tuple[float, ...], tuple[float, ...]]  # [m] arm frame
     spin_direction: tuple[int, int]  # [-]
     rotor_time_constant: tuple[float, float]  # [s]
@@ -399,6 +423,9 @@ def load_robot_params(stage: Usd.Stage) -> RobotParams:
         thrust_polynomial=pair("arm", "dbee:rotor:thrustPolynomial"),
         power_polynomial=pair("arm", "dbee:rotor:powerPolynomial"),
         valid_pwm_range=pair("arm", "dbee:rotor:validPwmRange"),
+        reference_voltage=pair("arm", "dbee:rotor:referenceVoltage"),
+        thrust_voltage_exponent=pair("arm", "dbee:rotor:thrustVoltageExponent"),
+        power_voltage_exponent=pair("arm", "dbee:rotor:powerVoltageExponent"),
         rotor_position=pair("arm", "dbee:rotor:position"),
         spin_direction=tuple(int(v) for v in pair("arm", "dbee:rotor:spinDirection")),
         rotor_time_constant=pair("arm", "dbee:rotor:timeConstant"),

@@ -146,6 +146,10 @@ class ActuatorParams:
     thrust_polynomial: wp.array  # (2, 5)
     power_polynomial: wp.array  # (2, 5)
     thrust_scale: wp.array  # (N, 2) [-], 1 by default; domain randomisation scales it
+    supply_voltage: wp.array  # (N,) [V] each world's battery voltage; V_ref by default (PWM-only model)
+    reference_voltage: wp.array  # (2,) [V]
+    thrust_voltage_exponent: wp.array  # (2,) [-]
+    power_voltage_exponent: wp.array  # (2,) [-]
     servo_kp: wp.array
     servo_kd: wp.array
     servo_torque_limit: wp.array
@@ -176,6 +180,10 @@ class ActuatorParams:
             thrust_polynomial=wp.array(np.asarray(p.thrust_polynomial, np.float32), dtype=float, device=device),
             power_polynomial=wp.array(np.asarray(p.power_polynomial, np.float32), dtype=float, device=device),
             thrust_scale=per_world((1.0, 1.0)),
+            supply_voltage=wp.full(world_count, float(p.reference_voltage[0]), dtype=float, device=device),
+            reference_voltage=side(p.reference_voltage),
+            thrust_voltage_exponent=side(p.thrust_voltage_exponent),
+            power_voltage_exponent=side(p.power_voltage_exponent),
             servo_kp=side(p.servo_kp),
             servo_kd=side(p.servo_kd),
             servo_torque_limit=side(p.servo_torque_limit),
@@ -469,6 +477,9 @@ class Simulator:
                 p.drag_torque_coefficient,
                 p.thrust_polynomial,
                 p.thrust_scale,
+                p.supply_voltage,
+                p.reference_voltage,
+                p.thrust_voltage_exponent,
                 since,
                 dt,
                 r.pwm_offset,
@@ -540,6 +551,9 @@ class Simulator:
                 act_in.energy,
                 p.power_polynomial,
                 p.wheel_power_polynomial,
+                p.supply_voltage,
+                p.reference_voltage,
+                p.power_voltage_exponent,
                 WHEEL,
                 PWM_CENTER,
                 PWM_HALF_RANGE,

@@ -4,7 +4,7 @@ Pure Warp. One thread per world.
 """
 
 import warp as wp
-from dbee.kernels.rotor import poly4
+from dbee.kernels.rotor import poly4, voltage_factor
 
 
 @wp.kernel
@@ -14,6 +14,9 @@ def power_step(
     energy_in: wp.array(dtype=float),
     power_polynomial: wp.array2d(dtype=float),
     wheel_power_polynomial: wp.array2d(dtype=float),
+    supply_voltage: wp.array(dtype=float),
+    reference_voltage: wp.array(dtype=float),
+    power_voltage_exponent: wp.array(dtype=float),
     wheel_command_offset: int,
     pwm_center: float,
     pwm_half_range: float,
@@ -24,13 +27,15 @@ def power_step(
     energy_out: wp.array(dtype=float),
 ):
     """Rotor power ``P_poly(pwm)`` [W] and wheel power ``P_rpm(60/(2 pi)|w_ref|)`` [W], (world_count, 2);
-    ``energy_out = energy_in + (sum of both) * dt`` [J], (world_count,)."""
+    ``energy_out = energy_in + (sum of both) * dt`` [J], (world_count,). Rotor power at a fixed PWM follows
+    ``supply_voltage`` [V] as (V / V_ref)^b (b = 0: the PWM-only model)."""
     w = wp.tid()
     total = 0.0
     for k in range(2):
         x = (pwm[w, k] - pwm_center) / pwm_half_range
         # Electrical power cannot be negative: the fit's dip near idle is clipped.
         p = wp.max(poly4(power_polynomial, k, x), 0.0)
+        p = p * voltage_factor(supply_voltage[w], reference_voltage[k], power_voltage_exponent[k])
         rotor_power[w, k] = p
         rpm = 60.0 / (2.0 * wp.pi) * wp.abs(command[w, wheel_command_offset + k])
         c = wheel_power_polynomial

@@ -27,6 +27,13 @@ def rotor_pwm(rotor_speed: float, pwm_offset: float, pwm_gain: float, pwm_min: f
     return wp.clamp(pwm_offset + pwm_gain * wp.abs(rotor_speed), pwm_min, pwm_max)
 
 
+@wp.func
+def voltage_factor(supply_voltage: float, reference_voltage: float, exponent: float):
+    """(V / V_ref)^exponent [-]: how thrust or power at a fixed PWM follows the supply voltage (1 at V_ref,
+    and for exponent 0, the PWM-only model)."""
+    return wp.pow(wp.max(supply_voltage, 1.0e-3) / reference_voltage, exponent)
+
+
 @wp.kernel
 def rotor_step(
     command: wp.array2d(dtype=float),
@@ -42,6 +49,9 @@ def rotor_step(
     drag_torque_coefficient: wp.array(dtype=float),
     thrust_polynomial: wp.array2d(dtype=float),
     thrust_scale: wp.array2d(dtype=float),
+    supply_voltage: wp.array(dtype=float),
+    reference_voltage: wp.array(dtype=float),
+    thrust_voltage_exponent: wp.array(dtype=float),
     time_since_command: float,
     dt: float,
     pwm_offset: float,
@@ -63,6 +73,8 @@ def rotor_step(
     its magnitude sets the PWM, the spin direction is the asset's. Outputs have shape (world_count, 2):
     ``pwm`` [µs], ``thrust`` [N] along the arm's +z at the hub, and ``body_f`` gains the force at the
     arm's COM plus the torque of its lever arm (and the drag reaction torque when enabled), world frame.
+    Thrust at a fixed PWM follows the world's ``supply_voltage`` [V] as (V / V_ref)^a (identified from
+    bench data by dbee.sysid; a = 0 keeps the PWM-only model).
     """
     w, k = wp.tid()
     target = wp.abs(delayed(previous_command[w, k], command[w, k], time_since_command, delay[k]))
@@ -77,6 +89,7 @@ def rotor_step(
     x = (u - pwm_center) / pwm_half_range
     # An ESC cannot push air backwards: the fitted curve's small negative dip at idle is clipped.
     f = wp.max(poly4(thrust_polynomial, k, x), 0.0) * thrust_scale[w, k]
+    f = f * voltage_factor(supply_voltage[w], reference_voltage[k], thrust_voltage_exponent[k])
     thrust[w, k] = f
 
     b = arm_body[w, k]

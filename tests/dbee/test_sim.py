@@ -299,3 +299,26 @@ def test_reset_worlds_touches_only_the_masked_worlds(sim):
         sim.step()
     z = read_base(sim).base_position[1, 2]
     assert abs(z - sim.robot.wheel_radius[0]) < 1e-3
+
+
+def test_an_identified_voltage_effect_enters_the_simulation(device, tmp_path):
+    """The loop sysid closes: an override with fitted exponents (written through the editing API, as
+    scripts/sysid.py --asset does) makes thrust and power follow each world's supply voltage."""
+    from dbee.asset import write_override
+    from dbee.sim import DEFAULT_ASSET
+
+    edits = {f"{s}_arm.dbee:rotor:{n}": v for s in ("left", "right")
+             for n, v in (("thrustVoltageExponent", "1.6"), ("powerVoltageExponent", "2.3"))}  # fmt: skip
+    override = tmp_path / "sysid.usda"
+    write_override(DEFAULT_ASSET, edits, override)
+    sim = Simulator(SimConfig(asset=override, world_count=2, device=device, solver="featherstone", physics_dt=5e-4))
+    v_ref = sim.robot.reference_voltage[0]
+    sim.params.supply_voltage.assign(np.array([v_ref, 0.8 * v_ref], np.float32))
+    w = float(rotor_speed_for_pwm(1500.0, sim.robot))
+    sim.reset(command=np.array([w, -w, 0, 0, 0, 0]))
+    sim.set_command(np.array([w, -w, 0, 0, 0, 0]))
+    sim.step()
+    thrust = sim.state.actuators.thrust.numpy()
+    power = sim.state.actuators.rotor_power.numpy()
+    np.testing.assert_allclose(thrust[1] / thrust[0], 0.8**1.6, rtol=1e-4)
+    np.testing.assert_allclose(power[1] / power[0], 0.8**2.3, rtol=1e-4)

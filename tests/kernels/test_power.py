@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import warp as wp
 from conftest import assert_adjoints_match
 from dbee.kernels.power import power_step
@@ -20,12 +21,15 @@ POWER_POLY = np.array(
 WHEEL_POLY = np.array([[2.75e-6, 2.75e-3, 0.5], [1.0e-6, 1.0e-3, -0.05]])
 
 
-def arrays(device, pwm, command, energy, grad=False):
+def arrays(device, pwm, command, energy, grad=False, volts=None, exponent=(2.3, 2.3)):
     def arr(a):
         return wp.array(np.asarray(a, np.float32), dtype=float, device=device, requires_grad=grad)
 
     n = len(energy)
-    inputs = [arr(pwm), arr(command), arr(energy), arr(POWER_POLY), arr(WHEEL_POLY), WHEEL, PWM_CENTER, PWM_HALF]
+    volts = np.full(n, 11.1) if volts is None else volts  # [V] at the reference: the PWM-only model
+    voltage = [arr(volts), arr([11.1, 11.1]), arr(exponent)]
+    inputs = [arr(pwm), arr(command), arr(energy), arr(POWER_POLY), arr(WHEEL_POLY), *voltage, WHEEL, PWM_CENTER,
+              PWM_HALF]  # fmt: skip
     outputs = [arr(np.zeros((n, 2))), arr(np.zeros((n, 2))), arr(np.zeros(n))]
     return inputs, outputs
 
@@ -84,3 +88,14 @@ def test_power_gradients(device):
     outs = ("rotor_power", "wheel_power", "energy_out")
     # dt 20 ms so dE/dP = dt is large against float32 rounding.
     assert_adjoints_match(power_step, 1, [*inputs, 0.02], outputs, steps, outs, device, atol=2e-3)
+
+
+def test_rotor_power_follows_the_supply_voltage(device):
+    pwm = np.array([[1600.0, 1600.0]] * 2)
+    command = np.zeros((2, 6))
+    volts = np.array([11.1, 7.4])
+    inputs, outputs = arrays(device, pwm, command, np.zeros(2), volts=volts, exponent=(2.3, 0.0))
+    wp.launch(power_step, dim=2, inputs=[*inputs, 1e-3], outputs=outputs, device=device)
+    rotor = outputs[0].numpy().astype(np.float64)
+    assert rotor[1, 0] / rotor[0, 0] == pytest.approx((7.4 / 11.1) ** 2.3, rel=1e-5)
+    assert rotor[1, 1] == pytest.approx(rotor[0, 1], rel=1e-6)

@@ -37,6 +37,9 @@ def make_inputs(device, **over):
         drag=np.array([0.012, 0.015]),
         poly=POLY,
         scale=np.ones((n, 2)),
+        voltage=np.full(n, 11.1),  # [V] at the reference: the PWM-only model
+        reference_voltage=np.array([11.1, 11.1]),
+        voltage_exponent=np.array([1.6, 1.6]),
         body_f=np.zeros((3 * n, 6)),
         since=0.01,
         dt=5.0e-4,
@@ -63,6 +66,9 @@ def make_inputs(device, **over):
         arr(d["drag"]),
         arr(d["poly"]),
         arr(d["scale"]),
+        arr(d["voltage"]),
+        arr(d["reference_voltage"], grad=False),
+        arr(d["voltage_exponent"], grad=False),
         d["since"],
         d["dt"],
         PWM_OFFSET,
@@ -206,6 +212,18 @@ def test_gradients_match_finite_differences(device):
         "drag_torque_coefficient": 1e-3,
         "thrust_polynomial": 1e-3,
         "thrust_scale": 1e-3,
+        "supply_voltage": 1e-2,
     }
     outs = ("rotor_speed_out", "pwm", "thrust", "body_f")
     assert_adjoints_match(rotor_step, (1, 2), inputs, outputs, steps, outs, device, atol=2e-3)
+
+
+def test_thrust_follows_the_supply_voltage(device):
+    """(V/V_ref)^a at a fixed PWM: the effect scripts/sysid.py identifies on the bench data."""
+    command = np.array([[900.0, -900.0, 0, 0, 0, 0]] * 3)
+    speed_in = np.full((3, 2), 900.0)
+    volts = np.array([11.1, 7.4, 12.6])
+    _, _, thrust, _, d = launch(device, world_count=3, command=command, previous=command, speed_in=speed_in, voltage=volts,
+                                voltage_exponent=np.array([1.6, 0.0]))  # fmt: skip
+    np.testing.assert_allclose(thrust[:, 0] / thrust[0, 0], (volts / 11.1) ** 1.6, rtol=1e-5)
+    np.testing.assert_allclose(thrust[:, 1], thrust[0, 1], rtol=1e-6)  # exponent 0: PWM-only

@@ -29,7 +29,9 @@ class RslVecEnv(_Base):
         self.num_envs = task.world_count
         self.num_actions = 6
         self.max_episode_length = task.max_episode_steps
-        self.device = str(torch.device("cuda" if task.device.is_cuda else "cpu"))
+        # With the ordinal ("cuda:1"): under torchrun each rank's task sits on its own GPU, which a bare "cuda"
+        # (torch's current device) would not name.
+        self.device = f"cuda:{task.device.ordinal}" if task.device.is_cuda else "cpu"
         self.cfg = task.cfg.to_dict()
         self._obs = task.obs_t.clone()
 

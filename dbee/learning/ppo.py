@@ -5,6 +5,11 @@ checkpoints, resume, divergence detection, progress lines, TensorBoard and a JSO
 rsl-rl's ``OnPolicyRunner.learn`` has no time budget and writes checkpoints in place; the loop below
 runs the same three calls per iteration (``act``/``process_env_step`` over the rollout,
 ``compute_returns``, ``update``) and owns the bookkeeping.
+
+Under torchrun (:mod:`dbee.learning.distributed`; the caller starts the process group) each rank steps its own
+``make_env(seed + rank)``; rsl-rl all-reduces gradients and KL and merges normaliser statistics, this loop
+normalises advantages over the global batch, agrees on the stop decisions, counts env steps over all ranks and
+logs statistics gathered from all ranks; only rank 0 prints and writes files. One process runs as before.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from pathlib import Path
 
 import torch
 
+from dbee.learning import distributed
 from dbee.provenance import record
 
 
@@ -123,19 +129,41 @@ def export_jit(alg, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _gather_ranks(ctx: distributed.DistContext, losses: dict, episode_logs: list[dict], ret_sum: torch.Tensor,
+                  ret_count: torch.Tensor) -> tuple[dict, list[dict], torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Every rank's iteration statistics for the log: losses averaged over ranks (each rank's are over its own
+    batch), every rank's episode-log events (the log averages them), the finished-episode returns summed."""
+    mine = {"losses": {k: float(v) for k, v in losses.items()}, "logs": episode_logs,
+            "ret": (float(ret_sum.item()), float(ret_count.item()))}  # fmt: skip
+    parts = ctx.all_gather(mine)
+    merged = {k: sum(p["losses"][k] for p in parts) / len(parts) for k in mine["losses"]}
+    logs = [log for p in parts for log in p["logs"]]
+    total = torch.tensor(sum(p["ret"][0] for p in parts), dtype=torch.float64)
+    count = torch.tensor(sum(p["ret"][1] for p in parts), dtype=torch.float64)
+    return merged, logs, total, count
+
+
 def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict, progress: bool = True) -> dict:
     """Run PPO on ``make_env(seed)``, an rsl-rl ``VecEnv`` (e.g. ``dbee.tasks.rsl.RslVecEnv``) whose task
     ``task_config`` describes (it is recorded with the run, under ``config["task"]``); returns the final
-    summary, also written to ``out/summary.json``. ``dbee.tasks.rsl.train_stair`` wires the stair task."""
-    from rsl_rl.runners import OnPolicyRunner
+    summary, also written to ``out/summary.json``. ``dbee.tasks.rsl.train_stair`` wires the stair task.
+    Under torchrun every rank calls this with the same arguments; each returns the summary."""
+    from rsl_rl.algorithms import PPO
 
+    ctx = distributed.context()
+    main = ctx.is_main
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(cfg.seed)
-    env = make_env(cfg.seed)
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
+    seed = ctx.seed(cfg.seed)  # cfg.seed + rank: rank 0 (and a single process) keeps cfg.seed
+    torch.manual_seed(seed)
+    env = make_env(seed)
     world_device = env.device
-    runner = OnPolicyRunner(env, cfg.ppo.rsl_cfg(), log_dir=None, device=env.device)
-    alg = runner.alg
+    # What OnPolicyRunner(env, cfg, log_dir=None) builds, without its multi-GPU set-up (which reads the
+    # environment and accepts only NCCL on cuda:LOCAL_RANK): the process group is the caller's, gloo included.
+    rsl = cfg.ppo.rsl_cfg()
+    rsl["multi_gpu"] = ctx.rsl_multi_gpu()
+    alg = PPO.construct_algorithm(env.get_observations(), env, rsl, env.device)
     start_iteration, env_steps, wall_before = 0, 0, 0.0
     checkpoint = out / "checkpoint.pt"
     if cfg.resume:
@@ -145,10 +173,15 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         alg.load(saved["alg"], None, True)
         start_iteration, env_steps, wall_before = saved["iteration"], saved["env_steps"], saved["wall_s"]
     run_config = {**cfg.to_dict(), "task": task_config}
+    if ctx.is_distributed:
+        alg.broadcast_parameters()  # rank 0's networks and normalisers everywhere (initial draws differ per seed)
+        run_config["distributed"] = {"world_size": ctx.world_size, "backend": ctx.backend,
+                                     "worlds_per_rank": env.num_envs}  # fmt: skip
     head = {**record(world_device), "config": run_config}
-    _atomic_write(out / "config.json", json.dumps(head, indent=2))
+    if main:
+        _atomic_write(out / "config.json", json.dumps(head, indent=2))
     writer = None
-    if cfg.tensorboard:
+    if cfg.tensorboard and main:
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(log_dir=str(out / "tensorboard"), purge_step=start_iteration)
@@ -179,36 +212,44 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
                 if "log" in extras:
                     episode_logs.append(extras["log"])
             alg.compute_returns(obs)
+            distributed.normalize_advantages_(alg.storage, ctx)  # over all ranks' samples; no-op in one process
         collect = time.perf_counter() - t0
         losses = alg.update()
-        env_steps += cfg.ppo.steps_per_env * n
+        env_steps += cfg.ppo.steps_per_env * n * ctx.world_size
         it_time = time.perf_counter() - t0
-        if not all(math.isfinite(float(v)) for v in losses.values()) or not all(
+        bad = not all(math.isfinite(float(v)) for v in losses.values()) or not all(
             torch.isfinite(p).all() for p in alg.actor.parameters()
-        ):
+        )
+        if ctx.any(bad):  # all ranks stop together, or the others would wait in the next all-reduce
             status = "diverged"
-            print(f"iteration {it}: losses or parameters non-finite ({losses}); stopping, last checkpoint kept")
+            if main:
+                print(f"iteration {it}: losses or parameters non-finite ({losses}); stopping, last checkpoint kept")
             break
+        row_ret_sum, row_ret_count = ret_sum, ret_count
+        if ctx.is_distributed:
+            losses, episode_logs, row_ret_sum, row_ret_count = _gather_ranks(ctx, losses, episode_logs, ret_sum,
+                                                                             ret_count)  # fmt: skip
         row = {"iteration": it, "env_steps": env_steps, "wall_s": wall_before + time.perf_counter() - started,
-               "steps_per_s": cfg.ppo.steps_per_env * n / it_time, "collect_s": collect,
+               "steps_per_s": cfg.ppo.steps_per_env * n * ctx.world_size / it_time, "collect_s": collect,
                "learn_s": it_time - collect, "learning_rate": alg.learning_rate,
                "action_std": float(alg.get_policy().output_std.detach().mean())}  # fmt: skip
         row.update({f"loss/{k}": float(v) for k, v in losses.items()})
-        if int(ret_count.item()) > 0:
-            row["mean_return"] = float(ret_sum.item() / ret_count.item())
+        if int(row_ret_count.item()) > 0:
+            row["mean_return"] = float(row_ret_sum.item() / row_ret_count.item())
             ret_sum.zero_()
             ret_count.zero_()
         for key in {k for log in episode_logs for k in log}:
             values = [float(log[key]) for log in episode_logs if key in log]
             row[key.strip("/")] = sum(values) / len(values)
         last = row
-        with log_path.open("a") as f:
-            f.write(json.dumps(row) + "\n")
+        if main:
+            with log_path.open("a") as f:
+                f.write(json.dumps(row) + "\n")
         if writer is not None:
             for key, value in row.items():
                 if key != "iteration":
                     writer.add_scalar(key, value, it)
-        if progress:
+        if progress and main:
             done_frac = (it + 1 - start_iteration) / max(cfg.iterations - start_iteration, 1)
             elapsed = time.perf_counter() - started
             eta = elapsed / done_frac - elapsed
@@ -218,8 +259,8 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
                   f"{row.get('episode/energy_j', nan):7.1f} J | level {row.get('curriculum/level_mean', nan):.2f} "
                   f"| ETA {eta:6.0f} s", flush=True)  # fmt: skip
         finished_all = it + 1 >= cfg.iterations
-        over_budget = time.perf_counter() - started + it_time > cfg.time_budget_s
-        if finished_all or over_budget or (it + 1) % cfg.checkpoint_every == 0:
+        over_budget = ctx.any(time.perf_counter() - started + it_time > cfg.time_budget_s)  # clocks differ: agree
+        if main and (finished_all or over_budget or (it + 1) % cfg.checkpoint_every == 0):
             _atomic_torch_save({"alg": alg.save(), "iteration": it + 1, "env_steps": env_steps,
                                 "wall_s": wall_before + time.perf_counter() - started, "config": run_config},
                                checkpoint)  # fmt: skip
@@ -231,7 +272,8 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         writer.close()
     summary = {**head, "status": status, "iterations_done": it + 1 if status != "diverged" else it,
                "env_steps": env_steps, "wall_s": wall_before + time.perf_counter() - started, "last": last}  # fmt: skip
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=2))
+    if main:
+        _atomic_write(out / "summary.json", json.dumps(summary, indent=2))
     if status == "diverged":
         raise TrainingDivergedError(f"training diverged at iteration {it}; see {log_path}")
     return summary

@@ -27,7 +27,7 @@ _COMMON_HEAD = (
     ObservationTerm("base_linear_velocity", 3, "m/s", "base velocity in the body frame (motion capture / EKF)"),
     ObservationTerm("base_angular_velocity", 3, "rad/s", "base angular velocity in the body frame (gyro)"),
     ObservationTerm("projected_gravity", 3, "-", "unit gravity direction in the body frame (attitude)"),
-    ObservationTerm("wheel_contact", 2, "-", "1 if the wheel came within 5 mm of the terrain in the last 3 steps (pose + map)"),
+    ObservationTerm("wheel_contact", 2, "-", "1 if the wheel came within 5 mm of the terrain in the last 3 steps"),
     ObservationTerm("goal_command", 3, "-, -, -", "(d_x^B, d_y^B, sin(alpha)) from pose and goal"),
 )
 _PREVIOUS_ACTION = ObservationTerm("previous_action", 6, "-", "the policy's last action in [-1, 1]")

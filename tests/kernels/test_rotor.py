@@ -223,7 +223,7 @@ def test_thrust_follows_the_supply_voltage(device):
     command = np.array([[900.0, -900.0, 0, 0, 0, 0]] * 3)
     speed_in = np.full((3, 2), 900.0)
     volts = np.array([11.1, 7.4, 12.6])
-    _, _, thrust, _, d = launch(device, world_count=3, command=command, previous=command, speed_in=speed_in, voltage=volts,
-                                voltage_exponent=np.array([1.6, 0.0]))  # fmt: skip
+    _, _, thrust, _, d = launch(device, world_count=3, command=command, previous=command, speed_in=speed_in,
+                                voltage=volts, voltage_exponent=np.array([1.6, 0.0]))  # fmt: skip
     np.testing.assert_allclose(thrust[:, 0] / thrust[0, 0], (volts / 11.1) ** 1.6, rtol=1e-5)
     np.testing.assert_allclose(thrust[:, 1], thrust[0, 1], rtol=1e-6)  # exponent 0: PWM-only

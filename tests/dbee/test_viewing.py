@@ -1,0 +1,228 @@
+"""dbee.viewing: the animated USD stage (prims, references, time samples, loads back with usd-core), Newton's
+recording and its replay (the recorded body poses come back exactly), the software-rendered clip, the
+pose helpers, and the viser page served on localhost and rendered by headless Chromium (a screenshot
+taken here, checked not to be blank)."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from dbee.tasks.stair import StairTask, StairTaskConfig
+
+from dbee.baseline import pitch_from_gravity
+from dbee.evaluation import make_controller
+from dbee.sim import DEFAULT_ASSET
+from dbee.viewing.clip import ClipRecorder, ClipStyle
+from dbee.viewing.recording import Replay, replay, sidecar_path
+from dbee.viewing.rollout import BODIES, Frame, make_scene, pitch_from_quaternion, rotate, run, thrust_arrows
+from dbee.viewing.usd import UsdRecorder
+
+STEPS = 6  # control steps: 7 frames
+
+
+@pytest.fixture(scope="module")
+def played(tmp_path_factory):
+    """Two gap8 worlds under the decoupled baseline for STEPS steps, recorded as USD (worlds spread 0.5 m
+    apart), as a Newton recording and as a clip, with the body poses kept."""
+    out = tmp_path_factory.mktemp("play")
+    cfg = StairTaskConfig(world_count=2, device="cpu", terrain="gap8", terrain_curriculum=False, randomization=0.0,
+                          goal_distance=2.0, terrain_dir=out / "terrain")  # fmt: skip
+    task = StairTask(cfg)
+    controller, _ = make_controller("decoupled", task.layout, 2, task.obs_t.device)
+    scene = make_scene(task, info={"controller": "decoupled"})
+    usd = UsdRecorder(out / "stage.usda", spacing=0.5)
+    from dbee.viewing.recording import FileRecorder
+
+    recorder = FileRecorder(out / "recording.json")
+    clip = ClipRecorder(out / "clip.gif", 1, "decoupled on gap8", ClipStyle(width_px=240, height_px=150))
+    result = run(task, controller, [usd, recorder, clip], STEPS, scene, keep=True)
+    return {"out": out, "task": task, "scene": scene, "result": result, "clip": clip}
+
+
+def test_usd_stage_references_asset_and_terrain(played):
+    from pxr import Sdf, Usd, UsdGeom
+
+    out = played["out"]
+    stage = Usd.Stage.Open(str(out / "stage.usda"))
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z and stage.GetTimeCodesPerSecond() == 50.0
+    assert stage.GetStartTimeCode() == 0 and stage.GetEndTimeCode() == STEPS
+    layer = stage.GetRootLayer()
+    for world in (0, 1):
+        robot = stage.GetPrimAtPath(f"/root/world_{world:03d}/DoubleBee")
+        refs = robot.GetMetadata("references").GetAddedOrExplicitItems()
+        assert len(refs) == 1
+        resolved = Path(layer.ComputeAbsolutePath(refs[0].assetPath)).resolve()
+        assert resolved == DEFAULT_ASSET.resolve()  # the asset is referenced ...
+        assert layer.GetPrimAtPath(f"/root/world_{world:03d}/DoubleBee/base/collision") is None  # ... not copied
+        assert stage.GetPrimAtPath(f"/root/world_{world:03d}/DoubleBee/base/collision").IsA(UsdGeom.Cube)
+        terrain = stage.GetPrimAtPath(f"/root/world_{world:03d}/terrain")  # spacing > 0: one terrain per world
+        assert Path(layer.ComputeAbsolutePath(terrain.GetMetadata("references").GetAddedOrExplicitItems()[0].assetPath)
+                    ).resolve() == played["task"].terrain_path.resolve()  # fmt: skip
+        assert stage.GetPrimAtPath(f"/root/world_{world:03d}/terrain/surface").IsA(UsdGeom.Mesh)
+    assert isinstance(layer, Sdf.Layer) and layer.customLayerData["dbee:controller"] == "decoupled"
+
+
+def test_usd_bodies_carry_the_recorded_poses(played):
+    from pxr import Usd, UsdGeom
+
+    scene, result = played["scene"], played["result"]
+    stage = Usd.Stage.Open(str(played["out"] / "stage.usda"))
+    assert result.frames == STEPS + 1
+    for world in (0, 1):
+        offset = np.array([0.0, 0.5 * world, 0.0])
+        for slot, name in enumerate(BODIES):
+            prim = stage.GetPrimAtPath(f"/root/world_{world:03d}/DoubleBee/{name}")
+            translate, orient = prim.GetAttribute("xformOp:translate"), prim.GetAttribute("xformOp:orient")
+            assert translate.GetTimeSamples() == list(range(STEPS + 1)) == orient.GetTimeSamples()
+            assert prim.GetAttribute("physics:kinematicEnabled").Get() is True
+            for k in (0, STEPS // 2, STEPS):
+                q = result.body_q[k][scene.bodies[world, slot]]
+                np.testing.assert_allclose(np.array(translate.Get(k)), q[:3], atol=1e-9)  # local to world_00k
+                wxyz = orient.Get(k)
+                np.testing.assert_allclose([wxyz.GetReal(), *wxyz.GetImaginary()], q[[6, 3, 4, 5]], atol=1e-6)
+                # The composed world transform (group offset, referenced parent) is the pose plus the offset.
+                world_xf = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(k)
+                np.testing.assert_allclose(np.array(world_xf.ExtractTranslation()), q[:3] + offset, atol=1e-6)
+    moved = np.abs(result.body_q[-1][scene.bodies[:, 0], :3] - result.body_q[0][scene.bodies[:, 0], :3]).max()
+    assert moved > 1e-4  # the robots did move: the samples are not one pose repeated
+    thrust = stage.GetPrimAtPath("/root/thrust")
+    assert thrust.IsA(UsdGeom.PointInstancer)
+    assert len(thrust.GetAttribute("positions").GetTimeSamples()) == STEPS + 1
+    assert len(thrust.GetAttribute("positions").Get(STEPS)) == 4  # two rotors, two worlds
+
+
+def test_replay_reproduces_the_recorded_body_poses(played):
+    out, result = played["out"], played["result"]
+    assert (out / "recording.json").is_file() and sidecar_path(out / "recording.json").is_file()
+    replayed = replay(out / "recording.json", [], keep=True)
+    assert replayed.frames == result.frames
+    for recorded, back in zip(result.body_q, replayed.body_q, strict=True):
+        np.testing.assert_array_equal(back, recorded.astype(np.float32).astype(np.float64))
+    source = Replay(out / "recording.json")
+    assert source.scene.worlds == (0, 1) and source.scene.control_dt == pytest.approx(0.02)
+    assert source.scene.terrain_path == played["task"].terrain_path.resolve()
+    frame = source.frame(STEPS)
+    assert frame.time == pytest.approx(STEPS * 0.02)
+    np.testing.assert_allclose(frame.thrust, played["task"].sim.views.thrust.numpy(), atol=1e-6)
+
+
+def test_replay_into_usd_matches_the_live_stage(played, tmp_path):
+    from pxr import Usd
+
+    replay(played["out"] / "recording.json", [UsdRecorder(tmp_path / "replay.usda", spacing=0.5)])
+    live = Usd.Stage.Open(str(played["out"] / "stage.usda"))
+    again = Usd.Stage.Open(str(tmp_path / "replay.usda"))
+    for k in range(STEPS + 1):
+        a = live.GetPrimAtPath("/root/world_001/DoubleBee/left_arm").GetAttribute("xformOp:translate").Get(k)
+        b = again.GetPrimAtPath("/root/world_001/DoubleBee/left_arm").GetAttribute("xformOp:translate").Get(k)
+        np.testing.assert_allclose(np.array(a), np.array(b), atol=1e-6)
+
+
+def test_replay_rejects_missing_and_foreign_files(tmp_path):
+    with pytest.raises(FileNotFoundError, match="recording not found"):
+        Replay(tmp_path / "nothing.json")
+    (tmp_path / "foreign.json").write_text('{"hello": 1}')
+    with pytest.raises(ValueError, match="not a Newton ViewerFile recording|no model"):
+        Replay(tmp_path / "foreign.json")
+
+
+def test_clip_is_a_gif_of_every_frame(played):
+    from PIL import Image
+
+    path, clip = played["out"] / "clip.gif", played["clip"]
+    assert clip.rendered == STEPS + 1
+    with Image.open(path) as gif:
+        assert gif.format == "GIF" and gif.n_frames == STEPS + 1 and gif.size == (240, 150)
+        gif.seek(STEPS)
+        pixels = np.asarray(gif.convert("RGB")).reshape(-1, 3)
+    assert len(np.unique(pixels, axis=0)) > 8  # terrain shades, robot, text: not a blank frame
+    assert path.stat().st_size < 500_000
+
+
+def test_pitch_from_quaternion_matches_the_observation_pitch():
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(64, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    conjugate = np.concatenate([-q[:, :3], q[:, 3:]], axis=1)
+    gravity = rotate(conjugate, np.broadcast_to([0.0, 0.0, -1.0], (64, 3)))  # gravity in the body frame
+    expected = pitch_from_gravity(torch.as_tensor(gravity)).numpy()
+    np.testing.assert_allclose(pitch_from_quaternion(q), expected, atol=1e-12)
+
+
+def test_thrust_arrows_start_at_the_hubs_along_the_arm_axis(played):
+    scene = played["scene"]
+    body_q = np.zeros((scene.model.body_count, 7))
+    body_q[:, 6] = 1.0  # identity orientations
+    body_q[:, :3] = np.arange(scene.model.body_count)[:, None] * [1.0, 0.0, 0.0]
+    thrust = np.array([[2.0, 4.0], [1.0, 0.0]])
+    frame = Frame(0, 0.0, body_q, thrust, np.zeros(2), np.ones(2, bool))
+    starts, ends = thrust_arrows(scene, frame, 0.1, [0])
+    arms = scene.bodies[0, [1, 2]]
+    np.testing.assert_allclose(starts, body_q[arms, :3] + scene.rotor_position)
+    np.testing.assert_allclose(ends - starts, [[0.0, 0.0, 0.2], [0.0, 0.0, 0.4]])
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not found (Debian: apt-get install -y chromium)")
+def test_viser_page_is_served_and_renders_in_headless_chromium(played, tmp_path):
+    pytest.importorskip("viser", reason="--viewer viser needs the viser package (pip install 'viser>=1.1,<1.2')")
+    from PIL import Image
+
+    from dbee.viewing.browser import ViserView
+
+    port = _free_port()
+    view = ViserView(port=port, speed=0.0, linger=120.0, verbose=False)
+    worker = threading.Thread(target=replay, args=(played["out"] / "recording.json", [view]), daemon=True)
+    worker.start()
+    try:
+        deadline, page = time.monotonic() + 30.0, ""
+        while time.monotonic() < deadline and not page:
+            try:
+                page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).read().decode()
+            except OSError:
+                time.sleep(0.2)
+        assert "<html" in page.lower()
+        shot = tmp_path / "viser.png"
+        # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
+        flags = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+                 "--use-angle=swiftshader", "--disable-quic", "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}",
+                 "--window-size=1280,900", "--virtual-time-budget=8000", f"--screenshot={shot}"]  # fmt: skip
+        try:
+            subprocess.run([CHROMIUM, *flags, f"http://127.0.0.1:{port}/"], capture_output=True, timeout=120)
+        except subprocess.TimeoutExpired:
+            pytest.fail("headless Chromium took over 120 s to render the viser page")
+        assert shot.is_file(), "Chromium wrote no screenshot"
+        pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)
+        # The world selection, as the page's dropdown hands it over: world 1 shown, its plots refilled.
+        view._requested = "1"
+        deadline = time.monotonic() + 10.0
+        while view._selected != "1" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert view._selected == "1" and "world 1" in view.status.content
+    finally:
+        view.stop()
+        worker.join(timeout=30)
+    # The 3D view: below viser's software-WebGL notice, left of its control panel. A canvas that drew
+    # nothing stays page-white; the terrain and robots fill most of it.
+    scene = pixels[200:, : pixels.shape[1] * 2 // 3]
+    drawn = (scene < 245).any(axis=-1)
+    assert drawn.mean() > 0.2, f"the 3D view is blank ({100 * drawn.mean():.1f} % of its pixels drawn)"
+    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 100  # shaded geometry and the panel's text

@@ -39,6 +39,20 @@ class Rollout:
         return float(over.sum() / max(self.active.sum(), 1))
 
 
+def advance(task: StairTask, controller: Controller, obs: torch.Tensor, running: np.ndarray, end: list[str]):
+    """One control step of ``controller``; returns the next observation. Worlds whose first episode ends
+    in it leave ``running`` (bool, (N,)) and get their end reason in ``end``, both updated in place."""
+    with torch.inference_mode():
+        action = controller(obs)
+    obs, _, terminated, truncated, _ = task.step(action)
+    done = (terminated | truncated).cpu().numpy() & running
+    reasons = task.last_reason.numpy()
+    for w in np.flatnonzero(done):
+        end[w] = END_REASONS[int(reasons[w])]
+    running &= ~done
+    return obs
+
+
 def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
     """Reset ``task`` and run ``controller`` until every world's first episode ends (or ``max_steps``)."""
     sim = task.sim
@@ -61,14 +75,7 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         columns["power"].append((views.rotor_power.sum(dim=1) + views.wheel_power.sum(dim=1)).cpu().numpy().copy())
         columns["height"].append(views.body_q[base, 2].cpu().numpy().copy())
         columns["active"].append(running.copy())
-        with torch.inference_mode():
-            action = controller(obs)
-        obs, _, terminated, truncated, _ = task.step(action)
-        done = (terminated | truncated).cpu().numpy() & running
-        reasons = task.last_reason.numpy()
-        for w in np.flatnonzero(done):
-            end[w] = END_REASONS[int(reasons[w])]
-        running &= ~done
+        obs = advance(task, controller, obs, running, end)
         if not running.any():
             break
     steps = len(columns["vx"])

@@ -18,7 +18,7 @@ import torch
 import warp as wp
 
 from dbee.evaluation import Controller, make_controller
-from dbee.kernels.reward import END_REASONS
+from dbee.rollout import advance
 
 if TYPE_CHECKING:  # the task is passed in: dbee never imports dbee.tasks at run time
     from dbee.tasks.stair import StairTask
@@ -243,14 +243,7 @@ def run(
             previous = frame
             if k == max_steps:
                 break
-            with torch.inference_mode():
-                action = controller(obs)
-            obs, _, terminated, truncated, _ = task.step(action)
-            done = (terminated | truncated).cpu().numpy() & running
-            reasons = task.last_reason.numpy()
-            for w in np.flatnonzero(done):
-                end[w] = END_REASONS[int(reasons[w])]
-            running &= ~done
+            obs = advance(task, controller, obs, running, end)
             if not (running & shown).any():
                 break
     except BaseException:  # Ctrl-C or a failure: the recorders keep what they have, a live view stops serving

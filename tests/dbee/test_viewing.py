@@ -180,6 +180,13 @@ def _free_port() -> int:
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+def _drawn_share(pixels: np.ndarray) -> float:
+    """Share of the 3D view's pixels that are not page-white: below viser's software-WebGL notice, left of
+    its control panel. A canvas that drew nothing stays white; the terrain and robots fill most of it."""
+    scene = pixels[200:, : pixels.shape[1] * 2 // 3]
+    return float((scene < 245).any(axis=-1).mean())
+
+
 @pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not found (Debian: apt-get install -y chromium)")
 def test_viser_page_is_served_and_renders_in_headless_chromium(played, tmp_path):
     pytest.importorskip("viser", reason="--viewer viser needs the viser package (pip install 'viser>=1.1,<1.2')")
@@ -188,7 +195,7 @@ def test_viser_page_is_served_and_renders_in_headless_chromium(played, tmp_path)
     from dbee.viewing.browser import ViserView
 
     port = _free_port()
-    view = ViserView(port=port, speed=0.0, linger=120.0, verbose=False)
+    view = ViserView(port=port, speed=0.0, linger=400.0, verbose=False)  # serves through all retries
     worker = threading.Thread(target=replay, args=(played["out"] / "recording.json", [view]), daemon=True)
     worker.start()
     try:
@@ -199,18 +206,24 @@ def test_viser_page_is_served_and_renders_in_headless_chromium(played, tmp_path)
             except OSError:
                 time.sleep(0.2)
         assert "<html" in page.lower()
-        shot = tmp_path / "viser.png"
         # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
-        flags = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
-                 "--use-angle=swiftshader", "--disable-quic", "--no-first-run", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}",
-                 "--window-size=1280,900", "--virtual-time-budget=8000", f"--screenshot={shot}"]  # fmt: skip
-        try:
-            subprocess.run([CHROMIUM, *flags, f"http://127.0.0.1:{port}/"], capture_output=True, timeout=120)
-        except subprocess.TimeoutExpired:
-            pytest.fail("headless Chromium took over 120 s to render the viser page")
-        assert shot.is_file(), "Chromium wrote no screenshot"
-        pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)
+        # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
+        for attempt, budget_ms in enumerate((8000, 25000, 60000)):
+            shot = tmp_path / f"viser_{attempt}.png"
+            profile = tmp_path / f"profile{attempt}"
+            flags = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+                     "--use-angle=swiftshader", "--disable-quic", "--no-first-run",
+                     "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                     f"--user-data-dir={profile}", "--window-size=1280,900", f"--virtual-time-budget={budget_ms}",
+                     f"--screenshot={shot}"]  # fmt: skip
+            try:
+                subprocess.run([CHROMIUM, *flags, f"http://127.0.0.1:{port}/"], capture_output=True, timeout=180)
+            except subprocess.TimeoutExpired:
+                pytest.fail("headless Chromium took over 180 s to render the viser page")
+            assert shot.is_file(), "Chromium wrote no screenshot"
+            pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)
+            if _drawn_share(pixels) > 0.2:
+                break
         # The world selection, as the page's dropdown hands it over: world 1 shown, its plots refilled.
         view._requested = "1"
         deadline = time.monotonic() + 10.0
@@ -220,9 +233,6 @@ def test_viser_page_is_served_and_renders_in_headless_chromium(played, tmp_path)
     finally:
         view.stop()
         worker.join(timeout=30)
-    # The 3D view: below viser's software-WebGL notice, left of its control panel. A canvas that drew
-    # nothing stays page-white; the terrain and robots fill most of it.
-    scene = pixels[200:, : pixels.shape[1] * 2 // 3]
-    drawn = (scene < 245).any(axis=-1)
-    assert drawn.mean() > 0.2, f"the 3D view is blank ({100 * drawn.mean():.1f} % of its pixels drawn)"
+    share = _drawn_share(pixels)
+    assert share > 0.2, f"the 3D view is blank ({100 * share:.1f} % of its pixels drawn)"
     assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 100  # shaded geometry and the panel's text

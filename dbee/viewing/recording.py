@@ -19,7 +19,7 @@ import numpy as np
 
 from dbee.evaluation import write_json_atomic
 from dbee.sim import DEFAULT_ASSET
-from dbee.viewing.rollout import Frame, RunResult, Scene, Sink, robot_bodies
+from dbee.viewing.rollout import Frame, RunResult, Scene, Sink, robot_bodies, serving
 
 FORMAT = "dbee-recording-1"
 SUFFIXES = (".json", ".bin")
@@ -168,7 +168,7 @@ def replay(path: Path, sinks: Sequence[Sink], worlds: Sequence[int] | None = Non
     result = RunResult(0, ["replayed"] * source.scene.world_count)
     for sink in sinks:
         sink.open(source.scene)
-    try:
+    with serving(sinks):
         for k in range(source.frame_count):
             frame = source.frame(k)
             for sink in sinks:
@@ -176,12 +176,4 @@ def replay(path: Path, sinks: Sequence[Sink], worlds: Sequence[int] | None = Non
             result.frames += 1
             if keep:
                 result.body_q.append(frame.body_q.copy())
-    except BaseException:  # as in dbee.viewing.rollout.run: a live view stops serving
-        for sink in sinks:
-            if hasattr(sink, "stop"):
-                sink.stop()
-        raise
-    finally:
-        for sink in sinks:
-            sink.close()
     return result

@@ -7,6 +7,7 @@ budget runs out. Frames are at the control rate (50 Hz), frame 0 is the state af
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -193,6 +194,22 @@ class RunResult:
     body_q: list[np.ndarray] = field(default_factory=list)  # per frame, when ``keep`` was set
 
 
+@contextlib.contextmanager
+def serving(sinks: Sequence[Sink]):
+    """Close every sink when the block ends; on Ctrl-C or a failure first stop the live ones (a browser
+    view stops serving) while the recorders keep and write what they have."""
+    try:
+        yield
+    except BaseException:
+        for sink in sinks:
+            if hasattr(sink, "stop"):
+                sink.stop()
+        raise
+    finally:
+        for sink in sinks:
+            sink.close()
+
+
 def run(
     task: StairTask,
     controller: Controller,
@@ -218,7 +235,7 @@ def run(
     end = ["running"] * n
     previous: Frame | None = None
     result = RunResult(0, end)
-    try:
+    with serving(sinks):
         for k in range(max_steps + 1):
             frame = Frame(
                 index=k,
@@ -246,14 +263,6 @@ def run(
             obs = advance(task, controller, obs, running, end)
             if not (running & shown).any():
                 break
-    except BaseException:  # Ctrl-C or a failure: the recorders keep what they have, a live view stops serving
-        for sink in sinks:
-            if hasattr(sink, "stop"):
-                sink.stop()
-        raise
-    finally:
-        for sink in sinks:
-            sink.close()
     return result
 
 

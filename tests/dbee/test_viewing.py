@@ -229,7 +229,8 @@ def test_viser_page_is_served_and_renders_in_headless_chromium(played, tmp_path)
         # The world selection, as the page's dropdown hands it over: world 1 shown, its plots refilled.
         view._requested = "1"
         deadline = time.monotonic() + 10.0
-        while view._selected != "1" and time.monotonic() < deadline:
+        # The selection lands first, the status line on the viewer's next frame: wait for both.
+        while not (view._selected == "1" and "world 1" in view.status.content) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert view._selected == "1" and "world 1" in view.status.content
     finally:

@@ -609,15 +609,18 @@ class Simulator:
             raise SimulationError(f"command[{bad[0]}, {bad[1]}] is not finite; refusing to simulate it")
         return np.ascontiguousarray(command)
 
-    def rollout(self, commands: list[wp.array], start: SimState | None = None) -> list[SimState]:
+    def rollout(
+        self, commands: list[wp.array], start: SimState | None = None, previous: wp.array | None = None
+    ) -> list[SimState]:
         """Run ``len(commands)`` control steps on fresh per-step buffers (tape-friendly); returns all states.
 
         ``commands[t]`` has shape (world_count, 6) and is held for control step t; the command before
-        the first is the simulator's :attr:`previous_command`. Contacts get one buffer per physics step.
+        the first is ``previous`` (default: the simulator's :attr:`previous_command`). Contacts get one
+        buffer per physics step.
         """
         start = start if start is not None else self.states[0]
         states = [start]
-        previous = self.previous_command
+        previous = previous if previous is not None else self.previous_command
         for command in commands:
             for i in range(self.decimation):
                 nxt = self.new_state()

@@ -23,6 +23,7 @@ from pathlib import Path
 import warp as wp
 from dbee.tasks.stair import TERRAINS, StairTask, StairTaskConfig
 
+from dbee.actuation import ACTUATION_MODES
 from dbee.baseline import PRESETS
 from dbee.evaluation import (
     DEFAULT_GOAL_DISTANCE,
@@ -57,6 +58,9 @@ class EvaluateArgs:
     stair_height: float = field(default=0.10, metadata={"help": "[m] single_stair step height (the task default)"})
     decoupled_preset: int = field(default=1, metadata={"help": "1: lean-back Decouple-1, 2: upright Decouple-2"})
     observation: str = field(default="scan6x6", metadata={"help": f"observation layout: {', '.join(LAYOUTS)}"})
+    actuation: str = field(
+        default="hybrid", metadata={"help": "hybrid, wheels_only or propellers_only: the policy's training mode"}
+    )
     quiet: bool = field(default=False, metadata={"help": "no progress lines"})
 
 
@@ -98,6 +102,8 @@ def check(args: EvaluateArgs) -> str | None:
         return f"--goal-distance {args.goal_distance}: must be a positive distance in m"
     if args.decoupled_preset not in PRESETS:
         return f"--decoupled-preset {args.decoupled_preset}: choose one of {', '.join(map(str, PRESETS))}"
+    if args.actuation not in ACTUATION_MODES:
+        return f"--actuation {args.actuation!r}: choose one of {', '.join(ACTUATION_MODES)}"
     if args.observation not in LAYOUTS:
         return f"--observation {args.observation!r}: choose one of {', '.join(LAYOUTS)}"
     if not (args.device == "cpu" or args.device.startswith("cuda")):
@@ -116,7 +122,7 @@ def task_config(args: EvaluateArgs) -> StairTaskConfig:
         world_count=args.worlds, device=args.device, seed=args.seed, terrain=args.terrain,
         terrain_curriculum=False, goal_distance=goal, randomization=args.randomization,
         episode_length_s=args.episode_length, stair_height=args.stair_height, observation=args.observation,
-        terrain_dir=args.out / "terrain",
+        actuation=args.actuation, terrain_dir=args.out / "terrain",
     )  # fmt: skip
 
 

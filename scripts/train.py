@@ -3,11 +3,18 @@
     python scripts/train.py --algo ppo --device cuda --worlds 4096 --iterations 1500 --out runs/ppo_hybrid
     python scripts/train.py --algo ppo --device cuda --actuation propellers_only --out runs/ppo_prop
     python scripts/train.py --resume --out runs/ppo_hybrid --time-budget 540   # continue in a 10-minute call
+    python scripts/train.py --algo shac --terrain single_stair --device cuda --worlds 1024 --out runs/shac
+    python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --terrain single_stair --out runs/refine
     torchrun --nproc_per_node=4 scripts/train.py --device cuda --worlds 4096 --out runs/ppo_4gpu  # 4 x 4096 worlds
 
 Writes ``OUT/config.json`` (the full configuration, commit, device), ``OUT/log.jsonl`` (one line per
 iteration), ``OUT/tensorboard/``, ``OUT/checkpoint.pt`` (atomic, resumable), ``OUT/policy.pt``
 (TorchScript: normaliser + network + mean action, for scripts/evaluate.py) and ``OUT/summary.json``.
+
+``--algo shac`` (short-horizon actor-critic through the differentiable dynamics) and ``--algo refine`` (the
+same, starting from ``--init POLICY.pt`` with a trust-region anchor) train on
+``dbee.tasks.differentiable`` (SemiImplicit at 5e-5 s, surrogate reward; fixed-goal terrains, default
+single_stair) and write the same files; see ``dbee.learning.shac``.
 
 Under torchrun (``WORLD_SIZE`` > 1; several nodes through torchrun's usual rendezvous) every rank simulates its
 own ``--worlds`` worlds (the count is per rank) on its own device: ``cuda:LOCAL_RANK`` over NCCL (NVLink multicast
@@ -32,6 +39,9 @@ from dbee.tasks.stair import StairTaskConfig
 
 from dbee.learning import distributed
 from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
+from dbee.learning.shac import ShacConfig, ShacTrainConfig, train_shac
+
+ALGOS = ("ppo", "shac", "refine")
 
 
 @dataclass(frozen=True)
@@ -42,7 +52,7 @@ class Args:
     iterations: int = 1500
     time_budget: float = math.inf  # [s]
     actuation: str = "hybrid"
-    terrain: str = "pyramid"
+    terrain: str | None = None  # None: pyramid for ppo, single_stair for shac/refine
     observation: str = "scan6x6"
     seed: int = 0
     out: Path = Path("runs/ppo")
@@ -50,21 +60,85 @@ class Args:
     steps_per_env: int = 24
     checkpoint_every: int = 50
     tensorboard: bool = True
+    init: Path | None = None  # refine: the TorchScript policy to start from (a run directory: its policy.pt)
+    horizon: int = ShacConfig().horizon  # shac/refine window [control steps]
+    anchor_weight: float | None = None  # shac/refine; None: 0 for shac, 1.0 for refine
+    energy_weight: float | None = None  # shac/refine surrogate's energy weight; None: the task's
+    critic_warmup: int | None = None  # shac/refine; None: 0 for shac, 10 for refine
+    actor_learning_rate: float | None = None  # shac/refine; None: 1e-3 for shac, 1e-4 for refine
+    init_std: float | None = None  # shac/refine exploration std; None: 0.3 for shac, 0.05 for refine
+
+
+def terrain_of(args: Args) -> str:
+    return args.terrain if args.terrain is not None else ("pyramid" if args.algo == "ppo" else "single_stair")
 
 
 def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
-                           terrain=args.terrain, observation=args.observation,
+                           terrain=terrain_of(args), observation=args.observation,
                            terrain_dir=args.out / "terrain")  # fmt: skip
     return task, TrainConfig(ppo=replace(PPOConfig(), steps_per_env=args.steps_per_env), seed=args.seed,
                        iterations=args.iterations, time_budget_s=args.time_budget, out=args.out, resume=args.resume,
                        checkpoint_every=args.checkpoint_every, tensorboard=args.tensorboard)  # fmt: skip
 
 
-def main(args: Args) -> int:
-    if args.algo != "ppo":
-        print(f"--algo {args.algo}: only 'ppo' exists so far", file=sys.stderr)
+def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
+    """The differentiable task's and the SHAC/refinement run's configuration from the flags."""
+    from dbee.tasks.differentiable import DifferentiableTaskConfig
+
+    refine = args.algo == "refine"
+    init = args.init
+    if refine:
+        if init is None:
+            raise ValueError("--algo refine needs --init POLICY.pt (e.g. runs/ppo_hybrid/policy.pt)")
+        init = Path(init) / "policy.pt" if Path(init).is_dir() else Path(init)
+    elif init is not None:
+        raise ValueError("--init is for --algo refine; --algo shac trains from scratch")
+    task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
+                           terrain=terrain_of(args), observation=args.observation, seed=args.seed,
+                           terrain_dir=args.out / "terrain")  # fmt: skip
+    diff = DifferentiableTaskConfig(task=task, energy_weight=args.energy_weight)
+
+    def pick(value, shac_default, refine_default):
+        return value if value is not None else (refine_default if refine else shac_default)
+
+    shac = ShacConfig(horizon=args.horizon, anchor_weight=pick(args.anchor_weight, 0.0, 1.0),
+                      critic_warmup=pick(args.critic_warmup, 0, 10),
+                      actor_learning_rate=pick(args.actor_learning_rate, 1.0e-3, 1.0e-4),
+                      init_std=pick(args.init_std, 0.3, 0.05))  # fmt: skip
+    return diff, ShacTrainConfig(shac=shac, seed=args.seed, iterations=args.iterations,
+                                 time_budget_s=args.time_budget, checkpoint_every=args.checkpoint_every,
+                                 out=args.out, resume=args.resume, init=init)  # fmt: skip
+
+
+def main_shac(args: Args) -> int:
+    from dataclasses import asdict
+
+    from dbee.tasks.differentiable import DifferentiableStairTask
+
+    try:
+        diff, cfg = shac_config(args)
+        env = DifferentiableStairTask(diff)
+        task_record = asdict(diff)
+        task_record["task"] = diff.task.to_dict()
+        summary = train_shac(cfg, env, task_record)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"error: {error}", file=sys.stderr)
         return 2
+    except TrainingDivergedError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 3
+    print(f"{summary['status']}: {summary['iterations_done']} iterations, {summary['env_steps']} env steps, "
+          f"{summary['wall_s']:.0f} s -> {args.out}")  # fmt: skip
+    return 0
+
+
+def main(args: Args) -> int:
+    if args.algo not in ALGOS:
+        print(f"--algo {args.algo}: choose one of {ALGOS}", file=sys.stderr)
+        return 2
+    if args.algo != "ppo":
+        return main_shac(args)
     try:
         ctx = distributed.init(args.device) if distributed.launched() else distributed.context()
     except distributed.DistributedSetupError as error:
@@ -98,13 +172,18 @@ def main(args: Args) -> int:
 def parse(argv: list[str] | None = None) -> Args:
     d = Args()
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--algo", default=d.algo, choices=["ppo"])
+    p.add_argument("--algo", default=d.algo, choices=list(ALGOS))
     p.add_argument("--device", default=d.device, help="cpu or cuda (default: Warp's default device)")
     p.add_argument("--worlds", type=int, default=d.worlds, help="worlds per process (per rank under torchrun)")
     p.add_argument("--iterations", type=int, default=d.iterations)
     p.add_argument("--time-budget", type=float, default=d.time_budget, help="[s] stop and checkpoint before this")
     p.add_argument("--actuation", default=d.actuation, choices=["hybrid", "wheels_only", "propellers_only"])
-    p.add_argument("--terrain", default=d.terrain, choices=["pyramid", "single_stair", "gap8", "flat"])
+    p.add_argument(
+        "--terrain",
+        default=d.terrain,
+        choices=["pyramid", "single_stair", "gap8", "flat"],
+        help="default: pyramid for ppo, single_stair for shac/refine (fixed-goal tiles only)",
+    )
     p.add_argument("--observation", default=d.observation, choices=["scan6x6", "paper23"])
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", type=Path, default=d.out)
@@ -112,6 +191,13 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--steps-per-env", type=int, default=d.steps_per_env)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument("--no-tensorboard", dest="tensorboard", action="store_false")
+    p.add_argument("--init", type=Path, default=d.init, help="refine: TorchScript policy.pt (or its run directory)")
+    p.add_argument("--horizon", type=int, default=d.horizon, help="shac/refine window [control steps]")
+    p.add_argument("--anchor-weight", type=float, default=d.anchor_weight, help="shac/refine trust region weight")
+    p.add_argument("--energy-weight", type=float, default=d.energy_weight, help="shac/refine surrogate energy weight")
+    p.add_argument("--critic-warmup", type=int, default=d.critic_warmup, help="shac/refine critic-only iterations")
+    p.add_argument("--actor-learning-rate", type=float, default=d.actor_learning_rate)
+    p.add_argument("--init-std", type=float, default=d.init_std, help="shac/refine exploration noise std [-]")
     a = vars(p.parse_args(argv))
     return Args(**a)
 

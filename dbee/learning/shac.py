@@ -1,0 +1,404 @@
+"""Short-horizon actor-critic through the differentiable dynamics (SHAC, Xu et al. 2022), and gradient-assisted
+refinement of a trained policy with the same machinery.
+
+One iteration: from the current states (the graph cut at the window's start), roll the policy ``horizon``
+control steps through a differentiable environment (``dbee.tasks.differentiable.DifferentiableStairTask``),
+maximise the discounted surrogate return plus the (target) critic's value of the last observation by the
+analytic gradient (clipped to ``max_grad_norm``), then fit the critic to TD(lambda) targets of the window and
+soft-update the target critic. Episode ends inside a window mask later rewards and the bootstrap; restarts
+happen at window boundaries (the gradient is cut there anyway).
+
+Refinement (``init`` = a trained policy's TorchScript file, e.g. PPO's ``policy.pt``): the same loop starting
+from that policy's mean action, its observation normaliser frozen, with ``anchor_weight`` pulling the mean
+actions towards the initial policy's on the visited observations (a trust region that keeps what PPO learned
+while the gradient trades the reward terms, energy among them), and ``critic_warmup`` iterations that fit the
+critic before the actor moves (a fresh critic's bootstrap gradient is noise).
+
+Every iteration logs the gradient norm before and after clipping, the fraction of non-finite gradient entries
+and whether the norm exploded (above ``explode_norm``); an iteration with a non-finite gradient is skipped
+(its count is logged); non-finite parameters stop the run with :class:`TrainingDivergedError`.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from dbee.learning.ppo import TrainingDivergedError, _atomic_torch_save, _atomic_write
+from dbee.provenance import record
+
+
+@dataclass(frozen=True)
+class ShacConfig:
+    """Every hyperparameter of a SHAC or refinement run; saved with the run."""
+
+    horizon: int = 8  # [control steps] window; tape gradients on the ground hold to 2-4 steps (docs/results.md)
+    gamma: float = 0.99
+    lam: float = 0.95  # TD(lambda) of the critic targets
+    actor_learning_rate: float = 1.0e-3
+    critic_learning_rate: float = 1.0e-3
+    critic_iterations: int = 8  # passes over the window's samples per iteration
+    critic_minibatches: int = 4
+    target_critic_alpha: float = 0.2  # SHAC's soft update: target <- alpha target + (1 - alpha) critic
+    max_grad_norm: float = 1.0
+    explode_norm: float = 1.0e3  # a pre-clip gradient norm above this counts as exploding
+    init_std: float = 0.3  # [-] exploration noise of the actions (reparameterised)
+    min_std: float = 0.02
+    actor_hidden: tuple[int, ...] = (256, 128, 64)
+    critic_hidden: tuple[int, ...] = (256, 128, 64)
+    anchor_weight: float = 0.0  # refinement: weight of |mean - initial mean|^2 on the visited observations
+    action_bound_weight: float = 0.01  # pulls means into [-1, 1], where the (clipped) dynamics have a gradient
+    critic_warmup: int = 0  # [iterations] critic-only iterations before the actor moves
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ValueError(f"ShacConfig.horizon = {self.horizon}: need at least one control step")
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.lam <= 1.0:
+            raise ValueError("ShacConfig.gamma must lie in (0, 1] and lam in [0, 1]")
+
+
+@dataclass(frozen=True)
+class ShacTrainConfig:
+    """A SHAC/refinement run: the algorithm, the budget, where it goes, and the policy it starts from."""
+
+    shac: ShacConfig = field(default_factory=ShacConfig)
+    seed: int = 0
+    iterations: int = 500
+    time_budget_s: float = math.inf  # [s]
+    checkpoint_every: int = 25  # [iterations]
+    out: Path = Path("runs/shac")
+    resume: bool = False
+    init: Path | None = None  # TorchScript policy (obs -> mean action) to refine; None: train from scratch
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["out"] = str(self.out)
+        d["init"] = None if self.init is None else str(self.init)
+        return d
+
+
+# --------------------------------------------------------------------------------------------------------
+# the losses (pure functions: the tests check them on hand examples)
+
+
+def window_return(rewards: torch.Tensor, alive: torch.Tensor, final_value: torch.Tensor, bootstrap: torch.Tensor,
+                  gamma: float) -> torch.Tensor:  # fmt: skip
+    """The actor's objective per world, (N,): sum_t gamma^t alive_t r_t + gamma^T bootstrap V(o_T).
+
+    ``rewards`` and ``alive`` (T, N): the reward of step t and whether the episode had not ended before it;
+    ``final_value`` (N,) the critic's value of the window's last observation; ``bootstrap`` (N,) bool: the
+    episode continues past the window (time-outs included), else the tail is 0.
+    """
+    steps = rewards.shape[0]
+    factors = gamma ** torch.arange(steps, dtype=rewards.dtype, device=rewards.device)
+    ret = (factors[:, None] * rewards * alive.to(rewards.dtype)).sum(dim=0)
+    return ret + gamma**steps * bootstrap.to(rewards.dtype) * final_value
+
+
+def td_lambda_targets(rewards: torch.Tensor, values: torch.Tensor, alive: torch.Tensor, bootstrap: torch.Tensor,
+                      gamma: float, lam: float) -> torch.Tensor:  # fmt: skip
+    """TD(lambda) value targets (T, N) of a window.
+
+    ``rewards`` (T, N); ``values`` (T + 1, N) the (target) critic at o_0 .. o_T; ``alive`` (T, N) as in
+    :func:`window_return`; ``bootstrap`` (N,) bool. G_T = V_T, and backwards
+    G_t = r_t + gamma c_{t+1} ((1 - lambda) V_{t+1} + lambda G_{t+1}), where c_{t+1} = 1 while the episode
+    continues after step t (alive_{t+1}, or ``bootstrap`` for the last step) and 0 once it ended.
+    Targets where ``alive_t`` is false are meaningless (the caller drops them).
+    """
+    steps = rewards.shape[0]
+    cont = torch.cat([alive[1:], bootstrap[None]], dim=0).to(rewards.dtype)
+    targets = torch.empty_like(rewards)
+    g = values[steps]
+    for t in reversed(range(steps)):
+        g = rewards[t] + gamma * cont[t] * ((1.0 - lam) * values[t + 1] + lam * g)
+        targets[t] = g
+    return targets
+
+
+# --------------------------------------------------------------------------------------------------------
+# networks
+
+
+class Normalizer(nn.Module):
+    """Running mean and variance of the observations (updated outside the graph); (obs - mean) / std."""
+
+    def __init__(self, size: int, eps: float = 1.0e-2):
+        super().__init__()
+        self.eps = eps
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("var", torch.ones(size))
+        self.register_buffer("count", torch.zeros(()))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.mean) / torch.sqrt(self.var + self.eps)
+
+    @torch.no_grad()
+    def update(self, obs: torch.Tensor) -> None:
+        batch = obs.reshape(-1, obs.shape[-1])
+        n, total = batch.shape[0], self.count + batch.shape[0]
+        mean, var = batch.mean(dim=0), batch.var(dim=0, unbiased=False)
+        delta = mean - self.mean
+        self.mean += delta * n / total
+        self.var.copy_((self.var * self.count + var * n + delta**2 * self.count * n / total) / total)
+        self.count.copy_(total)
+
+
+def mlp(inputs: int, hidden: tuple[int, ...], outputs: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for h in hidden:
+        layers += [nn.Linear(inputs, h), nn.ELU()]
+        inputs = h
+    layers.append(nn.Linear(inputs, outputs))
+    return nn.Sequential(*layers)
+
+
+class MlpActor(nn.Module):
+    """Normaliser + MLP -> mean action (N, 6); the same interface as PPO's exported ``policy.pt``."""
+
+    def __init__(self, obs_size: int, action_size: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.normalizer = Normalizer(obs_size)
+        self.net = mlp(obs_size, hidden, action_size)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(self.normalizer(obs))
+
+
+class Critic(nn.Module):
+    """Normaliser + MLP -> value (N,)."""
+
+    def __init__(self, obs_size: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.normalizer = Normalizer(obs_size)
+        self.net = mlp(obs_size, hidden, 1)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(self.normalizer(obs)).squeeze(-1)
+
+
+# --------------------------------------------------------------------------------------------------------
+# training
+
+
+class ShacLearner:
+    """Actor, critic, target critic and optimisers; :meth:`iteration` runs one window (see the module doc)."""
+
+    def __init__(self, cfg: ShacConfig, obs_size: int, action_size: int, device: torch.device, init: Path | None):
+        self.cfg, self.device = cfg, device
+        if init is not None:
+            init = Path(init)
+            if not init.is_file():
+                raise FileNotFoundError(f"--init {init}: no such policy file (give a TorchScript policy.pt)")
+            self.actor = torch.jit.load(str(init), map_location=device)
+            self.anchor = torch.jit.load(str(init), map_location=device).eval()
+            for p in self.anchor.parameters():
+                p.requires_grad_(False)
+            probe = self.actor(torch.zeros(2, obs_size, device=device))
+            if probe.shape != (2, action_size):
+                raise ValueError(f"--init {init}: maps {obs_size} observations to {tuple(probe.shape[1:])}, "
+                                 f"expected ({action_size},); was it trained on this observation layout?")  # fmt: skip
+            self.update_actor_normalizer = False  # the policy's own statistics stay as trained
+        else:
+            self.actor = MlpActor(obs_size, action_size, cfg.actor_hidden).to(device)
+            self.anchor = None
+            self.update_actor_normalizer = True
+        for p in self.actor.parameters():
+            p.requires_grad_(True)
+        self.log_std = nn.Parameter(torch.full((action_size,), math.log(cfg.init_std), device=device))
+        self.critic = Critic(obs_size, cfg.critic_hidden).to(device)
+        self.target_critic = copy.deepcopy(self.critic)
+        for p in self.target_critic.parameters():
+            p.requires_grad_(False)
+        self.actor_params = [*self.actor.parameters(), self.log_std]
+        self.actor_optim = torch.optim.Adam(self.actor_params, lr=cfg.actor_learning_rate)
+        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_learning_rate)
+        self.iterations_done = 0
+        self.skipped = 0
+
+    def state_dict(self) -> dict:
+        return {"actor": self.actor.state_dict(), "log_std": self.log_std.detach(), "critic": self.critic.state_dict(),
+                "target_critic": self.target_critic.state_dict(), "actor_optim": self.actor_optim.state_dict(),
+                "critic_optim": self.critic_optim.state_dict(), "iterations_done": self.iterations_done,
+                "skipped": self.skipped}  # fmt: skip
+
+    def load_state_dict(self, d: dict) -> None:
+        self.actor.load_state_dict(d["actor"])
+        with torch.no_grad():
+            self.log_std.copy_(d["log_std"])
+        self.critic.load_state_dict(d["critic"])
+        self.target_critic.load_state_dict(d["target_critic"])
+        self.actor_optim.load_state_dict(d["actor_optim"])
+        self.critic_optim.load_state_dict(d["critic_optim"])
+        self.iterations_done, self.skipped = d["iterations_done"], d["skipped"]
+
+    def iteration(self, env) -> dict:
+        """One window on ``env`` (a ``DifferentiableStairTask``): actor step, critic fit; returns the log row."""
+        cfg = self.cfg
+        obs = env.cut()
+        train_actor = self.iterations_done >= cfg.critic_warmup
+        std = torch.exp(self.log_std).clamp_min(cfg.min_std)
+        observations, rewards, alive_list, penalties = [obs.detach()], [], [], []
+        for _ in range(cfg.horizon):
+            mean = self.actor(obs)
+            action = mean + std * torch.randn_like(mean)
+            if not train_actor:
+                action = action.detach()
+            obs, reward, alive = env.step(action)
+            rewards.append(reward)
+            alive_list.append(alive)
+            observations.append(obs.detach())
+            penalty = cfg.action_bound_weight * torch.relu(mean.abs() - 1.0).square().sum(dim=1)
+            if self.anchor is not None and cfg.anchor_weight > 0.0:
+                with torch.no_grad():
+                    reference = self.anchor(observations[-2])
+                penalty = penalty + cfg.anchor_weight * (mean - reference).square().sum(dim=1)
+            penalties.append(penalty)
+        bootstrap, _ = env.window_end()
+        r = torch.stack(rewards)
+        alive_t = torch.stack(alive_list)
+        final_value = self.target_critic(obs)
+        ret = window_return(r, alive_t, final_value, bootstrap, cfg.gamma)
+        penalty = (torch.stack(penalties) * alive_t).sum(dim=0)
+        loss = -(ret - penalty).mean() / cfg.horizon
+        row = {"actor_loss": float(loss.detach()), "window_return": float(ret.detach().mean()),
+               "reward_mean": float((r.detach() * alive_t).sum() / alive_t.sum().clamp_min(1)),
+               "action_std": float(std.mean())}  # fmt: skip
+        self.actor_optim.zero_grad(set_to_none=True)
+        if train_actor:
+            loss.backward()
+            grads = [p.grad for p in self.actor_params if p.grad is not None]
+            flat = torch.cat([g.reshape(-1) for g in grads]) if grads else torch.zeros(1, device=self.device)
+            finite = torch.isfinite(flat)
+            norm = float(torch.linalg.vector_norm(flat[finite])) if bool(finite.any()) else math.nan
+            row["grad/nonfinite_fraction"] = float(1.0 - finite.float().mean())
+            row["grad/norm_before_clip"] = norm
+            row["grad/exploding"] = float(not math.isfinite(norm) or norm > cfg.explode_norm)
+            if bool(finite.all()):
+                torch.nn.utils.clip_grad_norm_(self.actor_params, cfg.max_grad_norm)
+                row["grad/norm_after_clip"] = float(
+                    torch.linalg.vector_norm(torch.cat([p.grad.reshape(-1) for p in self.actor_params
+                                                        if p.grad is not None]))
+                )  # fmt: skip
+                self.actor_optim.step()
+            else:
+                self.skipped += 1
+                row["grad/norm_after_clip"] = 0.0
+        else:
+            del loss
+        row["grad/skipped_total"] = self.skipped
+        self._fit_critic(observations, r.detach(), alive_t, bootstrap)
+        if self.update_actor_normalizer:
+            self.actor.normalizer.update(torch.stack(observations))
+        self.critic.normalizer.update(torch.stack(observations))
+        self.target_critic.normalizer.load_state_dict(self.critic.normalizer.state_dict())
+        self.iterations_done += 1
+        if not all(bool(torch.isfinite(p).all()) for p in self.actor_params):
+            raise TrainingDivergedError(f"actor parameters non-finite after iteration {self.iterations_done}")
+        return row
+
+    def _fit_critic(self, observations: list[torch.Tensor], rewards: torch.Tensor, alive: torch.Tensor,
+                    bootstrap: torch.Tensor) -> None:  # fmt: skip
+        cfg = self.cfg
+        obs = torch.stack(observations)  # (T + 1, N, size)
+        with torch.no_grad():
+            values = self.target_critic(obs)
+            targets = td_lambda_targets(rewards, values, alive, bootstrap, cfg.gamma, cfg.lam)
+        x, y = obs[:-1][alive], targets[alive]
+        count = x.shape[0]
+        if count == 0:
+            return
+        batch = max(1, count // cfg.critic_minibatches)
+        for _ in range(cfg.critic_iterations):
+            order = torch.randperm(count, device=x.device)
+            for start in range(0, count, batch):
+                idx = order[start : start + batch]
+                loss = (self.critic(x[idx]) - y[idx]).square().mean()
+                self.critic_optim.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
+                self.critic_optim.step()
+        self._critic_loss = float(loss.detach())
+        with torch.no_grad():
+            a = cfg.target_critic_alpha
+            for target, source in zip(self.target_critic.parameters(), self.critic.parameters(), strict=True):
+                target.mul_(a).add_((1.0 - a) * source)
+
+    def export(self, path: Path) -> None:
+        """The deterministic policy (obs -> mean action) as TorchScript on the CPU, written atomically."""
+        module = copy.deepcopy(self.actor).to("cpu").eval()
+        scripted = module if isinstance(module, torch.jit.ScriptModule) else torch.jit.script(module)
+        tmp = path.with_suffix(".tmp.pt")
+        scripted.save(str(tmp))
+        tmp.replace(path)
+
+
+def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = True) -> dict:
+    """Run SHAC (or refinement, with ``cfg.init``) on ``env``; writes OUT like PPO's :func:`dbee.learning.ppo.train`
+    (config.json, log.jsonl, checkpoint.pt, policy.pt, summary.json) and returns the summary."""
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = env.torch_device
+    learner = ShacLearner(cfg.shac, env.observation_size, 6, device, cfg.init)
+    checkpoint = out / "checkpoint.pt"
+    env_steps, wall_before = 0, 0.0
+    if cfg.resume:
+        if not checkpoint.is_file():
+            raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}; start without --resume")
+        saved = torch.load(checkpoint, weights_only=False, map_location=device)
+        learner.load_state_dict(saved["learner"])
+        env_steps, wall_before = saved["env_steps"], saved["wall_s"]
+    algo = "refine" if cfg.init is not None else "shac"
+    head = {**record(getattr(env, "device", None)), "config": {**cfg.to_dict(), "algo": algo, "task": task_config}}
+    _atomic_write(out / "config.json", json.dumps(head, indent=2))
+    log_path = out / "log.jsonl"
+    env.reset()
+    started = time.perf_counter()
+    status, last = "completed", {}
+    start_iteration = learner.iterations_done
+    for it in range(start_iteration, cfg.iterations):
+        t0 = time.perf_counter()
+        try:
+            row = learner.iteration(env)
+        except TrainingDivergedError:
+            status = "diverged"
+            break
+        it_time = time.perf_counter() - t0
+        env_steps += cfg.shac.horizon * env.world_count
+        row.update({"iteration": it, "env_steps": env_steps, "wall_s": wall_before + time.perf_counter() - started,
+                    "steps_per_s": cfg.shac.horizon * env.world_count / it_time,
+                    "critic_loss": getattr(learner, "_critic_loss", math.nan)})  # fmt: skip
+        row.update({f"episode/{k}": v for k, v in env.statistics().items()})
+        last = row
+        with log_path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        if progress:
+            elapsed = time.perf_counter() - started
+            nan = float("nan")
+            print(f"{algo} it {it:4d} | {row['steps_per_s']:8.0f} steps/s | window return {row['window_return']:8.3f} "
+                  f"| grad {row.get('grad/norm_before_clip', nan):9.3g} | success "
+                  f"{row.get('episode/success_rate', nan):.3f} | energy {row.get('episode/energy_j', nan):7.1f} J "
+                  f"| {elapsed:6.0f} s", flush=True)  # fmt: skip
+        done = it + 1 >= cfg.iterations
+        over = time.perf_counter() - started + it_time > cfg.time_budget_s
+        if done or over or (it + 1) % cfg.checkpoint_every == 0:
+            _atomic_torch_save({"learner": learner.state_dict(), "env_steps": env_steps,
+                                "wall_s": wall_before + time.perf_counter() - started, "config": head["config"]},
+                               checkpoint)  # fmt: skip
+            learner.export(out / "policy.pt")
+        if over and not done:
+            status = "time_budget"
+            break
+    summary = {**head, "status": status, "iterations_done": learner.iterations_done, "env_steps": env_steps,
+               "wall_s": wall_before + time.perf_counter() - started, "last": last}  # fmt: skip
+    _atomic_write(out / "summary.json", json.dumps(summary, indent=2))
+    if status == "diverged":
+        raise TrainingDivergedError(f"{algo} diverged at iteration {learner.iterations_done}; see {log_path}")
+    return summary

@@ -1,0 +1,223 @@
+"""Compare PPO, SHAC and gradient-assisted refinement on the same task and budget.
+
+    python scripts/compare.py --algos ppo shac refine --seeds 3 --device cuda --init runs/ppo_hybrid/policy.pt \\
+        --budget 120 --out runs/compare
+
+Every (algorithm, seed) trains with ``scripts/train.py`` for ``--budget`` seconds of wall time on the same
+terrain (default: the single 0.10 m stair, goal 2 m), then its final policy is evaluated by
+``scripts/evaluate.py`` on the MuJoCo stair task (the task PPO trains on; ±20 % randomisation; the same
+evaluation seed for all). ``refine`` starts from ``--init`` (a converged PPO policy), which is evaluated too
+(row ``init``). Writes OUT/compare.json (every run's config, training summary and evaluation; means and
+standard deviations per algorithm; the commands) and OUT/compare.png (training-time success, energy and
+return against wall time and env steps, each algorithm's own training statistics: PPO's on the MuJoCo task,
+SHAC's and refinement's on the differentiable task). Runs whose ``summary.json`` exists are reused, so a
+comparison that outlasts one session continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shlex
+import subprocess
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ALGOS = ("ppo", "shac", "refine")
+SCRIPTS = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class Args:
+    algos: tuple[str, ...] = ALGOS
+    seeds: int = 3
+    device: str = "cuda"
+    out: Path = Path("runs/compare")
+    init: Path | None = None  # refine's starting policy (TorchScript); required with refine
+    budget: float = 120.0  # [s] wall time per training run
+    terrain: str = "single_stair"
+    ppo_worlds: int = 4096
+    diff_worlds: int = 256  # SHAC/refine worlds (the differentiable task is launch-bound, memory grows with them)
+    horizon: int = 8  # [control steps] SHAC/refine window
+    eval_worlds: int = 64
+    eval_episodes: int = 128
+    eval_seed: int = 100
+    eval_episode_length: float = 6.0  # [s] the trained hybrid policy reaches the goal in ~1 s; a failure times out
+    # per-algorithm extra train.py flags, e.g. {"refine": ["--energy-weight", "0.5"]}
+    extra: dict = field(default_factory=dict)
+
+
+def _run(cmd: list[str], log: Path) -> int:
+    print("$ " + shlex.join(cmd), flush=True)
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("a") as f:
+        f.write("$ " + shlex.join(cmd) + "\n")
+        f.flush()
+        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    return proc.returncode
+
+
+def train_command(args: Args, algo: str, seed: int, out: Path) -> list[str]:
+    worlds = args.ppo_worlds if algo == "ppo" else args.diff_worlds
+    cmd = [sys.executable, str(SCRIPTS / "train.py"), "--algo", algo, "--device", args.device, "--terrain",
+           args.terrain, "--worlds", str(worlds), "--iterations", "100000", "--time-budget", str(args.budget),
+           "--seed", str(seed), "--out", str(out), "--checkpoint-every", "25"]  # fmt: skip
+    if algo != "ppo":
+        cmd += ["--horizon", str(args.horizon)]
+    if algo == "refine":
+        cmd += ["--init", str(args.init)]
+    return cmd + list(args.extra.get(algo, []))
+
+
+def eval_command(args: Args, policy: Path, out: Path) -> list[str]:
+    return [sys.executable, str(SCRIPTS / "evaluate.py"), "--controller", str(policy), "--terrain", args.terrain,
+            "--worlds", str(args.eval_worlds), "--episodes", str(args.eval_episodes), "--device", args.device,
+            "--seed", str(args.eval_seed), "--episode-length", str(args.eval_episode_length), "--out", str(out),
+            "--quiet"]  # fmt: skip
+
+
+def evaluate_policy(args: Args, policy: Path, out: Path, log: Path) -> dict | None:
+    summary = out / "summary.json"
+    if not summary.is_file() and _run(eval_command(args, policy, out), log) != 0:
+        return None
+    data = json.loads(summary.read_text())
+    keep = ("episodes", "success_rate", "energy_j_mean", "success_energy_j_mean", "power_w_mean",
+            "time_to_goal_s_mean", "failures")  # fmt: skip
+    return {k: data.get(k) for k in keep}
+
+
+def read_log(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def aggregate(rows: list[dict]) -> dict:
+    """Mean and standard deviation per algorithm of the evaluation and training figures."""
+    out: dict = {}
+    for algo in sorted({r["algo"] for r in rows}):
+        mine = [r for r in rows if r["algo"] == algo and r.get("evaluation")]
+        stats = {}
+        for key in ("success_rate", "success_energy_j_mean", "energy_j_mean"):
+            values = [r["evaluation"][key] for r in mine if r["evaluation"].get(key) is not None]
+            stats[key] = {"mean": float(np.mean(values)) if values else None,
+                          "std": float(np.std(values)) if values else None, "n": len(values)}  # fmt: skip
+        for key in ("wall_s", "env_steps"):
+            values = [r["training"][key] for r in mine if r.get("training")]
+            stats[key] = float(np.mean(values)) if values else None
+        out[algo] = stats
+    return out
+
+
+def plot(runs: dict[str, list[list[dict]]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    metrics = [("episode/success_rate", "success (training episodes)"), ("episode/energy_j", "energy / episode [J]"),
+               (None, "return (PPO: task, SHAC/refine: window surrogate)")]  # fmt: skip
+    colors = {"ppo": "tab:blue", "shac": "tab:red", "refine": "tab:green"}
+    fig, axes = plt.subplots(3, 2, figsize=(11, 10), sharex="col")
+    for algo, logs in runs.items():
+        for k, log in enumerate(logs):
+            for row_i, (key, _) in enumerate(metrics):
+                name = key or ("mean_return" if algo == "ppo" else "window_return")
+                pts = [(r["wall_s"], r["env_steps"], r[name]) for r in log if r.get(name) is not None
+                       and math.isfinite(r[name])]  # fmt: skip
+                if not pts:
+                    continue
+                wall, steps, value = map(np.asarray, zip(*pts, strict=True))
+                label = algo if k == 0 else None
+                axes[row_i, 0].plot(wall, value, color=colors.get(algo), alpha=0.7, label=label)
+                axes[row_i, 1].plot(steps, value, color=colors.get(algo), alpha=0.7, label=label)
+    for row_i, (_, title) in enumerate(metrics):
+        axes[row_i, 0].set_ylabel(title)
+    axes[-1, 0].set_xlabel("wall time [s]")
+    axes[-1, 1].set_xlabel("environment steps")
+    axes[0, 0].legend()
+    fig.suptitle("PPO vs SHAC vs refinement (one line per seed)")
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def main(args: Args) -> int:
+    bad = [a for a in args.algos if a not in ALGOS]
+    if bad:
+        print(f"error: --algos {bad}: choose from {ALGOS}", file=sys.stderr)
+        return 2
+    if "refine" in args.algos and (args.init is None or not Path(args.init).is_file()):
+        print("error: --algos refine needs --init POLICY.pt, a trained TorchScript policy (e.g. PPO's)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "compare.log"
+    rows, curves = [], {}
+    init_eval = None
+    if args.init is not None:
+        init_eval = evaluate_policy(args, Path(args.init), out / "init_eval", log)
+    for algo in args.algos:
+        curves[algo] = []
+        for seed in range(args.seeds):
+            run = out / f"{algo}_seed{seed}"
+            cmd = train_command(args, algo, seed, run)
+            if not (run / "summary.json").is_file():
+                code = _run(cmd, log)
+                if code != 0:
+                    print(f"{algo} seed {seed}: training exited {code}; see {log}", flush=True)
+            row = {"algo": algo, "seed": seed, "command": shlex.join(cmd)}
+            if (run / "summary.json").is_file():
+                s = json.loads((run / "summary.json").read_text())
+                row["training"] = {k: s.get(k) for k in ("status", "iterations_done", "env_steps", "wall_s")}
+                row["config"] = s.get("config")
+                row["evaluation"] = evaluate_policy(args, run / "policy.pt", run / "eval", log)
+            curves[algo].append(read_log(run / "log.jsonl"))
+            rows.append(row)
+            print(f"{algo} seed {seed}: {row.get('training')} -> {row.get('evaluation')}", flush=True)
+    result = {"args": {**asdict(args), "out": str(out), "init": None if args.init is None else str(args.init)},
+              "init_evaluation": init_eval, "runs": rows, "summary": aggregate(rows)}  # fmt: skip
+    tmp = out / "compare.json.tmp"
+    tmp.write_text(json.dumps(result, indent=2, default=str))
+    tmp.replace(out / "compare.json")
+    plot(curves, out / "compare.png")
+    for algo, stats in result["summary"].items():
+        print(f"{algo:7s} success {stats['success_rate']} energy/success {stats['success_energy_j_mean']}")
+    if init_eval:
+        print(f"init    success {init_eval['success_rate']} energy/success {init_eval['success_energy_j_mean']}")
+    return 0
+
+
+def parse(argv: list[str] | None = None) -> Args:
+    d = Args()
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algos", nargs="+", default=list(d.algos))
+    p.add_argument("--seeds", type=int, default=d.seeds)
+    p.add_argument("--device", default=d.device)
+    p.add_argument("--out", type=Path, default=d.out)
+    p.add_argument("--init", type=Path, default=d.init)
+    p.add_argument("--budget", type=float, default=d.budget, help="[s] wall time per training run")
+    p.add_argument("--terrain", default=d.terrain, choices=["single_stair", "gap8", "flat"])
+    p.add_argument("--ppo-worlds", type=int, default=d.ppo_worlds)
+    p.add_argument("--diff-worlds", type=int, default=d.diff_worlds)
+    p.add_argument("--horizon", type=int, default=d.horizon)
+    p.add_argument("--eval-worlds", type=int, default=d.eval_worlds)
+    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
+    p.add_argument("--eval-seed", type=int, default=d.eval_seed)
+    p.add_argument("--eval-episode-length", type=float, default=d.eval_episode_length, help="[s]")
+    p.add_argument("--extra", type=json.loads, default={}, help='JSON: {"refine": ["--energy-weight", "0.5"]}')
+    a = vars(p.parse_args(argv))
+    a["algos"] = tuple(a["algos"])
+    return Args(**a)
+
+
+if __name__ == "__main__":
+    sys.exit(main(parse()))

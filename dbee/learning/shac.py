@@ -269,7 +269,7 @@ class ShacLearner:
         loss = -(ret - penalty).mean() / cfg.horizon
         row = {"actor_loss": float(loss.detach()), "window_return": float(ret.detach().mean()),
                "reward_mean": float((r.detach() * alive_t).sum() / alive_t.sum().clamp_min(1)),
-               "action_std": float(std.mean())}  # fmt: skip
+               "action_std": float(std.detach().mean())}  # fmt: skip
         self.actor_optim.zero_grad(set_to_none=True)
         if train_actor:
             loss.backward()
@@ -294,9 +294,12 @@ class ShacLearner:
             del loss
         row["grad/skipped_total"] = self.skipped
         self._fit_critic(observations, r.detach(), alive_t, bootstrap)
-        if self.update_actor_normalizer:
-            self.actor.normalizer.update(torch.stack(observations))
-        self.critic.normalizer.update(torch.stack(observations))
+        seen = torch.stack(observations).reshape(-1, observations[0].shape[-1])
+        seen = seen[torch.isfinite(seen).all(dim=1)]
+        if seen.shape[0] > 0:
+            if self.update_actor_normalizer:
+                self.actor.normalizer.update(seen)
+            self.critic.normalizer.update(seen)
         self.target_critic.normalizer.load_state_dict(self.critic.normalizer.state_dict())
         self.iterations_done += 1
         if not all(bool(torch.isfinite(p).all()) for p in self.actor_params):
@@ -310,7 +313,8 @@ class ShacLearner:
         with torch.no_grad():
             values = self.target_critic(obs)
             targets = td_lambda_targets(rewards, values, alive, bootstrap, cfg.gamma, cfg.lam)
-        x, y = obs[:-1][alive], targets[alive]
+        keep = alive & torch.isfinite(targets) & torch.isfinite(obs[:-1]).all(dim=-1)  # a NaN window teaches nothing
+        x, y = obs[:-1][keep], targets[keep]
         count = x.shape[0]
         if count == 0:
             return

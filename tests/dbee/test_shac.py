@@ -1,0 +1,116 @@
+"""SHAC's losses on hand examples, the normaliser, and the learner on a small differentiable toy problem."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dbee.learning.shac import Normalizer, ShacConfig, ShacLearner, td_lambda_targets, window_return
+
+
+def test_window_return_hand_example():
+    rewards = torch.tensor([[1.0, 2.0], [3.0, 4.0]])
+    alive = torch.tensor([[True, True], [True, False]])  # world 1's episode ended in step 0
+    value = torch.tensor([10.0, 10.0])
+    bootstrap = torch.tensor([True, False])
+    got = window_return(rewards, alive, value, bootstrap, gamma=0.5)
+    # world 0: 1 + 0.5 * 3 + 0.25 * 10; world 1: 2 (later reward masked, no tail)
+    assert got.tolist() == pytest.approx([5.0, 2.0])
+
+
+@pytest.mark.parametrize(("lam", "expected"), [(0.5, 3.5), (1.0, 4.0), (0.0, 3.0)])
+def test_td_lambda_hand_example(lam, expected):
+    rewards = torch.tensor([[1.0], [2.0]])
+    values = torch.tensor([[0.0], [4.0], [8.0]])
+    alive = torch.tensor([[True], [True]])
+    targets = td_lambda_targets(rewards, values, alive, torch.tensor([True]), gamma=0.5, lam=lam)
+    # G_2 = 8; G_1 = 2 + 0.5 (1 - lam) 8 + 0.5 lam 8 = 6 for any lam;
+    # G_0 = 1 + 0.5 ((1 - lam) 4 + lam 6): 3.5 at lam 0.5, 4 (Monte Carlo) at 1, 3 (TD(0)) at 0
+    assert targets[1, 0].item() == pytest.approx(6.0)
+    assert targets[0, 0].item() == pytest.approx(expected)
+
+
+def test_td_lambda_stops_at_episode_end_and_honours_bootstrap():
+    rewards = torch.tensor([[1.0, 1.0], [2.0, 2.0]])
+    values = torch.tensor([[0.0, 0.0], [4.0, 4.0], [8.0, 8.0]])
+    alive = torch.tensor([[True, True], [False, True]])  # world 0 ended in step 0
+    targets = td_lambda_targets(rewards, values, alive, torch.tensor([True, False]), gamma=0.5, lam=0.5)
+    assert targets[0, 0].item() == pytest.approx(1.0)  # nothing after the end
+    assert targets[1, 1].item() == pytest.approx(2.0)  # no bootstrap past the window (terminated)
+    assert targets[0, 1].item() == pytest.approx(1.0 + 0.5 * (0.5 * 4.0 + 0.5 * 2.0))
+
+
+def test_normalizer_matches_numpy_over_batches():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(2.0, 3.0, (50, 4)), rng.normal(-1.0, 0.5, (70, 4))
+    norm = Normalizer(4)
+    norm.update(torch.tensor(a, dtype=torch.float32))
+    norm.update(torch.tensor(b, dtype=torch.float32))
+    both = np.concatenate([a, b])
+    np.testing.assert_allclose(norm.mean.numpy(), both.mean(axis=0), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(norm.var.numpy(), both.var(axis=0), rtol=1e-4, atol=1e-5)
+
+
+class PointMass:
+    """A differentiable 1-D point mass with the task's interface: x' = x + 0.1 a_0, reward -(x' - 1)^2."""
+
+    def __init__(self, world_count: int = 64, nan_after: int | None = None):
+        self.world_count, self.observation_size, self.torch_device = world_count, 3, torch.device("cpu")
+        self.x = torch.zeros(world_count)
+        self.alive = torch.ones(world_count, dtype=torch.bool)
+        self.steps, self.nan_after = 0, nan_after
+
+    def _obs(self):
+        return torch.stack([self.x, 1.0 - self.x, torch.ones_like(self.x)], dim=1)
+
+    def reset(self):
+        self.x = torch.zeros(self.world_count)
+        return self._obs()
+
+    def cut(self):
+        self.x = torch.where(self.x.detach() > 3.0, torch.zeros_like(self.x), self.x.detach())
+        return self._obs()
+
+    def step(self, action):
+        self.steps += 1
+        self.x = self.x + 0.1 * action[:, 0]
+        reward = -((self.x - 1.0) ** 2)
+        if self.nan_after is not None and self.steps > self.nan_after:
+            reward = reward * math.nan
+        return self._obs(), reward, self.alive.clone()
+
+    def window_end(self):
+        return self.alive.clone(), ~self.alive
+
+    def statistics(self, clear=True):
+        return {}
+
+
+def test_shac_learner_improves_a_differentiable_toy_problem():
+    torch.manual_seed(0)
+    env = PointMass()
+    cfg = ShacConfig(horizon=4, actor_hidden=(32,), critic_hidden=(32,), actor_learning_rate=3e-3, init_std=0.1)
+    learner = ShacLearner(cfg, env.observation_size, 6, env.torch_device, init=None)
+    env.reset()
+    rows = [learner.iteration(env) for _ in range(60)]
+    first = np.mean([r["reward_mean"] for r in rows[:5]])
+    last = np.mean([r["reward_mean"] for r in rows[-5:]])
+    # The reward is -(x - 1)^2 with x starting at 0 (-1 per step at rest): the learner must close most of the gap.
+    assert last > first + 0.5, (first, last)
+    assert all("grad/norm_before_clip" in r and r["grad/nonfinite_fraction"] == 0.0 for r in rows)
+    assert rows[-1]["grad/norm_after_clip"] <= cfg.max_grad_norm + 1e-4
+
+
+def test_shac_learner_skips_a_non_finite_gradient():
+    torch.manual_seed(0)
+    env = PointMass(nan_after=4)  # the second window's rewards are NaN
+    cfg = ShacConfig(horizon=4, actor_hidden=(8,), critic_hidden=(8,))
+    learner = ShacLearner(cfg, env.observation_size, 6, env.torch_device, init=None)
+    env.reset()
+    learner.iteration(env)
+    before = [p.detach().clone() for p in learner.actor_params]
+    row = learner.iteration(env)
+    assert row["grad/nonfinite_fraction"] > 0.0
+    assert row["grad/skipped_total"] == 1
+    assert all(torch.equal(a, b) for a, b in zip(before, learner.actor_params, strict=True))

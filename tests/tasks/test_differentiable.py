@@ -1,0 +1,86 @@
+"""The closed-loop differentiable stair task: shapes, episode ends and restarts, and its gradient through the
+policy's observations against central finite differences."""
+
+import numpy as np
+import pytest
+import torch
+from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
+from dbee.tasks.stair import StairTaskConfig
+
+
+@pytest.fixture(scope="module")
+def task():
+    cfg = DifferentiableTaskConfig(
+        task=StairTaskConfig(terrain="single_stair", world_count=2, device="cpu", micro_geometry=False),
+        spawn_jitter=0.0, yaw_jitter=0.0, episode_length_s=0.06,
+    )  # fmt: skip
+    return DifferentiableStairTask(cfg)
+
+
+BASE = torch.tensor([0.5, 0.5, 0.1, 0.1, 0.3, 0.3])
+
+
+def closed_loop(task, first: torch.Tensor, grad: bool):
+    """Two control steps; the second action depends on the first step's observation (closed loop)."""
+    task.reset()
+    task.cut()
+    first = first.clone().requires_grad_(grad)
+    obs, r0, _ = task.step(first)
+    second = BASE.expand(task.world_count, 6) + 0.05 * obs[:, :6]  # wheel speeds and velocities fed back
+    _, r1, _ = task.step(second)
+    total = (r0 + r1).sum()
+    if grad:
+        total.backward()
+        return total.item(), first.grad.clone()
+    return total.item(), None
+
+
+def test_shapes_and_finite(task):
+    obs = task.reset()
+    assert obs.shape == (2, task.layout.size) and torch.isfinite(obs).all()
+    task.cut()
+    obs, reward, alive = task.step(BASE.expand(2, 6).clone())
+    assert obs.shape == (2, task.layout.size) and reward.shape == (2,) and alive.all()
+    assert torch.isfinite(obs).all() and torch.isfinite(reward).all()
+    # the observation's last six values are the action just applied (the task's previous-action term)
+    np.testing.assert_allclose(obs[:, -6:].detach().numpy(), BASE.expand(2, 6).numpy(), atol=1e-6)
+
+
+def test_closed_loop_gradient_matches_finite_differences(task):
+    start = BASE.expand(2, 6).clone()
+    _, grad = closed_loop(task, start, grad=True)
+    assert torch.isfinite(grad).all()
+    eps = 0.01
+    delta = torch.zeros_like(start)
+    delta[:, 0] = eps  # the left wheel's speed reference in both worlds
+    plus, _ = closed_loop(task, start + delta, grad=False)
+    minus, _ = closed_loop(task, start - delta, grad=False)
+    fd = (plus - minus) / (2 * eps)
+    tape = grad[:, 0].sum().item()
+    assert abs(fd) > 1e-4
+    assert tape == pytest.approx(fd, rel=0.05), (tape, fd)
+
+
+def test_time_out_restarts_worlds_at_the_window_boundary(task):
+    task.reset()
+    task.cut()
+    for _ in range(3):  # episode length 0.06 s = 3 control steps
+        task.step(BASE.expand(2, 6).clone())
+    assert (task.episode_step == 3).all()
+    boot, terminal = task.window_end()
+    assert boot.all() and not terminal.any()  # a time-out bootstraps
+    obs = task.cut()
+    assert (task.episode_step == 0).all() and not obs.requires_grad
+    stats = task.statistics()
+    assert stats["episodes"] == 2 and stats["success_rate"] == 0.0 and stats["energy_j"] > 0.0
+
+
+def test_bad_input_is_refused(task):
+    task.reset()
+    task.cut()
+    with pytest.raises(ValueError, match="shape"):
+        task.step(torch.zeros(3, 6))
+    with pytest.raises(ValueError, match="NaN"):
+        task.step(torch.full((2, 6), float("nan")))
+    with pytest.raises(ValueError, match="fixed-goal"):
+        DifferentiableTaskConfig(task=StairTaskConfig(terrain="pyramid"))

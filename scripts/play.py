@@ -1,9 +1,10 @@
-"""Watch a controller in the stair task: record it as animated USD or a Newton recording, or serve it live.
+"""Watch a controller in the stair task: record it as animated USD, a Newton or a Rerun recording, or serve it live.
 
     python scripts/play.py runs/ppo_hybrid/policy.pt --terrain gap8 --viewer usd --out runs/play
     python scripts/play.py runs/deploy/policy.onnx --terrain pyramid --level 7 --viewer file --out runs/play
     python scripts/play.py decoupled --terrain single_stair --worlds 4 --viewer viser --port 8080
     python scripts/play.py --replay runs/play/recording.json --viewer usd --out runs/replay
+    python scripts/play.py decoupled --terrain gap8 --worlds 2 --viewer rerun --out runs/play  # rerun OUT/recording.rrd
 
 CONTROLLER is ``decoupled``, ``random``, a TorchScript ``policy.pt`` (scripts/train.py) or an exported
 ``policy.onnx`` (scripts/export_policy.py, with its policy.json beside it). Viewers:
@@ -12,7 +13,10 @@ CONTROLLER is ``decoupled``, ``random``, a TorchScript ``policy.pt`` (scripts/tr
   (usdview OUT/stage.usda; Omniverse opens it too);
 * ``file``: OUT/recording.json, Newton's ViewerFile recording (+ recording.dbee.json: thrust, power,
   scene), replayable with ``--replay``;
-* ``viser``: http://127.0.0.1:PORT in a browser while the rollout runs (needs the viser package).
+* ``viser``: http://127.0.0.1:PORT in a browser while the rollout runs (needs the viser package);
+* ``rerun``: OUT/recording.rrd through Newton's ViewerRerun (open it with ``rerun OUT/recording.rrd``):
+  bodies, terrain, thrust and the pitch, thrust and power time series; ``--rerun-serve`` also serves it live
+  on 127.0.0.1 (Rerun's web viewer on --port, its gRPC server on --grpc-port).
 
 Each world shows its first episode; a world that finished holds its last pose. Domain randomisation is
 off by default. OUT/play.json records the arguments, the controller and how each world's episode ended.
@@ -35,10 +39,12 @@ from dbee.evaluation import DEFAULT_GOAL_DISTANCE, PolicyLoadError, write_json_a
 from dbee.observation import LAYOUTS
 from dbee.provenance import record as provenance
 from dbee.viewing.recording import FileRecorder, replay
+from dbee.viewing.rerun_log import RerunRecorder
 from dbee.viewing.rollout import load_any_controller, make_scene, run, select_worlds, set_levels
 from dbee.viewing.usd import UsdRecorder
 
-VIEWERS = ("usd", "file", "viser")
+VIEWERS = ("usd", "file", "viser", "rerun")
+OUTPUTS = {"usd": "stage.usda", "file": "recording.json", "rerun": "recording.rrd"}  # in OUT
 
 
 @dataclass(frozen=True)
@@ -63,9 +69,11 @@ class PlayArgs:
     decoupled_preset: int = field(default=1, metadata={"help": "1: lean-back Decouple-1, 2: upright Decouple-2"})
     spacing: float = field(default=0.0, metadata={"help": "[m] usd: display offset between worlds along y"})
     thrust_scale: float = field(default=0.05, metadata={"help": "[m/N] thrust arrow length per newton"})
-    port: int = field(default=8080, metadata={"help": "viser: port on 127.0.0.1"})
+    port: int = field(default=8080, metadata={"help": "viser, rerun --rerun-serve: web page port on 127.0.0.1"})
     speed: float = field(default=1.0, metadata={"help": "viser: at most this x real time; 0: unpaced"})
-    linger: float = field(default=math.inf, metadata={"help": "[s] viser: serve this long after the run; inf: Ctrl-C"})
+    linger: float = field(default=math.inf, metadata={"help": "[s] viser, --rerun-serve: served after; inf: Ctrl-C"})
+    rerun_serve: bool = field(default=False, metadata={"help": "rerun: also serve live (web viewer + gRPC)"})
+    grpc_port: int = field(default=9876, metadata={"help": "rerun --rerun-serve: gRPC server port on 127.0.0.1"})
 
 
 def parse_args(argv: list[str] | None = None) -> PlayArgs:
@@ -75,6 +83,8 @@ def parse_args(argv: list[str] | None = None) -> PlayArgs:
         kind = kinds.get(str(f.type), str)
         if f.name == "controller":
             parser.add_argument("controller", nargs="?", default=None, help=f.metadata["help"])
+        elif str(f.type) == "bool":
+            parser.add_argument(f"--{f.name.replace('_', '-')}", action="store_true", help=f.metadata["help"])
         else:
             parser.add_argument(f"--{f.name.replace('_', '-')}", type=kind, default=f.default, help=f.metadata["help"])
     return PlayArgs(**vars(parser.parse_args(argv)))
@@ -88,9 +98,12 @@ def fail(message: str) -> int:
 def make_sink(args: PlayArgs):
     out = Path(args.out)
     if args.viewer == "usd":
-        return UsdRecorder(out / "stage.usda", spacing=args.spacing, thrust_scale=args.thrust_scale)
+        return UsdRecorder(out / OUTPUTS["usd"], spacing=args.spacing, thrust_scale=args.thrust_scale)
     if args.viewer == "file":
-        return FileRecorder(out / "recording.json")
+        return FileRecorder(out / OUTPUTS["file"])
+    if args.viewer == "rerun":
+        return RerunRecorder(out / OUTPUTS["rerun"], serve=args.rerun_serve, web_port=args.port,
+                             grpc_port=args.grpc_port, linger=args.linger, thrust_scale=args.thrust_scale)  # fmt: skip
     from dbee.viewing.browser import ViserView
 
     return ViserView(port=args.port, speed=args.speed, linger=args.linger, thrust_scale=args.thrust_scale)
@@ -99,13 +112,16 @@ def make_sink(args: PlayArgs):
 def check(args: PlayArgs) -> str | None:
     """What is wrong with ``args``, or None."""
     if args.viewer not in VIEWERS:
-        rerun = " (rerun is not wired in: use usd, file or viser)" if args.viewer == "rerun" else ""
-        return f"--viewer {args.viewer!r}: choose one of {VIEWERS}{rerun}"
+        return f"--viewer {args.viewer!r}: choose one of {VIEWERS}"
+    if args.rerun_serve and args.viewer != "rerun":
+        return "--rerun-serve goes with --viewer rerun"
+    if args.rerun_serve and args.port == args.grpc_port:
+        return f"--port and --grpc-port must differ (both {args.port})"
     if args.replay is not None:
         if args.controller is not None:
             return "give either a CONTROLLER or --replay RECORDING, not both"
         if args.viewer == "file":
-            return "--replay shows a recording: use --viewer usd or viser"
+            return "--replay shows a recording: use --viewer usd, viser or rerun"
         if not Path(args.replay).is_file():
             return f"--replay {args.replay}: recording not found (make one with --viewer file)"
         return None
@@ -159,9 +175,8 @@ def main(args: PlayArgs) -> int:
         result = run(task, controller, [sink], args.max_steps, scene)
         report = {**provenance(task.device), "args": config, "controller": description, "task": cfg.to_dict(),
                   "frames": result.frames, "end_reason": result.end_reason}  # fmt: skip
-    outputs = {"usd": "stage.usda", "file": "recording.json"}
-    if args.viewer in outputs:
-        report["output"] = str((out / outputs[args.viewer]).resolve())
+    if args.viewer in OUTPUTS:
+        report["output"] = str((out / OUTPUTS[args.viewer]).resolve())
     write_json_atomic(out / "play.json", report)
     where = report.get("output", f"http://127.0.0.1:{args.port}")
     print(f"[play] {result.frames} frames -> {where}; worlds ended: {report.get('end_reason', 'replayed')}")

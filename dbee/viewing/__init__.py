@@ -7,6 +7,8 @@
   time-sampled arrows.
 * :mod:`dbee.viewing.recording` records with ``newton.viewer.ViewerFile`` and replays the recording.
 * :mod:`dbee.viewing.browser` serves the rollout live in the browser with ``newton.viewer.ViewerViser``.
+* :mod:`dbee.viewing.rerun_log` records a Rerun ``.rrd`` file with ``newton.viewer.ViewerRerun`` (bodies,
+  terrain, thrust, pitch/thrust/power series), optionally also served live; ``read_rrd`` reads one back.
 * :mod:`dbee.viewing.clip` renders a GIF without a GPU (matplotlib, painter's algorithm) for the docs.
 """
 

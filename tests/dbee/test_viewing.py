@@ -1,10 +1,12 @@
 """dbee.viewing: the animated USD stage (prims, references, time samples, loads back with usd-core), Newton's
-recording and its replay (the recorded body poses come back exactly), the software-rendered clip, the
-pose helpers, and the viser page served on localhost and rendered by headless Chromium (a screenshot
-taken here, checked not to be blank)."""
+recording and its replay (the recorded body poses come back exactly), the Rerun recording (read back with
+rerun's own reader: entities, one row per control step, the rolled-out poses, the plotted series; also while
+served live), the software-rendered clip, the pose helpers, and the viser page served on localhost and
+rendered by headless Chromium (a screenshot taken here, checked not to be blank)."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import socket
 import subprocess
@@ -23,6 +25,7 @@ from dbee.evaluation import make_controller
 from dbee.sim import DEFAULT_ASSET
 from dbee.viewing.clip import ClipRecorder, ClipStyle
 from dbee.viewing.recording import Replay, replay, sidecar_path
+from dbee.viewing.rerun_log import PLOTS, RerunRecorder, body_entity, plot_entity, read_rrd
 from dbee.viewing.rollout import BODIES, Frame, make_scene, pitch_from_quaternion, rotate, run, thrust_arrows
 from dbee.viewing.usd import UsdRecorder
 
@@ -32,7 +35,7 @@ STEPS = 6  # control steps: 7 frames
 @pytest.fixture(scope="module")
 def played(tmp_path_factory):
     """Two gap8 worlds under the decoupled baseline for STEPS steps, recorded as USD (worlds spread 0.5 m
-    apart), as a Newton recording and as a clip, with the body poses kept."""
+    apart), as a Newton recording, as a Rerun recording and as a clip, with the body poses kept."""
     out = tmp_path_factory.mktemp("play")
     cfg = StairTaskConfig(world_count=2, device="cpu", terrain="gap8", terrain_curriculum=False, randomization=0.0,
                           goal_distance=2.0, terrain_dir=out / "terrain")  # fmt: skip
@@ -44,7 +47,8 @@ def played(tmp_path_factory):
 
     recorder = FileRecorder(out / "recording.json")
     clip = ClipRecorder(out / "clip.gif", 1, "decoupled on gap8", ClipStyle(width_px=240, height_px=150))
-    result = run(task, controller, [usd, recorder, clip], STEPS, scene, keep=True)
+    rerun = RerunRecorder(out / "recording.rrd", verbose=False)
+    result = run(task, controller, [usd, recorder, rerun, clip], STEPS, scene, keep=True)
     return {"out": out, "task": task, "scene": scene, "result": result, "clip": clip}
 
 
@@ -133,6 +137,91 @@ def test_replay_rejects_missing_and_foreign_files(tmp_path):
     (tmp_path / "foreign.json").write_text('{"hello": 1}')
     with pytest.raises(ValueError, match="not a Newton ViewerFile recording|no model"):
         Replay(tmp_path / "foreign.json")
+
+
+def _column(table, name: str) -> np.ndarray:
+    """A rerun column of one value per row ((rows, ...) array): rerun stores every component as a list."""
+    return np.array([row[0] for row in table.column(name).to_pylist()], dtype=np.float64)
+
+
+def test_rerun_recording_holds_bodies_terrain_and_plots(played):
+    out, scene, result = played["out"], played["scene"], played["result"]
+    path = out / "recording.rrd"
+    assert path.is_file() and not (out / "recording.tmp.rrd").exists()
+    tables = read_rrd(path)
+    frames = list(range(STEPS + 1))
+    side = json.loads(sidecar_path(out / "recording.json").read_text())  # thrust and power of every frame
+    for world in (0, 1):
+        for slot, name in enumerate(BODIES):
+            table = tables[body_entity(world, name)]
+            assert table.column("frame").to_pylist() == frames  # one row per control step
+            expected = np.array([q[scene.bodies[world, slot]] for q in result.body_q])  # (frames, 7)
+            np.testing.assert_allclose(_column(table, "Transform3D:translation"), expected[:, :3], atol=1e-6)
+            np.testing.assert_allclose(_column(table, "Transform3D:quaternion"), expected[:, 3:], atol=1e-6)
+        series = {key: _column(tables[plot_entity(key, world)], "Scalars:scalars") for key in PLOTS}
+        for key in PLOTS:
+            assert tables[plot_entity(key, world)].column("frame").to_pylist() == frames
+        base_q = np.array([q[scene.bodies[world, 0], 3:] for q in result.body_q])
+        np.testing.assert_allclose(series["pitch_deg"], np.degrees(pitch_from_quaternion(base_q)), atol=1e-9)
+        np.testing.assert_allclose(series["thrust_n"], np.array(side["thrust_n"])[:, world].sum(axis=1), atol=1e-9)
+        np.testing.assert_allclose(series["power_w"], np.array(side["power_w"])[:, world], atol=1e-5)
+    # Newton's ViewerRerun: the robots' shapes, posed at every step (the terrain is drawn as its mesh).
+    shapes = [key for key in tables if key.startswith("/model/shapes/")]
+    assert shapes
+    for key in shapes:
+        posed = tables[key].filter(tables[key].column("InstancePoses3D:translations").is_valid())
+        assert posed.column("frame").to_pylist() == frames
+        assert len(posed.column("InstancePoses3D:translations")[0]) % 2 == 0  # as many shapes in both worlds
+    terrain = tables["/terrain"]
+    assert terrain.num_rows == 1 and len(terrain.column("Mesh3D:vertex_positions")[0]) > 100
+    thrust = tables["/thrust"]
+    assert thrust.column("frame").to_pylist() == frames
+    assert len(thrust.column("LineStrips3D:strips")[STEPS]) == 4  # two rotors, two worlds
+    info = json.loads(tables["/dbee:static"].column("TextDocument:text")[0][0].as_py())
+    assert info["controller"] == "decoupled" and info["worlds"] == [0, 1]
+
+
+def test_rerun_serves_live_and_still_records(played, tmp_path):
+    web_port, grpc_port = _free_port(), _free_port()
+    view = RerunRecorder(tmp_path / "live.rrd", serve=True, web_port=web_port, grpc_port=grpc_port, linger=120.0,
+                         verbose=False)  # fmt: skip
+    worker = threading.Thread(target=replay, args=(played["out"] / "recording.json", [view]), daemon=True)
+    worker.start()
+    try:
+        deadline, page = time.monotonic() + 60.0, ""
+        while time.monotonic() < deadline and not page:
+            try:
+                page = urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2).read().decode()
+            except OSError:
+                time.sleep(0.2)
+        assert "<html" in page.lower()  # Rerun's web viewer is served
+        assert view.url.startswith(f"http://127.0.0.1:{web_port}/?url=rerun+http://127.0.0.1:{grpc_port}")
+    finally:
+        view.stop()
+        worker.join(timeout=60)
+    assert not worker.is_alive()
+    # Serving does not take the file's place (as rr.serve_grpc after rr.save would): every frame is in it.
+    table = read_rrd(tmp_path / "live.rrd")[body_entity(1, "base")]
+    assert table.column("frame").to_pylist() == list(range(STEPS + 1))
+    np.testing.assert_allclose(_column(table, "Transform3D:translation")[-1],
+                               played["result"].body_q[-1][played["scene"].bodies[1, 0], :3], atol=1e-6)  # fmt: skip
+
+
+def test_rerun_recorder_refuses_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match=r"must end in \.rrd"):
+        RerunRecorder(tmp_path / "recording.json")
+    with pytest.raises(ValueError, match="two ports"):
+        RerunRecorder(tmp_path / "r.rrd", serve=True, web_port=9000, grpc_port=9000)
+    with pytest.raises(ValueError, match="not in 1..65535"):
+        RerunRecorder(tmp_path / "r.rrd", grpc_port=70000)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with pytest.raises(ValueError, match=f"port {port} on 127.0.0.1 is in use"):
+            RerunRecorder(tmp_path / "r.rrd", serve=True, web_port=_free_port(), grpc_port=port)
+    with pytest.raises(FileNotFoundError, match="no rerun recording"):
+        read_rrd(tmp_path / "nothing.rrd")
 
 
 def test_clip_is_a_gif_of_every_frame(played):

@@ -1,6 +1,6 @@
-"""scripts/play.py and scripts/render_clip.py end to end: a USD stage and a Newton recording written from
-a short run, the recording replayed into a USD stage with the same poses, a clip rendered, and bad
-arguments refused with exit status 2 and a message."""
+"""scripts/play.py and scripts/render_clip.py end to end: a USD stage, a Newton recording and a Rerun recording
+written from a short run, the Newton recording replayed into a USD stage with the same poses, a clip rendered,
+and bad arguments refused with exit status 2 and a message."""
 
 from __future__ import annotations
 
@@ -61,6 +61,18 @@ def test_play_records_a_file_that_replays_into_usd(tmp_path):
         np.testing.assert_allclose(np.array(attribute.Get(k)), source.frame(k).body_q[base, :3], atol=1e-9)
 
 
+def test_play_writes_a_rerun_recording(tmp_path):
+    from dbee.viewing.rerun_log import body_entity, plot_entity, read_rrd
+
+    assert play.main(play_args(tmp_path, "decoupled", "--viewer", "rerun")) == 0
+    report = json.loads((tmp_path / "play.json").read_text())
+    assert report["output"] == str((tmp_path / "recording.rrd").resolve()) and report["frames"] == STEPS + 1
+    tables = read_rrd(tmp_path / "recording.rrd")
+    for entity in (body_entity(0, "base"), plot_entity("power_w", 0), "/thrust"):
+        assert tables[entity].column("frame").to_pylist() == list(range(STEPS + 1))
+    assert "/terrain" in tables and not list(tmp_path.glob("*.tmp*"))
+
+
 def test_render_clip_writes_a_gif(tmp_path):
     from PIL import Image
 
@@ -87,7 +99,9 @@ def test_render_clip_writes_a_gif(tmp_path):
     ("argv", "message"),
     [
         ([], "give a CONTROLLER"),
-        (["decoupled", "--viewer", "rerun"], "rerun is not wired in"),
+        (["decoupled", "--viewer", "gl"], "choose one of ('usd', 'file', 'viser', 'rerun')"),
+        (["decoupled", "--rerun-serve"], "--rerun-serve goes with --viewer rerun"),
+        (["decoupled", "--viewer", "rerun", "--rerun-serve", "--port", "9876"], "--port and --grpc-port must differ"),
         (["decoupled", "--terrain", "moon"], "--terrain 'moon'"),
         (["decoupled", "--world", "3"], "--world 3"),
         (["decoupled", "--worlds", "0"], "at least 1"),

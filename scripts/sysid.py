@@ -7,7 +7,8 @@ PATH is a thrust-stand .csv (analysed with its siblings of the same motor/prop a
 them (one bench data set: the declared PWM-only model fitted on --fit-pack sweeps, the residual of the
 --test-pack sweeps screened and explained), or a flight log (.tlog / .bin). Writes DIR/report.md,
 DIR/summary.json, PNG plots and, with --asset, DIR/asset_edits.json (write_override edits format).
-Exit status: 0 done, 2 bad input, 3 flight logs (they need dbee.sysid.replay, not yet available).
+Exit status: 0 done, 2 bad input. A flight log is replayed through the simulator (dbee.sysid.replay:
+one-step and multi-step errors, regimes), identified on thrust and power, and replayed again with the effect.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dbee.sysid.bench import BenchError, analyse_bench
-from dbee.sysid.report import write_report
+from dbee.sysid.report import write_report, write_text
 
 FLIGHT_SUFFIXES = (".tlog", ".bin")
 
@@ -32,6 +33,7 @@ class Args:
     test_pack: str = "7"
     bootstrap: int = 200
     seed: int = 0
+    physics_dt: float = 1.0e-3  # [s] replay simulator step for flight logs (the logs' simulator's)
 
 
 def main(args: Args) -> int:
@@ -42,12 +44,7 @@ def main(args: Args) -> int:
         )
         return 2
     if path.suffix.lower() in FLIGHT_SUFFIXES:
-        print(
-            f"error: {path}: flight-log identification needs dbee.sysid.replay (replaying the log through the "
-            "simulator to get the declared prediction), which is not yet available; bench .csv data works now",
-            file=sys.stderr,
-        )
-        return 3
+        return flight(path, args)
     if not (path.is_dir() or path.suffix.lower() == ".csv"):
         print(f"error: {path}: unsupported input; give a .tlog, .bin, thrust-stand .csv or a directory of .csv",
               file=sys.stderr)  # fmt: skip
@@ -75,6 +72,54 @@ def main(args: Args) -> int:
     return 0
 
 
+def flight_report(analysis, out: Path) -> dict[str, Path]:
+    """Write ``out``/summary.json and report.md for a :class:`dbee.sysid.replay.FlightAnalysis`."""
+    import json
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = analysis.summary()
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    lines = [f"# System identification: {analysis.source}", "", f"Regimes (rows): {analysis.regime_counts}", ""]
+    lines += ["## Effects", ""] + [
+        f"- {e['output']}: **{e['name']}** {e['parameters']} 95 % {e['intervals']}; held-out one-step RMSE "
+        f"{e['error_before']:.4g} -> {e['error_after']:.4g} {e['error_unit']}"
+        for e in summary["effects"]
+    ] or ["- none proposed"]
+    lines += ["", "## One-step error (held-out) per regime", ""]
+    for output, v in analysis.one_step.items():
+        lines.append(f"- {output} [{v['unit']}]: {v['before']:.4g} -> {v['after']:.4g}; {v['per_regime']}")
+    lines += ["", "## Multi-step error (free simulation windows)", ""]
+    for metric, v in analysis.multi_step.items():
+        lines.append(f"- {metric} [{v['unit']}], {v['windows']} windows of {v['horizon_s']} s: "
+                     f"{v['before']:.4g} -> {v['after']:.4g}; {v['per_regime']}")  # fmt: skip
+    lines += ["", "## Unexplained structure", "", *(f"- {u}" for u in summary["unexplained"] or ["none"])]
+    lines += ["", "## Skipped while reading", "", *(f"- {s}" for s in analysis.skipped or ["nothing"])]
+    write_text(out / "report.md", "\n".join(lines) + "\n")
+    return {"report": out / "report.md", "summary": out / "summary.json"}
+
+
+def flight(path: Path, args: Args) -> int:
+    from dbee.sysid.logs import LogError
+    from dbee.sysid.replay import ReplayConfig, ReplayError, analyse_log
+
+    config = ReplayConfig(asset=args.asset or ReplayConfig().asset, physics_dt=args.physics_dt,
+                          bootstrap=args.bootstrap, seed=args.seed)  # fmt: skip
+    try:
+        analysis = analyse_log(path, config)
+    except (ReplayError, LogError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    written = flight_report(analysis, args.out)
+    for e in analysis.summary()["effects"]:
+        print(f"{e['output']}: {e['name']} {e['parameters']} {e['intervals']}; held-out RMSE "
+              f"{e['error_before']:.4g} -> {e['error_after']:.4g}")  # fmt: skip
+    if not analysis.summary()["effects"]:
+        print("no effect proposed")
+    print(f"wrote {written['report']} and {written['summary']}")
+    return 0
+
+
 def parse(argv: list[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("path", type=Path, help=".tlog, .bin, thrust-stand .csv or a directory of .csv")
@@ -84,10 +129,11 @@ def parse(argv: list[str] | None = None) -> Args:
     parser.add_argument("--test-pack", default="7", help="pack the residual is analysed on (default 7 = 2S)")
     parser.add_argument("--bootstrap", type=int, default=200, help="bootstrap replicates for the intervals")
     parser.add_argument("--seed", type=int, default=0, help="random seed (bootstrap, permutations)")
+    parser.add_argument("--physics-dt", type=float, default=1.0e-3, help="replay physics step [s] (flight logs)")
     ns = parser.parse_args(argv)
     if ns.bootstrap < 10:
         parser.error(f"--bootstrap {ns.bootstrap}: need at least 10 replicates for a 95 % interval")
-    return Args(ns.path, ns.out, ns.asset, ns.fit_pack, ns.test_pack, ns.bootstrap, ns.seed)
+    return Args(ns.path, ns.out, ns.asset, ns.fit_pack, ns.test_pack, ns.bootstrap, ns.seed, ns.physics_dt)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,77 @@
+"""Issue 7 §5 end to end: the real bench case and the simulated flight logs with undeclared effects.
+
+    python scripts/sysid_demo.py --out runs/sysid_demo
+    python scripts/sysid_demo.py --out runs/sysid_demo --physics-dt 5e-3 --flights 4 --duration 1.6   # CPU-fast
+
+Real: the PWM-only thrust/power polynomials fitted on the 3S bench runs, the supply-voltage effect found
+on the 2S runs (``scripts/sysid.py`` on ``$DBEE_DATA/bench/strawson``; skipped when the data is absent).
+Simulated: dbee.sysid.truth flies one log per case (null, supply_voltage, command_delay), written as .tlog
+and .bin, and each .tlog is analysed blind (replay -> identify -> replay with the effect). Writes
+DIR/bench/, DIR/logs/, DIR/<case>/ (report.md, summary.json) and DIR/demo.json (truth vs identified).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from dbee.calibration import data_dir
+from dbee.sysid.bench import analyse_bench
+from dbee.sysid.replay import ReplayConfig, Replayer, analyse_flight, read_flight
+from dbee.sysid.report import write_report
+from dbee.sysid.truth import CASES, TruthConfig, make_logs
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from sysid import flight_report  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--physics-dt", type=float, default=1.0e-3, help="truth and replay physics step [s]")
+    parser.add_argument("--flights", type=int, default=4, help="flights per simulated case")
+    parser.add_argument("--duration", type=float, default=1.6, help="seconds per flight")
+    parser.add_argument("--bootstrap", type=int, default=200)
+    ns = parser.parse_args(argv)
+    out: Path = ns.out
+    out.mkdir(parents=True, exist_ok=True)
+    result: dict = {"simulated": {}}
+    bench = data_dir() / "bench" / "strawson"
+    if bench.is_dir():
+        t0 = time.perf_counter()
+        analysis = analyse_bench(bench, bootstrap=ns.bootstrap)
+        write_report(analysis, out / "bench")
+        result["bench"] = {"effects": [e.to_dict("") for e in analysis.effects], "wall_s": time.perf_counter() - t0}
+        print(f"bench: {[(e.output, e.name, e.parameters) for e in analysis.effects]}")
+    else:
+        print(f"bench data not found at {bench}: real case skipped")
+    t0 = time.perf_counter()
+    logs = make_logs(out / "logs", config=TruthConfig(flights=ns.flights, duration_s=ns.duration,
+                                                      physics_dt=ns.physics_dt))  # fmt: skip
+    result["truth_wall_s"] = time.perf_counter() - t0
+    replayer = Replayer(ReplayConfig(physics_dt=ns.physics_dt, bootstrap=ns.bootstrap, segment_s=0.8))
+    for name, files in logs.items():
+        t0 = time.perf_counter()
+        analysis = analyse_flight(read_flight(files["tlog"]), replayer)
+        flight_report(analysis, out / name)
+        truth = CASES[name]
+        summary = analysis.summary()
+        result["simulated"][name] = {
+            "truth": {"name": truth.name, "thrust_exponent": truth.thrust_exponent,
+                      "power_exponent": truth.power_exponent, "extra_delay_s": truth.delay_periods * 0.02},
+            "identified": [{k: e[k] for k in ("output", "name", "parameters", "intervals", "error_before",
+                                              "error_after")} for e in summary["effects"]],
+            "one_step": summary["one_step"], "multi_step": summary["multi_step"],
+            "wall_s": time.perf_counter() - t0,
+        }  # fmt: skip
+        print(f"{name}: {[(e['output'], e['name'], e['parameters'], e['intervals']) for e in summary['effects']]}")
+    (out / "demo.json").write_text(json.dumps(result, indent=2, default=float))
+    print(f"wrote {out / 'demo.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -83,8 +83,11 @@ def eval_command(args: Args, policy: Path, out: Path) -> list[str]:
 
 def evaluate_policy(args: Args, policy: Path, out: Path, log: Path) -> dict | None:
     summary = out / "summary.json"
-    if not summary.is_file() and _run(eval_command(args, policy, out), log) != 0:
-        return None
+    if not summary.is_file():
+        code = _run(eval_command(args, policy, out), log)
+        if not summary.is_file():
+            print(f"evaluation of {policy} exited {code} without a summary; see {log}", flush=True)
+            return None
     data = json.loads(summary.read_text())
     keep = ("episodes", "success_rate", "energy_j_mean", "success_energy_j_mean", "power_w_mean",
             "time_to_goal_s_mean", "failures")  # fmt: skip
@@ -188,7 +191,10 @@ def main(args: Args) -> int:
     tmp = out / "compare.json.tmp"
     tmp.write_text(json.dumps(result, indent=2, default=str))
     tmp.replace(out / "compare.json")
-    plot(curves, out / "compare.png")
+    try:
+        plot(curves, out / "compare.png")
+    except ImportError as error:  # a bare GPU machine may lack matplotlib: plot later with --algos reused
+        print(f"no figure ({error}); rerun compare.py with the same --out where matplotlib is installed")
     for algo, stats in result["summary"].items():
         print(f"{algo:7s} success {stats['success_rate']} energy/success {stats['success_energy_j_mean']}")
     if init_eval:

@@ -10,6 +10,7 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "scripts"))
 
 import bench_task  # noqa: E402
+import compare  # noqa: E402
 import plot_rollout  # noqa: E402
 import train  # noqa: E402
 
@@ -44,3 +45,33 @@ def test_bench_task_tiny(tmp_path):
     assert [r["case"] for r in rows] == ["task", "task (no action check)", "bare simulator"]
     assert all(r["world_control_steps_per_s"] > 0 for r in rows)
     assert json.loads(out.read_text())["rows"][2]["vs_bare"] == 1.0
+
+
+def test_shac_refine_and_compare(tmp_path):
+    """train.py --algo shac, then refine from its policy and resume it, then compare.py over both (the shac run
+    reused from its summary, refine trained in a subprocess, every policy evaluated on the MuJoCo task)."""
+    out = tmp_path / "cmp"
+    tiny = ["--device", "cpu", "--worlds", "1", "--horizon", "1", "--terrain", "single_stair"]
+    first = ["--algo", "shac", "--iterations", "2", "--out", str(out / "shac_seed0")]
+    assert train.main(train.parse([*first, *tiny])) == 0
+    shac = json.loads((out / "shac_seed0" / "summary.json").read_text())
+    assert shac["status"] == "completed" and shac["env_steps"] == 2 and shac["config"]["algo"] == "shac"
+    rows = [json.loads(line) for line in (out / "shac_seed0" / "log.jsonl").read_text().splitlines()]
+    assert {"grad/norm_before_clip", "grad/norm_after_clip", "grad/nonfinite_fraction"} <= set(rows[-1])
+    policy = out / "shac_seed0" / "policy.pt"
+    refine = tmp_path / "refine"
+    args = ["--algo", "refine", "--init", str(policy), "--critic-warmup", "1", "--out", str(refine), *tiny]
+    assert train.main(train.parse([*args, "--iterations", "1"])) == 0
+    assert train.main(train.parse([*args, "--iterations", "2", "--resume"])) == 0
+    resumed = json.loads((refine / "summary.json").read_text())
+    assert resumed["iterations_done"] == 2 and resumed["config"]["algo"] == "refine"
+    assert train.main(train.parse(["--algo", "refine", "--out", str(tmp_path / "x"), *tiny])) == 2  # no --init
+    args = compare.parse(["--algos", "shac", "refine", "--seeds", "1", "--device", "cpu", "--init", str(policy),
+                          "--budget", "3", "--diff-worlds", "1", "--horizon", "1", "--eval-worlds", "1",
+                          "--eval-episodes", "1", "--eval-episode-length", "0.1", "--out", str(out)])  # fmt: skip
+    assert compare.main(args) == 0
+    result = json.loads((out / "compare.json").read_text())
+    assert [(r["algo"], r["seed"]) for r in result["runs"]] == [("shac", 0), ("refine", 0)]
+    assert all(r["evaluation"]["episodes"] == 1 and r["training"]["env_steps"] >= 1 for r in result["runs"])
+    assert result["init_evaluation"]["episodes"] == 1 and set(result["summary"]) == {"shac", "refine"}
+    assert (out / "compare.png").stat().st_size > 10_000

@@ -319,12 +319,12 @@ def test_script_writes_report_summary_plots_and_asset_edits(bench_dir, tmp_path,
     capsys.readouterr()
 
 
-def test_script_refuses_flight_logs_and_unsupported_paths(tmp_path, capsys):
+def test_script_refuses_junk_flight_logs_and_unsupported_paths(tmp_path, capsys):
     script = load_script()
     log = tmp_path / "flight.bin"
     log.write_bytes(b"\0")
-    assert script.main(script.Args(log, tmp_path / "out")) == 3
-    assert "dbee.sysid.replay" in capsys.readouterr().err
+    assert script.main(script.Args(log, tmp_path / "out")) == 2
+    assert "no DataFlash records" in capsys.readouterr().err
     other = tmp_path / "notes.txt"
     other.write_text("x")
     assert script.main(script.Args(other, tmp_path / "out")) == 2

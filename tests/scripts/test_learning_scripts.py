@@ -75,3 +75,27 @@ def test_shac_refine_and_compare(tmp_path):
     assert all(r["evaluation"]["episodes"] == 1 and r["training"]["env_steps"] >= 1 for r in result["runs"])
     assert result["init_evaluation"]["episodes"] == 1 and set(result["summary"]) == {"shac", "refine"}
     assert (out / "compare.png").stat().st_size > 10_000
+
+
+def test_plot_ablation_from_training_logs(tmp_path):
+    import plot_ablation
+
+    runs = []
+    for mode, energy in (("hybrid", 100.0), ("propellers_only", 450.0)):
+        run = tmp_path / mode
+        run.mkdir()
+        (run / "config.json").write_text(json.dumps({"config": {"task": {"actuation": mode}}}))
+        rows = [{"iteration": i, "env_steps": 1000 * (i + 1), "wall_s": float(i), "episode/success_rate": i / 10,
+                 "episode/energy_j": energy} for i in range(10)]  # fmt: skip
+        (run / "log.jsonl").write_text("\n".join(json.dumps(r) for r in rows))
+        runs.append(str(run))
+    baseline = tmp_path / "baseline.json"
+    baseline.write_text(json.dumps({"success_rate": 0.1, "energy_j_mean": 50.0, "episodes": 8}))
+    out = tmp_path / "fig" / "ablation.png"
+    assert plot_ablation.main(plot_ablation.parse(["--runs", *runs, "--baseline", str(baseline), "--out", str(out),
+                                                   "--tail", "2"])) == 0  # fmt: skip
+    table = json.loads((out.parent / "ablation.json").read_text())
+    assert table["modes"]["propellers_only"]["energy_ratio_to_hybrid"] == 4.5
+    assert abs(table["modes"]["hybrid"]["success_rate"] - 0.85) < 1e-9  # mean of the last two iterations
+    assert out.stat().st_size > 10_000
+    assert plot_ablation.main(plot_ablation.parse(["--runs", str(tmp_path / "none"), "--out", str(out)])) == 2

@@ -609,22 +609,40 @@ class Simulator:
             raise SimulationError(f"command[{bad[0]}, {bad[1]}] is not finite; refusing to simulate it")
         return np.ascontiguousarray(command)
 
+    def rollout_buffers(self, control_steps: int) -> list[tuple[SimState, newton.Contacts | None]]:
+        """Per-physics-step state and contact buffers for :meth:`rollout`, to reuse once their tape is done."""
+        grad = self.config.requires_grad
+        return [
+            (self.new_state(), self.collision.contacts() if grad and self.collision is not None else self.contacts)
+            for _ in range(control_steps * self.decimation)
+        ]
+
     def rollout(
-        self, commands: list[wp.array], start: SimState | None = None, previous: wp.array | None = None
+        self,
+        commands: list[wp.array],
+        start: SimState | None = None,
+        previous: wp.array | None = None,
+        buffers: list[tuple[SimState, newton.Contacts | None]] | None = None,
     ) -> list[SimState]:
-        """Run ``len(commands)`` control steps on fresh per-step buffers (tape-friendly); returns all states.
+        """Run ``len(commands)`` control steps on per-physics-step buffers (tape-friendly); returns all states.
 
         ``commands[t]`` has shape (world_count, 6) and is held for control step t; the command before
-        the first is ``previous`` (default: the simulator's :attr:`previous_command`). Contacts get one
-        buffer per physics step.
+        the first is ``previous`` (default: the simulator's :attr:`previous_command`). Every physics step
+        writes its own state and contact buffer: fresh ones, or ``buffers`` from :meth:`rollout_buffers`
+        (allocation costs as much as the launches; reuse them only after the tape that recorded them ran).
         """
         start = start if start is not None else self.states[0]
         states = [start]
         previous = previous if previous is not None else self.previous_command
-        for command in commands:
+        if buffers is not None and len(buffers) != len(commands) * self.decimation:
+            raise ValueError(f"rollout: {len(buffers)} buffers for {len(commands) * self.decimation} physics steps")
+        for t, command in enumerate(commands):
             for i in range(self.decimation):
-                nxt = self.new_state()
-                contacts = self.collision.contacts() if self.config.requires_grad else self.contacts
+                if buffers is not None:
+                    nxt, contacts = buffers[t * self.decimation + i]
+                else:
+                    nxt = self.new_state()
+                    contacts = self.collision.contacts() if self.config.requires_grad else self.contacts
                 self.physics_step(states[-1], nxt, command, previous, i, contacts)
                 states.append(nxt)
             previous = command

@@ -7,6 +7,13 @@ Per world count: (1) the bare :class:`dbee.sim.Simulator` on the task's terrain 
 actuator kernels only), (2) :meth:`StairTask.step` with random actions (physics + goal, strike, reward,
 bookkeeping, resets with domain randomisation, contact flags, height scan, observation), with and without
 the per-step host check that actions are finite. The difference is the task layer's cost.
+
+``--differentiable-horizon H`` adds the closed-loop differentiable task (``dbee.tasks.differentiable``,
+SemiImplicit at 5e-5 s, single stair): one window of H control steps with a small MLP policy in the loop,
+forward only and forward + backward of the summed reward, per control step, and the device memory the
+window's tapes hold (what SHAC and refinement pay per iteration).
+
+    python scripts/bench_task.py --device cuda --worlds 4096 --differentiable-horizon 8 --differentiable-worlds 256 1024
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import argparse
 import functools
 import gc
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -36,6 +44,8 @@ class Args:
     terrain: str = "pyramid"
     time_budget: float = 120.0  # [s] per case: fewer timed steps when one step is slow
     json: Path | None = None
+    differentiable_horizon: int = 0  # [control steps] 0: skip the differentiable task
+    differentiable_worlds: tuple[int, ...] = (1,)
 
 
 def _time(step, steps: int, device, budget: float) -> tuple[float, int, float]:
@@ -88,6 +98,45 @@ def run_case(worlds: int, args: Args) -> list[dict]:
     return rows
 
 
+def run_differentiable(worlds: int, args: Args) -> list[dict]:
+    """One window of the closed-loop differentiable task: forward, and forward + backward, per control step."""
+    from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
+
+    device = wp.get_device(args.device)
+    task = DifferentiableStairTask(DifferentiableTaskConfig(
+        task=StairTaskConfig(terrain="single_stair", world_count=worlds, device=args.device)))  # fmt: skip
+    policy = torch.nn.Sequential(torch.nn.Linear(task.observation_size, 64), torch.nn.ELU(),
+                                 torch.nn.Linear(64, 6)).to(task.torch_device)  # fmt: skip
+    task.reset()
+    horizon = args.differentiable_horizon
+
+    def window(backward: bool) -> float | None:
+        obs, total = task.cut(), 0.0
+        for _ in range(horizon):
+            obs, reward, alive = task.step(0.3 * torch.tanh(policy(obs)) + 0.2)
+            total = total + (reward * alive).sum()
+        held = gpu_memory_mib(device)
+        if backward:
+            total.backward()
+        wp.synchronize_device(device)
+        return held
+
+    rows = []
+    for backward in (False, True):
+        started = time.perf_counter()
+        window(backward)  # compile
+        warmup = time.perf_counter() - started
+        before = gpu_memory_mib(device)
+        started = time.perf_counter()
+        held = window(backward)
+        seconds = (time.perf_counter() - started) / horizon
+        name = "differentiable " + ("forward+backward" if backward else "forward")
+        rows.append(dict(case=name, worlds=worlds, s_per_control_step=seconds,
+                         world_control_steps_per_s=worlds / seconds, timed_steps=horizon, warmup_s=warmup,
+                         gpu_mem_MiB=None if held is None else held - before, vs_bare=math.nan))  # fmt: skip
+    return rows
+
+
 def main(args: Args) -> list[dict]:
     head = record(args.device)
     rows = []
@@ -95,13 +144,18 @@ def main(args: Args) -> list[dict]:
         for row in run_case(worlds, args):
             rows.append(row)
             print(json.dumps(row), flush=True)
+    for worlds in args.differentiable_worlds if args.differentiable_horizon > 0 else ():
+        for row in run_differentiable(worlds, args):
+            rows.append(row)
+            print(json.dumps(row), flush=True)
     print(f"\n{head['device']}, {head['date']}, commit {head['commit']}, warp {head['warp']}, terrain {args.terrain}\n")
     print("| case | worlds | s / control step | world control steps/s | × bare | GPU MiB held |")
     print("|---|---|---|---|---|---|")
     for r in rows:
         mem = "-" if r["gpu_mem_MiB"] is None else f"{r['gpu_mem_MiB']:.0f}"
+        vs = "-" if math.isnan(r["vs_bare"]) else f"{r['vs_bare']:.2f}"
         print(f"| {r['case']} | {r['worlds']} | {r['s_per_control_step']:.4g} | "
-              f"{r['world_control_steps_per_s']:.4g} | {r['vs_bare']:.2f} | {mem} |")  # fmt: skip
+              f"{r['world_control_steps_per_s']:.4g} | {vs} | {mem} |")  # fmt: skip
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.json.with_suffix(".tmp")
@@ -115,13 +169,16 @@ def parse(argv: list[str] | None = None) -> Args:
     d = Args()
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default=d.device)
-    p.add_argument("--worlds", type=int, nargs="+", default=list(d.worlds))
+    p.add_argument("--worlds", type=int, nargs="*", default=list(d.worlds), help="task cases (none: skip them)")
     p.add_argument("--control-steps", type=int, default=d.control_steps)
     p.add_argument("--terrain", default=d.terrain)
     p.add_argument("--time-budget", type=float, default=d.time_budget)
     p.add_argument("--json", type=Path, default=d.json)
+    p.add_argument("--differentiable-horizon", type=int, default=d.differentiable_horizon)
+    p.add_argument("--differentiable-worlds", type=int, nargs="+", default=list(d.differentiable_worlds))
     a = p.parse_args(argv)
-    return Args(a.device, tuple(a.worlds), a.control_steps, a.terrain, a.time_budget, a.json)
+    return Args(a.device, tuple(a.worlds), a.control_steps, a.terrain, a.time_budget, a.json,
+                a.differentiable_horizon, tuple(a.differentiable_worlds))  # fmt: skip
 
 
 if __name__ == "__main__":

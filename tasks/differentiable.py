@@ -160,6 +160,12 @@ class DifferentiableStairTask:
         self._restart = wp.zeros(n, dtype=bool, device=dev)
         self.link: _Link | None = None
         self.obs: torch.Tensor | None = None
+        # Physics buffers per control step of a window, reused window after window: allocating 400 states
+        # and contact sets per control step costs as much as the launches. A window's graph must therefore be
+        # backpropagated (or dropped) before the next cut(); _ControlStep.backward checks the window id.
+        self._buffers: list[list] = []
+        self._window_step = 0
+        self.window_id = 0
 
     # ------------------------------------------------------------------------------------------------
 
@@ -171,12 +177,16 @@ class DifferentiableStairTask:
         """Start an episode in every world; returns the first observation (N, size), no graph."""
         self.sim.reset()
         self.obs = None
+        self.window_id += 1
+        self._window_step = 0
         self._restart_worlds(np.ones(self.world_count, bool))
         return self.obs
 
     def cut(self) -> torch.Tensor:
         """Start a window: restart the worlds whose episode ended or timed out, cut the graph; returns the
         window's first observation (N, size) without a graph."""
+        self.window_id += 1
+        self._window_step = 0
         ended = (~self.alive) | (self.episode_step >= self.max_episode_steps)
         mask = ended.cpu().numpy()
         self._record_finished(mask)
@@ -199,7 +209,10 @@ class DifferentiableStairTask:
         if not bool(torch.isfinite(action).all()):
             raise ValueError("action holds NaN or inf: the policy diverged; lower the learning rate")
         alive = self.alive.clone()
+        if self._window_step == len(self._buffers):
+            self._buffers.append(self.sim.rollout_buffers(1))
         outputs = _ControlStep.apply(self, self.link, action, *self.link.views)
+        self._window_step += 1
         reward, obs = outputs[0], outputs[1]
         self.link = self._pending
         self.obs = obs
@@ -372,7 +385,8 @@ class _ControlStep(torch.autograd.Function):
             wp.launch(action_to_command, dim=n,
                       inputs=[a_wp, m.wheel_scale, m.tilt_scale, m.rotor_scale, wheels, servos, rotors],
                       outputs=[command], device=dev)  # fmt: skip
-            states = sim.rollout([command], start=start, previous=link.arrays[-1])
+            states = sim.rollout([command], start=start, previous=link.arrays[-1],
+                                 buffers=task._buffers[task._window_step])  # fmt: skip
         after = states[-1]
         task._contact_flags(after)
         keep: list = []
@@ -391,11 +405,16 @@ class _ControlStep(torch.autograd.Function):
         out_arrays += [getattr(after.actuators, name) for name in LINK_FIELDS] + [command]
         task._pending = _Link(out_arrays, [to_torch(x) for x in out_arrays])
         ctx.saved = (dynamics, readout, link, a_wp, reward, obs, out_arrays, states, keep)
+        ctx.window = (task, task.window_id)
         return (to_torch(reward)[0].clone(), to_torch(obs).clone(), *task._pending.views)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_reward, grad_obs, *grad_link):
+        task, window = ctx.window
+        if task.window_id != window:
+            raise RuntimeError("backward of a window whose physics buffers a later cut() reused: call backward "
+                               "(or drop the graph) before the next window")  # fmt: skip
         dynamics, readout, link, a_wp, reward, obs, out_arrays, _, _ = ctx.saved
         # The next step's gradient w.r.t. this step's outgoing state first (assigned), then the read-out
         # tape adds its share to the same buffers, then the dynamics tape carries the sum back.

@@ -84,3 +84,13 @@ def test_bad_input_is_refused(task):
         task.step(torch.full((2, 6), float("nan")))
     with pytest.raises(ValueError, match="fixed-goal"):
         DifferentiableTaskConfig(task=StairTaskConfig(terrain="pyramid"))
+
+
+def test_backward_after_the_buffers_were_reused_is_refused(task):
+    task.reset()
+    task.cut()
+    action = BASE.expand(2, 6).clone().requires_grad_(True)
+    _, reward, _ = task.step(action)
+    task.cut()  # the next window reuses this step's physics buffers
+    with pytest.raises(RuntimeError, match="reused"):
+        reward.sum().backward()

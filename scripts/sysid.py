@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dbee.sysid.bench import BenchError, analyse_bench
-from dbee.sysid.report import write_report, write_text
+from dbee.sysid.report import write_report
 
 FLIGHT_SUFFIXES = (".tlog", ".bin")
 
@@ -72,51 +72,36 @@ def main(args: Args) -> int:
     return 0
 
 
-def flight_report(analysis, out: Path) -> dict[str, Path]:
-    """Write ``out``/summary.json and report.md for a :class:`dbee.sysid.replay.FlightAnalysis`."""
-    import json
+def flight_report(analysis, out: Path, asset: Path | None = None) -> dict[str, Path]:
+    """Write ``out``/report.md, summary.json, plots and (with ``asset``) asset_edits.json for a
+    :class:`dbee.sysid.replay.FlightAnalysis` (:func:`dbee.sysid.report.write_flight_report`)."""
+    from dbee.sysid.report import write_flight_report
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    summary = analysis.summary()
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
-    lines = [f"# System identification: {analysis.source}", "", f"Regimes (rows): {analysis.regime_counts}", ""]
-    lines += ["## Effects", ""] + [
-        f"- {e['output']}: **{e['name']}** {e['parameters']} 95 % {e['intervals']}; held-out one-step RMSE "
-        f"{e['error_before']:.4g} -> {e['error_after']:.4g} {e['error_unit']}"
-        for e in summary["effects"]
-    ] or ["- none proposed"]
-    lines += ["", "## One-step error (held-out) per regime", ""]
-    for output, v in analysis.one_step.items():
-        lines.append(f"- {output} [{v['unit']}]: {v['before']:.4g} -> {v['after']:.4g}; {v['per_regime']}")
-    lines += ["", "## Multi-step error (free simulation windows)", ""]
-    for metric, v in analysis.multi_step.items():
-        lines.append(f"- {metric} [{v['unit']}], {v['windows']} windows of {v['horizon_s']} s: "
-                     f"{v['before']:.4g} -> {v['after']:.4g}; {v['per_regime']}")  # fmt: skip
-    lines += ["", "## Unexplained structure", "", *(f"- {u}" for u in summary["unexplained"] or ["none"])]
-    lines += ["", "## Skipped while reading", "", *(f"- {s}" for s in analysis.skipped or ["nothing"])]
-    write_text(out / "report.md", "\n".join(lines) + "\n")
-    return {"report": out / "report.md", "summary": out / "summary.json"}
+    return write_flight_report(analysis, out, asset)
 
 
 def flight(path: Path, args: Args) -> int:
     from dbee.sysid.logs import LogError
     from dbee.sysid.replay import ReplayConfig, ReplayError, analyse_log
 
-    config = ReplayConfig(asset=args.asset or ReplayConfig().asset, physics_dt=args.physics_dt,
-                          bootstrap=args.bootstrap, seed=args.seed)  # fmt: skip
+    if args.asset is not None and not Path(args.asset).is_file():
+        print(f"error: --asset {args.asset}: file not found; give the asset the log is replayed on, e.g. "
+              "assets/doublebee/doublebee.usda", file=sys.stderr)  # fmt: skip
+        return 2
     try:
+        config = ReplayConfig(asset=args.asset or ReplayConfig().asset, physics_dt=args.physics_dt,
+                              bootstrap=args.bootstrap, seed=args.seed)  # fmt: skip
         analysis = analyse_log(path, config)
     except (ReplayError, LogError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    written = flight_report(analysis, args.out)
+    written = flight_report(analysis, args.out, args.asset)
     for e in analysis.summary()["effects"]:
         print(f"{e['output']}: {e['name']} {e['parameters']} {e['intervals']}; held-out RMSE "
               f"{e['error_before']:.4g} -> {e['error_after']:.4g}")  # fmt: skip
     if not analysis.summary()["effects"]:
         print("no effect proposed")
-    print(f"wrote {written['report']} and {written['summary']}")
+    print(f"wrote {written['report']} and {len(written) - 1} more file(s) in {args.out}")
     return 0
 
 

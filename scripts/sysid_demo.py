@@ -1,7 +1,7 @@
 """Issue 7 §5 end to end: the real bench case and the simulated flight logs with undeclared effects.
 
     python scripts/sysid_demo.py --out runs/sysid_demo
-    python scripts/sysid_demo.py --out runs/sysid_demo --physics-dt 5e-3 --flights 4 --duration 1.6   # CPU-fast
+    python scripts/sysid_demo.py --out runs/sysid_demo --physics-dt 2.5e-3 --flights 4 --duration 1.6   # CPU-fast
 
 Real: the PWM-only thrust/power polynomials fitted on the 3S bench runs, the supply-voltage effect found
 on the 2S runs (``scripts/sysid.py`` on ``$DBEE_DATA/bench/strawson``; skipped when the data is absent).

@@ -17,7 +17,12 @@ Two predictions, both by the simulator (:class:`dbee.sim.Simulator`, worlds in p
   carry that unlogged internal motion as error.
 - **multi-step**: windows of ``horizon_s`` [s] are worlds, each started from the measured state at its first
   row and run free on the logged commands; error = RMS over the window of the height [m] and vertical
-  velocity [m/s] against the log.
+  velocity [m/s] against the log. Optionally (``lead_in_s``) a row or window is preceded by a lead-in with
+  the base forced onto the log, so that unlogged joint states (tilt arms, wheels) follow the logged history.
+
+Run at ``physics_dt <= MAX_PHYSICS_DT`` only: coarser, the tilt servos chatter (see MAX_PHYSICS_DT). The
+supply-voltage regressor per row comes from the ~10 Hz battery samples through a per-run sag fit
+(:func:`row_voltage`), since the load changes every control period.
 
 Rows are labelled by regime: "ground" (wheels within ``ground_clearance`` of their resting height), "climbing"
 (airborne, vertical speed above ``climb_speed``) or "airborne". Force identification uses airborne rows only:
@@ -27,6 +32,7 @@ on the ground the contact force, which nothing in a log measures, carries the we
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -42,6 +48,12 @@ from dbee.sysid.logs import LogError, LogSeries, align, read_log
 
 GRAVITY = 9.81  # [m/s^2] the simulator's (SimConfig.gravity)
 REGIMES = ("ground", "climbing", "airborne")
+# [s] coarsest physics step at which the shipped asset's tilt-servo loop is numerically sound: at 5e-3 s the
+# servo (kp 0.5 N*m/rad, kd 0.005 N*m*s/rad on a ~1e-5 kg*m^2 arm) falls into a torque-saturated limit cycle
+# once disturbed (tilt ~0.08 rad, rate ~30 rad/s at every control sample), measured at 2.5e-3 and 1e-3 s: none.
+# That chatter is chaotic and no log holds it, so a replay or truth run at a coarser step disagrees with
+# itself by ~0.08 m / 0.8 m/s over 0.4 s windows and biases thrust identification (the arms tilt the thrust).
+MAX_PHYSICS_DT = 2.5e-3
 
 
 class ReplayError(ValueError):
@@ -54,18 +66,32 @@ class ReplayConfig:
 
     asset: Path = DEFAULT_ASSET
     device: str = "cpu"
-    physics_dt: float = 1.0e-3  # [s] SimConfig's default; 5e-3 is the CPU-fast setting the tests use
+    physics_dt: float = 1.0e-3  # [s] SimConfig's default; 2.5e-3 is the CPU-fast setting the tests use
     world_count: int = 64  # worlds per batch (rows or windows beyond it run in further batches)
     horizon_s: float = 0.4  # [s] multi-step window
     segment_s: float = 2.0  # [s] longest segment: longer contiguous runs are split (held-out groups)
     ground_clearance: float = 0.01  # [m] above resting height still counts as on the ground
     climb_speed: float = 0.1  # [m/s] vertical speed above which an airborne row is "climbing"
+    # [s] history each replayed row or window is run through first, with the base forced onto the log, so
+    # the states a log does not hold (tilt-arm angle and rate, wheel speed and PI state) are the declared
+    # model's under the logged commands. 0 by default: at physics_dt <= MAX_PHYSICS_DT those states stay at
+    # their reset values on the truth flights (replay of the noise-free null truth is exact either way);
+    # for a vehicle whose arms flex or wheels spin in the air, 0.2 s (10 control periods) covers the
+    # servo and wheel loops' settling. Costs replay time in proportion.
+    lead_in_s: float = 0.0
     bootstrap: int = 200
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.world_count < 1:
             raise ReplayError(f"ReplayConfig.world_count = {self.world_count}: need at least 1")
+        if self.physics_dt > MAX_PHYSICS_DT * (1 + 1e-9):
+            raise ReplayError(
+                f"ReplayConfig.physics_dt = {self.physics_dt} s: above {MAX_PHYSICS_DT} s the tilt servos chatter "
+                "(see MAX_PHYSICS_DT); use 2.5e-3 s (CPU-fast) or the simulator's default 1e-3 s"
+            )
+        if not self.lead_in_s >= 0:
+            raise ReplayError(f"ReplayConfig.lead_in_s = {self.lead_in_s}: must be >= 0 s (0: no lead-in)")
         if not self.horizon_s > 0 or not self.segment_s > 0:
             raise ReplayError("ReplayConfig.horizon_s and segment_s must be > 0 s")
 
@@ -285,7 +311,9 @@ class Replayer:
         return speed
 
     def _load(self, flight: Flight, rows: np.ndarray, command: np.ndarray, speed: np.ndarray, voltage: np.ndarray):
-        """Reset the worlds to the measured state of ``rows`` (padded with the last row)."""
+        """Reset the worlds to the measured state of ``rows`` (padded with the last row): base pose and twist
+        from the log, rotor speeds ``speed`` [rad/s] and the previous command from the logged history, the
+        tilt arms at their references at rest, wheel PI states cleared (what ``Simulator.reset`` does)."""
         sim, n = self.sim, self.sim.world_count
         pick = np.concatenate([rows, np.full(n - len(rows), rows[-1])])
         runs = flight.runs
@@ -293,49 +321,152 @@ class Replayer:
                              else command[r] for r in pick])  # fmt: skip
         sim.reset(base_position=flight.position[pick], base_velocity=flight.velocity[pick],
                   base_orientation=flight.quaternion[pick], command=command[pick])  # fmt: skip
-        phys = sim.states[0].physics
-        qd = phys.joint_qd.numpy()
-        omega_world = np.einsum("nij,nj->ni", np.array([frames.quat_to_matrix(q) for q in flight.quaternion[pick]]),
-                                flight.angular_velocity[pick])  # fmt: skip
-        for i in range(3):
-            qd[sim.index.free_qd_start + 3 + i] = omega_world[:, i]
-        phys.joint_qd.assign(qd)
-        newton.eval_fk(sim.model, phys.joint_q, phys.joint_qd, phys)
+        self._force_base(flight, pick, np.ones(n, dtype=bool))
         sim.states[0].actuators.rotor_speed.assign(speed[pick].astype(np.float32))
         sim.previous_command.assign(previous.astype(np.float32))
         v = np.where(np.isfinite(voltage[pick]), voltage[pick], float(self.robot.reference_voltage[0]))
         sim.params.supply_voltage.assign(v.astype(np.float32))
         return pick
 
+    def _force_base(self, flight: Flight, rows: np.ndarray, worlds: np.ndarray) -> None:
+        """Set the free joint (base pose [m, quat], linear velocity [m/s], angular velocity [rad/s], world frame)
+        of the ``worlds`` (bool, (world_count,)) to the measured state of ``rows`` ((world_count,) row per
+        world), keeping every other joint (tilt arms, wheels) and actuator state as simulated."""
+        sim = self.sim
+        w = np.flatnonzero(worlds)
+        if not len(w):
+            return
+        r = rows[w]
+        phys = sim.states[0].physics
+        q, qd = phys.joint_q.numpy(), phys.joint_qd.numpy()
+        q0, qd0 = sim.index.free_q_start[w], sim.index.free_qd_start[w]
+        R = np.array([frames.quat_to_matrix(x) for x in flight.quaternion[r]])
+        omega_world = np.einsum("nij,nj->ni", R, flight.angular_velocity[r])
+        for i in range(3):
+            q[q0 + i] = flight.position[r, i]
+            qd[qd0 + i] = flight.velocity[r, i]
+            qd[qd0 + 3 + i] = omega_world[:, i]
+        for i in range(4):
+            q[q0 + 3 + i] = flight.quaternion[r, i]
+        phys.joint_q.assign(q)
+        phys.joint_qd.assign(qd)
+        newton.eval_fk(sim.model, phys.joint_q, phys.joint_qd, phys)
+
+    def _snapshot(self) -> dict[str, np.ndarray]:
+        """Host copies of the joint coordinates, actuator states and previous command of every world."""
+        sim = self.sim
+        phys, act = sim.states[0].physics, sim.states[0].actuators
+        out = {f"act:{k}": getattr(act, k).numpy().copy() for k in act.__dataclass_fields__}
+        return {"joint_q": phys.joint_q.numpy().copy(), "joint_qd": phys.joint_qd.numpy().copy(),
+                "previous": sim.previous_command.numpy().copy(), **out}  # fmt: skip
+
+    def _restore(self, snap: dict[str, np.ndarray], worlds: np.ndarray) -> None:
+        """Put the ``worlds`` (bool, (world_count,)) back to ``snap`` (:meth:`_snapshot`), the others untouched."""
+        w = np.flatnonzero(worlds)
+        if not len(w):
+            return
+        sim = self.sim
+        phys, act = sim.states[0].physics, sim.states[0].actuators
+        nq, nqd = sim.model.joint_coord_count // sim.world_count, sim.model.joint_dof_count // sim.world_count
+        for name, per, start in (("joint_q", nq, sim.index.free_q_start), ("joint_qd", nqd, sim.index.free_qd_start)):
+            now = getattr(phys, name).numpy()
+            idx = (start[w][:, None] + np.arange(per)[None, :]).ravel()
+            now[idx] = snap[name][idx]
+            getattr(phys, name).assign(now)
+        for k in act.__dataclass_fields__:
+            now = getattr(act, k).numpy()
+            now[w] = snap[f"act:{k}"][w]
+            getattr(act, k).assign(now)
+        prev = sim.previous_command.numpy()
+        prev[w] = snap["previous"][w]
+        sim.previous_command.assign(prev)
+        newton.eval_fk(sim.model, phys.joint_q, phys.joint_qd, phys)
+
+    def _replay(self, flight: Flight, command: np.ndarray, speed: np.ndarray, voltage: np.ndarray,
+                starts: np.ndarray, record: np.ndarray, free: np.ndarray, stops: np.ndarray,
+                on_row: Callable[[np.ndarray, np.ndarray, str], None]) -> None:  # fmt: skip
+        """Run ``len(starts)`` (<= world_count) worlds in lock step; world j is loaded at row ``starts[j]``
+        (:meth:`_load`), steps rows ``starts[j]`` .. ``stops[j] - 1`` on the logged commands, and after each row
+        r < ``free[j]`` its base is put back on the measured state of row r + 1 (:meth:`_force_base`): a
+        *lead-in* that brings the states no log holds (tilt-arm angles and rates, wheel speeds and PI states,
+        rotor speeds, previous command) to what the declared model reaches under the logged history. Worlds
+        are aligned so that each reaches its ``record[j]`` row at the same step; a world waiting for its start
+        is held at its loaded state. ``on_row(worlds, rows, phase)`` is called with phase "before" (state at
+        the rows' start) and "after" (state at their end, before forcing) for active worlds with row >=
+        ``record``."""
+        sim = self.sim
+        n = sim.world_count
+        k = len(starts)
+        pad = lambda a: np.concatenate([a, np.full(n - k, a[-1])])  # noqa: E731
+        starts, record, free, stops = pad(starts), pad(record), pad(free), pad(stops)
+        self._load(flight, starts, command, speed, voltage)
+        loaded = self._snapshot()
+        lead = record - starts
+        offset = lead.max() - lead
+        total = int((offset + stops - starts).max())
+        real = np.arange(n) < k
+        for i in range(total):
+            row = starts + i - offset
+            active = (i >= offset) & (row < stops)
+            row = np.clip(row, starts, stops - 1)
+            use = active & real & (row >= record)
+            if use.any():
+                on_row(np.flatnonzero(use), row[use], "before")
+            sim.set_command(command[row])
+            sim.params.supply_voltage.assign(voltage[row].astype(np.float32))
+            sim.step()
+            if use.any():
+                on_row(np.flatnonzero(use), row[use], "after")
+            self._restore(loaded, ~active)
+            force = active & (row < free) & (row + 1 < stops)
+            self._force_base(flight, np.minimum(row + 1, len(flight) - 1), force)
+
     def one_step(self, flight: Flight) -> dict[str, np.ndarray]:
         """Per row (n,): predicted "thrust" [N] (mass times body-z specific force over the next period), rotor
-        "power" and "wheel_power" [W] at its end, and "rotor_height" [m] (mean hub height above z = 0)."""
+        "power" and "wheel_power" [W] at its end, and "rotor_height" [m] (mean hub height above z = 0).
+
+        Every row starts from its measured base state with the unlogged states (arm tilt angles and rates,
+        wheels, rotor speeds) the declared model carries over from the logged history: each run is cut into
+        chunks (one world each), run with the base forced back onto the log after every row, starting
+        ``lead_in_s`` before the chunk (or at the run's start) so the chunk's first rows have a history too."""
         command = self.applied_commands(flight)
         speed = self.rotor_speeds(flight, command)
         voltage = _filled(flight.voltage, float(self.robot.reference_voltage[0]))
         n, sim = len(flight), self.sim
-        thrust, power, height, wheel = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        out = {k: np.full(n, np.nan) for k in ("thrust", "power", "wheel_power", "rotor_height")}
         arms = sim.index.arm_body.numpy()
         hub = np.asarray(self.robot.rotor_position, np.float64)
-        for lo in range(0, n, sim.world_count):
-            rows = np.arange(lo, min(lo + sim.world_count, n))
-            self._load(flight, rows, command, speed, voltage)
-            body_q = sim.states[0].physics.body_q.numpy()
-            v0 = system_velocity(sim)
-            hubs = [np.array([_transform(body_q[arms[w, k]], hub[k])[2] for k in range(2)]) for w in range(len(rows))]
-            height[rows] = np.mean(hubs, axis=1)
-            sim.set_command(command[np.concatenate([rows, np.full(sim.world_count - len(rows), rows[-1])])])
-            sim.step()
+        lead = self._lead_rows()
+        runs = flight.runs
+        first_of_run = {int(r): int(np.flatnonzero(runs == r)[0]) for r in np.unique(runs)}
+        size = max(int(math.ceil(n / sim.world_count)), 1)
+        chunks = []  # (start, record, stop)
+        for r in np.unique(runs):
+            rows = np.flatnonzero(runs == r)
+            for lo in range(0, len(rows), size):
+                first, stop = rows[lo], rows[min(lo + size, len(rows)) - 1] + 1
+                chunks.append((max(first_of_run[int(r)], first - lead), first, stop))
+        v0 = np.zeros((sim.world_count, 3))
+
+        def on_row(worlds: np.ndarray, rows: np.ndarray, phase: str) -> None:
             state = sim.states[0]
-            v1 = system_velocity(sim, state)
-            accel = (v1 - v0) / sim.control_dt + np.array([0.0, 0.0, GRAVITY])
-            for j, r in enumerate(rows):
-                R = frames.quat_to_matrix(flight.quaternion[r])
-                thrust[r] = self.mass * (R.T @ accel[j])[2]
+            if phase == "before":
+                v0[worlds] = system_velocity(sim, state)[worlds]
+                body_q = state.physics.body_q.numpy()
+                for w, r in zip(worlds, rows, strict=True):
+                    out["rotor_height"][r] = np.mean([_transform(body_q[arms[w, k]], hub[k])[2] for k in range(2)])
+                return
+            accel = (system_velocity(sim, state)[worlds] - v0[worlds]) / sim.control_dt + np.array([0.0, 0.0, GRAVITY])
+            R = np.array([frames.quat_to_matrix(q) for q in flight.quaternion[rows]])
+            out["thrust"][rows] = self.mass * np.einsum("ni,ni->n", R[:, :, 2], accel)
             act = state.actuators
-            power[rows] = act.rotor_power.numpy().sum(axis=1)[: len(rows)]
-            wheel[rows] = act.wheel_power.numpy().sum(axis=1)[: len(rows)]
-        return {"thrust": thrust, "power": power, "wheel_power": wheel, "rotor_height": height}
+            out["power"][rows] = act.rotor_power.numpy().sum(axis=1)[worlds]
+            out["wheel_power"][rows] = act.wheel_power.numpy().sum(axis=1)[worlds]
+
+        for lo in range(0, len(chunks), sim.world_count):
+            s, rec, stop = (np.array(c) for c in zip(*chunks[lo : lo + sim.world_count], strict=True))
+            self._replay(flight, command, speed, voltage, s, rec, stop, stop, on_row)
+        return out
 
     def windows(self, flight: Flight) -> list[np.ndarray]:
         """Row indices of each multi-step window: consecutive ``horizon_s`` blocks within each segment."""
@@ -349,36 +480,49 @@ class Replayer:
 
     def multi_step(self, flight: Flight) -> dict[str, np.ndarray]:
         """Free simulation over each window from its measured start: per window, RMS error of height [m]
-        and vertical velocity [m/s] over its rows (after the start), and its first row."""
+        and vertical velocity [m/s] over its rows (after the start), and its first row. Before the window
+        the world runs a lead-in of ``lead_in_s`` (clipped at the run's start) with its base forced onto the
+        log, so the window starts with the unlogged states of the logged history (see :meth:`_replay`)."""
         command = self.applied_commands(flight)
         speed = self.rotor_speeds(flight, command)
         voltage = _filled(flight.voltage, float(self.robot.reference_voltage[0]))
         wins = self.windows(flight)
         sim = self.sim
+        lead = self._lead_rows()
+        runs = flight.runs
         z_err, vz_err, first = np.full(len(wins), np.nan), np.full(len(wins), np.nan), np.zeros(len(wins), int)
+        if not wins:
+            return {"height_rmse": z_err, "vertical_speed_rmse": vz_err, "first_row": first}
+        length = len(wins[0]) - 1
         for lo in range(0, len(wins), sim.world_count):
             batch = wins[lo : lo + sim.world_count]
-            starts = np.array([w[0] for w in batch])
-            self._load(flight, starts, command, speed, voltage)
-            length = len(batch[0]) - 1
-            dz = np.zeros((length, len(batch)))
-            dv = np.zeros((length, len(batch)))
-            for step in range(length):
-                rows = np.array([w[step] for w in batch])
-                pad = np.full(sim.world_count - len(rows), rows[-1])
-                sim.set_command(command[np.concatenate([rows, pad])])
-                v = voltage[np.concatenate([rows, pad])]
-                sim.params.supply_voltage.assign(v.astype(np.float32))
-                sim.step()
-                nxt = np.array([w[step + 1] for w in batch])
-                q = sim.states[0].physics.body_q.numpy()[self.base][: len(batch)]
-                qd = sim.states[0].physics.body_qd.numpy()[self.base][: len(batch)]
-                dz[step] = flight.position[nxt, 2] - q[:, 2]
-                dv[step] = flight.velocity[nxt, 2] - qd[:, 2]
-            z_err[lo : lo + len(batch)] = np.sqrt(np.mean(dz**2, axis=0))
-            vz_err[lo : lo + len(batch)] = np.sqrt(np.mean(dv**2, axis=0))
-            first[lo : lo + len(batch)] = starts
+            rec = np.array([w[0] for w in batch])
+            stop = np.array([w[-1] for w in batch])
+            run_first = np.array([np.flatnonzero(runs == runs[r])[0] for r in rec])
+            start = np.maximum(run_first, rec - lead)
+            dz = np.zeros((length, sim.world_count))
+            dv = np.zeros((length, sim.world_count))
+
+            def on_row(worlds: np.ndarray, rows: np.ndarray, phase: str, rec: np.ndarray = rec, dz=dz, dv=dv) -> None:
+                if phase != "after":
+                    return
+                phys = sim.states[0].physics
+                base = self.base[worlds]
+                q, qd = phys.body_q.numpy()[base], phys.body_qd.numpy()[base]
+                step = rows - rec[worlds]
+                dz[step, worlds] = flight.position[rows + 1, 2] - q[:, 2]
+                dv[step, worlds] = flight.velocity[rows + 1, 2] - qd[:, 2]
+
+            self._replay(flight, command, speed, voltage, start, rec, rec, stop, on_row)
+            k = len(batch)
+            z_err[lo : lo + k] = np.sqrt(np.mean(dz[:, :k] ** 2, axis=0))
+            vz_err[lo : lo + k] = np.sqrt(np.mean(dv[:, :k] ** 2, axis=0))
+            first[lo : lo + k] = rec
         return {"height_rmse": z_err, "vertical_speed_rmse": vz_err, "first_row": first}
+
+    def _lead_rows(self) -> int:
+        """Lead-in length in control periods (``ReplayConfig.lead_in_s``)."""
+        return int(round(self.config.lead_in_s / self.sim.control_dt))
 
     def regimes(self, flight: Flight) -> np.ndarray:
         """(n,) regime label per row (see the module docstring)."""
@@ -404,6 +548,39 @@ def label_regimes(flight: Flight, rest_height: float, clearance: float = 0.01, c
     wheels on flat ground at z = 0), else "climbing" above ``climb_speed`` [m/s] upwards, else "airborne"."""
     z, vz = flight.position[:, 2], flight.velocity[:, 2]
     return np.where(z < rest_height + clearance, "ground", np.where(vz > climb_speed, "climbing", "airborne"))
+
+
+def row_voltage(flight: Flight, load: np.ndarray, default: float) -> np.ndarray:
+    """(n,) [V] supply voltage in force over each row's control period, from battery samples at a lower rate.
+
+    The pack sags with its load (V = V_oc - R*I), and the load changes every control period while the battery
+    is sampled at ~10 Hz: interpolating the samples misses that sag, and a regressor with such errors biases
+    the fitted voltage exponents towards 0 (errors in variables; -1.2 % on the thrust exponent of the truth
+    logs). Per run, the samples are fitted as V = a + s * P with P [W] the declared electrical power at the
+    sample's instant (``load`` (n,): the one-step prediction's power at each row's end, so row k's is
+    ``load[k - 1]``); the rows take that fit plus the linearly interpolated residual of the samples, which
+    keeps every sample exact and follows slow drift. Runs with fewer than 4 samples, or no load variation,
+    fall back to interpolation; ``default`` [V] where a run has no sample at all."""
+    n = len(flight)
+    runs = flight.runs
+    at_start = np.roll(np.asarray(load, np.float64), 1)
+    first = np.ones(n, dtype=bool)
+    first[1:] = runs[1:] != runs[:-1]
+    at_start[first] = load[first]
+    out = _filled(flight.voltage, default)
+    for r in np.unique(runs):
+        rows = np.flatnonzero(runs == r)
+        v, p = flight.voltage[rows], at_start[rows]
+        ok = np.isfinite(v) & np.isfinite(p)
+        if ok.sum() < 4 or np.ptp(p[ok]) <= 0.0 or not np.all(np.isfinite(p)):
+            continue
+        A = np.c_[np.ones(ok.sum()), p[ok]]
+        coef, *_ = np.linalg.lstsq(A, v[ok], rcond=None)
+        fit = coef[0] + coef[1] * p
+        residual = np.full(len(rows), np.nan)
+        residual[ok] = v[ok] - fit[ok]
+        out[rows] = fit + _filled(residual, 0.0)
+    return out
 
 
 def _filled(values: np.ndarray, default: float) -> np.ndarray:
@@ -442,7 +619,7 @@ def datasets(flight: Flight, predicted: dict[str, np.ndarray], regimes: np.ndarr
     nxt = np.arange(1, n)
     same = flight.segment[nxt] == flight.segment[nxt - 1]
     rows = nxt[same] - 1
-    voltage = _filled(flight.voltage, reference_voltage)
+    voltage = row_voltage(flight, predicted["power"] + predicted["wheel_power"], reference_voltage)
     columns = {"time": flight.time, "voltage": voltage, "reference_voltage": np.full(n, reference_voltage),
                "rotor_height": predicted["rotor_height"]}  # fmt: skip
     out = {}
@@ -471,6 +648,10 @@ class FlightAnalysis:
     model: dict[str, float]  # kernel terms switched on for the "after" replay
     skipped: list[str]
     timings: dict[str, float]
+    data: dict[str, Dataset] = field(default_factory=dict)  # output -> identification rows (plots)
+    row_regimes: dict[str, np.ndarray] = field(default_factory=dict)  # output -> (n_rows,) regime per data row
+    windows: dict[str, np.ndarray] = field(default_factory=dict)  # per window: "<metric>_before/_after", "regime"
+    nominal: dict[str, float] = field(default_factory=dict)  # declared kernel terms (the asset's), SI units
 
     def effects(self) -> list[dict]:
         out = []
@@ -522,10 +703,11 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
         idents[output] = identify(ds, library, regressors=["voltage", "rotor_height", "time"],
                                   bootstrap=cfg.bootstrap, seed=cfg.seed)  # fmt: skip
     timings["identify"] = _time.perf_counter() - t0
-    one = {}
+    one, row_regimes = {}, {}
     for output, ident in idents.items():
         ds = data[output]
         row_regime = regimes[np.searchsorted(flight.time, ds.columns["time"])]
+        row_regimes[output] = row_regime
         before, after = ds.measured - ident.heldout_before, ds.measured - ident.heldout_after
         one[output] = {"unit": ds.unit, "before": rmse(before), "after": rmse(after),
                        "per_regime": {g: (rmse(before[row_regime == g]), rmse(after[row_regime == g]))
@@ -555,7 +737,13 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
                                             float(np.sqrt(np.mean(a[win_regime == g] ** 2))))
                                         for g in REGIMES if np.any(win_regime == g)}}  # fmt: skip
     counts = {g: int(np.sum(regimes == g)) for g in REGIMES}
-    return FlightAnalysis(flight.source, idents, one, multi, counts, terms, list(flight.skipped), timings)
+    windows = {"regime": win_regime, "first_row": ms_before["first_row"]}
+    for metric in ("height_rmse", "vertical_speed_rmse"):
+        windows[f"{metric}_before"], windows[f"{metric}_after"] = ms_before[metric], ms_after[metric]
+    nominal = {k: float(v[0]) for k, v in replayer.nominal.items()}
+    nominal["control_period"] = float(replayer.sim.control_dt)
+    return FlightAnalysis(flight.source, idents, one, multi, counts, terms, list(flight.skipped), timings,
+                          data=data, row_regimes=row_regimes, windows=windows, nominal=nominal)  # fmt: skip
 
 
 def analyse_log(

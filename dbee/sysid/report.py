@@ -8,6 +8,7 @@ intervals, error_before, error_after: pooled held-out RMSE in ``error_unit``) an
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from pathlib import Path
@@ -289,5 +290,182 @@ def write_report(analysis: BenchAnalysis, out: str | Path, asset: str | Path | N
         written["asset_edits"] = out / "asset_edits.json"
     write_text(out / "summary.json", json.dumps(summary(analysis), indent=2) + "\n")
     write_text(out / "report.md", report_markdown(analysis, plots, edits))
+    written["summary"], written["report"] = out / "summary.json", out / "report.md"
+    return written
+
+
+# -------------------------------------------------------------------------------------------------------
+# flight logs (dbee.sysid.replay.FlightAnalysis)
+
+# Kernel terms of a flight analysis (FlightAnalysis.model keys) -> the asset attribute on both arms holding them,
+# its unit and how its value follows from the term and the declared (nominal) value.
+FLIGHT_TERMS = {
+    "thrust_exponent": ("dbee:rotor:thrustVoltageExponent", "-", "the identified exponent"),
+    "power_exponent": ("dbee:rotor:powerVoltageExponent", "-", "the identified exponent"),
+    "extra_delay": ("dbee:rotor:commandDelay", "s", "declared delay + identified extra delay"),
+    "time_constant_extra": ("dbee:rotor:timeConstant", "s", "declared time constant + identified extra lag"),
+}
+REGIME_COLOURS = {"ground": "tab:brown", "climbing": "tab:green", "airborne": "tab:purple"}
+
+
+def flight_asset_edits(analysis, asset_path: Path) -> dict:
+    """Edits (``write_override`` format: ``PRIM.ATTR`` -> value text, both arms) storing the kernel terms a
+    :class:`dbee.sysid.replay.FlightAnalysis` switched on, and what cannot be stored.
+
+    A total rotor command delay [s] longer than one control period is not storable: the asset's
+    ``dbee:rotor:commandDelay`` is the kernel's sub-period delay, validated to [0, 1 / dbee:control:rate] s
+    (dbee.asset.validate_stage); replay applies the whole periods by shifting the logged command, which the
+    simulator has no asset term for. Such a term is listed under ``not_storable`` with the reason.
+    """
+    from dbee.asset import list_parameters, open_stage  # pxr is heavy; only --asset needs it
+
+    stage = open_stage(asset_path)
+    present = {e.attribute for e in list_parameters(stage)}
+    nominal = {"extra_delay": analysis.nominal.get("rotor_delay", 0.0),
+               "time_constant_extra": analysis.nominal.get("rotor_time_constant", 0.0)}  # fmt: skip
+    period = analysis.nominal.get("control_period", math.inf)
+    edits, specs, not_storable, values = {}, [], [], {}
+    for term, identified in analysis.model.items():
+        if term not in FLIGHT_TERMS:
+            continue
+        name, unit, rule = FLIGHT_TERMS[term]
+        value = float(identified) + nominal.get(term, 0.0)
+        values[name] = value
+        if term == "extra_delay" and not 0.0 <= value <= period + 1e-12:
+            not_storable.append({"attribute": name, "value": value, "unit": unit, "rule": rule,
+                                 "reason": f"{value:.4g} s exceeds one control period ({period:.4g} s), the most "
+                                 "the asset's sub-period rotor delay holds; the whole periods need a command-"
+                                 "history term the simulator does not have"})  # fmt: skip
+            continue
+        specs.append({"name": name, "prim": "arm", "unit": unit, "rule": rule})
+        for arm in ("left_arm", "right_arm"):
+            edits[f"{arm}.{name}"] = f"{value:.6g}"
+    return {
+        "base": str(asset_path),
+        "edits": edits,
+        "values": values,
+        "attribute_specs": specs,
+        "missing_attributes": sorted({s["name"] for s in specs} - present),
+        "not_storable": not_storable,
+        "written_override": None,
+    }
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+
+
+def flight_plot_files(analysis, out: Path) -> list[str]:
+    """flight_residuals.png (one-step held-out residual before/after against time and supply voltage, coloured
+    by regime) and flight_error_per_regime.png (one-step and multi-step RMSE per regime, before vs after)."""
+    outputs = [o for o in ("thrust", "power") if o in analysis.data]
+    written = []
+    if outputs:
+        fig = Figure(figsize=(11, 3.6 * len(outputs)))
+        for i, output in enumerate(outputs):
+            d, ident = analysis.data[output], analysis.identifications[output]
+            regime = analysis.row_regimes[output]
+            for j, column in enumerate(("time", "voltage")):
+                ax = fig.add_subplot(len(outputs), 2, 2 * i + j + 1)
+                x = d.columns[column]
+                for g, colour in REGIME_COLOURS.items():
+                    m = regime == g
+                    if not m.any():
+                        continue
+                    ax.scatter(x[m], (d.measured - ident.heldout_before)[m], s=5, c=colour, marker="x", alpha=0.6,
+                               label=f"{g}: declared")  # fmt: skip
+                    ax.scatter(x[m], (d.measured - ident.heldout_after)[m], s=5, c=colour, marker="o",
+                               label=f"{g}: with effects (held-out)")  # fmt: skip
+                ax.axhline(0.0, c="k", lw=0.6)
+                unit = "s" if column == "time" else "V"
+                ax.set(xlabel=f"{column} [{unit}]", ylabel=f"{output} residual [{d.unit}]",
+                       title=f"{output}: measured - one-step prediction")  # fmt: skip
+                ax.legend(fontsize=6, ncol=2)
+        fig.tight_layout()
+        write_figure(out / "flight_residuals.png", fig)
+        written.append("flight_residuals.png")
+    panels = [(f"one-step {o} [{v['unit']}]", v["per_regime"]) for o, v in analysis.one_step.items()]
+    panels += [(f"multi-step {m} [{v['unit']}]", v["per_regime"]) for m, v in analysis.multi_step.items()]
+    if panels:
+        fig = Figure(figsize=(3.2 * len(panels), 3.6))
+        for i, (title, per) in enumerate(panels):
+            ax = fig.add_subplot(1, len(panels), i + 1)
+            names = list(per)
+            x = np.arange(len(names))
+            ax.bar(x - 0.2, [per[g][0] for g in names], 0.4, color="tab:red", label="declared")
+            ax.bar(x + 0.2, [per[g][1] for g in names], 0.4, color="tab:blue", label="with effects")
+            ax.set_xticks(x, names)
+            ax.set(title=title, ylabel="RMSE")
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        write_figure(out / "flight_error_per_regime.png", fig)
+        written.append("flight_error_per_regime.png")
+    return written
+
+
+def flight_markdown(analysis, plots: list[str], asset: dict | None) -> str:
+    """report.md of a flight analysis: effects with intervals, errors per regime, plots, asset edits."""
+    summary = analysis.summary()
+    lines = [f"# System identification: flight log `{analysis.source}`", "",
+             f"Rows per regime: {analysis.regime_counts}. Declared model: the asset's kernel terms "
+             f"{ {k: round(v, 6) for k, v in analysis.nominal.items()} }.", "", "## Effects", ""]  # fmt: skip
+    if summary["effects"]:
+        lines += ["| output | effect | parameter | value | 95 % interval | held-out one-step RMSE before | after |",
+                  "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for e in summary["effects"]:
+            for p, v in e["parameters"].items():
+                lo, hi = e["intervals"][p]
+                lines.append(f"| {e['output']} | {e['name']} | {p} | {_fmt(v)} | [{_fmt(lo)}, {_fmt(hi)}] | "
+                             f"{_fmt(e['error_before'])} {e['error_unit']} | {_fmt(e['error_after'])} "
+                             f"{e['error_unit']} |")  # fmt: skip
+    else:
+        lines.append("No effect proposed.")
+    lines += ["", "## Error per regime, before (declared) and after (with the effects)", "",
+              "| error | regime | before | after |", "|---|---|---|---|"]  # fmt: skip
+    for o, v in analysis.one_step.items():
+        for g, (b, a) in v["per_regime"].items():
+            lines.append(f"| one-step {o} (held-out) [{v['unit']}] | {g} | {_fmt(b)} | {_fmt(a)} |")
+    for m, v in analysis.multi_step.items():
+        for g, (b, a) in v["per_regime"].items():
+            lines.append(f"| multi-step {m}, {v['horizon_s']} s windows [{v['unit']}] | {g} | {_fmt(b)} | {_fmt(a)} |")
+    lines += [""]
+    for ident in analysis.identifications.values():
+        lines += _identification_md(ident)
+    lines += ["## Plots", ""] + [f"![{p}]({p})" for p in plots] + [""]
+    if asset is not None:
+        lines += ["## Asset", "", f"Edits for `{asset['base']}` (override format of dbee.asset.write_override):", ""]
+        lines += [f"- `{k}` = {v}" for k, v in asset["edits"].items()] or ["- none: no storable effect identified"]
+        for x in asset["not_storable"]:
+            lines.append(f"- not stored: `{x['attribute']}` = {x['value']:.6g} {x['unit']}: {x['reason']}")
+        if asset["written_override"]:
+            lines += ["", f"Written as override layer `{asset['written_override']}`."]
+        elif asset["missing_attributes"]:
+            lines += ["", f"Not written: the asset lacks {', '.join(asset['missing_attributes'])}."]
+        lines.append("")
+    lines += ["## Unexplained structure", "", *(f"- {u}" for u in summary["unexplained"] or ["none"]), ""]
+    lines += ["## Skipped while reading", "", *(f"- {s}" for s in analysis.skipped or ["nothing"]), ""]
+    return "\n".join(lines)
+
+
+def write_flight_report(analysis, out: str | Path, asset: str | Path | None = None) -> dict[str, Path]:
+    """Write report.md, summary.json, the plots and (with ``asset``) asset_edits.json and, when every edit is
+    storable in the asset, the override layer ``<asset stem>_sysid.usda`` for a flight analysis."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plots = flight_plot_files(analysis, out)
+    written = {p: out / p for p in plots}
+    edits = None
+    if asset is not None:
+        edits = flight_asset_edits(analysis, Path(asset))
+        if edits["edits"] and not edits["missing_attributes"]:
+            from dbee.asset import write_override
+
+            target = out / f"{Path(asset).stem}_sysid.usda"
+            write_override(asset, edits["edits"], target)
+            edits["written_override"], written["override"] = str(target), target
+        write_text(out / "asset_edits.json", json.dumps(edits, indent=2) + "\n")
+        written["asset_edits"] = out / "asset_edits.json"
+    write_text(out / "summary.json", json.dumps(analysis.summary(), indent=2, default=float) + "\n")
+    write_text(out / "report.md", flight_markdown(analysis, plots, edits))
     written["summary"], written["report"] = out / "summary.json", out / "report.md"
     return written

@@ -12,7 +12,9 @@ A truth case is the declared simulator plus at most one effect the declared mode
 
 Every case flies the same kind of flight: vertical hops under a PD + integral height controller with random
 height steps and a PWM dither (±25 µs held for random periods: excitation for identification); even
-flights start resting on the wheels, odd ones hovering at 0.3 m. The log is what an autopilot would record:
+flights start resting on the wheels, odd ones hovering at 0.3 m, each holding its start command for
+``TruthConfig.hold_s`` before the controller engages (a log opens in steady state, as replay assumes).
+The log is what an autopilot would record:
 RC outputs (integer µs), attitude, position/velocity (motion-capture-fed EKF), accelerometer (the centre of
 mass's specific force, mean over the period ending at the sample) and battery voltage/current, with sensor
 noise (:class:`SensorNoise`), the tlog field quantisation, 50 Hz state/outputs and a 10 Hz battery: written
@@ -32,7 +34,7 @@ from dbee.deploy.link import TlogWriter, mavlink
 from dbee.deploy.vehicle_backend import Battery
 from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
 from dbee.sysid.dataflash import write_flight
-from dbee.sysid.replay import GRAVITY, Flight, system_velocity
+from dbee.sysid.replay import GRAVITY, MAX_PHYSICS_DT, Flight, system_velocity
 
 BENCH_THRUST_EXPONENT = 1.603  # [-] docs/results.md, bench identification (2S vs 3S packs)
 BENCH_POWER_EXPONENT = 2.275  # [-] same source
@@ -84,8 +86,19 @@ class TruthConfig:
     device: str = "cpu"
     asset: Path = DEFAULT_ASSET
     battery_rate_hz: float = 10.0  # [Hz] BATTERY_STATUS / BAT
+    # [s] each flight's log opens with its start command held (armed, before the height controller engages):
+    # replay starts a log's first row in steady state on that row's command, as no log shows what came
+    # before it; a controller output at the very first row would start the truth from other rotor speeds.
+    hold_s: float = 0.1
     noise: SensorNoise = field(default_factory=SensorNoise)
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.physics_dt > MAX_PHYSICS_DT * (1 + 1e-9):
+            raise ValueError(
+                f"TruthConfig.physics_dt = {self.physics_dt} s: above {MAX_PHYSICS_DT} s the tilt servos chatter "
+                "and the truth holds motion no log records (dbee.sysid.replay.MAX_PHYSICS_DT); use 2.5e-3 or 1e-3 s"
+            )
 
 
 def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfig()) -> dict[str, Flight]:
@@ -126,6 +139,7 @@ def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfi
     pwm0[:, 0:2] = np.where(airborne, round(hover), round(hover - 40.0))[:, None]
     sim.reset(base_position=start, command=command_of(pwm0))
     steps = int(round(config.duration_s / dt))
+    hold = int(round(config.hold_s / dt))
     log = {k: [] for k in ("pwm", "pos", "quat", "vel", "omega", "sf", "power", "volt")}
     z_ref = start[:, 2] + np.where(airborne, 0.0, 0.25)
     integral = np.zeros(n)
@@ -147,6 +161,8 @@ def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfi
         collective = hover + 400.0 * err - 150.0 * qd[:, 2] + 300.0 * integral + dither
         pwm = np.tile(neutral, (n, 1))
         pwm[:, 0:2] = np.clip(np.round(collective), 1000, 2000)[:, None]
+        if k < hold:
+            pwm, integral = pwm0.copy(), np.zeros(n)
         battery = [Battery(open_circuit_voltage=float(v)) for v in v_oc]
         volt = np.array([bat.operating_point(float(p))[0] for bat, p in zip(battery, power, strict=True)])
         sf = np.einsum("nji,nj->ni", R, (v_sys - v_prev) / dt + np.array([0.0, 0.0, GRAVITY]))

@@ -1,18 +1,27 @@
 """Replay + identification on simulated flight logs with one undeclared effect each (issue 7 §2, §5).
 
-One truth simulation (3 cases x 4 flights x 1.6 s, CPU-fast physics_dt 5e-3 s for truth and replay alike)
-and one replayer are shared at module scope; each case's .tlog is analysed blind.
+One truth simulation (3 cases x 4 flights x 1.6 s, CPU-fast physics_dt 2.5e-3 s for truth and replay alike:
+the coarsest step at which the tilt servos do not chatter, dbee.sysid.replay.MAX_PHYSICS_DT) and one replayer
+are shared at module scope; each case's .tlog is analysed blind.
 """
 
 from __future__ import annotations
 
+import json
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from dbee.sim import DEFAULT_ASSET
 from dbee.sysid.replay import ReplayConfig, Replayer, ReplayError, analyse_flight, label_regimes, read_flight
+from dbee.sysid.report import write_flight_report
 from dbee.sysid.truth import CASES, TruthConfig, make_logs
 
-DT = 5.0e-3  # [s] CPU-fast physics step, the same for the truth and the replay
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "scripts"))
+
+DT = 2.5e-3  # [s] CPU-fast physics step, the same for the truth and the replay
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +58,20 @@ def test_null_log_yields_nothing(analyses):
     assert summary["unexplained"] == []
 
 
+def test_null_replay_matches_in_every_regime(analyses):
+    """The model is the truth: multi-step windows from every regime stay at the sensor-noise level (EKF
+    velocity sigma 0.01 m/s, position 1 mm), and one-step thrust at the accelerometer's (0.1 m/s^2 x 0.38 kg).
+    Measured: height <= 2.8 mm, vertical speed <= 0.015 m/s per regime, one-step thrust 0.039 N; at the old
+    5e-3 s step climbing windows were off by 76 mm / 0.79 m/s (the tilt servos chatter there)."""
+    a = analyses["null"]
+    for metric, bound in (("height_rmse", 0.01), ("vertical_speed_rmse", 0.04)):
+        per = a.multi_step[metric]["per_regime"]
+        assert set(per) == {"ground", "climbing", "airborne"}
+        for regime, (before, _) in per.items():
+            assert before < bound, (metric, regime, before)
+    assert a.one_step["thrust"]["before"] < 0.06
+
+
 def test_supply_voltage_named_and_recovered(analyses):
     found = _effects(analyses["supply_voltage"])
     assert set(found) == {("thrust", "supply_voltage"), ("power", "supply_voltage")}
@@ -56,11 +79,13 @@ def test_supply_voltage_named_and_recovered(analyses):
     lo, hi = power["intervals"]["exponent"]
     assert lo <= CASES["supply_voltage"].power_exponent <= hi
     thrust = found[("thrust", "supply_voltage")]
-    assert thrust["parameters"]["exponent"] == pytest.approx(CASES["supply_voltage"].thrust_exponent, rel=0.05)
+    lo, hi = thrust["intervals"]["exponent"]
+    assert lo <= CASES["supply_voltage"].thrust_exponent <= hi  # measured 1.602 [1.588, 1.621] vs 1.603
     for e in found.values():
         assert e["error_after"] < 0.5 * e["error_before"]  # held-out one-step error
-    multi = analyses["supply_voltage"].multi_step["height_rmse"]
-    assert multi["after"] < multi["before"]
+    for metric in ("height_rmse", "vertical_speed_rmse"):
+        multi = analyses["supply_voltage"].multi_step[metric]
+        assert multi["after"] < 0.3 * multi["before"]  # measured 35 -> 2.6 mm, 0.22 -> 0.014 m/s
 
 
 def test_command_delay_named_and_recovered(analyses):
@@ -70,6 +95,81 @@ def test_command_delay_named_and_recovered(analyses):
     lo, hi = e["intervals"]["delay"]
     assert lo <= 0.02 <= hi  # truth: outputs one 20 ms control period late
     assert e["error_after"] < 0.8 * e["error_before"]
+    for metric in ("height_rmse", "vertical_speed_rmse"):
+        multi = analyses["command_delay"].multi_step[metric]
+        assert multi["after"] < 0.7 * multi["before"]  # measured 5.1 -> 2.5 mm, 0.026 -> 0.014 m/s
+
+
+def test_flight_report_and_asset_edits(analyses, tmp_path):
+    """The identified voltage exponents become asset edits on both arms, written as an override the simulator
+    loads; a 25 ms total rotor delay (> one 20 ms control period) is reported as not storable, not clipped."""
+    from dbee.asset import load_robot_params, open_stage
+
+    a = analyses["supply_voltage"]
+    written = write_flight_report(a, tmp_path / "sv", DEFAULT_ASSET)
+    edits = json.loads((tmp_path / "sv" / "asset_edits.json").read_text())
+    found = _effects(a)
+    expected = {name: found[(output, "supply_voltage")]["parameters"]["exponent"]
+                for output, name in (("thrust", "dbee:rotor:thrustVoltageExponent"),
+                                     ("power", "dbee:rotor:powerVoltageExponent"))}  # fmt: skip
+    assert set(edits["edits"]) == {f"{arm}.{n}" for arm in ("left_arm", "right_arm") for n in expected}
+    for key, text in edits["edits"].items():
+        assert float(text) == pytest.approx(expected[key.split(".", 1)[1]], rel=1e-5)
+    robot = load_robot_params(open_stage(written["override"]))
+    assert list(robot.thrust_voltage_exponent) == pytest.approx(
+        [expected["dbee:rotor:thrustVoltageExponent"]] * 2, rel=1e-5
+    )
+    assert list(robot.power_voltage_exponent) == pytest.approx(
+        [expected["dbee:rotor:powerVoltageExponent"]] * 2, rel=1e-5
+    )
+    report = (tmp_path / "sv" / "report.md").read_text()
+    for png in ("flight_residuals.png", "flight_error_per_regime.png"):
+        assert (tmp_path / "sv" / png).stat().st_size > 10_000 and f"]({png})" in report
+    assert "| climbing |" in report  # the per-regime error table
+    d = analyses["command_delay"]
+    edits = json.loads((write_flight_report(d, tmp_path / "cd", DEFAULT_ASSET))["asset_edits"].read_text())
+    assert edits["edits"] == {} and edits["written_override"] is None
+    ((x,),) = [edits["not_storable"]]
+    total = d.nominal["rotor_delay"] + found_delay(d)
+    assert x["attribute"] == "dbee:rotor:commandDelay" and x["value"] == pytest.approx(total)
+    assert 0.022 < x["value"] < 0.028  # declared 5 ms + identified ~20 ms
+
+
+def found_delay(analysis) -> float:
+    return _effects(analysis)[("thrust", "command_delay")]["parameters"]["delay"]
+
+
+def test_sysid_cli_on_a_flight_log(logs, analyses, tmp_path, monkeypatch):
+    """scripts/sysid.py LOG --asset A --out D on a .bin: exit 0 with report, plots, summary and asset_edits.json
+    (the replay itself is the fixture's analysis of the same case, to keep the test fast); a physics step
+    above MAX_PHYSICS_DT is a clear error (exit 2) rather than a chattering replay."""
+    import sysid
+
+    import dbee.sysid.replay as replay
+
+    seen = {}
+
+    def analyse_log(path, config):
+        seen["path"], seen["config"] = path, config
+        return analyses["supply_voltage"]
+
+    monkeypatch.setattr(replay, "analyse_log", analyse_log)
+    out = tmp_path / "cli"
+    args = sysid.Args(path=logs["supply_voltage"]["bin"], out=out, asset=DEFAULT_ASSET, bootstrap=20, physics_dt=DT)
+    assert sysid.main(args) == 0
+    assert seen["path"] == logs["supply_voltage"]["bin"] and seen["config"].physics_dt == DT
+    assert seen["config"].asset == DEFAULT_ASSET
+    summary = json.loads((out / "summary.json").read_text())
+    assert {(e["output"], e["name"]) for e in summary["effects"]} == {
+        ("thrust", "supply_voltage"),
+        ("power", "supply_voltage"),
+    }
+    edits = json.loads((out / "asset_edits.json").read_text())
+    assert len(edits["edits"]) == 4 and Path(edits["written_override"]).is_file()
+    assert (out / "flight_residuals.png").is_file() and (out / "report.md").is_file()
+    monkeypatch.undo()
+    bad = sysid.Args(path=logs["null"]["bin"], out=tmp_path / "bad", physics_dt=5.0e-3)
+    assert sysid.main(bad) == 2
 
 
 def test_regimes_are_labelled(analyses, replayer):

@@ -6,8 +6,10 @@
         --episodes 4096 --device cuda --out runs/eval/ppo_pyramid
 
 --controller is ``decoupled`` (the paper's baseline, --decoupled-preset 1 or 2), ``random`` (uniform
-actions) or the path of a TorchScript policy. Exit status 0 after a completed evaluation, 2 on bad
-arguments (the message says which).
+actions) or the path of a TorchScript policy. --asset evaluates on another robot model (e.g. the override
+layer scripts/sysid.py writes, which adds the identified supply-voltage effect) and --supply-voltage sets
+the battery voltage [V] of every world; the summary records both and the rotor voltage parameters used.
+Exit status 0 after a completed evaluation, 2 on bad arguments (the message says which).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import math
 import shlex
 import sys
 from dataclasses import dataclass, field
@@ -61,6 +64,16 @@ class EvaluateArgs:
     actuation: str = field(
         default="hybrid", metadata={"help": "hybrid, wheels_only or propellers_only: the policy's training mode"}
     )
+    asset: Path | None = field(
+        default=None,
+        metadata={"help": "robot USD or override layer (e.g. scripts/sysid.py's OUT/doublebee_sysid.usda); "
+                  "default the shipped asset"},
+    )  # fmt: skip
+    supply_voltage: float | None = field(
+        default=None,
+        metadata={"help": "[V] battery voltage in every world; default the rotors' reference voltage "
+                  "(the PWM-only model's operating point)"},
+    )  # fmt: skip
     quiet: bool = field(default=False, metadata={"help": "no progress lines"})
 
 
@@ -71,7 +84,8 @@ def parse_args(argv: list[str] | None = None) -> EvaluateArgs:
         if f.type in (bool, "bool"):
             parser.add_argument(flag, action="store_true", help=f.metadata["help"])
             continue
-        kind = {"int": int, "float": float, "float | None": float, "Path": Path}.get(str(f.type), str)
+        kinds = {"int": int, "float": float, "float | None": float, "Path": Path, "Path | None": Path}
+        kind = kinds.get(str(f.type), str)
         parser.add_argument(flag, type=kind, default=f.default, help=f.metadata["help"])
     return EvaluateArgs(**vars(parser.parse_args(argv)))
 
@@ -112,6 +126,21 @@ def check(args: EvaluateArgs) -> str | None:
         return f"--device {args.device}: no CUDA device is available here; use --device cpu"
     if args.controller not in ("decoupled", "random") and not Path(args.controller).is_file():
         return f"--controller {args.controller}: no such checkpoint file (or give decoupled / random)"
+    if args.asset is not None and not Path(args.asset).is_file():
+        return f"--asset {args.asset}: no such USD file (omit it for the shipped asset)"
+    if args.asset is not None:
+        from pxr import Usd, UsdGeom
+
+        stage = Usd.Stage.Open(str(args.asset))
+        up, unit = UsdGeom.GetStageUpAxis(stage), UsdGeom.GetStageMetersPerUnit(stage)
+        if up != "Z" or unit != 1.0:  # USD's fallbacks (Y, 0.01) would turn and rescale the robot
+            return (
+                f'--asset {args.asset}: opens {up}-up at {unit} m per unit; the simulator needs upAxis = "Z" and '
+                "metersPerUnit = 1 on its root layer (an override layer must repeat them; scripts/sysid_loop.py "
+                "copies them from the base)"
+            )
+    if args.supply_voltage is not None and not (math.isfinite(args.supply_voltage) and args.supply_voltage > 0.0):
+        return f"--supply-voltage {args.supply_voltage}: must be a positive, finite voltage in V (e.g. 10.8)"
     return None
 
 
@@ -122,8 +151,28 @@ def task_config(args: EvaluateArgs) -> StairTaskConfig:
         world_count=args.worlds, device=args.device, seed=args.seed, terrain=args.terrain,
         terrain_curriculum=False, goal_distance=goal, randomization=args.randomization,
         episode_length_s=args.episode_length, stair_height=args.stair_height, observation=args.observation,
-        actuation=args.actuation, terrain_dir=args.out / "terrain",
+        actuation=args.actuation, terrain_dir=args.out / "terrain", asset=args.asset,
+        supply_voltage=args.supply_voltage,
     )  # fmt: skip
+
+
+def model_record(task: StairTask) -> dict:
+    """The robot model the evaluation ran on: asset, battery voltage [V] of the worlds, the rotors' voltage
+    parameters and the resulting thrust and power factors at a fixed PWM [-] (1 for the PWM-only model)."""
+    robot, sim = task.sim.robot, task.sim
+    voltage = sim.params.supply_voltage.numpy()
+    v = float(voltage[0])
+    pairs = list(zip(robot.reference_voltage, robot.thrust_voltage_exponent, robot.power_voltage_exponent, strict=True))
+    return {
+        "asset": str(Path(sim.config.asset).resolve()),
+        "supply_voltage_v": v,
+        "supply_voltage_uniform": bool((voltage == voltage[0]).all()),
+        "reference_voltage_v": list(robot.reference_voltage),
+        "thrust_voltage_exponent": list(robot.thrust_voltage_exponent),
+        "power_voltage_exponent": list(robot.power_voltage_exponent),
+        "thrust_factor": [(v / ref) ** a for ref, a, _ in pairs],
+        "power_factor": [(v / ref) ** b for ref, _, b in pairs],
+    }
 
 
 def main(args: EvaluateArgs) -> int:
@@ -152,6 +201,7 @@ def main(args: EvaluateArgs) -> int:
         "config": {
             "task": cfg.to_dict(),
             "controller": described,
+            "model": model_record(task),
             "seed": args.seed,
             "arguments": dataclasses.asdict(args),
             "command_line": command_line(args),

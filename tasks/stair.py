@@ -35,7 +35,7 @@ from dbee.actuation import ActionMapping
 from dbee.bridge import to_torch
 from dbee.observation import ObservationLayout
 from dbee.sensors import HeightScanConfig, HeightScanner
-from dbee.sim import SimConfig, Simulator
+from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
 
 TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
 TERM_NAMES = ("align", "target", "energy", "heading", "tilt", "speed", "terminal")
@@ -110,6 +110,11 @@ class StairTaskConfig:
     use_cuda_graph: bool = True
     scan: HeightScanConfig = field(default_factory=HeightScanConfig)
     terrain_dir: Path | None = None  # where the terrain USD is written; None: a temporary folder
+    # The robot USD, or an override layer over it (scripts/sysid.py writes one); None: the shipped asset.
+    asset: Path | None = None
+    # [V] battery voltage in every world, read by the rotors' (V/V_ref)^a thrust and (V/V_ref)^b power terms;
+    # None: each rotor's reference voltage V_ref, the operating point of the PWM-only model.
+    supply_voltage: float | None = None
 
     def __post_init__(self) -> None:
         if self.terrain not in TERRAINS:
@@ -118,6 +123,12 @@ class StairTaskConfig:
             raise ValueError(f"StairTaskConfig.world_count = {self.world_count}: need at least one world")
         if not 0.0 <= self.randomization < 1.0:
             raise ValueError(f"StairTaskConfig.randomization = {self.randomization}: must lie in [0, 1)")
+        v = self.supply_voltage
+        if v is not None and (isinstance(v, bool) or not (isinstance(v, int | float) and math.isfinite(v) and v > 0)):
+            raise ValueError(
+                f"StairTaskConfig.supply_voltage = {v!r}: must be a positive, finite voltage in V "
+                "(e.g. 10.8 for a loaded 3S LiPo), or None for the rotors' reference voltage"
+            )
         ObservationLayout(self.observation)
         ActionMapping(mode=self.actuation)
 
@@ -125,6 +136,7 @@ class StairTaskConfig:
         """Plain data for run records."""
         out = asdict(self)
         out["terrain_dir"] = None if self.terrain_dir is None else str(self.terrain_dir)
+        out["asset"] = None if self.asset is None else str(self.asset)
         return out
 
 
@@ -169,8 +181,11 @@ class StairTask:
                 physics_dt=cfg.physics_dt,
                 use_cuda_graph=cfg.use_cuda_graph,
                 terrain=self.terrain_path,
+                asset=Path(cfg.asset) if cfg.asset is not None else DEFAULT_ASSET,
             )
         )
+        if cfg.supply_voltage is not None:  # before any step or graph capture: every world, every rotor
+            self.sim.params.supply_voltage.fill_(float(cfg.supply_voltage))
         sim, n, dev = self.sim, cfg.world_count, self.sim.device
         self.device = dev
         self.world_count = n

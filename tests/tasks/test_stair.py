@@ -183,7 +183,12 @@ def test_paper_layout_has_23_values(device, tmp_path):
     assert torch.isfinite(obs).all()
 
 
-@pytest.mark.parametrize("field, value", [("terrain", "moon"), ("world_count", 0), ("randomization", 1.5)])
+@pytest.mark.parametrize(
+    "field, value",
+    [("terrain", "moon"), ("world_count", 0), ("randomization", 1.5), ("supply_voltage", 0.0),
+     ("supply_voltage", -11.1), ("supply_voltage", float("nan")), ("supply_voltage", float("inf")),
+     ("supply_voltage", True)],
+)  # fmt: skip
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         StairTaskConfig(**{field: value})

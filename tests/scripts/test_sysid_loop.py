@@ -1,0 +1,153 @@
+"""scripts/sysid_loop.py and the task's model switches: the pack voltage reaches the simulator (the corrected
+model's thrust and power at a fixed PWM scale as (V/V_ref)^a and ^b, the nominal model's do not), the
+corrected model at V_ref is the nominal one, bad voltages and sysid folders are refused, and a tiny run
+writes loop.json with both rows."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from dbee.tasks.stair import StairTask, StairTaskConfig
+
+from dbee.actuation import rotor_speed_for_pwm
+from dbee.asset import write_override
+from dbee.sim import DEFAULT_ASSET
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "scripts"))
+
+import evaluate  # noqa: E402
+import sysid_loop  # noqa: E402
+
+THRUST_EXPONENT, POWER_EXPONENT = 1.603, 2.275  # [-] the bench fit of scripts/sysid.py
+PACK = 10.8  # [V] a loaded 3S pack, below the asset's V_ref (11.11 V)
+
+
+@pytest.fixture(scope="module")
+def sysid_dir(tmp_path_factory) -> Path:
+    """What scripts/sysid.py --asset leaves behind: asset_edits.json and its override layer (written here
+    with dbee.asset.write_override directly, so the test needs no bench data)."""
+    folder = tmp_path_factory.mktemp("sysid")
+    edits = {}
+    for arm in ("left_arm", "right_arm"):
+        edits[f"{arm}.dbee:rotor:thrustVoltageExponent"] = str(THRUST_EXPONENT)
+        edits[f"{arm}.dbee:rotor:powerVoltageExponent"] = str(POWER_EXPONENT)
+    override = folder / "doublebee_sysid.usda"
+    write_override(DEFAULT_ASSET, edits, override)
+    record = {"base": str(DEFAULT_ASSET), "edits": edits, "missing_attributes": [], "written_override": str(override)}
+    (folder / "asset_edits.json").write_text(json.dumps(record))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def corrected_asset(sysid_dir, tmp_path_factory) -> Path:
+    override, base = sysid_loop.corrected_model(sysid_dir)
+    assert base == DEFAULT_ASSET.resolve()
+    loaded, _ = sysid_loop.stage_metadata_fix(override, base, tmp_path_factory.mktemp("loaded"))
+    return loaded
+
+
+def small_task(tmp_path: Path, asset: Path | None) -> StairTask:
+    cfg = StairTaskConfig(
+        world_count=2, device="cpu", terrain="flat", micro_geometry=False, randomization=0.0, episode_length_s=1.0,
+        terrain_dir=tmp_path, asset=asset, supply_voltage=PACK,
+    )  # fmt: skip
+    return StairTask(cfg)
+
+
+def thrust_and_power_at_hover(task: StairTask, reference: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World 0 at the configured pack voltage, world 1 put back to ``reference`` [V]; both rotors commanded
+    to the hover PWM for three control steps (the rotor lag leaves them near
+    1500 µs). Returns PWM [µs], thrust [N] and rotor power [W], (2, 2)."""
+    np.testing.assert_allclose(task.sim.params.supply_voltage.numpy(), PACK, rtol=1e-6)  # the config reached it
+    task.sim.params.supply_voltage.assign(np.array([PACK, reference], np.float32))
+    task.reset()
+    speed = float(rotor_speed_for_pwm(task.sim.robot.hover_pwm(), task.sim.robot))
+    action = torch.zeros(2, 6)
+    action[:, 4:6] = speed / task.mapping.rotor_scale
+    for _ in range(3):
+        task.step(action)
+    act = task.sim.state.actuators
+    return act.pwm.numpy(), act.thrust.numpy(), act.rotor_power.numpy()
+
+
+def test_pack_voltage_scales_thrust_and_power_only_in_the_corrected_model(tmp_path, corrected_asset):
+    nominal = small_task(tmp_path / "nominal", None)
+    corrected = small_task(tmp_path / "corrected", corrected_asset)
+    reference = corrected.sim.robot.reference_voltage[0]
+    assert nominal.sim.robot.thrust_voltage_exponent == (0.0, 0.0)
+    assert corrected.sim.robot.thrust_voltage_exponent == (THRUST_EXPONENT,) * 2
+    # The override layer keeps the robot where the shipped asset has it (upright, in metres).
+    assert corrected.rest_height == pytest.approx(nominal.rest_height, abs=1e-6)
+
+    pwm_n, thrust_n, power_n = thrust_and_power_at_hover(nominal, reference)
+    pwm_c, thrust_c, power_c = thrust_and_power_at_hover(corrected, reference)
+    assert np.all((pwm_c > 1450.0) & (pwm_c < corrected.sim.robot.hover_pwm()))  # rising to hover: 1498 µs
+    np.testing.assert_allclose(pwm_c, pwm_n, rtol=1e-6)
+    np.testing.assert_allclose(thrust_n[0], thrust_n[1], rtol=1e-6)  # nominal: the voltage changes nothing
+    np.testing.assert_allclose(power_n[0], power_n[1], rtol=1e-6)
+    np.testing.assert_allclose(thrust_c[1], thrust_n[1], rtol=1e-5)  # corrected at V_ref = nominal
+    np.testing.assert_allclose(power_c[1], power_n[1], rtol=1e-5)
+    ratio = PACK / reference
+    np.testing.assert_allclose(thrust_c[0] / thrust_c[1], ratio**THRUST_EXPONENT, rtol=1e-5)  # 0.955: 4.5 % less
+    np.testing.assert_allclose(power_c[0] / power_c[1], ratio**POWER_EXPONENT, rtol=1e-5)
+
+
+def test_loop_writes_both_rows(tmp_path, sysid_dir):
+    out = tmp_path / "loop"
+    argv = ["--sysid-dir", str(sysid_dir), "--out", str(out), "--supply-voltage", "full", "--terrain",
+            "single_stair", "--stair-height", "0.01", "--worlds", "1", "--episodes", "1", "--episode-length", "0.1",
+            "--quiet"]  # fmt: skip
+    assert sysid_loop.main(sysid_loop.parse_args(argv)) == 0
+    loop = json.loads((out / "loop.json").read_text())
+    assert set(loop["rows"]) == {"nominal", "corrected"}
+    assert loop["supply_voltage_v"] == 12.6 and "4.2 V/cell" in loop["supply_voltage_reason"]
+    nominal, corrected = loop["rows"]["nominal"], loop["rows"]["corrected"]
+    for row in (nominal, corrected):
+        assert row["episodes"] == 1 and row["success_rate"] == 0.0  # 0.1 s: a timeout
+        assert row["energy_j_mean"] > 0.0 and row["power_w_mean"] > 0.0
+        assert row["model"]["supply_voltage_v"] == pytest.approx(12.6)
+    assert nominal["model"]["thrust_factor"] == [1.0, 1.0]
+    factor = (12.6 / nominal["model"]["reference_voltage_v"][0]) ** POWER_EXPONENT
+    assert loop["effect"]["power_factor"] == pytest.approx(factor)  # 1.33 on a full pack
+    assert loop["difference"]["energy_j_mean"] == pytest.approx(corrected["energy_j_mean"] - nominal["energy_j_mean"])
+    assert loop["difference"]["time_to_goal_s_mean"] is None  # no successes
+    assert (out / "nominal" / "summary.json").is_file() and (out / "corrected" / "summary.json").is_file()
+    text = (out / "loop.md").read_text()
+    assert "| success rate |" in text and "12.60 V" in text
+
+
+def test_bad_sysid_folder_and_voltage_are_refused(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    args = sysid_loop.parse_args(["--sysid-dir", str(tmp_path / "empty"), "--out", str(tmp_path / "o")])
+    assert sysid_loop.main(args) == 2
+    assert "no asset_edits.json; run scripts/sysid.py" in capsys.readouterr().err
+    args = sysid_loop.parse_args(["--sysid-dir", str(tmp_path), "--out", str(tmp_path / "o"), "--supply-voltage", "-1"])
+    assert sysid_loop.main(args) == 2
+    assert "--supply-voltage -1.0: must be a positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        sysid_loop.parse_args(["--sysid-dir", ".", "--out", ".", "--supply-voltage", "flat"])
+    assert "give a voltage in V or one of loaded" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["0", "-3", "nan", "inf"])
+def test_evaluate_refuses_a_bad_supply_voltage(tmp_path, capsys, value):
+    args = evaluate.parse_args(["--supply-voltage", value, "--out", str(tmp_path)])
+    assert evaluate.main(args) == 2
+    assert "--supply-voltage" in capsys.readouterr().err
+
+
+def test_evaluate_refuses_a_layer_without_stage_metadata(tmp_path, sysid_dir, capsys):
+    """write_override's layer alone opens Y-up in centimetres; evaluating it would turn the robot."""
+    args = evaluate.parse_args(["--asset", str(sysid_dir / "doublebee_sysid.usda"), "--out", str(tmp_path)])
+    from pxr import Usd, UsdGeom
+
+    if UsdGeom.GetStageUpAxis(Usd.Stage.Open(str(sysid_dir / "doublebee_sysid.usda"))) == "Z":
+        pytest.skip("dbee.asset.write_override now copies the stage metadata")
+    assert evaluate.main(args) == 2
+    assert "opens Y-up" in capsys.readouterr().err

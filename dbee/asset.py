@@ -117,6 +117,23 @@ ATTRIBUTES: tuple[AttributeSpec, ...] = (
     ),
 )
 
+# Attributes an asset may leave unauthored: absent means the effect is off (the declared model), so assets
+# authored before the effect existed stay valid and bit-identical. Authored, they are validated and read
+# like ATTRIBUTES; write_override creates them on the prim when an edit names one.
+OPTIONAL_ATTRIBUTES: tuple[tuple[AttributeSpec, object], ...] = (
+    (
+        AttributeSpec(
+            "dbee:rotor:groundEffectRadius",
+            "arm",
+            "Double",
+            "m",
+            "effective rotor radius R of the Cheeseman-Bennett ground effect T/T_inf = 1/(1-(R/4z)^2), z the hub "
+            "height above the terrain; 0 (or unauthored) = off (scripts/sysid.py identifies it)",
+        ),
+        0.0,
+    ),
+)
+
 
 def _prim_paths(role: str) -> list[str]:
     if role == "root":
@@ -142,7 +159,7 @@ def _set(prim: Usd.Prim, spec: AttributeSpec, value) -> None:
 
 
 def _spec(name: str) -> AttributeSpec:
-    for spec in ATTRIBUTES:
+    for spec in (*ATTRIBUTES, *(o[0] for o in OPTIONAL_ATTRIBUTES)):
         if spec.name == name:
             return spec
     raise KeyError(name)
@@ -348,6 +365,14 @@ def _get(stage: Usd.Stage, path: str, name: str):
     return value
 
 
+def _get_optional(stage: Usd.Stage, path: str, name: str):
+    """An :data:`OPTIONAL_ATTRIBUTES` value: authored, or the default that means the effect is off."""
+    attr = _prim(stage, path).GetAttribute(name)
+    if attr and attr.HasAuthoredValue():
+        return _get(stage, path, name)
+    return dict((spec.name, default) for spec, default in OPTIONAL_ATTRIBUTES)[name]
+
+
 @dataclass(frozen=True)
 class RobotParams:
     """dbee's actuator parameters read from a stage; per-side tuples are (left, right)."""
@@ -381,6 +406,8 @@ class RobotParams:
     wheel_radius: tuple[float, float]  # [m]
     propeller_radius: tuple[float, float]  # [m] of the propeller disc colliders
     total_mass: float  # [kg]
+    # [m] Cheeseman-Bennett effective rotor radius (dbee:rotor:groundEffectRadius); 0: no ground effect
+    ground_effect_radius: tuple[float, float] = (0.0, 0.0)
 
     def thrust(self, pwm: float, side: int = 0) -> float:
         """Static thrust [N] of one rotor at ``pwm`` [µs] (host-side, for checks and hover estimates)."""
@@ -445,6 +472,9 @@ def load_robot_params(stage: Usd.Stage) -> RobotParams:
         wheel_radius=radius,
         propeller_radius=propeller,
         total_mass=mass,
+        ground_effect_radius=tuple(
+            float(_get_optional(stage, p, "dbee:rotor:groundEffectRadius")) for p in _prim_paths("arm")
+        ),
     )
 
 
@@ -537,17 +567,30 @@ def write_override(base_path: str | Path, edits: dict[str, str], out_path: str |
     composed result is validated before the layer is saved, so a bad edit never reaches disk.
     """
     base_path, out_path = Path(base_path).resolve(), Path(out_path).resolve()
-    open_stage(base_path)
+    base = open_stage(base_path)
     layer = Sdf.Layer.CreateAnonymous(".usda")
     layer.subLayerPaths.append(str(base_path))
     stage = Usd.Stage.Open(layer)
     stage.SetEditTarget(Usd.EditTarget(layer))
+    # Stage metadata is read from the root layer only: without the base's up axis a Z-up asset loads as
+    # Y-up (Newton then turns the robot 90 degrees about x); units and the default prim likewise.
+    for key in ("upAxis", "metersPerUnit", "kilogramsPerUnit"):
+        if base.HasAuthoredMetadata(key):
+            stage.SetMetadata(key, base.GetMetadata(key))
+    if base.GetRootLayer().defaultPrim:
+        layer.defaultPrim = base.GetRootLayer().defaultPrim
     for key, text in edits.items():
         prim_part, sep, attr_name = key.rpartition(".")
         if not sep or not prim_part or not attr_name:
             raise AssetError(f"bad edit {key!r}: expected PRIM_OR_NAME.ATTRIBUTE=VALUE, e.g. base.physics:mass=0.3")
         prim = resolve_prim(stage, prim_part)
         attr = prim.GetAttribute(attr_name)
+        optional = {spec.name: spec for spec, _ in OPTIONAL_ATTRIBUTES}
+        if not attr and attr_name in optional:  # an effect the base asset leaves off: author it on this layer
+            spec = optional[attr_name]
+            attr = prim.CreateAttribute(spec.name, getattr(Sdf.ValueTypeNames, spec.type_name), custom=True)
+            attr.SetDocumentation(f"[{spec.unit}] {spec.doc}")
+            attr.SetCustomDataByKey("unit", spec.unit)
         if not attr:
             raise AssetError(f"{prim.GetPath()} has no attribute {attr_name}; list them with edit_asset.py --list")
         try:
@@ -605,6 +648,11 @@ def validate_stage(stage: Usd.Stage) -> None:
     for spec in ATTRIBUTES:
         for path in _prim_paths(spec.prim):
             _get(stage, path, spec.name)
+    for spec, _ in OPTIONAL_ATTRIBUTES:
+        for path in _prim_paths(spec.prim):
+            value = _get_optional(stage, path, spec.name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise AssetError(f"{path}.{spec.name} = {value}: must be a finite length >= 0 m (0: effect off)")
     for side in SIDES:
         path = f"{ROOT}/{side}_arm"
         lo_valid, hi_valid = _get(stage, path, "dbee:rotor:validPwmRange")

@@ -39,6 +39,15 @@ COMMAND_SIZE = 6
 ROTOR, WHEEL, TILT = 0, 2, 4  # offsets of the three channel pairs in the command
 JOINT_AXIS = (0.0, 1.0, 0.0)
 SOLVERS = ("featherstone", "semi_implicit", "mujoco")  # wheels and servos turn about the body's lateral axis
+# Ground effect (dbee.kernels.rotor.ground_effect_factor), on where ActuatorParams.ground_effect_radius > 0:
+# [-] hub height is clamped at this multiple of R: the Cheeseman-Bennett image-rotor law holds for z >~ R/2 and
+# diverges at z = R/4 (at 0.5 thrust gains at most 4/3; dbee.sysid.effects.GroundEffect uses the same cap).
+GROUND_EFFECT_MIN_HEIGHT_RATIO = 0.5
+# [m] downward ray from each hub onto a terrain mesh: beyond 2 m, (R/4z)^2 < 6e-4 for R <= 0.2 m (negligible).
+GROUND_RAY_LENGTH = 2.0
+# [m] height used where nothing lies under a hub (no ground, or off the terrain): (R/4z)^2 rounds to 0 in float32.
+GROUND_MISS_HEIGHT = 1.0e6
+GROUND_NONE, GROUND_PLANE, GROUND_MESH = 0, 1, 2  # kernel ground modes: none, the z = 0 plane, the terrain mesh
 
 
 @dataclass(frozen=True)
@@ -162,6 +171,9 @@ class ActuatorParams:
     wheel_torque_limit: wp.array
     wheel_torque_rate_limit: wp.array
     wheel_power_polynomial: wp.array  # (2, 3)
+    # (N, 2) [m] Cheeseman-Bennett effective rotor radius per (world, rotor); 0 (the asset's default): no ground
+    # effect, thrust bit-identical to the declared model. Per world so a batch can mix it on and off.
+    ground_effect_radius: wp.array
 
     @staticmethod
     def from_robot(p: RobotParams, world_count: int, device) -> ActuatorParams:
@@ -198,7 +210,35 @@ class ActuatorParams:
             wheel_power_polynomial=wp.array(
                 np.asarray(p.wheel_power_polynomial, np.float32), dtype=float, device=device
             ),
+            ground_effect_radius=per_world(p.ground_effect_radius),
         )
+
+
+def _terrain_mesh(path: Path, device) -> wp.Mesh | None:
+    """The terrain's surface as a Warp mesh in world coordinates (every triangulated UsdGeom.Mesh of the file,
+    as :func:`dbee.terrain.write_usd` writes one), or None if it has none."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path))
+    points, faces = [], []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        mesh = UsdGeom.Mesh(prim)
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
+        if len(counts) == 0 or np.any(counts != 3):
+            continue  # only triangle meshes (write_usd's); others are skipped rather than re-triangulated
+        local = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+        X = np.asarray(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()), np.float64)
+        world = local @ X[:3, :3] + X[3, :3]  # USD matrices act on row vectors
+        faces.append(np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64) + sum(len(p) for p in points))
+        points.append(world)
+    if not points:
+        return None
+    return wp.Mesh(
+        points=wp.array(np.concatenate(points).astype(np.float32), dtype=wp.vec3, device=device),
+        indices=wp.array(np.concatenate(faces).astype(np.int32), dtype=int, device=device),
+    )
 
 
 class SimulationError(RuntimeError):
@@ -259,6 +299,20 @@ class Simulator:
         self.world_count = config.world_count
         self.index = self._find_indices()
         self.params = ActuatorParams.from_robot(self.robot, self.world_count, self.device)
+        # What the rotors' ground effect measures hub heights against: the terrain's surface mesh, the z = 0
+        # plane, or nothing (no ground: the effect vanishes).
+        self.ground_mode, self.terrain_mesh = GROUND_NONE, None
+        if config.terrain is not None:
+            self.terrain_mesh = _terrain_mesh(Path(config.terrain), self.device)
+            if self.terrain_mesh is not None:
+                self.ground_mode = GROUND_MESH
+            elif max(self.robot.ground_effect_radius) > 0.0:
+                raise ValueError(
+                    f"SimConfig.terrain = {config.terrain}: no UsdGeom.Mesh surface to measure rotor heights on, but "
+                    "the asset declares a ground effect; write the terrain with dbee.terrain.write_usd"
+                )
+        elif config.ground:
+            self.ground_mode = GROUND_PLANE
 
         self.collision = None
         if config.solver == "featherstone":
@@ -489,6 +543,13 @@ class Simulator:
                 PWM_CENTER,
                 PWM_HALF_RANGE,
                 int(cfg.rotor_drag_torque),
+                p.ground_effect_radius,
+                self.ground_mode,
+                0.0,  # [m] the ground plane's height (Newton's add_ground_plane: z = 0)
+                self.terrain_mesh.id if self.terrain_mesh is not None else wp.uint64(0),
+                GROUND_RAY_LENGTH,
+                GROUND_MISS_HEIGHT,
+                GROUND_EFFECT_MIN_HEIGHT_RATIO,
             ],
             outputs=[act_out.rotor_speed, act_out.pwm, act_out.thrust, phys_in.body_f],
             device=self.device,

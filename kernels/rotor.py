@@ -1,4 +1,4 @@
-"""Rotor kernels: speed command -> delay -> first-order lag -> PWM -> thrust -> wrench on the arm body.
+"""Rotor kernels: speed command -> delay -> first-order lag -> PWM -> thrust (-> ground effect) -> wrench on the arm.
 
 Pure Warp. One thread per (world, rotor). Polynomials are evaluated in the normalised PWM
 ``x = (pwm - pwm_center) / pwm_half_range`` (float32 conditioning; see ``dbee.calibration``).
@@ -34,6 +34,37 @@ def voltage_factor(supply_voltage: float, reference_voltage: float, exponent: fl
     return wp.pow(wp.max(supply_voltage, 1.0e-3) / reference_voltage, exponent)
 
 
+@wp.func
+def ground_effect_factor(radius: float, height: float, min_height_ratio: float):
+    """Cheeseman-Bennett thrust ratio T / T_inf = 1 / (1 - (R / (4 z))^2) [-] of a rotor of radius ``radius``
+    R [m] whose hub is ``height`` z [m] above the ground; 1 for R <= 0 (the effect switched off).
+
+    The image-rotor derivation holds for z >~ R/2 and the formula diverges at z = R/4, so z is clamped at
+    ``min_height_ratio`` * R (0.5: at most 4/3 thrust; the same cap as dbee.sysid.effects.GroundEffect).
+    """
+    if radius <= 0.0:
+        return 1.0
+    z = wp.max(height, min_height_ratio * radius)
+    r = radius / (4.0 * z)
+    return 1.0 / (1.0 - r * r)
+
+
+@wp.func
+def height_above_ground(
+    hub: wp.vec3, ground_mode: int, ground_height: float, terrain: wp.uint64, ray_length: float, miss: float
+):
+    """Height [m] of a rotor hub (world frame) above what lies under it: ``ground_mode`` 1: a flat plane at
+    z = ``ground_height`` [m]; 2: the first hit of a straight-down ray of ``ray_length`` [m] on the
+    ``terrain`` mesh; 0 (no ground), or no hit: ``miss`` [m] (far enough to make the ground effect vanish)."""
+    if ground_mode == 1:
+        return hub[2] - ground_height
+    if ground_mode == 2:
+        hit = wp.mesh_query_ray(terrain, hub, wp.vec3(0.0, 0.0, -1.0), ray_length)
+        if hit.result:
+            return hit.t
+    return miss
+
+
 @wp.kernel
 def rotor_step(
     command: wp.array2d(dtype=float),
@@ -61,6 +92,13 @@ def rotor_step(
     pwm_center: float,
     pwm_half_range: float,
     drag_torque_enabled: int,
+    ground_effect_radius: wp.array2d(dtype=float),
+    ground_mode: int,
+    ground_height: float,
+    terrain: wp.uint64,
+    terrain_ray_length: float,
+    ground_miss_height: float,
+    ground_effect_min_height_ratio: float,
     # outputs
     rotor_speed_out: wp.array2d(dtype=float),
     pwm: wp.array2d(dtype=float),
@@ -75,6 +113,9 @@ def rotor_step(
     arm's COM plus the torque of its lever arm (and the drag reaction torque when enabled), world frame.
     Thrust at a fixed PWM follows the world's ``supply_voltage`` [V] as (V / V_ref)^a (identified from
     bench data by dbee.sysid; a = 0 keeps the PWM-only model).
+    Where ``ground_effect_radius[w, k]`` R [m] > 0, thrust is multiplied by the Cheeseman-Bennett ground
+    effect 1 / (1 - (R / (4 z))^2) with z the hub's height above the ground (:func:`height_above_ground`,
+    :func:`ground_effect_factor`); R = 0 (the asset's default) leaves thrust bit-identical.
     """
     w, k = wp.tid()
     target = wp.abs(delayed(previous_command[w, k], command[w, k], time_since_command, delay[k]))
@@ -90,13 +131,17 @@ def rotor_step(
     # An ESC cannot push air backwards: the fitted curve's small negative dip at idle is clipped.
     f = wp.max(poly4(thrust_polynomial, k, x), 0.0) * thrust_scale[w, k]
     f = f * voltage_factor(supply_voltage[w], reference_voltage[k], thrust_voltage_exponent[k])
-    thrust[w, k] = f
 
     b = arm_body[w, k]
     X = body_q[b]
     axis = wp.transform_vector(X, wp.vec3(0.0, 0.0, 1.0))
-    force = axis * f
     hub = wp.transform_point(X, rotor_position[k])
+    radius = ground_effect_radius[w, k]
+    if radius > 0.0:
+        z = height_above_ground(hub, ground_mode, ground_height, terrain, terrain_ray_length, ground_miss_height)
+        f = f * ground_effect_factor(radius, z, ground_effect_min_height_ratio)
+    thrust[w, k] = f
+    force = axis * f
     com = wp.transform_point(X, body_com[b])
     torque = wp.cross(hub - com, force)
     if drag_torque_enabled != 0:

@@ -249,6 +249,7 @@ class Replayer:
             "thrust_voltage_exponent": self.sim.params.thrust_voltage_exponent.numpy().copy(),
             "power_voltage_exponent": self.sim.params.power_voltage_exponent.numpy().copy(),
             "rotor_time_constant": self.sim.params.rotor_time_constant.numpy().copy(),
+            "ground_effect_radius": self.sim.params.ground_effect_radius.numpy()[0].copy(),
         }
 
     # --- model variants -------------------------------------------------------------------------------
@@ -258,6 +259,7 @@ class Replayer:
         thrust_exponent: float | None = None,
         power_exponent: float | None = None,
         time_constant: float | None = None,
+        ground_effect_radius: float | None = None,
     ) -> tuple[int, float]:
         """Declared model plus effects as kernel terms; returns (whole control periods of delay done on the
         host, kernel delay [s]): a delay longer than one control period is the kernel's sub-period delay
@@ -273,6 +275,8 @@ class Replayer:
                                                 else power_exponent, np.float32))  # fmt: skip
         p.rotor_time_constant.assign(np.full(2, nom["rotor_time_constant"][0] if time_constant is None
                                              else time_constant, np.float32))  # fmt: skip
+        radius = nom["ground_effect_radius"][0] if ground_effect_radius is None else ground_effect_radius
+        p.ground_effect_radius.assign(np.full((self.sim.world_count, 2), radius, np.float32))
         self._shift = shift
         return shift, kernel
 
@@ -679,6 +683,8 @@ def _model_terms(identifications: dict[str, Identification]) -> dict[str, float]
                 terms["extra_delay"] = e.parameters["delay"]
             elif e.name == "rotor_lag" and "time_constant_extra" not in terms:
                 terms["time_constant_extra"] = e.parameters["time_constant"]
+            elif e.name == "ground_effect":
+                terms["ground_effect_radius"] = e.parameters["radius"]
     return terms
 
 
@@ -722,7 +728,7 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
         replayer.set_model(extra_delay=terms.get("extra_delay", 0.0), thrust_exponent=terms.get("thrust_exponent"),
                            power_exponent=terms.get("power_exponent"),
                            time_constant=tau0 + terms["time_constant_extra"] if "time_constant_extra" in terms
-                           else None)  # fmt: skip
+                           else None, ground_effect_radius=terms.get("ground_effect_radius"))  # fmt: skip
         ms_after = replayer.multi_step(flight)
         replayer.set_model()
     else:

@@ -8,7 +8,15 @@ A truth case is the declared simulator plus at most one effect the declared mode
   whose open-circuit voltage differs per flight (10.6-12.4 V: a 3S LiPo from nearly empty to full) behind a
   20 mOhm internal resistance (:class:`dbee.deploy.vehicle_backend.Battery`), so the voltage also sags with load;
 - ``command_delay``: the autopilot writes its outputs one control period late (20 ms on top of the declared
-  5 ms ESC delay), done by applying the previous period's logged command.
+  5 ms ESC delay), done by applying the previous period's logged command;
+- ``ground_effect``: the rotor kernel's Cheeseman-Bennett term (dbee.kernels.rotor) with R = the propeller
+  radius (0.0635 m, 5 in), hub heights measured from the flat ground plane at z = 0 (the truth flights fly
+  over flat ground; the kernel also measures them on a terrain mesh); these flights stay low (0.03-0.2 m
+  above resting height, hubs ~0.1-0.3 m up) where the effect is +0.3 to +3 % of thrust;
+- ``rotor_lag``: the rotors' first-order lag is 0.08 s instead of the declared 0.03 s (a heavier propeller
+  or a slower ESC). The time constant is per rotor (ActuatorParams.rotor_time_constant, shape (2,)), not per
+  world, so cases with their own time constant fly in their own Simulator (:func:`simulate_truth` groups
+  cases by it); the other cases keep sharing one.
 
 Every case flies the same kind of flight: vertical hops under a PD + integral height controller with random
 height steps and a PWM dither (±25 µs held for random periods: excitation for identification); even
@@ -50,6 +58,10 @@ class TruthCase:
     power_exponent: float = 0.0  # [-]
     delay_periods: int = 0  # whole control periods by which the outputs act late
     open_circuit_voltage: tuple[float, float] = (10.6, 12.4)  # [V] range of the pack per flight
+    ground_effect_radius: float = 0.0  # [m] Cheeseman-Bennett rotor radius of the truth; 0: no ground effect
+    time_constant: float | None = None  # [s] truth rotor lag; None: the asset's (declared) value
+    heights: tuple[float, float] = (0.15, 0.5)  # [m] range of the height steps above resting height
+    airborne_start: float = 0.3  # [m] odd flights' start height above resting height
 
     @property
     def label(self) -> str:
@@ -60,6 +72,15 @@ CASES = {
     "null": TruthCase(""),
     "supply_voltage": TruthCase("supply_voltage", BENCH_THRUST_EXPONENT, BENCH_POWER_EXPONENT),
     "command_delay": TruthCase("command_delay", delay_periods=1),
+}
+PROPELLER_RADIUS = 0.0635  # [m] the shipped asset's 5 in propeller (dbee.description): the truth's R
+TRUE_TIME_CONSTANT = 0.08  # [s] truth rotor lag, vs the declared 0.03 s: within the 10-100 ms of small rotors
+# Cases for library effects beyond the first three, simulated apart (tests/dbee/sysid/test_truth_effects.py).
+EFFECT_CASES = {
+    "ground_effect": TruthCase(
+        "ground_effect", ground_effect_radius=PROPELLER_RADIUS, heights=(0.03, 0.2), airborne_start=0.08
+    ),  # fmt: skip
+    "rotor_lag": TruthCase("rotor_lag", time_constant=TRUE_TIME_CONSTANT),
 }
 
 
@@ -102,8 +123,21 @@ class TruthConfig:
 
 
 def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfig()) -> dict[str, Flight]:
-    """Fly every case's flights in one simulator (one world per flight); returns noise-free :class:`Flight`
-    rows on a 50 Hz clock per case (segments = flights, each flight's clock starting 1 s after the last)."""
+    """Fly every case's flights (one world per flight) in one simulator per rotor time constant (a per-rotor
+    parameter: cases declaring their own fly apart, in order of first appearance); returns noise-free
+    :class:`Flight` rows on a 50 Hz clock per case (segments = flights, each flight's clock starting 1 s
+    after the last), in the order of ``cases``."""
+    groups: dict[float | None, dict[str, TruthCase]] = {}
+    for name, case in cases.items():
+        groups.setdefault(case.time_constant, {})[name] = case
+    out: dict[str, Flight] = {}
+    for group in groups.values():
+        out.update(_simulate_group(group, config))
+    return {name: out[name] for name in cases}
+
+
+def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[str, Flight]:
+    """:func:`simulate_truth` for cases sharing one rotor time constant: one simulator, one world per flight."""
     names = list(cases)
     per = config.flights
     n = len(names) * per
@@ -118,17 +152,25 @@ def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfi
     a, b = exps.pop() if exps else (0.0, 0.0)
     sim.params.thrust_voltage_exponent.assign(np.full(2, a, np.float32))
     sim.params.power_voltage_exponent.assign(np.full(2, b, np.float32))
+    tau = cases[names[0]].time_constant
+    if tau is not None:
+        sim.params.rotor_time_constant.assign(np.full(2, tau, np.float32))
     case_of = np.repeat(np.arange(len(names)), per)
     voltage_world = np.array([cases[names[c]].thrust_exponent != 0 or cases[names[c]].power_exponent != 0
                               for c in case_of])  # fmt: skip
     delay = np.array([cases[names[c]].delay_periods for c in case_of])
     v_oc = np.array([rng.uniform(*cases[names[c]].open_circuit_voltage) for c in case_of])
+    radius = np.array([cases[names[c]].ground_effect_radius for c in case_of])
+    sim.params.ground_effect_radius.assign(np.repeat(radius[:, None], 2, axis=1).astype(np.float32))
+    low = np.array([cases[names[c]].heights[0] for c in case_of])
+    high = np.array([cases[names[c]].heights[1] for c in case_of])
+    lift = np.array([cases[names[c]].airborne_start for c in case_of])
     v_ref = float(robot.reference_voltage[0])
     base = sim.index.base_body.numpy()
     rest = float(sim.model.joint_q.numpy()[sim.index.free_q_start[0] + 2])
     airborne = (np.arange(n) % 2) == 1
     start = np.zeros((n, 3))
-    start[:, 2] = rest + np.where(airborne, 0.3, 0.0)
+    start[:, 2] = rest + np.where(airborne, lift, 0.0)
     hover = robot.hover_pwm()
     neutral = channels.neutral_pwm().astype(np.float64)
 
@@ -141,7 +183,7 @@ def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfi
     steps = int(round(config.duration_s / dt))
     hold = int(round(config.hold_s / dt))
     log = {k: [] for k in ("pwm", "pos", "quat", "vel", "omega", "sf", "power", "volt")}
-    z_ref = start[:, 2] + np.where(airborne, 0.0, 0.25)
+    z_ref = start[:, 2] + np.where(airborne, 0.0, np.minimum(0.25, high))
     integral = np.zeros(n)
     dither = np.zeros(n)
     q = sim.states[0].physics.body_q.numpy()[base].astype(np.float64)
@@ -153,7 +195,7 @@ def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfi
     for k in range(steps):
         R = np.array([frames.quat_to_matrix(x) for x in q[:, 3:]])
         if k and k % 20 == 0:
-            z_ref = rest + rng.uniform(0.15, 0.5, n)
+            z_ref = rest + rng.uniform(low, high)
         change = rng.random(n) < 0.3
         dither = np.where(change, rng.choice([-25.0, 25.0], n), dither)
         err = z_ref - q[:, 2]
@@ -277,7 +319,8 @@ def write_logs(flight: Flight, stem: Path, config: TruthConfig = TruthConfig()) 
 
 
 def make_logs(out: Path, cases: dict[str, TruthCase] | None = None, config: TruthConfig = TruthConfig()) -> dict:
-    """Simulate ``cases`` (default :data:`CASES`) and write each as ``out``/<case>.tlog and .bin.
+    """Simulate ``cases`` (default :data:`CASES`; :data:`EFFECT_CASES` holds the others) and write each as
+    ``out``/<case>.tlog and .bin.
     Returns {case: {"tlog": path, "bin": path, "truth": TruthCase}}."""
     cases = dict(CASES if cases is None else cases)
     flights = simulate_truth(cases, config)

@@ -44,6 +44,13 @@ def make_inputs(device, **over):
         since=0.01,
         dt=5.0e-4,
         drag_enabled=0,
+        ge_radius=np.zeros((n, 2)),  # [m] ground effect off: the declared model
+        ground_mode=1,  # the z = 0 plane
+        ground_height=0.0,
+        terrain=0,
+        ray_length=2.0,
+        miss_height=1.0e6,
+        min_height_ratio=0.5,
         grad=False,
     )
     d.update({k: v for k, v in over.items() if k != "world_count"})
@@ -78,6 +85,13 @@ def make_inputs(device, **over):
         PWM_CENTER,
         PWM_HALF,
         d["drag_enabled"],
+        arr(d["ge_radius"]),
+        d["ground_mode"],
+        d["ground_height"],
+        wp.uint64(d["terrain"]),
+        d["ray_length"],
+        d["miss_height"],
+        d["min_height_ratio"],
     ]
     outputs = [arr(np.zeros((n, 2))), arr(np.zeros((n, 2))), arr(np.zeros((n, 2))), arr(d["body_f"], wp.spatial_vector)]
     return inputs, outputs, d
@@ -227,3 +241,76 @@ def test_thrust_follows_the_supply_voltage(device):
                                 voltage=volts, voltage_exponent=np.array([1.6, 0.0]))  # fmt: skip
     np.testing.assert_allclose(thrust[:, 0] / thrust[0, 0], (volts / 11.1) ** 1.6, rtol=1e-5)
     np.testing.assert_allclose(thrust[:, 1], thrust[0, 1], rtol=1e-6)  # exponent 0: PWM-only
+
+
+def ground_effect(radius, height, min_ratio=0.5):
+    """Closed form: 1 / (1 - (R / (4 max(z, min_ratio R)))^2)."""
+    z = np.maximum(height, min_ratio * radius)
+    return 1.0 / (1.0 - (radius / (4.0 * z)) ** 2)
+
+
+def test_ground_effect_closed_form(device):
+    """Thrust x 1/(1 - (R/4z)^2) with z the hub height above the plane; clamped at z = R/2 (4/3); R = 0 off.
+
+    Worlds: hub at 0.30, 0.10, 0.02 m (below R/2 = 0.03175 m: clamped) and one with R = 0 on rotor 0."""
+    heights = np.array([0.30, 0.10, 0.02, 0.10])  # [m] hub heights (arm origin 0.03 m below the hub)
+    body_q = np.zeros((12, 7))
+    body_q[:, 6] = 1.0
+    for w, z in enumerate(heights):
+        body_q[3 * w + 1 : 3 * w + 3, 2] = z - 0.03
+    radius = np.full((4, 2), 0.0635)  # [m] the shipped 5 in propeller
+    radius[3, 0] = 0.0
+    common = dict(world_count=4, body_q=body_q, since=0.01, dt=4.0e-3)
+    _, _, off, body_off, _ = launch(device, **common)
+    _, _, on, body_on, _ = launch(device, ge_radius=radius, **common)
+    expected = off * ground_effect(radius, heights[:, None])
+    np.testing.assert_allclose(on, expected, rtol=2e-6)
+    assert on[2, 0] == pytest.approx(off[2, 0] * 4.0 / 3.0, rel=2e-6)  # the clamp
+    assert on[0, 0] / off[0, 0] - 1.0 == pytest.approx(ground_effect(0.0635, 0.3) - 1.0, rel=1e-3)  # +0.28 %
+    assert on[3, 0] == off[3, 0]  # R = 0: bit-identical thrust
+    np.testing.assert_allclose(body_on[1::3, 2], on[:, 0], rtol=1e-6)  # the wrench carries the boosted thrust
+    # No ground (mode 0) or a plane far below: no effect at all.
+    _, _, none, _, _ = launch(device, ge_radius=radius, ground_mode=0, **common)
+    assert np.array_equal(none, off)
+    _, _, low, _, _ = launch(device, ge_radius=radius, ground_height=-1.0e5, **common)
+    np.testing.assert_allclose(low, off, rtol=1e-6)
+
+
+def test_ground_effect_on_terrain_mesh(device):
+    """Mode 2: the hub height is the distance to the terrain mesh straight below (a 0.2 m step under world 0's
+    hubs, open ground at z = 0 under world 1's); off the mesh (no hit within the ray) the effect vanishes."""
+    step = [[-1, -1, 0.2], [1, -1, 0.2], [1, 1, 0.2], [-1, 1, 0.2]]
+    floor = [[2, -1, 0.0], [4, -1, 0.0], [4, 1, 0.0], [2, 1, 0.0]]
+    points = np.array(step + floor, np.float32)
+    tris = np.array([0, 1, 2, 0, 2, 3, 4, 5, 6, 4, 6, 7], np.int32)
+    mesh = wp.Mesh(
+        points=wp.array(points, dtype=wp.vec3, device=device), indices=wp.array(tris, dtype=int, device=device)
+    )
+    body_q = np.zeros((9, 7))
+    body_q[:, 6] = 1.0
+    body_q[1:3] = [0.0, 0.0, 0.27, 0, 0, 0, 1]  # hub 0.30 m: 0.10 m above the step
+    body_q[4:6] = [3.0, 0.0, 0.07, 0, 0, 0, 1]  # hub 0.10 m above the floor
+    body_q[7:9] = [9.0, 0.0, 0.07, 0, 0, 0, 1]  # off the mesh
+    radius = np.full((3, 2), 0.0635)
+    common = dict(world_count=3, body_q=body_q, ge_radius=radius, ground_mode=2, terrain=mesh.id)
+    _, _, on, _, _ = launch(device, **common)
+    _, _, off, _, _ = launch(device, world_count=3, body_q=body_q)
+    np.testing.assert_allclose(on[:2], off[:2] * ground_effect(0.0635, 0.1), rtol=5e-6)
+    assert np.array_equal(on[2], off[2])
+
+
+def test_ground_effect_gradients_match_finite_differences(device):
+    """Adjoints of the ground-effect term (hub 0.08 m above the plane, above the clamp at R/2) w.r.t. the arm
+    pose (its height sets z), the radius and the rest, against central differences."""
+    body_q = np.array([[0, 0, 0, 0, 0, 0, 1.0], [0.0, 0.0, 0.05, 0, 0, 0, 1.0], [0.1, 0.0, 0.06, 0, 0, 0, 1.0]])
+    inputs, outputs, _ = make_inputs(
+        device,
+        world_count=1,
+        body_q=body_q,
+        ge_radius=np.array([[0.0635, 0.08]]),
+        dt=4.0e-3,
+        grad=True,
+    )
+    steps = {"body_q": 1e-3, "ground_effect_radius": 1e-3, "command": 0.5, "thrust_polynomial": 1e-3}
+    outs = ("thrust", "body_f")
+    assert_adjoints_match(rotor_step, (1, 2), inputs, outputs, steps, outs, device, atol=2e-3)

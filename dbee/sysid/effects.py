@@ -16,6 +16,7 @@ vanishes and ``simulate`` returns ``base`` unchanged), which the identification 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -162,6 +163,146 @@ class RotorLag(Effect):
         return np.sign(lagged) * np.abs(lagged) ** self.power_law
 
 
+# RotorTimeConstant -> (table, declared output) of the last table it simulated: a fit evaluates one table
+# for every trial time constant. Keyed on the table object itself (held here, so its id is not reused).
+_DECLARED_OUTPUT: dict = {}
+
+
+@dataclass(frozen=True)
+class RotorTimeConstant(Effect):
+    """The rotor's total first-order lag tau [s], fitted by output error through the simulator's rotor law.
+
+    :class:`RotorLag` adds a second lag in series with the declared one; when the truth is one longer lag,
+    two lags in series only approximate it (a true 0.08 s comes out as 0.03 + 0.057 s). This effect re-runs
+    the rotor kernel's law (dbee/kernels/rotor.py, ``rotor_step``) on the host instead, with tau in place of
+    the declared time constant: per physics step ``physics_dt`` [s], speed += (1 - exp(-dt/tau)) (u - speed),
+    the target u being the previous row's command while ``i * dt < delay`` [s] and the row's own after, then
+    the output curve ``polynomial`` per rotor (poly4 of (pwm - 1500 µs) / 500 µs, highest power first, clipped
+    at 0) of PWM = clip(offset + gain |speed|, limits). ``sample`` "mean" averages the output over the period's
+    physics steps (the one-step thrust: a velocity difference over the period); "end" takes its last step
+    (the rotor power, read at the period's end).
+
+    The prediction is ``base`` times the ratio of that output under tau to the same under ``declared`` (so
+    the voltage factor, ground effect and the arm tilt that ``base`` carries apply unchanged); at tau =
+    ``declared`` it is ``base`` exactly. Columns: ``target`` (n, 2) [rad/s] the rotor speed command in force
+    over each row, ``history`` (n, H, 2) [rad/s] that of the H rows before it (oldest first; at a run's start
+    the run's first command repeated: a run starts at steady state). Every row's start speed is the lag run
+    over its own history from steady state, so rows need not be contiguous (held-out folds, bootstrap
+    resamples); the start error is exp(-H * period / tau): 4e-6 for tau = 0.08 s over H = 50 rows of 20 ms.
+    Bounds: 2 ms (faster than any propeller spin-up; tau > 0 for the exponential) to 0.3 s (three times
+    the 10-100 ms of small-rotor motors; beyond any rotor DoubleBee could carry).
+    """
+
+    output: str = "thrust"
+    declared: float = 0.03  # [s] the asset's dbee:rotor:timeConstant (the null value)
+    delay: float = 0.005  # [s] the kernel's sub-period command delay (dbee:rotor:commandDelay)
+    physics_dt: float = 2.5e-3  # [s] the simulator's physics step
+    decimation: int = 8  # physics steps per control period (row)
+    polynomial: tuple[tuple[float, ...], ...] = ((0.0, 0.0, 0.0, 0.0, 1.0),) * 2  # [N] or [W] per rotor
+    pwm_offset: float = 1000.0  # [µs] eq. omegatopwm
+    pwm_gain: float = 1.0  # [µs·s/rad]
+    pwm_limits: tuple[float, float] = (1000.0, 2000.0)  # [µs]
+    sample: str = "mean"
+    target: str = "rotor_target"
+    history: str = "rotor_history"
+    name = "rotor_lag"
+
+    @property
+    def parameters(self) -> tuple[Parameter, ...]:  # type: ignore[override]
+        return (Parameter("time_constant", "s", 0.002, 0.3, float(self.declared), "total first-order rotor lag"),)
+
+    @property
+    def regressors(self) -> tuple[str, ...]:
+        return (self.target, self.history)
+
+    def _curve(self, speed: np.ndarray) -> np.ndarray:
+        """Output (..., 2) of each rotor at ``speed`` (..., 2) [rad/s]."""
+        pwm = np.clip(self.pwm_offset + self.pwm_gain * np.abs(speed), *self.pwm_limits)
+        x = (pwm - 1500.0) / 500.0  # dbee.calibration.PWM_CENTER, PWM_HALF_RANGE [µs]
+        return np.stack([np.maximum(np.polyval(self.polynomial[k], x[..., k]), 0.0) for k in range(2)], axis=-1)
+
+    def output_of(self, tau: float, target: np.ndarray, history: np.ndarray, delay: float | None = None) -> np.ndarray:
+        """(n,) summed output of both rotors over each row's period under time constant ``tau`` [s] and total
+        command ``delay`` [s] (default: the declared sub-period delay). A delay of q whole periods plus r
+        shifts the commands by q rows and holds the previous one for r of the row's period (the replay's
+        split, Replayer.set_model); the physics step that r ends in blends the two commands by its fraction
+        (the kernel switches at a step boundary: the blend is exact there and continuous in between)."""
+        dt, steps = self.physics_dt, self.decimation
+        period = dt * steps
+        total = self.delay if delay is None else float(delay)
+        shift = int(math.floor(total / period + 1e-9))
+        held = (total - shift * period) / dt  # [physics steps] on the previous command
+        h = history.shape[1] - shift
+        if shift and h < 2:
+            raise EffectError(f"{self.key}: a {total:g} s delay needs more than {history.shape[1]} history rows")
+        if shift:
+            sequence = np.concatenate([history, target[:, None]], axis=1)
+            history, target = sequence[:, :h], sequence[:, h]
+        a = math.exp(-dt / tau)
+        # speed_i = cs_i s + cp_i p + cu_i u over the row's steps i (s its start, p previous, u own command)
+        on_previous = np.clip(held - np.arange(steps), 0.0, 1.0)
+        cs, cp, cu = np.empty(steps), np.empty(steps), np.empty(steps)
+        xs, xp, xu = 1.0, 0.0, 0.0
+        for i in range(steps):
+            xs, xp, xu = a * xs, a * xp + (1.0 - a) * on_previous[i], a * xu + (1.0 - a) * (1.0 - on_previous[i])
+            cs[i], cp[i], cu[i] = xs, xp, xu
+        A = cs[-1]
+        powers = A ** np.arange(h - 1, -1, -1)
+        # The lag over the history from steady state at its oldest command (whose own previous is itself).
+        own = np.matmul(powers, history)
+        previous = np.matmul(powers[1:], history[:, :-1]) + powers[0] * history[:, 0]
+        start = A**h * history[:, 0] + cp[-1] * previous + cu[-1] * own
+        last = history[:, -1]
+        if self.sample == "end":
+            return self._curve(cs[-1] * start + cp[-1] * last + cu[-1] * target).sum(axis=-1)
+        speeds = cs[:, None, None] * start + cp[:, None, None] * last + cu[:, None, None] * target
+        return self._curve(speeds).sum(axis=-1).mean(axis=0)
+
+    def trial(self, value: float) -> tuple[float, float | None]:
+        """(time constant [s], total delay [s] or None: declared) of a trial parameter value."""
+        return value, None
+
+    def simulate(self, params, table, base, starts):
+        value = float(params[0])
+        base = np.asarray(base, dtype=np.float64)
+        if value == self.parameters[0].null:
+            return base.copy()
+        tau, delay = self.trial(value)
+        if not tau > 0.0 or self.sample not in ("mean", "end"):
+            raise EffectError(f"{self.key}: need time_constant > 0 s and sample 'mean' or 'end'")
+        target, history = self.column(table, self.target), self.column(table, self.history)
+        if target.shape != (len(base), 2) or history.ndim != 3 or history.shape[::2] != (len(base), 2):
+            raise EffectError(f"{self.key}: {self.target!r} must be (n, 2) and {self.history!r} (n, H, 2) [rad/s]")
+        cached = _DECLARED_OUTPUT.get(self)
+        if cached is not None and cached[0] is table:
+            old = cached[1]
+        else:  # the declared output of these rows: the same for every value a fit tries
+            old = self.output_of(self.declared, target, history)
+            _DECLARED_OUTPUT.clear()  # one entry: the table being fitted
+            _DECLARED_OUTPUT[self] = (table, old)
+        new = self.output_of(tau, target, history, delay)
+        floor = 1e-9 * max(float(np.max(np.abs(old), initial=0.0)), 1e-12)
+        return np.where(np.abs(old) > floor, base * new / np.where(np.abs(old) > floor, old, 1.0), base + new - old)
+
+
+@dataclass(frozen=True)
+class RotorCommandDelay(RotorTimeConstant):
+    """Extra pure delay d [s] of the rotor command, through the rotor law as :class:`RotorTimeConstant` does
+    (the declared lag and delay, plus d): for outputs sampled too sparsely for :class:`CommandDelay`'s
+    interpolation between rows (the 10 Hz battery's power samples are five 20 ms rows apart), since it
+    delays the per-row command history instead. Bounds as CommandDelay's: 0 to 0.2 s (ESC and autopilot
+    output delays are a few ms to tens of ms); the history must cover 0.2 s plus the lag's settling."""
+
+    name = "command_delay"
+
+    @property
+    def parameters(self) -> tuple[Parameter, ...]:  # type: ignore[override]
+        return (Parameter("delay", "s", 0.0, 0.2, 0.0, "extra pure delay of the rotor command"),)
+
+    def trial(self, value: float) -> tuple[float, float | None]:
+        return self.declared, self.delay + value
+
+
 @dataclass(frozen=True)
 class CommandDelay(Effect):
     """Pure delay d [s] of the command: y(t) = base(t - d), linear between samples, held before a segment.
@@ -305,6 +446,8 @@ class BackEmfTorqueLimit(Effect):
 LIBRARY: tuple[type[Effect], ...] = (
     SupplyVoltage,
     RotorLag,
+    RotorTimeConstant,
+    RotorCommandDelay,
     CommandDelay,
     GroundEffect,
     RotorDragTorque,

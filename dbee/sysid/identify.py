@@ -46,7 +46,7 @@ class Dataset:
     unit: str
     measured: np.ndarray
     declared: np.ndarray
-    columns: Mapping[str, np.ndarray]
+    columns: Mapping[str, np.ndarray]  # name -> (n,) or (n, ...) (e.g. a command history per row)
     segments: np.ndarray
     groups: np.ndarray | None = None
     starts: np.ndarray | None = None  # computed from segments when not given
@@ -59,9 +59,10 @@ class Dataset:
         for label, array in (("segments", self.segments), ("groups", self.groups)):
             if array is not None and np.shape(array) != (n,):
                 raise ValueError(f"Dataset {self.output!r}: {label} must have shape ({n},), got {np.shape(array)}")
-        for name, array in self.columns.items():
-            if np.shape(array) != (n,):
-                raise ValueError(f"Dataset {self.output!r}: column {name!r} has shape {np.shape(array)}, not ({n},)")
+        for name, array in self.columns.items():  # (n,) regressors; (n, ...) for per-row histories
+            if np.ndim(array) < 1 or np.shape(array)[0] != n:
+                shape = np.shape(array)
+                raise ValueError(f"Dataset {self.output!r}: column {name!r} has shape {shape}, not ({n}, ...)")
         if n < 1:
             raise ValueError(f"Dataset {self.output!r}: no rows")
         segments = np.asarray(self.segments)
@@ -278,11 +279,11 @@ def identify(
 ) -> Identification:
     """Select effects from ``library`` that explain ``data``'s residual (see the module docstring).
 
-    ``regressors`` (default: all columns) are screened before and after; ``inputs`` are cross-correlated.
+    ``regressors`` (default: every (n,) column) are screened before and after; ``inputs`` are cross-correlated.
     """
     rng = np.random.default_rng(seed)
     folds = default_folds(data.n, data.starts, data.groups)
-    names = list(data.columns) if regressors is None else list(regressors)
+    names = [k for k, v in data.columns.items() if np.ndim(v) == 1] if regressors is None else list(regressors)
     options = {"starts": data.starts, "folds": folds, "inputs": inputs, "seed": seed, **(screen_options or {})}
     regressor_columns = {k: np.asarray(data.columns[k], dtype=np.float64) for k in names}
     screening_before = screen(data.measured - data.declared, regressor_columns, **options)

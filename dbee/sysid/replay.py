@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import newton
@@ -42,7 +42,15 @@ import numpy as np
 from dbee.deploy import frames
 from dbee.deploy.channels import PassthroughMap
 from dbee.sim import DEFAULT_ASSET, ROTOR, SimConfig, Simulator
-from dbee.sysid.effects import CommandDelay, Effect, GroundEffect, RotorLag, SupplyVoltage
+from dbee.sysid.effects import (
+    CommandDelay,
+    Effect,
+    GroundEffect,
+    RotorCommandDelay,
+    RotorLag,
+    RotorTimeConstant,
+    SupplyVoltage,
+)
 from dbee.sysid.identify import Dataset, Identification, identify, rmse
 from dbee.sysid.logs import LogError, LogSeries, align, read_log
 
@@ -54,6 +62,10 @@ REGIMES = ("ground", "climbing", "airborne")
 # That chatter is chaotic and no log holds it, so a replay or truth run at a coarser step disagrees with
 # itself by ~0.08 m / 0.8 m/s over 0.4 s windows and biases thrust identification (the arms tilt the thrust).
 MAX_PHYSICS_DT = 2.5e-3
+# [s] command history each identification row carries for the rotor-lag fit (RotorTimeConstant): its start
+# speed is the lag run over this history from steady state, off by exp(-HISTORY_S / tau) of the speed change
+# over it: 4e-6 at the truth's 0.08 s, 4 % at the fit's upper bound 0.3 s (where no fit ends up).
+ROTOR_HISTORY_S = 1.0
 
 
 class ReplayError(ValueError):
@@ -604,21 +616,58 @@ def _transform(body_q: np.ndarray, point: np.ndarray) -> np.ndarray:
 # datasets and analysis
 
 
-def thrust_library() -> list[Effect]:
-    """Candidates on the thrust output: supply voltage, rotor lag, command delay, ground effect."""
-    return [SupplyVoltage("thrust"), RotorLag("thrust"), CommandDelay("thrust"), GroundEffect("thrust")]
+def rotor_time_constant(replayer: Replayer, output: str) -> RotorTimeConstant:
+    """The total-rotor-lag candidate on ``output`` ("thrust": the period mean of the thrust polynomial;
+    "power": the rotor power polynomial at the period's end), with the replayer's declared time constant,
+    kernel delay, physics step and PWM map: the rotor kernel's law, re-run on the host."""
+    robot, params = replayer.robot, replayer.sim.params
+    polynomial = robot.thrust_polynomial if output == "thrust" else robot.power_polynomial
+    return RotorTimeConstant(
+        output, declared=float(params.rotor_time_constant.numpy()[0]), delay=float(params.rotor_delay.numpy()[0]),
+        physics_dt=replayer.config.physics_dt, decimation=replayer.sim.decimation,
+        polynomial=tuple(tuple(float(c) for c in row) for row in polynomial), pwm_offset=float(robot.pwm_offset),
+        pwm_gain=float(robot.pwm_gain), pwm_limits=tuple(float(x) for x in robot.pwm_limits),
+        sample="mean" if output == "thrust" else "end",
+    )  # fmt: skip
 
 
-def power_library() -> list[Effect]:
-    """Candidates on the power output (shaft power ∝ speed³: lag power law 3)."""
-    return [SupplyVoltage("power"), RotorLag("power", power_law=3.0), CommandDelay("power")]
+def thrust_library(replayer: Replayer | None = None) -> list[Effect]:
+    """Candidates on the thrust output: supply voltage, rotor lag, command delay, ground effect. With a
+    ``replayer`` the rotor lag is its total time constant through the rotor law (:class:`RotorTimeConstant`,
+    needs the "rotor_target"/"rotor_history" columns); without, an extra lag in series (:class:`RotorLag`)."""
+    lag = rotor_time_constant(replayer, "thrust") if replayer is not None else RotorLag("thrust")
+    return [SupplyVoltage("thrust"), lag, CommandDelay("thrust"), GroundEffect("thrust")]
+
+
+def power_library(replayer: Replayer | None = None) -> list[Effect]:
+    """Candidates on the power output (as :func:`thrust_library`, the delay too through the rotor law:
+    :class:`RotorCommandDelay`; without a replayer, shaft power ∝ speed³: lag power law 3)."""
+    if replayer is None:
+        return [SupplyVoltage("power"), RotorLag("power", power_law=3.0), CommandDelay("power")]
+    # The power rows are the 10 Hz battery samples, five rows apart: CommandDelay's interpolation between rows
+    # cannot delay them by 20 ms; RotorCommandDelay delays each row's command history instead.
+    lag = rotor_time_constant(replayer, "power")
+    return [SupplyVoltage("power"), lag, RotorCommandDelay(**{f.name: getattr(lag, f.name) for f in fields(lag)})]
+
+
+def rotor_history(flight: Flight, target: np.ndarray, rows: int) -> np.ndarray:
+    """(n, rows, 2) [rad/s] the rotor commands ``target`` (n, 2) of the ``rows`` rows before each row, oldest
+    first, the run's first command repeated before its start (a run starts at steady state)."""
+    runs = flight.runs
+    index = np.arange(len(flight))
+    first = np.array([np.flatnonzero(runs == r)[0] for r in np.unique(runs)])[np.searchsorted(np.unique(runs), runs)]
+    back = index[:, None] - np.arange(rows, 0, -1)[None, :]
+    return target[np.maximum(back, first[:, None])]
 
 
 def datasets(flight: Flight, predicted: dict[str, np.ndarray], regimes: np.ndarray, reference_voltage: float,
-             mass: float) -> dict[str, Dataset]:  # fmt: skip
+             mass: float, rotor_target: np.ndarray | None = None,
+             history_rows: int = 50) -> dict[str, Dataset]:  # fmt: skip
     """Identification data: measured vs one-step predicted "thrust" [N] (airborne rows) and rotor "power" [W]
     (rows with a battery sample at t_{k+1}: V*I minus the declared wheel power, so that an effect on the
-    rotors is not diluted by the wheel drives); the measurement of row k is the sample at k+1."""
+    rotors is not diluted by the wheel drives); the measurement of row k is the sample at k+1. With
+    ``rotor_target`` (n, 2) [rad/s] (the rotor commands in force per row), the columns "rotor_target" and
+    "rotor_history" (its ``history_rows`` rows before each row, :func:`rotor_history`) are added."""
     n = len(flight)
     nxt = np.arange(1, n)
     same = flight.segment[nxt] == flight.segment[nxt - 1]
@@ -626,6 +675,9 @@ def datasets(flight: Flight, predicted: dict[str, np.ndarray], regimes: np.ndarr
     voltage = row_voltage(flight, predicted["power"] + predicted["wheel_power"], reference_voltage)
     columns = {"time": flight.time, "voltage": voltage, "reference_voltage": np.full(n, reference_voltage),
                "rotor_height": predicted["rotor_height"]}  # fmt: skip
+    if rotor_target is not None:
+        columns["rotor_target"] = np.asarray(rotor_target, np.float64)
+        columns["rotor_history"] = rotor_history(flight, columns["rotor_target"], history_rows)
     out = {}
     wheel_next = np.append(predicted["wheel_power"][:-1], np.nan)  # declared wheel power at each row's end
     measured = {"thrust": mass * flight.specific_force[:, 2], "power": flight.power - np.roll(wheel_next, 1)}
@@ -681,8 +733,8 @@ def _model_terms(identifications: dict[str, Identification]) -> dict[str, float]
                 terms[f"{output}_exponent"] = e.parameters["exponent"]
             elif e.name == "command_delay" and "extra_delay" not in terms:
                 terms["extra_delay"] = e.parameters["delay"]
-            elif e.name == "rotor_lag" and "time_constant_extra" not in terms:
-                terms["time_constant_extra"] = e.parameters["time_constant"]
+            elif e.name == "rotor_lag" and "time_constant" not in terms:
+                terms["time_constant"] = e.parameters["time_constant"]  # the total (RotorTimeConstant)
             elif e.name == "ground_effect":
                 terms["ground_effect_radius"] = e.parameters["radius"]
     return terms
@@ -701,11 +753,13 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
     predicted = replayer.one_step(flight)
     timings["one_step"] = _time.perf_counter() - t0
     v_ref = float(replayer.robot.reference_voltage[0])
-    data = datasets(flight, predicted, regimes, v_ref, replayer.mass)
+    target = np.abs(replayer.applied_commands(flight)[:, ROTOR : ROTOR + 2])
+    history = int(round(ROTOR_HISTORY_S / replayer.sim.control_dt))
+    data = datasets(flight, predicted, regimes, v_ref, replayer.mass, target, history)
     t0 = _time.perf_counter()
     idents = {}
     for output, ds in data.items():
-        library = thrust_library() if output == "thrust" else power_library()
+        library = thrust_library(replayer) if output == "thrust" else power_library(replayer)
         idents[output] = identify(ds, library, regressors=["voltage", "rotor_height", "time"],
                                   bootstrap=cfg.bootstrap, seed=cfg.seed)  # fmt: skip
     timings["identify"] = _time.perf_counter() - t0
@@ -724,11 +778,9 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
     ms_before = replayer.multi_step(flight)
     multi = {}
     if terms:
-        tau0 = float(replayer.nominal["rotor_time_constant"][0])
         replayer.set_model(extra_delay=terms.get("extra_delay", 0.0), thrust_exponent=terms.get("thrust_exponent"),
-                           power_exponent=terms.get("power_exponent"),
-                           time_constant=tau0 + terms["time_constant_extra"] if "time_constant_extra" in terms
-                           else None, ground_effect_radius=terms.get("ground_effect_radius"))  # fmt: skip
+                           power_exponent=terms.get("power_exponent"), time_constant=terms.get("time_constant"),
+                           ground_effect_radius=terms.get("ground_effect_radius"))  # fmt: skip
         ms_after = replayer.multi_step(flight)
         replayer.set_model()
     else:

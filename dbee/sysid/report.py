@@ -303,7 +303,8 @@ FLIGHT_TERMS = {
     "thrust_exponent": ("dbee:rotor:thrustVoltageExponent", "-", "the identified exponent"),
     "power_exponent": ("dbee:rotor:powerVoltageExponent", "-", "the identified exponent"),
     "extra_delay": ("dbee:rotor:commandDelay", "s", "declared delay + identified extra delay"),
-    "time_constant_extra": ("dbee:rotor:timeConstant", "s", "declared time constant + identified extra lag"),
+    "time_constant": ("dbee:rotor:timeConstant", "s", "the identified total time constant"),
+    "ground_effect_radius": ("dbee:rotor:groundEffectRadius", "m", "the identified effective rotor radius"),
 }
 REGIME_COLOURS = {"ground": "tab:brown", "climbing": "tab:green", "airborne": "tab:purple"}
 
@@ -317,12 +318,13 @@ def flight_asset_edits(analysis, asset_path: Path) -> dict:
     (dbee.asset.validate_stage); replay applies the whole periods by shifting the logged command, which the
     simulator has no asset term for. Such a term is listed under ``not_storable`` with the reason.
     """
-    from dbee.asset import list_parameters, open_stage  # pxr is heavy; only --asset needs it
+    from dbee.asset import OPTIONAL_ATTRIBUTES, list_parameters, open_stage  # pxr is heavy; only --asset needs it
 
     stage = open_stage(asset_path)
-    present = {e.attribute for e in list_parameters(stage)}
-    nominal = {"extra_delay": analysis.nominal.get("rotor_delay", 0.0),
-               "time_constant_extra": analysis.nominal.get("rotor_time_constant", 0.0)}  # fmt: skip
+    # Optional attributes (an effect the base asset leaves off, e.g. dbee:rotor:groundEffectRadius) are
+    # authored by the override itself (dbee.asset.write_override): never "missing".
+    present = {e.attribute for e in list_parameters(stage)} | {spec.name for spec, _ in OPTIONAL_ATTRIBUTES}
+    nominal = {"extra_delay": analysis.nominal.get("rotor_delay", 0.0)}
     period = analysis.nominal.get("control_period", math.inf)
     edits, specs, not_storable, values = {}, [], [], {}
     for term, identified in analysis.model.items():

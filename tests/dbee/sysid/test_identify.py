@@ -22,6 +22,7 @@ from dbee.sysid.effects import (
     RollingResistance,
     RotorDragTorque,
     RotorLag,
+    RotorTimeConstant,
     SupplyVoltage,
     linear_recurrence,
 )
@@ -150,6 +151,52 @@ def test_lag_and_delay_match_closed_forms():
     got = CommandDelay().simulate([0.03], {"time": two}, signal, starts2)
     expected = np.where(two >= 0.03, np.sin(2 * np.pi * 1.5 * (two - 0.03)) + 2.0, 2.0)
     np.testing.assert_allclose(got, expected, atol=2e-3)  # linear interpolation between 10 ms samples
+
+
+def _rotor_law(command: np.ndarray, tau: float, effect: RotorTimeConstant) -> np.ndarray:
+    """Per row (n,): the rotor kernel's law step by step (dbee/kernels/rotor.py), summed over both rotors and
+    averaged over the row's physics steps, from steady state on the first command."""
+    dt, speed, previous, out = effect.physics_dt, command[0].copy(), command[0], []
+    for u in command:
+        total = 0.0
+        for i in range(effect.decimation):
+            speed = speed + (1.0 - math.exp(-dt / tau)) * (np.where(i * dt < effect.delay, previous, u) - speed)
+            total += effect._curve(speed).sum()
+        out.append(total / effect.decimation)
+        previous = u
+    return np.array(out)
+
+
+def test_rotor_time_constant_reruns_the_rotor_law():
+    """The total-lag effect re-runs the kernel's lag (with its sub-period delay) under a new time constant:
+    from the declared law's output it reproduces a 0.08 s rotor's to float64 rounding plus the history's
+    exp(-1 s / 0.08 s) start error, on any subset of rows; identification recovers 0.08 s within its interval
+    where a second lag in series (RotorLag) does not reach a single longer lag."""
+    from dbee.sysid.replay import Flight, rotor_history
+
+    effect = RotorTimeConstant(polynomial=((0.0, 0.0, 0.5, 2.0, 1.5),) * 2, pwm_offset=1000.0, pwm_gain=1.5)
+    rng = np.random.default_rng(7)
+    n = 400
+    levels = rng.uniform(250.0, 450.0, (n // 10, 2))  # [rad/s] commands held for 10 rows (0.2 s)
+    command = np.repeat(levels, 10, axis=0) + rng.normal(0.0, 5.0, (n, 2))
+    declared, truth = _rotor_law(command, 0.03, effect), _rotor_law(command, 0.08, effect)
+    flight = Flight(*(np.zeros(n) for _ in range(2)), *(np.zeros((n, 3)) for _ in range(2)), np.zeros((n, 3)),
+                    *(np.zeros((n, 3)) for _ in range(2)), np.zeros(n), np.zeros(n),
+                    segment=np.zeros(n, int))  # fmt: skip
+    columns = {"rotor_target": command, "rotor_history": rotor_history(flight, command, 50)}
+    starts = np.zeros(n, bool)
+    starts[0] = True
+    assert effect.parameters[0].null == 0.03
+    np.testing.assert_array_equal(effect.simulate([0.03], columns, declared, starts), declared)
+    got = effect.simulate([0.08], columns, declared, starts)
+    np.testing.assert_allclose(got[50:], truth[50:], rtol=1e-5)  # full history: the law itself
+    assert np.max(np.abs(truth - declared)) > 100 * np.max(np.abs(got[50:] - truth[50:]))
+    data = Dataset("thrust", "N", truth + rng.normal(0.0, 0.02, n), declared, columns, np.arange(n) // 40)
+    result = identify(data.take(np.arange(50, n)), [effect, RotorLag()], bootstrap=40)
+    (e,) = result.effects
+    lo, hi = e.intervals["time_constant"]
+    assert (e.name, e.output) == ("rotor_lag", "thrust") and lo <= 0.08 <= hi
+    assert e.parameters["time_constant"] == pytest.approx(0.08, abs=0.003)
 
 
 def test_minimise_scalar_finds_interior_and_bound_minima():

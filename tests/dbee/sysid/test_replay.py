@@ -89,12 +89,15 @@ def test_supply_voltage_named_and_recovered(analyses):
 
 
 def test_command_delay_named_and_recovered(analyses):
+    """Named on thrust and on power (there through the rotor law on each row's command history,
+    RotorCommandDelay: the 10 Hz power samples are too sparse for interpolation between rows), not as a
+    lag. Measured: power 0.0199 s [0.0187, 0.0206], held-out 2.19 -> 0.57 W."""
     found = _effects(analyses["command_delay"])
-    assert list(found) == [("thrust", "command_delay")]
-    e = found[("thrust", "command_delay")]
-    lo, hi = e["intervals"]["delay"]
-    assert lo <= 0.02 <= hi  # truth: outputs one 20 ms control period late
-    assert e["error_after"] < 0.8 * e["error_before"]
+    assert list(found) == [("thrust", "command_delay"), ("power", "command_delay")]
+    for e in found.values():
+        lo, hi = e["intervals"]["delay"]
+        assert lo <= 0.02 <= hi  # truth: outputs one 20 ms control period late
+        assert e["error_after"] < 0.8 * e["error_before"]
     for metric in ("height_rmse", "vertical_speed_rmse"):
         multi = analyses["command_delay"].multi_step[metric]
         assert multi["after"] < 0.7 * multi["before"]  # measured 5.1 -> 2.5 mm, 0.026 -> 0.014 m/s

@@ -55,36 +55,45 @@ def test_ground_effect_named_and_recovered(analyses):
     _multi_step_drops(a, 0.85)
 
 
-def test_rotor_lag_named_and_errors_drop(analyses):
-    """A slower rotor than declared: rotor_lag on thrust (and on power, speed^3), nothing else. Measured: extra
-    lag 0.057 s [0.053, 0.061] on thrust; one-step thrust 0.135 -> 0.062 N, power 3.7 -> 1.5 W; multi-step
-    11.1 -> 2.8 mm, 0.068 -> 0.016 m/s (the "after" replay runs the kernel at 0.03 + 0.057 s)."""
+def test_rotor_lag_named_and_recovered(analyses):
+    """A slower rotor than declared: rotor_lag on thrust (and on power), nothing else, its parameter the
+    TOTAL time constant fitted through the rotor kernel's law (RotorTimeConstant: null = the declared 0.03 s),
+    the truth's 0.08 s inside its interval. (A second lag in series with the declared one, RotorLag, only
+    approximates one longer lag: it gave 0.03 + 0.057 s [0.053, 0.061], the truth outside.) Measured: thrust
+    0.0799 s [0.0762, 0.0819], power 0.0789 s [0.0780, 0.0810]; one-step thrust 0.135 -> 0.039 N (the noise
+    floor), power 3.7 -> 0.56 W; multi-step 11.1 -> 2.3 mm, 0.068 -> 0.014 m/s."""
     a = analyses["rotor_lag"]
     found = _effects(a)
     assert ("thrust", "rotor_lag") in found
     assert {name for _, name in found} == {"rotor_lag"}
     for e in found.values():
         assert e["error_after"] < 0.6 * e["error_before"]
-    extra = found[("thrust", "rotor_lag")]["parameters"]["time_constant"]
-    declared = a.nominal["rotor_time_constant"]
-    # The total lag the replay then runs is within 15 % of the truth's (measured +9 %: see the xfail below).
-    assert declared + extra == pytest.approx(TRUE_TIME_CONSTANT, rel=0.15)
+        assert e["intervals"]["time_constant"][0] > a.nominal["rotor_time_constant"]  # the null is excluded
+    e = found[("thrust", "rotor_lag")]
+    lo, hi = e["intervals"]["time_constant"]
+    assert lo <= TRUE_TIME_CONSTANT <= hi
+    assert e["parameters"]["time_constant"] == pytest.approx(TRUE_TIME_CONSTANT, rel=0.05)
+    assert a.model == {"time_constant": pytest.approx(e["parameters"]["time_constant"])}
     _multi_step_drops(a, 0.5)
 
 
-SERIES_LAG = (
-    "RotorLag (dbee.sysid.effects) fits a second first-order lag in series with the declared 0.03 s one; the "
-    "truth is one 0.08 s lag, which two lags in series only approximate: the extra lag comes out 0.057 s "
-    "[0.053, 0.061], the truth's 0.05 s outside"
-)
+def test_ground_effect_becomes_an_asset_edit(analyses, tmp_path):
+    """The identified effective radius becomes dbee:rotor:groundEffectRadius on both arms (an optional
+    attribute the shipped asset leaves unauthored: the override authors it), and the simulator loads it."""
+    import json
 
+    from dbee.asset import load_robot_params, open_stage
+    from dbee.sysid.report import write_flight_report
 
-@pytest.mark.xfail(strict=True, reason=SERIES_LAG)
-def test_rotor_lag_parameter_within_its_interval(analyses):
-    a = analyses["rotor_lag"]
-    e = _effects(a)[("thrust", "rotor_lag")]
-    lo, hi = e["intervals"]["time_constant"]
-    assert lo <= TRUE_TIME_CONSTANT - a.nominal["rotor_time_constant"] <= hi
+    a = analyses["ground_effect"]
+    radius = _effects(a)[("thrust", "ground_effect")]["parameters"]["radius"]
+    written = write_flight_report(a, tmp_path / "ge", DEFAULT_ASSET)
+    edits = json.loads(written["asset_edits"].read_text())
+    assert set(edits["edits"]) == {f"{arm}.dbee:rotor:groundEffectRadius" for arm in ("left_arm", "right_arm")}
+    assert edits["missing_attributes"] == [] and edits["not_storable"] == []
+    assert all(float(v) == pytest.approx(radius, rel=1e-5) for v in edits["edits"].values())
+    robot = load_robot_params(open_stage(written["override"]))
+    assert robot.ground_effect_radius == pytest.approx((radius, radius), rel=1e-5)
 
 
 def test_ground_effect_asset_attribute_enters_the_simulation(tmp_path):

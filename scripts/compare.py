@@ -143,7 +143,9 @@ def plot(runs: dict[str, list[list[dict]]], path: Path) -> None:
         axes[row_i, 0].set_ylabel(title)
     axes[-1, 0].set_xlabel("wall time [s]")
     axes[-1, 1].set_xlabel("environment steps")
-    axes[0, 0].legend()
+    for ax in axes[:, 0]:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
     fig.suptitle("PPO vs SHAC vs refinement (one line per seed)")
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")

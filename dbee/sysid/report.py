@@ -271,23 +271,27 @@ def asset_edits(analysis: BenchAnalysis, asset_path: Path) -> dict:
     }
 
 
+def _write_asset_edits(edits: dict, asset: str | Path, out: Path, written: dict[str, Path]) -> dict:
+    """Write ``out/asset_edits.json`` and, when every edit has its attribute, the override layer
+    ``<asset stem>_sysid.usda``; records both in ``written`` and returns ``edits``."""
+    if edits["edits"] and not edits["missing_attributes"]:
+        from dbee.asset import write_override
+
+        target = out / f"{Path(asset).stem}_sysid.usda"
+        write_override(asset, edits["edits"], target)
+        edits["written_override"], written["override"] = str(target), target
+    write_text(out / "asset_edits.json", json.dumps(edits, indent=2) + "\n")
+    written["asset_edits"] = out / "asset_edits.json"
+    return edits
+
+
 def write_report(analysis: BenchAnalysis, out: str | Path, asset: str | Path | None = None) -> dict[str, Path]:
     """Write report.md, summary.json, the plots and (with ``asset``) asset_edits.json into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     plots = plot_files(analysis, out)
     written = {p: out / p for p in plots}
-    edits = None
-    if asset is not None:
-        edits = asset_edits(analysis, Path(asset))
-        if edits["edits"] and not edits["missing_attributes"]:
-            from dbee.asset import write_override
-
-            target = out / f"{Path(asset).stem}_sysid.usda"
-            write_override(asset, edits["edits"], target)
-            edits["written_override"], written["override"] = str(target), target
-        write_text(out / "asset_edits.json", json.dumps(edits, indent=2) + "\n")
-        written["asset_edits"] = out / "asset_edits.json"
+    edits = None if asset is None else _write_asset_edits(asset_edits(analysis, Path(asset)), asset, out, written)
     write_text(out / "summary.json", json.dumps(summary(analysis), indent=2) + "\n")
     write_text(out / "report.md", report_markdown(analysis, plots, edits))
     written["summary"], written["report"] = out / "summary.json", out / "report.md"
@@ -458,15 +462,7 @@ def write_flight_report(analysis, out: str | Path, asset: str | Path | None = No
     written = {p: out / p for p in plots}
     edits = None
     if asset is not None:
-        edits = flight_asset_edits(analysis, Path(asset))
-        if edits["edits"] and not edits["missing_attributes"]:
-            from dbee.asset import write_override
-
-            target = out / f"{Path(asset).stem}_sysid.usda"
-            write_override(asset, edits["edits"], target)
-            edits["written_override"], written["override"] = str(target), target
-        write_text(out / "asset_edits.json", json.dumps(edits, indent=2) + "\n")
-        written["asset_edits"] = out / "asset_edits.json"
+        edits = _write_asset_edits(flight_asset_edits(analysis, Path(asset)), asset, out, written)
     write_text(out / "summary.json", json.dumps(analysis.summary(), indent=2, default=float) + "\n")
     write_text(out / "report.md", flight_markdown(analysis, plots, edits))
     written["summary"], written["report"] = out / "summary.json", out / "report.md"

@@ -155,6 +155,11 @@ def test_write_override_layer(base_copy, tmp_path, device):
         assert layer.GetPrimAtPath(path).specifier == Sdf.SpecifierOver, f"{path} is not an over"
     authored = {str(p) for p in _authored_properties(layer)}
     assert authored == {"/DoubleBee/base.physics:mass", "/DoubleBee/joints/left_tilt_joint.dbee:servo:kp"}
+    # The layer carries the base's stage metadata: without it USD opens it Y-up in centimetres.
+    base_layer = Sdf.Layer.FindOrOpen(str(base_copy))
+    for key in ("upAxis", "metersPerUnit", "kilogramsPerUnit"):
+        assert layer.pseudoRoot.GetInfo(key) == base_layer.pseudoRoot.GetInfo(key), key
+    assert layer.defaultPrim == base_layer.defaultPrim
 
     # The pair moves together: relative sublayer still resolves after moving both folders.
     moved = tmp_path / "moved"

@@ -142,12 +142,18 @@ def test_evaluate_refuses_a_bad_supply_voltage(tmp_path, capsys, value):
     assert "--supply-voltage" in capsys.readouterr().err
 
 
-def test_evaluate_refuses_a_layer_without_stage_metadata(tmp_path, sysid_dir, capsys):
-    """write_override's layer alone opens Y-up in centimetres; evaluating it would turn the robot."""
-    args = evaluate.parse_args(["--asset", str(sysid_dir / "doublebee_sysid.usda"), "--out", str(tmp_path)])
-    from pxr import Usd, UsdGeom
+def test_evaluate_refuses_a_layer_without_stage_metadata(tmp_path, capsys):
+    """A hand-made layer over the asset without upAxis/metersPerUnit opens Y-up in centimetres; evaluating it
+    would turn the robot (write_override's layers carry the base's metadata, checked in tests/dbee)."""
+    from pxr import Sdf, Usd, UsdGeom
 
-    if UsdGeom.GetStageUpAxis(Usd.Stage.Open(str(sysid_dir / "doublebee_sysid.usda"))) == "Z":
-        pytest.skip("dbee.asset.write_override now copies the stage metadata")
+    from dbee.sim import DEFAULT_ASSET
+
+    bare = tmp_path / "bare_override.usda"
+    layer = Sdf.Layer.CreateNew(str(bare))
+    layer.subLayerPaths.append(str(DEFAULT_ASSET))
+    layer.Save()
+    assert UsdGeom.GetStageUpAxis(Usd.Stage.Open(str(bare))) == "Y"
+    args = evaluate.parse_args(["--asset", str(bare), "--out", str(tmp_path / "out")])
     assert evaluate.main(args) == 2
     assert "opens Y-up" in capsys.readouterr().err

@@ -132,6 +132,43 @@ OPTIONAL_ATTRIBUTES: tuple[tuple[AttributeSpec, object], ...] = (
         ),
         0.0,
     ),
+    (
+        AttributeSpec(
+            "dbee:rotor:dragTorqueEnabled",
+            "arm",
+            "Bool",
+            "-",
+            "apply the rotor drag reaction torque -s*k*T about each rotor axis (k = dbee:rotor:dragTorqueCoefficient, "
+            "s = dbee:rotor:spinDirection, T the thrust); false (or unauthored) = the paper's model without it; the "
+            "simulator ORs it with SimConfig.rotor_drag_torque; one kernel switch, so both arms must agree",
+        ),
+        False,
+    ),
+    (
+        AttributeSpec(
+            "dbee:wheel:torqueSpeedSlope",
+            "wheel_joint",
+            "Double",
+            "N*m*s/rad",
+            "back-EMF torque-speed slope b = k_t*k_e/R of the wheel motor: torque limited to [-tau_s - b*w, "
+            "tau_s - b*w], tau_s = dbee:wheel:torqueLimit, w the encoder speed; 0 (or unauthored) = the constant "
+            "limit (dbee.sysid.effects.BackEmfTorqueLimit identifies it)",
+        ),
+        0.0,
+    ),
+    (
+        AttributeSpec(
+            "dbee:wheel:rollingResistance",
+            "wheel_joint",
+            "Double",
+            "-",
+            "rolling-resistance coefficient C_rr: torque -C_rr*N*r*clamp(w/w_db, -1, 1) on the wheel about its "
+            "axle, N the quasi-static normal load (weight less vertical thrust, half per wheel on the ground), r the "
+            "wheel radius, w its rolling rate; 0 (or unauthored) = off (dbee.sysid.effects.RollingResistance "
+            "identifies it)",
+        ),
+        0.0,
+    ),
 )
 
 
@@ -408,6 +445,12 @@ class RobotParams:
     total_mass: float  # [kg]
     # [m] Cheeseman-Bennett effective rotor radius (dbee:rotor:groundEffectRadius); 0: no ground effect
     ground_effect_radius: tuple[float, float] = (0.0, 0.0)
+    # [-] rotor drag reaction torque switched on by the asset (dbee:rotor:dragTorqueEnabled, both arms); False: off
+    drag_torque_enabled: bool = False
+    # [N·m·s/rad] back-EMF torque-speed slope of the wheel motors (dbee:wheel:torqueSpeedSlope); 0: constant limit
+    wheel_torque_speed_slope: tuple[float, float] = (0.0, 0.0)
+    # [-] wheel rolling-resistance coefficient (dbee:wheel:rollingResistance); 0: none
+    wheel_rolling_resistance: tuple[float, float] = (0.0, 0.0)
 
     def thrust(self, pwm: float, side: int = 0) -> float:
         """Static thrust [N] of one rotor at ``pwm`` [µs] (host-side, for checks and hover estimates)."""
@@ -474,6 +517,14 @@ def load_robot_params(stage: Usd.Stage) -> RobotParams:
         total_mass=mass,
         ground_effect_radius=tuple(
             float(_get_optional(stage, p, "dbee:rotor:groundEffectRadius")) for p in _prim_paths("arm")
+        ),
+        # validate_stage checked that both arms agree
+        drag_torque_enabled=bool(_get_optional(stage, _prim_paths("arm")[0], "dbee:rotor:dragTorqueEnabled")),
+        wheel_torque_speed_slope=tuple(
+            float(_get_optional(stage, p, "dbee:wheel:torqueSpeedSlope")) for p in _prim_paths("wheel_joint")
+        ),
+        wheel_rolling_resistance=tuple(
+            float(_get_optional(stage, p, "dbee:wheel:rollingResistance")) for p in _prim_paths("wheel_joint")
         ),
     )
 
@@ -556,7 +607,10 @@ def _parse_value(attr: Usd.Attribute, text: str):
     if scalar == Sdf.ValueTypeNames.String:
         return text
     if scalar == Sdf.ValueTypeNames.Bool:
-        return text.lower() in ("1", "true", "yes")
+        word = text.strip().lower()
+        if word not in ("1", "true", "yes", "on", "0", "false", "no", "off"):
+            raise ValueError(f"{text!r} is not a boolean (true/false, 1/0, yes/no, on/off)")
+        return word in ("1", "true", "yes", "on")
     return float(text)
 
 
@@ -649,10 +703,18 @@ def validate_stage(stage: Usd.Stage) -> None:
         for path in _prim_paths(spec.prim):
             _get(stage, path, spec.name)
     for spec, _ in OPTIONAL_ATTRIBUTES:
-        for path in _prim_paths(spec.prim):
-            value = _get_optional(stage, path, spec.name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise AssetError(f"{path}.{spec.name} = {value}: must be a finite length >= 0 m (0: effect off)")
+        values = {path: _get_optional(stage, path, spec.name) for path in _prim_paths(spec.prim)}
+        for path, value in values.items():
+            if spec.type_name == "Bool":
+                if not isinstance(value, bool):
+                    raise AssetError(f"{path}.{spec.name} = {value!r}: must be a bool (false: effect off)")
+            elif not (math.isfinite(value) and value >= 0.0):
+                raise AssetError(f"{path}.{spec.name} = {value}: must be finite and >= 0 {spec.unit} (0: effect off)")
+        if spec.type_name == "Bool" and len(set(values.values())) > 1:
+            where = ", ".join(f"{path} = {value}" for path, value in values.items())
+            raise AssetError(
+                f"{spec.name} differs between prims ({where}): the simulator has one switch; set it on both"
+            )
     for side in SIDES:
         path = f"{ROOT}/{side}_arm"
         lo_valid, hi_valid = _get(stage, path, "dbee:rotor:validPwmRange")

@@ -166,9 +166,14 @@ class EpisodeRecord:
 def evaluate(
     task: StairTask, controller: Controller, episodes: int, progress: bool = True, progress_every_s: float = 5.0
 ) -> dict:
-    """Run ``controller`` in ``task`` until ``episodes`` episodes have finished (counted per world as they
-    end); returns the summary (see :func:`summarize`). Without the terrain curriculum, worlds are spread
-    over the difficulty levels round-robin (the task keeps a world's level between episodes)."""
+    """Run ``controller`` in ``task`` until ``episodes`` episodes have finished; returns the summary (see
+    :func:`summarize`). Without the terrain curriculum, worlds are spread over the difficulty levels
+    round-robin (the task keeps a world's level between episodes).
+
+    Each world contributes a fixed quota of its first episodes (``episodes`` spread evenly over the worlds:
+    with as many episodes as worlds, one each). Counting episodes as they end, whichever world they come
+    from, would over-sample short ones: a world that fails in 1 s would be counted several times while a
+    slow success in another world is still running, biasing the success rate and the per-level counts."""
     if episodes < 1:
         raise ValueError(f"episodes = {episodes}: need at least one")
     n = task.world_count
@@ -178,6 +183,8 @@ def evaluate(
     controller.reset(None)
     obs, _ = task.reset()
     records: list[EpisodeRecord] = []
+    quota = np.full(n, episodes // n) + (np.arange(n) < episodes % n)  # episodes each world contributes
+    counted = np.zeros(n, dtype=np.int64)
     started = last_report = time.monotonic()
     steps = 0
     while len(records) < episodes:
@@ -193,8 +200,9 @@ def evaluate(
             reasons, energy = task.last_reason.numpy(), task.last_energy.numpy()
             lengths = task.last_length.numpy()
             for w in np.flatnonzero(done):
-                if len(records) == episodes:
-                    break
+                if counted[w] >= quota[w]:
+                    continue  # this world's quota is full: later episodes would over-sample short ones
+                counted[w] += 1
                 reason = END_REASONS[int(reasons[w])]
                 if reason == "timeout" and flags[w, 0] != flags[w, 1]:
                     reason = "timeout_asymmetric_contact"

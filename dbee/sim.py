@@ -48,6 +48,16 @@ GROUND_RAY_LENGTH = 2.0
 # [m] height used where nothing lies under a hub (no ground, or off the terrain): (R/4z)^2 rounds to 0 in float32.
 GROUND_MISS_HEIGHT = 1.0e6
 GROUND_NONE, GROUND_PLANE, GROUND_MESH = 0, 1, 2  # kernel ground modes: none, the z = 0 plane, the terrain mesh
+# Wheel rolling resistance (dbee.kernels.drives.wheel_step), on where ActuatorParams.wheel_rolling_resistance > 0:
+# [m/s] rolling speed below which sign(w) becomes the ramp w / deadband: dbee.sysid.effects.RollingResistance's
+# default deadband (1e-3) read as a contact-point speed, far below any commanded motion (20 rad/s = 0.6 m/s), and
+# a ramp rather than a jump so a resting wheel does not chatter. The kernel takes it as w_db = this / r [rad/s].
+ROLLING_DEADBAND_SPEED = 1.0e-3
+# [m] a wheel carries its share of the load while its centre lies within r + this of the ground: a loaded wheel sits
+# 0.05 mm (MuJoCo, measured) to 0.4 mm (penalty contact at 1e4 N/m) deep, so any margin above ~0.5 mm holds it through
+# contact ripple; 2 mm also covers bounces and a wheel lifted clear by more than 2 mm feels none (the contact flags
+# of kernels/contact.py use 5 mm, for a held observation rather than a force).
+WHEEL_CONTACT_MARGIN = 2.0e-3
 
 
 @dataclass(frozen=True)
@@ -60,7 +70,9 @@ class SimConfig:
     solver: str = "mujoco"  # "mujoco", "featherstone" or "semi_implicit" (measured choice: docs/design.md)
     physics_dt: float = 1.0e-3  # [s]; the control period must be an even multiple of it
     requires_grad: bool = False
-    rotor_drag_torque: bool = False  # the paper applies no rotor torque; a declared, switchable effect
+    # The paper applies no rotor torque; a declared, switchable effect (also on where the asset's optional
+    # dbee:rotor:dragTorqueEnabled says so: Simulator.rotor_drag_torque is the OR of the two).
+    rotor_drag_torque: bool = False
     use_cuda_graph: bool = True  # capture one control step on CUDA devices
     gravity: float = 9.81  # [m/s^2]
     spawn_height: float = 0.0  # [m] extra base height above resting on the wheels
@@ -174,6 +186,13 @@ class ActuatorParams:
     # (N, 2) [m] Cheeseman-Bennett effective rotor radius per (world, rotor); 0 (the asset's default): no ground
     # effect, thrust bit-identical to the declared model. Per world so a batch can mix it on and off.
     ground_effect_radius: wp.array
+    # (2,) [N*m*s/rad] back-EMF torque-speed slope b = k_t*k_e/R per wheel (dbee:wheel:torqueSpeedSlope): the motor
+    # torque band [-tau_s, tau_s] becomes [-tau_s - b*w, tau_s - b*w]; 0 (the asset's default): the constant limit.
+    wheel_torque_speed_slope: wp.array
+    # (2,) [-] rolling-resistance coefficient C_rr per wheel (dbee:wheel:rollingResistance): a torque
+    # -C_rr*N*r*clamp(w/w_db, -1, 1) on the wheel about its axle; 0 (the asset's default): none.
+    wheel_rolling_resistance: wp.array
+    wheel_radius: wp.array  # (2,) [m] the wheel colliders' radii (lever arm of the rolling resistance)
 
     @staticmethod
     def from_robot(p: RobotParams, world_count: int, device) -> ActuatorParams:
@@ -211,6 +230,9 @@ class ActuatorParams:
                 np.asarray(p.wheel_power_polynomial, np.float32), dtype=float, device=device
             ),
             ground_effect_radius=per_world(p.ground_effect_radius),
+            wheel_torque_speed_slope=side(p.wheel_torque_speed_slope),
+            wheel_rolling_resistance=side(p.wheel_rolling_resistance),
+            wheel_radius=side(p.wheel_radius),
         )
 
 
@@ -306,13 +328,18 @@ class Simulator:
             self.terrain_mesh = _terrain_mesh(Path(config.terrain), self.device)
             if self.terrain_mesh is not None:
                 self.ground_mode = GROUND_MESH
-            elif max(self.robot.ground_effect_radius) > 0.0:
+            elif max(self.robot.ground_effect_radius) > 0.0 or max(self.robot.wheel_rolling_resistance) > 0.0:
                 raise ValueError(
-                    f"SimConfig.terrain = {config.terrain}: no UsdGeom.Mesh surface to measure rotor heights on, but "
-                    "the asset declares a ground effect; write the terrain with dbee.terrain.write_usd"
+                    f"SimConfig.terrain = {config.terrain}: no UsdGeom.Mesh surface to measure rotor heights and "
+                    "wheel clearances on, but the asset declares a ground effect or rolling resistance; write the "
+                    "terrain with dbee.terrain.write_usd"
                 )
         elif config.ground:
             self.ground_mode = GROUND_PLANE
+        # The rotor drag reaction torque: switched on by the config or by the asset (dbee:rotor:dragTorqueEnabled).
+        self.rotor_drag_torque = bool(config.rotor_drag_torque or self.robot.drag_torque_enabled)
+        # [rad/s] the rolling-resistance deadband as a wheel rate: the larger wheel's, so neither ramps beyond 1 mm/s.
+        self.rolling_deadband = ROLLING_DEADBAND_SPEED / max(self.robot.wheel_radius)
 
         self.collision = None
         if config.solver == "featherstone":
@@ -542,7 +569,7 @@ class Simulator:
                 r.pwm_limits[1],
                 PWM_CENTER,
                 PWM_HALF_RANGE,
-                int(cfg.rotor_drag_torque),
+                int(self.rotor_drag_torque),
                 p.ground_effect_radius,
                 self.ground_mode,
                 0.0,  # [m] the ground plane's height (Newton's add_ground_plane: z = 0)
@@ -570,9 +597,21 @@ class Simulator:
                 p.wheel_ki,
                 p.wheel_torque_limit,
                 p.wheel_torque_rate_limit,
+                p.wheel_torque_speed_slope,
+                p.wheel_rolling_resistance,
+                p.wheel_radius,
+                act_out.thrust,  # this step's rotor thrust (rotor_step above): the wheels' normal load estimate
+                idx.arm_body,
+                self.model.body_mass,
                 axis,
                 WHEEL,
                 dt,
+                cfg.gravity,
+                self.rolling_deadband,
+                self.ground_mode,
+                0.0,  # [m] the ground plane's height (Newton's add_ground_plane: z = 0)
+                self.terrain_mesh.id if self.terrain_mesh is not None else wp.uint64(0),
+                WHEEL_CONTACT_MARGIN,
             ],
             outputs=[act_out.wheel_integral, act_out.wheel_torque, act_out.wheel_speed, phys_in.body_f],
             device=self.device,

@@ -4,9 +4,21 @@
 # JOB: a, b (this session's plan: a = hybrid + propellers-only trainings, b = wheels-only + evaluations +
 # 16384-world benchmark), train (the three actuation modes at once; BUDGET, EVAL=1), eval, benchall, bench, refine (RB, RW),
 # compare (CB, CT, ALGOS). Outputs go to $OUT; runs/ stays on the machine for the next call.
+# Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
+# and none in folders deeper than two levels, so every job ends by packing $OUT into $OUT/results.tgz and
+# keeping only its top-level logs beside it; (2) the working tree travels with every call, uncommitted edits
+# included: send `git archive` of the commit instead (git archive -o headsrc.tgz HEAD, listed in
+# .git/info/exclude and named in the call's carry; on the machine:
+# mkdir /tmp/head && tar -xzf headsrc.tgz -C /tmp/head && cd /tmp/head), and pass that commit as DBEE_COMMIT;
+# (3) the first training of a fresh machine spends ~80 s compiling kernels inside its --time-budget.
 set -u
 job=$1
 mkdir -p runs "$OUT"
+pack() {  # everything under $OUT into one archive; keep the top-level logs readable beside it
+    tar -czf /tmp/results.tgz -C "$OUT" . && find "$OUT" -mindepth 1 -maxdepth 1 ! -name '*.log' -exec rm -rf {} + \
+        && mv /tmp/results.tgz "$OUT/results.tgz"
+}
+trap pack EXIT
 train_mode() {  # MODE BUDGET: one PPO run at 4096 worlds; its files to $OUT at once (a later step may time out)
     python scripts/train.py --device cuda --worlds 4096 --iterations 3000 --time-budget "$2" --checkpoint-every 25 \
         --actuation "$1" --seed 0 --out "runs/ppo_$1" > "$OUT/train_$1.log" 2>&1

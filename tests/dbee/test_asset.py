@@ -200,3 +200,86 @@ def test_list_parameters_lists_every_dbee_attribute_with_its_unit():
     # The UsdPhysics values are listed too, e.g. every body's mass in kg.
     for body in BODIES:
         assert index[(f"{ROOT}/{body}", "physics:mass")].unit == "kg"
+
+
+# ------------------------------------------------------------------------------------------------------
+# optional effect attributes: unauthored (off) in the shipped asset, authored by an override edit
+
+EFFECT_ATTRIBUTES = {
+    "dbee:wheel:torqueSpeedSlope": ("wheel_joint", "N*m*s/rad"),
+    "dbee:wheel:rollingResistance": ("wheel_joint", "-"),
+    "dbee:rotor:dragTorqueEnabled": ("arm", "-"),
+}
+
+
+def test_effect_attributes_round_trip_through_an_override(base_copy, tmp_path):
+    from dbee.asset import OPTIONAL_ATTRIBUTES
+    from dbee.sim import ActuatorParams
+
+    # Absent = off: the shipped asset leaves them unauthored and loads with the effects off.
+    stage = open_stage(base_copy)
+    for name, (role, _) in EFFECT_ATTRIBUTES.items():
+        for path in _prim_paths(role):
+            attr = stage.GetPrimAtPath(path).GetAttribute(name)
+            assert not (attr and attr.HasAuthoredValue()), f"{path}.{name} is authored in the shipped asset"
+    p = load_robot_params(stage)
+    assert (p.wheel_torque_speed_slope, p.wheel_rolling_resistance, p.drag_torque_enabled) == ((0, 0), (0, 0), False)
+
+    # Written through the editing API (distinct left/right values, so a swap would show), loaded back.
+    edits = {
+        "left_wheel_joint.dbee:wheel:torqueSpeedSlope": "4e-3",
+        "right_wheel_joint.dbee:wheel:torqueSpeedSlope": "5.5e-3",
+        "left_wheel_joint.dbee:wheel:rollingResistance": "0.03",
+        "right_wheel_joint.dbee:wheel:rollingResistance": "0.045",
+        "left_arm.dbee:rotor:dragTorqueEnabled": "true",
+        "right_arm.dbee:rotor:dragTorqueEnabled": "true",
+    }
+    out = tmp_path / "effects.usda"
+    write_override(base_copy, edits, out)
+    p = load_robot_params(open_stage(out))
+    assert p.wheel_torque_speed_slope == (4e-3, 5.5e-3)  # USD doubles: exact
+    assert p.wheel_rolling_resistance == (0.03, 0.045)
+    assert p.drag_torque_enabled is True
+    # The override holds just these opinions, each documented with its unit like every dbee attribute.
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    authored = {str(path) for path in _authored_properties(layer)}
+    expected = {f"{ROOT}/joints/{s}_wheel_joint.dbee:wheel:{n}" for s in ("left", "right")
+                for n in ("torqueSpeedSlope", "rollingResistance")}  # fmt: skip
+    assert authored == expected | {f"{ROOT}/{s}_arm.dbee:rotor:dragTorqueEnabled" for s in ("left", "right")}
+    index = {(e.prim, e.attribute): e for e in list_parameters(open_stage(out))}
+    specs = {spec.name: spec for spec, _ in OPTIONAL_ATTRIBUTES}
+    for name, (role, unit) in EFFECT_ATTRIBUTES.items():
+        assert specs[name].unit == unit and specs[name].prim == role
+        for path in _prim_paths(role):
+            entry = index[(path, name)]
+            assert entry.unit == unit and entry.doc.startswith(f"[{unit}]")
+    # The device parameters carry them per wheel.
+    params = ActuatorParams.from_robot(p, 3, "cpu")
+    np.testing.assert_allclose(params.wheel_torque_speed_slope.numpy(), [4e-3, 5.5e-3], rtol=1e-7)
+    np.testing.assert_allclose(params.wheel_rolling_resistance.numpy(), [0.03, 0.045], rtol=1e-7)
+    np.testing.assert_allclose(params.wheel_radius.numpy(), p.wheel_radius, rtol=1e-7)
+
+    # Switched back off by a second edit of the same attributes.
+    off = {k: ("false" if k.endswith("Enabled") else "0") for k in edits}
+    write_override(base_copy, off, tmp_path / "off.usda")
+    p = load_robot_params(open_stage(tmp_path / "off.usda"))
+    assert (p.wheel_torque_speed_slope, p.wheel_rolling_resistance, p.drag_torque_enabled) == ((0, 0), (0, 0), False)
+
+
+@pytest.mark.parametrize(
+    ("edits", "where"),
+    [
+        ({"left_wheel_joint.dbee:wheel:torqueSpeedSlope": "-1e-3"}, "/DoubleBee/joints/left_wheel_joint"),
+        ({"right_wheel_joint.dbee:wheel:rollingResistance": "nan"}, "/DoubleBee/joints/right_wheel_joint"),
+        # One kernel switch for both rotors: an asset that enables one arm only is ambiguous.
+        ({"left_arm.dbee:rotor:dragTorqueEnabled": "true"}, "/DoubleBee/left_arm"),
+        ({"right_arm.dbee:rotor:dragTorqueEnabled": "maybe"}, "/DoubleBee/right_arm"),
+    ],
+)
+def test_bad_effect_attribute_is_refused(base_copy, tmp_path, edits, where):
+    out = tmp_path / "bad.usda"
+    with pytest.raises(AssetError) as info:
+        write_override(base_copy, edits, out)
+    attribute = next(iter(edits)).rsplit(".", 1)[1]
+    assert where in str(info.value) and attribute in str(info.value), str(info.value)
+    assert not out.exists()

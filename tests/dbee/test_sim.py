@@ -322,3 +322,136 @@ def test_an_identified_voltage_effect_enters_the_simulation(device, tmp_path):
     power = sim.state.actuators.rotor_power.numpy()
     np.testing.assert_allclose(thrust[1] / thrust[0], 0.8**1.6, rtol=1e-4)
     np.testing.assert_allclose(power[1] / power[0], 0.8**2.3, rtol=1e-4)
+
+
+# ------------------------------------------------------------------------------------------------------
+# switchable wheel effects (dbee:wheel:rollingResistance, dbee:wheel:torqueSpeedSlope) and the asset's rotor
+# drag-torque switch, each an optional asset attribute written through the editing API
+
+ROLLING_COEFFICIENT = 0.1  # [-] C_rr: between hard floors (0.01-0.05) and soft ground (0.3), for a clear signal
+# [N*m*s/rad] b: no-load speed tau_s / b = 0.15 / 3.75e-3 = 40 rad/s; b dt / I_wheel = 0.56 at 1 ms (stable)
+TORQUE_SPEED_SLOPE = 3.75e-3
+
+
+@pytest.fixture(scope="module")
+def wheel_effects_sim(device, tmp_path_factory):
+    """The default simulator (MuJoCo-Warp, 1 ms; its implicit contacts hold a steady rolling torque, where
+    Featherstone's explicit friction chatters by 4e-3 N*m) of the shipped asset plus both wheel effects."""
+    from dbee.asset import write_override
+    from dbee.sim import DEFAULT_ASSET
+
+    values = {"rollingResistance": ROLLING_COEFFICIENT, "torqueSpeedSlope": TORQUE_SPEED_SLOPE}
+    edits = {f"{s}_wheel_joint.dbee:wheel:{n}": str(v) for s in ("left", "right") for n, v in values.items()}
+    override = tmp_path_factory.mktemp("wheel_effects") / "wheels.usda"
+    write_override(DEFAULT_ASSET, edits, override)
+    return Simulator(SimConfig(asset=override, world_count=4, device=device))
+
+
+def test_rolling_resistance_is_the_steady_drive_torque(wheel_effects_sim):
+    # Spinning in place (wheel references +-10 rad/s): the base stays upright (the two motor couples cancel on it,
+    # measured pitch < 1e-4 rad), the sphere wheels roll without scrub and nothing else resists, so at steady state
+    # each motor supplies exactly the rolling torque C_rr * N * r, N = (m g - F_z) / 2. Without the effect the
+    # steady torque is 3e-5 N*m (measured). World 1 spins the other way; worlds 2 and 3 carry 30 % and 60 % of
+    # the weight on the rotors (F_z = the thrust: arms at 0 rad on an upright base), which takes it off the wheels.
+    sim = wheel_effects_sim
+    r = sim.robot
+    assert sim.robot.wheel_rolling_resistance == (ROLLING_COEFFICIENT,) * 2
+    np.testing.assert_allclose(sim.params.wheel_rolling_resistance.numpy(), ROLLING_COEFFICIENT, rtol=1e-6)
+    grid = np.linspace(1000.0, 2000.0, 20001)
+    thrust_curve = np.array([r.thrust(p) for p in grid])
+    command = np.zeros((sim.world_count, 6))
+    for w, share in enumerate((0.0, 0.0, 0.3, 0.6)):
+        pwm = grid[np.argmax(thrust_curve >= share * r.total_mass * 9.81 / 2)] if share else 1000.0
+        speed = float(rotor_speed_for_pwm(pwm, r))
+        command[w, :2] = (speed, -speed)
+    spin = np.array([1.0, -1.0, 1.0, 1.0])
+    command[:, 2:4] = 10.0 * np.stack([spin, -spin], axis=1)
+    sim.reset(command=command)
+    sim.set_command(command)
+    torque, thrust, pitch = [], [], []
+    for _ in range(60):  # 1.2 s: the yaw spin-up settles (PI overshoot) within ~1 s
+        state = sim.step()
+        torque.append(state.actuators.wheel_torque.numpy().copy())
+        thrust.append(state.actuators.thrust.numpy().sum(axis=1))
+        pitch.append(2.0 * np.arcsin(read_base(sim, state).base_quaternion[:, 1]))
+    sim.check_finite()
+    tail = slice(-15, None)  # the last 0.3 s
+    load = 0.5 * (r.total_mass * sim.config.gravity - np.mean(thrust[tail], axis=0))  # [N] per wheel
+    expected = ROLLING_COEFFICIENT * load * r.wheel_radius[0]  # [N*m] 5.56e-3 at the full weight
+    assert np.abs(pitch).max() < 1e-3
+    # Measured within 0.8 % of C_rr N r (5.530e-3 vs 5.559e-3 N*m at full weight, 3.883e-3 vs 3.914e-3 at 30 % and
+    # 2.251e-3 vs 2.236e-3 at 60 % thrust); 3 % allowed. The sign follows each wheel's rolling direction.
+    mean = np.mean(torque[tail], axis=0)
+    np.testing.assert_allclose(mean, (expected * spin)[:, None] * [1.0, -1.0], rtol=0.03)
+    assert mean[0, 0] == pytest.approx(ROLLING_COEFFICIENT * r.total_mass * 9.81 / 2 * r.wheel_radius[0], rel=0.03)
+
+
+def test_back_emf_caps_the_wheel_speed_at_the_no_load_speed(wheel_effects_sim):
+    # In free fall (idle rotors, from 1 m: no contact for 0.44 s, so no load and no rolling resistance) a wheel
+    # under full command (100 rad/s, near the 105 rad/s top speed the asset declares) speeds up until the
+    # back-EMF band's top tau_s - b*w reaches zero: w = tau_s / b = 40 rad/s. A 30 rad/s reference lies inside
+    # the band and is tracked. Worlds 0-2 counter-rotate their wheels so the base feels no net couple; world 3
+    # does not (its base turns, but the band acts on the encoder's relative speed, so the cap is the same).
+    sim = wheel_effects_sim
+    tau_s, b = sim.robot.wheel_torque_limit[0], TORQUE_SPEED_SLOPE
+    np.testing.assert_allclose(sim.params.wheel_torque_speed_slope.numpy(), b, rtol=1e-6)
+    sim.reset(base_position=(0.0, 0.0, 1.0))
+    references = np.array([[100.0, -100.0], [-100.0, 100.0], [30.0, -30.0], [100.0, -30.0]])
+    command = np.zeros((sim.world_count, 6))
+    command[:, 2:4] = references
+    sim.set_command(command)
+    states = sim.rollout([sim.command] * 15)  # every physics step of 0.3 s
+    sim.check_finite(states[-1])
+    speed = np.array([s.actuators.wheel_speed.numpy() for s in states[1:]])  # (steps, world, wheel)
+    torque = np.array([s.actuators.wheel_torque.numpy() for s in states[1:]])
+    assert read_base(sim, states[-1]).base_position[:, 2].min() > 0.5  # still falling, far from the ground
+    no_load = tau_s / b
+    full = np.abs(references) == 100.0
+    # After 0.2 s: the saturated wheels sit at the no-load speed (measured within 6e-5 rad/s; 1e-3 relative
+    # allowed), the others near their reference (the PI's integral still settling them: 0.7 %; 2 % allowed).
+    last = speed[200:]
+    np.testing.assert_allclose(np.abs(last[:, full]), no_load, rtol=1e-3)
+    np.testing.assert_allclose(last[:, ~full], np.broadcast_to(references[~full], last[:, ~full].shape), rtol=0.02)
+    # Every applied torque lies in the band at the speed it was computed from (the encoder speed of the same
+    # physics step): -tau_s - b*w <= tau <= tau_s - b*w, float32 rounding 1e-6 N*m.
+    assert np.all(torque <= tau_s - b * speed + 1e-6) and np.all(torque >= -tau_s - b * speed - 1e-6)
+    # And the band binds (the check above could fail): the torque ramps at the 5 N*m/s slew limit up to ~27 rad/s,
+    # meets the falling top of the band and follows it from there (measured from 33 rad/s on) down to zero at 40.
+    binding = full[None] & (np.abs(speed) > 30.0) & (np.abs(speed) < 39.9)
+    assert binding.sum() >= 24  # 4 physics steps or more for each of the 6 wheels under full command
+    np.testing.assert_allclose(np.abs(torque[binding]), tau_s - b * np.abs(speed[binding]), atol=1e-6)
+
+
+def test_asset_switches_the_rotor_drag_torque_on(device, tmp_path):
+    # dbee:rotor:dragTorqueEnabled (unauthored: off) written through the editing API turns on the same kernel term
+    # as SimConfig.rotor_drag_torque: with unequal rotor speeds (net drag yaw torque -k (T_left - T_right)) the
+    # trajectory equals the config-switched one bit for bit and differs from the declared model's.
+    from dbee.asset import write_override
+    from dbee.sim import DEFAULT_ASSET
+
+    override = tmp_path / "drag.usda"
+    write_override(
+        DEFAULT_ASSET, {f"{s}_arm.dbee:rotor:dragTorqueEnabled": "true" for s in ("left", "right")}, override
+    )
+    common = dict(world_count=1, device=device, solver="featherstone", physics_dt=5.0e-4)
+    sims = {
+        "off": Simulator(SimConfig(**common)),
+        "config": Simulator(SimConfig(rotor_drag_torque=True, **common)),
+        "asset": Simulator(SimConfig(asset=override, **common)),
+    }
+    assert {k: s.rotor_drag_torque for k, s in sims.items()} == {"off": False, "config": True, "asset": True}
+    assert sims["asset"].robot.drag_torque_enabled and not sims["off"].robot.drag_torque_enabled
+    command = np.array([700.0, -450.0, 0.0, 0.0, 0.0, 0.0])  # [rad/s] PWM 2000 (clipped) and 1900 us: 4.03, 3.42 N
+    poses, yaw_rate = {}, {}
+    for name, sim in sims.items():
+        sim.reset(base_position=(0.0, 0.0, 1.0), command=command)
+        sim.set_command(command)
+        for _ in range(5):  # 0.1 s in the air from 1 m: no contact
+            state = sim.step()
+        poses[name] = state.physics.body_q.numpy()
+        yaw_rate[name] = state.physics.body_qd.numpy()[sim.index.base_body.numpy()[0], 5]
+    np.testing.assert_array_equal(poses["asset"], poses["config"])
+    # The left rotor (spin +1) makes more thrust, so the net reaction -k (T_left - T_right) = -7.3e-3 N*m turns the
+    # robot clockwise: measured yaw rate -0.139 rad/s after 0.1 s, where the declared model has 0.
+    assert abs(yaw_rate["off"]) < 1e-4
+    assert yaw_rate["config"] < -0.1

@@ -186,3 +186,55 @@ def test_command_line_exit_status(tmp_path):
     )
     assert result.returncode == 2
     assert "unknown terrain" in result.stderr
+
+
+class _ClockworkTask:
+    """A stand-in with the StairTask surface evaluate() reads: world 0 collides every step, world 1 reaches
+    the goal every 5 steps (host arrays; no physics: this tests the episode bookkeeping only)."""
+
+    def __init__(self):
+        import numpy as np
+
+        from dbee.kernels.reward import END_REASONS
+
+        self.np, self.world_count, self.level_count, self.control_dt = np, 2, 1, 0.02
+        self.cfg = StairTaskConfig(terrain_curriculum=False)
+        self.layout = ObservationLayout()
+        self.level_step_height = [0.1]
+        self.level = _Host(np.zeros(2, np.int32))
+        self.last_reason = _Host(np.array([END_REASONS.index("collision"), END_REASONS.index("goal")]))
+        self.last_energy = _Host(np.array([10.0, 50.0]))
+        self.last_length = _Host(np.array([1, 5]))
+        self.steps = 0
+
+    def reset(self):
+        return torch.zeros(2, self.layout.size), {}
+
+    def step(self, action):
+        self.steps += 1
+        done = torch.tensor([True, self.steps % 5 == 0])
+        return torch.zeros(2, self.layout.size), None, done, torch.zeros(2, dtype=torch.bool), {}
+
+
+class _Host:
+    def __init__(self, array):
+        self.array = array
+
+    def numpy(self):
+        return self.array
+
+    def assign(self, values):
+        self.array[:] = values
+
+
+def test_evaluate_takes_each_worlds_first_episodes():
+    """Episodes are counted per world up to an even quota: with 2 worlds and 4 episodes, the first two of each,
+    so the slow world's successes are not crowded out by the fast world's failures (counting episodes as
+    they end would return 4 collisions from world 0 before world 1 finishes its first)."""
+    from dbee.evaluation import evaluate
+
+    summary = evaluate(_ClockworkTask(), RandomController(world_count=2, seed=0), episodes=4, progress=False)
+    assert summary["episodes"] == 4
+    assert sorted(r["world"] for r in summary["episode_records"]) == [0, 0, 1, 1]
+    assert summary["success_rate"] == 0.5
+    assert summary["steps"] == 10  # world 1's second goal

@@ -5,14 +5,17 @@
 
 Real: the PWM-only thrust/power polynomials fitted on the 3S bench runs, the supply-voltage effect found
 on the 2S runs (``scripts/sysid.py`` on ``$DBEE_DATA/bench/strawson``; skipped when the data is absent).
-Simulated: dbee.sysid.truth flies one log per case (null, supply_voltage, command_delay), written as .tlog
-and .bin, and each .tlog is analysed blind (replay -> identify -> replay with the effect). Writes
+Simulated: dbee.sysid.truth flies one log per case (null, supply_voltage, command_delay, ground_effect,
+rotor_lag, rotor_drag_torque, rolling_resistance;
+``--cases`` picks some), written as .tlog and .bin, and each .tlog is analysed
+blind (replay -> identify -> replay with the effect). Writes
 DIR/bench/, DIR/logs/, DIR/<case>/ (report.md, summary.json) and DIR/demo.json (truth vs identified).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -22,7 +25,9 @@ from dbee.calibration import data_dir
 from dbee.sysid.bench import analyse_bench
 from dbee.sysid.replay import ReplayConfig, Replayer, analyse_flight, read_flight
 from dbee.sysid.report import write_report
-from dbee.sysid.truth import CASES, TruthConfig, make_logs
+from dbee.sysid.truth import CASES, EFFECT_CASES, TruthConfig, make_logs
+
+ALL_CASES = {**CASES, **EFFECT_CASES}
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from sysid import flight_report  # noqa: E402
@@ -35,12 +40,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--flights", type=int, default=4, help="flights per simulated case")
     parser.add_argument("--duration", type=float, default=1.6, help="seconds per flight")
     parser.add_argument("--bootstrap", type=int, default=200)
+    parser.add_argument("--cases", nargs="+", default=list(ALL_CASES), choices=list(ALL_CASES),
+                        help="simulated truth cases (default: all)")  # fmt: skip
+    parser.add_argument("--skip-bench", action="store_true", help="leave out the real bench case")
     ns = parser.parse_args(argv)
     out: Path = ns.out
     out.mkdir(parents=True, exist_ok=True)
     result: dict = {"simulated": {}}
     bench = data_dir() / "bench" / "strawson"
-    if bench.is_dir():
+    if ns.skip_bench:
+        print("bench case skipped (--skip-bench)")
+    elif bench.is_dir():
         t0 = time.perf_counter()
         analysis = analyse_bench(bench, bootstrap=ns.bootstrap)
         write_report(analysis, out / "bench")
@@ -49,19 +59,19 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"bench data not found at {bench}: real case skipped")
     t0 = time.perf_counter()
-    logs = make_logs(out / "logs", config=TruthConfig(flights=ns.flights, duration_s=ns.duration,
-                                                      physics_dt=ns.physics_dt))  # fmt: skip
+    cases = {name: ALL_CASES[name] for name in ns.cases}
+    logs = make_logs(out / "logs", cases=cases, config=TruthConfig(flights=ns.flights, duration_s=ns.duration,
+                                                                   physics_dt=ns.physics_dt))  # fmt: skip
     result["truth_wall_s"] = time.perf_counter() - t0
     replayer = Replayer(ReplayConfig(physics_dt=ns.physics_dt, bootstrap=ns.bootstrap, segment_s=0.8))
     for name, files in logs.items():
         t0 = time.perf_counter()
         analysis = analyse_flight(read_flight(files["tlog"]), replayer)
         flight_report(analysis, out / name)
-        truth = CASES[name]
+        truth = cases[name]
         summary = analysis.summary()
         result["simulated"][name] = {
-            "truth": {"name": truth.name, "thrust_exponent": truth.thrust_exponent,
-                      "power_exponent": truth.power_exponent, "extra_delay_s": truth.delay_periods * 0.02},
+            "truth": {**dataclasses.asdict(truth), "extra_delay_s": truth.delay_periods * replayer.sim.control_dt},
             "identified": [{k: e[k] for k in ("output", "name", "parameters", "intervals", "error_before",
                                               "error_after")} for e in summary["effects"]],
             "one_step": summary["one_step"], "multi_step": summary["multi_step"],

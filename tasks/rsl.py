@@ -35,6 +35,15 @@ class RslVecEnv(_Base):
         self.cfg = task.cfg.to_dict()
         self._obs = task.obs_t.clone()
 
+    def curriculum_state(self) -> dict:
+        """The task's curriculum state (:meth:`StairTask.curriculum_state`), saved with a checkpoint."""
+        return self.task.curriculum_state()
+
+    def load_curriculum_state(self, state: dict) -> None:
+        """Restore it on resume; the worlds start new episodes on their restored levels."""
+        self.task.load_curriculum_state(state)
+        self._obs.copy_(self.task.obs_t)
+
     @property
     def episode_length_buf(self) -> torch.Tensor:
         """Control steps into the current episode, shape (num_envs,); writable (random initial lengths)."""

@@ -413,6 +413,33 @@ class StairTask:
     def observation_size(self) -> int:
         return self.layout.size
 
+    CURRICULUM_FIELDS = ("level", "variation", "episode_count", "counter")
+
+    def curriculum_state(self) -> dict[str, np.ndarray]:
+        """Host copies of what a training run must carry across a resume: each world's terrain level [-] and
+        variation [-], its episode count k (the distance curriculum's 10 exp(-1/(k+1)) m), and the random
+        stream counter. Without them a resumed run restarts every world at level 0 with k = 0."""
+        return {name: getattr(self, name).numpy().copy() for name in self.CURRICULUM_FIELDS}
+
+    def load_curriculum_state(self, state: dict[str, np.ndarray]) -> tuple[torch.Tensor, dict]:
+        """Restore :meth:`curriculum_state` and start a new episode in every world (on its restored level);
+        returns what :meth:`reset` returns. Refuses a state of another world count or level count."""
+        for name in self.CURRICULUM_FIELDS:
+            if name not in state:
+                raise ValueError(f"curriculum state lacks {name!r}; it has {sorted(state)}")
+            target = getattr(self, name)
+            value = np.asarray(state[name])
+            if value.shape != tuple(target.shape):
+                raise ValueError(
+                    f"curriculum state {name!r} has shape {value.shape}; this task's is {tuple(target.shape)} "
+                    f"(world count {self.world_count}): resume with the same task"
+                )
+        if np.any(np.asarray(state["level"]) >= self.level_count) or np.any(np.asarray(state["level"]) < 0):
+            raise ValueError(f"curriculum state levels outside [0, {self.level_count}): resume with the same terrain")
+        for name in self.CURRICULUM_FIELDS:
+            getattr(self, name).assign(np.asarray(state[name]).astype(getattr(self, name).numpy().dtype))
+        return self.reset()
+
     def reset(self) -> tuple[torch.Tensor, dict]:
         """Start a new episode in every world; returns the observation (N, size) and an empty info dict."""
         everyone = wp.full(self.world_count, True, dtype=bool, device=self.device)

@@ -172,6 +172,12 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         saved = torch.load(checkpoint, weights_only=False, map_location=env.device)
         alg.load(saved["alg"], None, True)
         start_iteration, env_steps, wall_before = saved["iteration"], saved["env_steps"], saved["wall_s"]
+        state = saved.get("curriculum")
+        if state is not None and hasattr(env, "load_curriculum_state") and not ctx.is_distributed:
+            env.load_curriculum_state(state)
+        elif main and hasattr(env, "load_curriculum_state"):
+            print("resume: the checkpoint holds no curriculum state for this run (older checkpoint or several "
+                  "ranks); every world restarts at level 0 with episode count 0")  # fmt: skip
     run_config = {**cfg.to_dict(), "task": task_config}
     if ctx.is_distributed:
         alg.broadcast_parameters()  # rank 0's networks and normalisers everywhere (initial draws differ per seed)
@@ -261,9 +267,11 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         finished_all = it + 1 >= cfg.iterations
         over_budget = ctx.any(time.perf_counter() - started + it_time > cfg.time_budget_s)  # clocks differ: agree
         if main and (finished_all or over_budget or (it + 1) % cfg.checkpoint_every == 0):
+            # Each rank's task has its own curriculum; only a single process's is carried over a resume.
+            curriculum = env.curriculum_state() if hasattr(env, "curriculum_state") and not ctx.is_distributed else None
             _atomic_torch_save({"alg": alg.save(), "iteration": it + 1, "env_steps": env_steps,
-                                "wall_s": wall_before + time.perf_counter() - started, "config": run_config},
-                               checkpoint)  # fmt: skip
+                                "wall_s": wall_before + time.perf_counter() - started, "config": run_config,
+                                "curriculum": curriculum}, checkpoint)  # fmt: skip
             export_jit(alg, out / "policy.pt")
         if over_budget and not finished_all:
             status = "time_budget"

@@ -222,7 +222,13 @@ class RotorTimeConstant(Effect):
         return np.stack([np.maximum(np.polyval(self.polynomial[k], x[..., k]), 0.0) for k in range(2)], axis=-1)
 
     def output_of(self, tau: float, target: np.ndarray, history: np.ndarray, delay: float | None = None) -> np.ndarray:
-        """(n,) summed output of both rotors over each row's period under time constant ``tau`` [s] and total
+        """(n,) summed output of both rotors over each row's period (:meth:`rotor_outputs`)."""
+        return self.rotor_outputs(tau, target, history, delay).sum(axis=-1)
+
+    def rotor_outputs(
+        self, tau: float, target: np.ndarray, history: np.ndarray, delay: float | None = None
+    ) -> np.ndarray:
+        """(n, 2) output of each rotor over each row's period under time constant ``tau`` [s] and total
         command ``delay`` [s] (default: the declared sub-period delay). A delay of q whole periods plus r
         shifts the commands by q rows and holds the previous one for r of the row's period (the replay's
         split, Replayer.set_model); the physics step that r ends in blends the two commands by its fraction
@@ -254,9 +260,9 @@ class RotorTimeConstant(Effect):
         start = A**h * history[:, 0] + cp[-1] * previous + cu[-1] * own
         last = history[:, -1]
         if self.sample == "end":
-            return self._curve(cs[-1] * start + cp[-1] * last + cu[-1] * target).sum(axis=-1)
+            return self._curve(cs[-1] * start + cp[-1] * last + cu[-1] * target)
         speeds = cs[:, None, None] * start + cp[:, None, None] * last + cu[:, None, None] * target
-        return self._curve(speeds).sum(axis=-1).mean(axis=0)
+        return self._curve(speeds).mean(axis=0)
 
     def trial(self, value: float) -> tuple[float, float | None]:
         """(time constant [s], total delay [s] or None: declared) of a trial parameter value."""
@@ -368,11 +374,18 @@ class RotorDragTorque(Effect):
     ``thrusts`` name the per-rotor thrust columns [N], ``spins`` their spin directions (+1 counter-clockwise
     seen from above, as ``dbee:rotor:spinDirection``); the body feels the reaction, hence the minus sign. k [m]
     is ``dbee:rotor:dragTorqueCoefficient``: for small propellers about 0.01-0.02 m, 0.1 m is far beyond.
+
+    ``sensitivity`` names an optional column [N*m per m of k] that replaces the analytic basis: the simulated
+    change of the output per unit k (dbee.sysid.replay: a second one-step replay with the term on). On a
+    vehicle whose tilt servos give a little under the yaw acceleration, the tilted thrusts push back on the
+    yaw (7 % of the drag torque on the shipped asset), which the analytic basis does not know; fitted with
+    it, k comes out low by that much.
     """
 
     output: str = "yaw_torque"
     thrusts: tuple[str, ...] = ("thrust_left", "thrust_right")
     spins: tuple[int, ...] = (1, -1)
+    sensitivity: str = ""
     name = "rotor_drag_torque"
     linear = True
     parameters = (Parameter("drag_coefficient", "m", 0.0, 0.1, 0.0, "drag reaction torque per unit thrust"),)
@@ -382,6 +395,8 @@ class RotorDragTorque(Effect):
         return self.thrusts
 
     def basis(self, table, base):
+        if self.sensitivity:
+            return self.column(table, self.sensitivity)[:, None]
         if len(self.spins) != len(self.thrusts):
             raise EffectError(f"{self.key}: give one spin direction per thrust column")
         signed = sum(s * self.column(table, c) for s, c in zip(self.spins, self.thrusts, strict=True))
@@ -396,6 +411,12 @@ class RollingResistance(Effect):
     ``deadband`` of standstill sign(v) is replaced by v / deadband: static friction is not modelled, and a
     jump at v = 0 would make the fit chase sensor noise. C_rr: 0.01-0.05 on hard floors, 0.3 on soft ground;
     0.5 bounds it.
+
+    ``sensitivity`` names an optional column [N per unit C_rr] that replaces the analytic basis: the simulated
+    change of the output per unit C_rr (dbee.sysid.replay: a second one-step replay with the wheel kernel's
+    term on, dbee.kernels.drives.wheel_step). Under a wheel-speed PI loop the analytic -N sign(v) overstates
+    the force a period's mean sees: the loop's proportional action makes up part of the resistance within
+    the period (its time constant, the robot's reflected inertia over kp, is ~40 ms on the shipped asset).
     """
 
     output: str = "wheel_force"
@@ -403,15 +424,18 @@ class RollingResistance(Effect):
     speed: str = "wheel_speed"
     radius: float = 1.0
     deadband: float = 1e-3
+    sensitivity: str = ""
     name = "rolling_resistance"
     linear = True
     parameters = (Parameter("rolling_coefficient", "-", 0.0, 0.5, 0.0, "rolling resistance per unit normal load"),)
 
     @property
     def regressors(self) -> tuple[str, ...]:
-        return (self.normal_load, self.speed)
+        return (self.normal_load, self.speed) + ((self.sensitivity,) if self.sensitivity else ())
 
     def basis(self, table, base):
+        if self.sensitivity:
+            return self.column(table, self.sensitivity)[:, None]
         direction = np.clip(self.column(table, self.speed) / self.deadband, -1.0, 1.0)
         return (-self.radius * self.column(table, self.normal_load) * direction)[:, None]
 

@@ -46,7 +46,9 @@ from dbee.sysid.effects import (
     CommandDelay,
     Effect,
     GroundEffect,
+    RollingResistance,
     RotorCommandDelay,
+    RotorDragTorque,
     RotorLag,
     RotorTimeConstant,
     SupplyVoltage,
@@ -66,6 +68,23 @@ MAX_PHYSICS_DT = 2.5e-3
 # speed is the lag run over this history from steady state, off by exp(-HISTORY_S / tau) of the speed change
 # over it: 4e-6 at the truth's 0.08 s, 4 % at the fit's upper bound 0.3 s (where no fit ends up).
 ROTOR_HISTORY_S = 1.0
+# [N] spread of T_left - T_right below which a log holds no yaw-torque information on the rotors: 1 % of a
+# rotor's hover thrust; the symmetric truth hops have 0 (one PWM for both), the drag-torque flights ~0.1 N.
+MIN_THRUST_DIFFERENCE = 0.02
+DRAG_PROBE = 0.01  # [m] drag coefficient step of the yaw sensitivity replay: the size of a real one (0.01-0.02 m)
+# [rad/s] rolling rate (logged ground speed / wheel radius) above which a ground row shows the wheels rolling:
+# 3 cm/s on the 3 cm wheels, three times the EKF velocity noise (0.01 m/s); the hops stand still on the ground.
+MIN_ROLLING_SPEED = 1.0
+# [-] share of a log's ground rows that must roll for the log to count as driving (the "wheel_force" output and
+# the drive replay, see analyse_flight); the hop logs have none.
+MIN_ROLLING_SHARE = 0.2
+# [rows] half width of the centred mean the drive replay smooths the logged horizontal velocity with before forcing
+# the base onto it (5 rows, 0.1 s): the wheels roll along the forced velocity and the wheel PI turns its noise
+# (0.01 m/s: 0.33 rad/s at the wheel) into torque, ~0.09 N of force noise; 2 rows cut it to a third while the
+# speed's curvature over 0.1 s stays far below it (measured on the rolling-resistance truth: C_rr 0.027 +- 0.006
+# against 0.004 +- 0.006 unsmoothed, 0.043 +- 0.011 at 4 rows, truth 0.03).
+DRIVE_VELOCITY_SMOOTHING = 2
+ROLLING_PROBE = 0.03  # [-] C_rr step of the wheel-force sensitivity replay: a hard floor's value (0.01-0.05)
 
 
 class ReplayError(ValueError):
@@ -131,6 +150,9 @@ class Flight:
     skipped: list[str] = field(default_factory=list)
     pwm: np.ndarray | None = None  # (n, 6) [µs] the RC outputs as logged, where known
     run: np.ndarray | None = None  # (n,) contiguous runs (actuator states carry over); None: = segment
+    # what a simulated truth knows beyond the log (dbee.sysid.truth drive flights: "min_box_clearance" [m], the
+    # base box's lowest corner above the floor, and "max_slip" [m/s], the wheels' largest slip speed); {} for a log
+    diagnostics: dict = field(default_factory=dict)
 
     @property
     def runs(self) -> np.ndarray:
@@ -248,9 +270,14 @@ class Replayer:
 
     def __init__(self, config: ReplayConfig = ReplayConfig()):
         self.config = config
+        # The drag-torque term is always switched on here and the declared model carries its coefficient, or 0
+        # where the asset leaves the term off: one simulator serves the declared and the identified model.
         self.sim = Simulator(SimConfig(asset=Path(config.asset), world_count=config.world_count,
-                                       device=config.device, physics_dt=config.physics_dt))  # fmt: skip
+                                       device=config.device, physics_dt=config.physics_dt,
+                                       rotor_drag_torque=True))  # fmt: skip
         self.robot = self.sim.robot
+        if not self.robot.drag_torque_enabled:
+            self.sim.params.drag_torque_coefficient.assign(np.zeros(2, np.float32))
         model = self.sim.model
         self.base = self.sim.index.base_body.numpy()
         mass = model.body_mass.numpy()
@@ -262,7 +289,21 @@ class Replayer:
             "power_voltage_exponent": self.sim.params.power_voltage_exponent.numpy().copy(),
             "rotor_time_constant": self.sim.params.rotor_time_constant.numpy().copy(),
             "ground_effect_radius": self.sim.params.ground_effect_radius.numpy()[0].copy(),
+            "drag_torque_coefficient": self.sim.params.drag_torque_coefficient.numpy().copy(),
+            "wheel_rolling_resistance": self.sim.params.wheel_rolling_resistance.numpy().copy(),
         }
+        self.yaw_inertia = yaw_inertia(self.sim)  # [kg*m^2]
+        self.wheel_radius = np.asarray(self.robot.wheel_radius, np.float64)  # [m] (2,)
+        labels, qd_start = list(model.joint_label), model.joint_qd_start.numpy()
+        # (world_count, 2) joint_qd index of each world's left and right wheel joint (their encoder rate)
+        joints = [
+            [j for j, label in enumerate(labels) if label.endswith(f"/{side}_wheel_joint")]
+            for side in ("left", "right")
+        ]
+        self.wheel_qd = np.stack([qd_start[j] for j in joints], axis=1)
+        # Drive mode (analyse_flight switches it on for logs that drive on the ground, :func:`drives`): every
+        # replayed row and window starts at its run's start, the wheels rolling without slip at every load.
+        self.drive = False
 
     # --- model variants -------------------------------------------------------------------------------
     def set_model(
@@ -272,6 +313,8 @@ class Replayer:
         power_exponent: float | None = None,
         time_constant: float | None = None,
         ground_effect_radius: float | None = None,
+        drag_torque_coefficient: float | None = None,
+        rolling_resistance: float | None = None,
     ) -> tuple[int, float]:
         """Declared model plus effects as kernel terms; returns (whole control periods of delay done on the
         host, kernel delay [s]): a delay longer than one control period is the kernel's sub-period delay
@@ -289,6 +332,12 @@ class Replayer:
                                              else time_constant, np.float32))  # fmt: skip
         radius = nom["ground_effect_radius"][0] if ground_effect_radius is None else ground_effect_radius
         p.ground_effect_radius.assign(np.full((self.sim.world_count, 2), radius, np.float32))
+        drag = (
+            nom["drag_torque_coefficient"] if drag_torque_coefficient is None else np.full(2, drag_torque_coefficient)
+        )
+        p.drag_torque_coefficient.assign(np.asarray(drag, np.float32))
+        c_rr = nom["wheel_rolling_resistance"] if rolling_resistance is None else np.full(2, rolling_resistance)
+        p.wheel_rolling_resistance.assign(np.asarray(c_rr, np.float32))
         self._shift = shift
         return shift, kernel
 
@@ -337,17 +386,28 @@ class Replayer:
                              else command[r] for r in pick])  # fmt: skip
         sim.reset(base_position=flight.position[pick], base_velocity=flight.velocity[pick],
                   base_orientation=flight.quaternion[pick], command=command[pick])  # fmt: skip
-        self._force_base(flight, pick, np.ones(n, dtype=bool))
+        if self.drive:  # the first row of a drive replay: at rest on both wheels, rolling without slip
+            settled = _on_wheels(flight, self.rest_height, self.config.ground_clearance)
+            self._force_base(settled, pick, np.ones(n, dtype=bool), partial=False)
+            self._roll_wheels(settled, pick)
+        else:
+            self._force_base(flight, pick, np.ones(n, dtype=bool))
         sim.states[0].actuators.rotor_speed.assign(speed[pick].astype(np.float32))
         sim.previous_command.assign(previous.astype(np.float32))
         v = np.where(np.isfinite(voltage[pick]), voltage[pick], float(self.robot.reference_voltage[0]))
         sim.params.supply_voltage.assign(v.astype(np.float32))
         return pick
 
-    def _force_base(self, flight: Flight, rows: np.ndarray, worlds: np.ndarray) -> None:
+    def _force_base(self, flight: Flight, rows: np.ndarray, worlds: np.ndarray, partial: bool | None = None) -> None:
         """Set the free joint (base pose [m, quat], linear velocity [m/s], angular velocity [rad/s], world frame)
         of the ``worlds`` (bool, (world_count,)) to the measured state of ``rows`` ((world_count,) row per
-        world), keeping every other joint (tilt arms, wheels) and actuator state as simulated."""
+        world), keeping every other joint (tilt arms, wheels) and actuator state as simulated.
+
+        ``partial`` (default: drive mode): on ground rows only the states the wheels roll along are forced
+        (horizontal position and velocity, pitch, yaw and their body rates); height, vertical velocity, roll
+        and roll rate stay as simulated. The wheels' contact fixes those to within the contact's ~0.05 mm, and
+        forcing them onto the log's noise (1 mm, 3 mrad) would press the wheels into the floor or lift them
+        every row: contact impulses of ~0.1 N that no truth had."""
         sim = self.sim
         w = np.flatnonzero(worlds)
         if not len(w):
@@ -356,15 +416,51 @@ class Replayer:
         phys = sim.states[0].physics
         q, qd = phys.joint_q.numpy(), phys.joint_qd.numpy()
         q0, qd0 = sim.index.free_q_start[w], sim.index.free_qd_start[w]
-        R = np.array([frames.quat_to_matrix(x) for x in flight.quaternion[r]])
-        omega_world = np.einsum("nij,nj->ni", R, flight.angular_velocity[r])
+        quat = flight.quaternion[r].astype(np.float64)
+        body_rate = flight.angular_velocity[r].astype(np.float64)
+        keep = np.zeros(len(w), dtype=bool)
+        if self.drive if partial is None else partial:
+            keep = flight.position[r, 2] < self.rest_height + self.config.ground_clearance
+            for j in np.flatnonzero(keep):
+                q_sim = q[q0[j] + 3 : q0[j] + 7].astype(np.float64)
+                R_sim = frames.quat_to_matrix(q_sim)
+                roll = frames.ned_euler_from_sim_quat(q_sim)[0]
+                logged = frames.ned_euler_from_sim_quat(quat[j])
+                quat[j] = frames.sim_quat_from_ned_euler(roll, logged[1], logged[2])
+                body_rate[j, 0] = (R_sim.T @ qd[qd0[j] + 3 : qd0[j] + 6].astype(np.float64))[0]
+        R = np.array([frames.quat_to_matrix(x) for x in quat])
+        omega_world = np.einsum("nij,nj->ni", R, body_rate)
         for i in range(3):
-            q[q0 + i] = flight.position[r, i]
-            qd[qd0 + i] = flight.velocity[r, i]
+            if i < 2:
+                q[q0 + i] = flight.position[r, i]
+                qd[qd0 + i] = flight.velocity[r, i]
+            else:
+                q[q0 + i] = np.where(keep, q[q0 + i], flight.position[r, i])
+                qd[qd0 + i] = np.where(keep, qd[qd0 + i], flight.velocity[r, i])
             qd[qd0 + 3 + i] = omega_world[:, i]
         for i in range(4):
-            q[q0 + 3 + i] = flight.quaternion[r, i]
+            q[q0 + 3 + i] = quat[:, i]
         phys.joint_q.assign(q)
+        phys.joint_qd.assign(qd)
+        newton.eval_fk(sim.model, phys.joint_q, phys.joint_qd, phys)
+
+    def _roll_wheels(self, flight: Flight, rows: np.ndarray) -> None:
+        """Set each world's wheel joint rates [rad/s] (encoder: the wheel's rate about the axle less the base's)
+        to rolling without slip on the logged state of ``rows`` ((world_count,)): v_h / r - q, v_h the base's
+        velocity along its horizontal heading [m/s], q its body-y (pitch) rate; 0 for rows off the ground (a
+        wheel in the air keeps no logged speed). What a reset at zero rate would otherwise create is a slip no
+        truth had: the contact then kicks the wheels up to speed within the first physics steps."""
+        sim = self.sim
+        R = np.array([frames.quat_to_matrix(x) for x in flight.quaternion[rows]])
+        heading = R[:, :, 0] * np.array([1.0, 1.0, 0.0])
+        heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-9)
+        v = np.einsum("ni,ni->n", heading, flight.velocity[rows])
+        on_ground = flight.position[rows, 2] < self.rest_height + self.config.ground_clearance
+        phys = sim.states[0].physics
+        qd = phys.joint_qd.numpy()
+        for k in range(2):
+            rate = np.where(on_ground, v / self.wheel_radius[k] - flight.angular_velocity[rows, 1], 0.0)
+            qd[self.wheel_qd[:, k]] = rate
         phys.joint_qd.assign(qd)
         newton.eval_fk(sim.model, phys.joint_q, phys.joint_qd, phys)
 
@@ -439,7 +535,12 @@ class Replayer:
 
     def one_step(self, flight: Flight) -> dict[str, np.ndarray]:
         """Per row (n,): predicted "thrust" [N] (mass times body-z specific force over the next period), rotor
-        "power" and "wheel_power" [W] at its end, and "rotor_height" [m] (mean hub height above z = 0).
+        "power" and "wheel_power" [W] at its end, "rotor_height" [m] (mean hub height above z = 0), "yaw_torque"
+        [N*m] (the system's yaw inertia times the base's body-z angular acceleration over the period, from the
+        row's measured rate) and "thrust_left"/"thrust_right" [N] (each rotor's thrust at the period's end);
+        "wheel_force" [N] (mass times the body-x specific force over the period, in the logged attitude at its
+        end, as the accelerometer sample covering it) and "wheel_normal_load" [N] (both wheels' quasi-static
+        load m g - F_z at the period's end, F_z the rotors' vertical thrust: the wheel kernel's law, clipped at 0).
 
         Every row starts from its measured base state with the unlogged states (arm tilt angles and rates,
         wheels, rotor speeds) the declared model carries over from the logged history: each run is cut into
@@ -449,7 +550,18 @@ class Replayer:
         speed = self.rotor_speeds(flight, command)
         voltage = _filled(flight.voltage, float(self.robot.reference_voltage[0]))
         n, sim = len(flight), self.sim
-        out = {k: np.full(n, np.nan) for k in ("thrust", "power", "wheel_power", "rotor_height")}
+        keys = (
+            "thrust",
+            "power",
+            "wheel_power",
+            "rotor_height",
+            "yaw_torque",
+            "thrust_left",
+            "thrust_right",
+            "wheel_force",
+            "wheel_normal_load",
+        )
+        out = {k: np.full(n, np.nan) for k in keys}
         arms = sim.index.arm_body.numpy()
         hub = np.asarray(self.robot.rotor_position, np.float64)
         lead = self._lead_rows()
@@ -478,6 +590,16 @@ class Replayer:
             act = state.actuators
             out["power"][rows] = act.rotor_power.numpy().sum(axis=1)[worlds]
             out["wheel_power"][rows] = act.wheel_power.numpy().sum(axis=1)[worlds]
+            thrust = act.thrust.numpy()[worlds]
+            out["thrust_left"][rows], out["thrust_right"][rows] = thrust[:, 0], thrust[:, 1]
+            R_end = np.array([frames.quat_to_matrix(q) for q in flight.quaternion[np.minimum(rows + 1, n - 1)]])
+            out["wheel_force"][rows] = self.mass * np.einsum("ni,ni->n", R_end[:, :, 0], accel)
+            body_q = state.physics.body_q.numpy()
+            lift = sum(thrust[:, k] * np.array([frames.quat_to_matrix(body_q[arms[w, k], 3:])[2, 2] for w in worlds])
+                       for k in range(2))  # fmt: skip
+            out["wheel_normal_load"][rows] = np.maximum(self.mass * GRAVITY - lift, 0.0)
+            r_end = base_yaw_rate(state.physics, self.base[worlds])
+            out["yaw_torque"][rows] = self.yaw_inertia * (r_end - flight.angular_velocity[rows, 2]) / sim.control_dt
 
         for lo in range(0, len(chunks), sim.world_count):
             s, rec, stop = (np.array(c) for c in zip(*chunks[lo : lo + sim.world_count], strict=True))
@@ -507,8 +629,10 @@ class Replayer:
         lead = self._lead_rows()
         runs = flight.runs
         z_err, vz_err, first = np.full(len(wins), np.nan), np.full(len(wins), np.nan), np.zeros(len(wins), int)
+        r_err, u_err = np.full(len(wins), np.nan), np.full(len(wins), np.nan)
         if not wins:
-            return {"height_rmse": z_err, "vertical_speed_rmse": vz_err, "first_row": first}
+            return {"height_rmse": z_err, "vertical_speed_rmse": vz_err, "yaw_rate_rmse": r_err,
+                    "forward_speed_rmse": u_err, "first_row": first}  # fmt: skip
         length = len(wins[0]) - 1
         for lo in range(0, len(wins), sim.world_count):
             batch = wins[lo : lo + sim.world_count]
@@ -518,8 +642,11 @@ class Replayer:
             start = np.maximum(run_first, rec - lead)
             dz = np.zeros((length, sim.world_count))
             dv = np.zeros((length, sim.world_count))
+            dr = np.zeros((length, sim.world_count))
+            du = np.zeros((length, sim.world_count))
 
-            def on_row(worlds: np.ndarray, rows: np.ndarray, phase: str, rec: np.ndarray = rec, dz=dz, dv=dv) -> None:
+            def on_row(worlds: np.ndarray, rows: np.ndarray, phase: str, rec: np.ndarray = rec, dz=dz, dv=dv,
+                       dr=dr, du=du) -> None:  # fmt: skip
                 if phase != "after":
                     return
                 phys = sim.states[0].physics
@@ -528,16 +655,26 @@ class Replayer:
                 step = rows - rec[worlds]
                 dz[step, worlds] = flight.position[rows + 1, 2] - q[:, 2]
                 dv[step, worlds] = flight.velocity[rows + 1, 2] - qd[:, 2]
+                dr[step, worlds] = flight.angular_velocity[rows + 1, 2] - base_yaw_rate(phys, base)
+                heading = np.array([frames.quat_to_matrix(x)[:, 0] for x in flight.quaternion[rows + 1]])
+                du[step, worlds] = np.einsum("ni,ni->n", heading, flight.velocity[rows + 1] - qd[:, :3])
 
             self._replay(flight, command, speed, voltage, start, rec, rec, stop, on_row)
             k = len(batch)
             z_err[lo : lo + k] = np.sqrt(np.mean(dz[:, :k] ** 2, axis=0))
             vz_err[lo : lo + k] = np.sqrt(np.mean(dv[:, :k] ** 2, axis=0))
+            r_err[lo : lo + k] = np.sqrt(np.mean(dr[:, :k] ** 2, axis=0))
+            u_err[lo : lo + k] = np.sqrt(np.mean(du[:, :k] ** 2, axis=0))
             first[lo : lo + k] = rec
-        return {"height_rmse": z_err, "vertical_speed_rmse": vz_err, "first_row": first}
+        return {"height_rmse": z_err, "vertical_speed_rmse": vz_err, "yaw_rate_rmse": r_err,
+                "forward_speed_rmse": u_err, "first_row": first}  # fmt: skip
 
     def _lead_rows(self) -> int:
-        """Lead-in length in control periods (``ReplayConfig.lead_in_s``)."""
+        """Lead-in length in control periods (``ReplayConfig.lead_in_s``); in drive mode the whole run: the wheel
+        PI integrals hold the history of the speed error since the run began (its start is the truth's: at rest
+        with the integrals cleared), which a shorter lead-in would cut off."""
+        if self.drive:
+            return 1 << 30
         return int(round(self.config.lead_in_s / self.sim.control_dt))
 
     def regimes(self, flight: Flight) -> np.ndarray:
@@ -557,6 +694,34 @@ def system_velocity(sim: Simulator, state=None) -> np.ndarray:
         raise ReplayError(f"the model has {len(mass)} bodies, not {n} equal blocks; cannot sum per world")
     m = mass.reshape(n, per)
     return np.einsum("nb,nbi->ni", m, qd.reshape(n, per, 3)) / m.sum(axis=1)[:, None]
+
+
+def base_yaw_rate(physics, base: np.ndarray) -> np.ndarray:
+    """(len(base),) [rad/s] body-z angular rate of the ``base`` bodies (what the autopilot's gyro reads)."""
+    q = physics.body_q.numpy()[base].astype(np.float64)
+    omega = physics.body_qd.numpy()[base, 3:].astype(np.float64)  # world frame
+    return np.array([frames.quat_to_matrix(x[3:])[:, 2] @ w for x, w in zip(q, omega, strict=True)])
+
+
+def yaw_inertia(sim: Simulator) -> float:
+    """[kg*m^2] world 0's whole-robot moment of inertia about the base's body z axis through the robot's centre
+    of mass, in the configuration of ``sim.states[0]`` (the arms and wheels turn about body y, so it changes
+    with the arm tilt by the arms' own inertia only: < 1 % over the tilt range of the shipped asset)."""
+    mass = sim.model.body_mass.numpy().astype(np.float64)
+    per = len(mass) // sim.world_count
+    body_q = sim.states[0].physics.body_q.numpy()[:per].astype(np.float64)
+    inertia = sim.model.body_inertia.numpy()[:per].astype(np.float64)
+    com_local = sim.model.body_com.numpy()[:per].astype(np.float64)
+    base = int(sim.index.base_body.numpy()[0])
+    z = frames.quat_to_matrix(body_q[base, 3:])[:, 2]
+    coms = np.array([_transform(body_q[b], com_local[b]) for b in range(per)])
+    centre = (mass[:per, None] * coms).sum(axis=0) / mass[:per].sum()
+    total = 0.0
+    for b in range(per):
+        R = frames.quat_to_matrix(body_q[b, 3:])
+        d = coms[b] - centre
+        total += z @ (R @ inertia[b] @ R.T) @ z + mass[b] * (d @ d - (d @ z) ** 2)
+    return float(total)
 
 
 def label_regimes(flight: Flight, rest_height: float, clearance: float = 0.01, climb_speed: float = 0.1) -> np.ndarray:
@@ -608,6 +773,20 @@ def _filled(values: np.ndarray, default: float) -> np.ndarray:
     return np.interp(index, index[ok], values[ok])
 
 
+def _on_wheels(flight: Flight, rest_height: float, clearance: float) -> Flight:
+    """``flight`` with its ground rows (base within ``clearance`` [m] of ``rest_height`` [m]) put at rest on both
+    wheels on the flat floor: height ``rest_height``, no vertical velocity, no roll nor roll rate (the log's
+    noise there is no state a robot on its wheels can be in, see Replayer._force_base)."""
+    ground = flight.position[:, 2] < rest_height + clearance
+    position, velocity, rate = flight.position.copy(), flight.velocity.copy(), flight.angular_velocity.copy()
+    quat = flight.quaternion.copy()
+    position[ground, 2], velocity[ground, 2], rate[ground, 0] = rest_height, 0.0, 0.0
+    for k in np.flatnonzero(ground):
+        euler = frames.ned_euler_from_sim_quat(quat[k])
+        quat[k] = frames.sim_quat_from_ned_euler(0.0, euler[1], euler[2])
+    return replace(flight, position=position, velocity=velocity, angular_velocity=rate, quaternion=quat)
+
+
 def _transform(body_q: np.ndarray, point: np.ndarray) -> np.ndarray:
     return np.asarray(body_q[:3], np.float64) + frames.quat_to_matrix(np.asarray(body_q[3:], np.float64)) @ point
 
@@ -650,6 +829,63 @@ def power_library(replayer: Replayer | None = None) -> list[Effect]:
     return [SupplyVoltage("power"), lag, RotorCommandDelay(**{f.name: getattr(lag, f.name) for f in fields(lag)})]
 
 
+def yaw_library(replayer: Replayer) -> list[Effect]:
+    """Candidates on the yaw-torque output: the rotors' drag reaction torque, with the asset's spin directions,
+    its basis the simulated sensitivity column "yaw_torque_sensitivity" (:func:`yaw_sensitivity`)."""
+    spins = tuple(int(s) for s in replayer.robot.spin_direction)
+    return [RotorDragTorque("yaw_torque", spins=spins, sensitivity="yaw_torque_sensitivity")]
+
+
+def yaw_sensitivity(flight: Flight, replayer: Replayer, declared: np.ndarray) -> np.ndarray:
+    """(n,) [N*m/m] one-step yaw torque's change per unit rotor drag coefficient: a second one-step replay with
+    the drag-torque term at DRAG_PROBE [m] on top of the declared model (whose prediction is ``declared``),
+    differenced. It carries what the analytic -sum(s T) misses (the tilt servos' give and the tilted thrusts)."""
+    base = replayer.nominal["drag_torque_coefficient"]
+    replayer.set_model(drag_torque_coefficient=float(np.mean(base)) + DRAG_PROBE)
+    try:
+        probed = replayer.one_step(flight)["yaw_torque"]
+    finally:
+        replayer.set_model()
+    return (probed - declared) / DRAG_PROBE
+
+
+def wheel_library() -> list[Effect]:
+    """Candidates on the wheel-force output: rolling resistance (the wheel kernel's law), its basis the simulated
+    sensitivity column "wheel_force_sensitivity" (:func:`wheel_sensitivity`)."""
+    return [RollingResistance("wheel_force", sensitivity="wheel_force_sensitivity")]
+
+
+def wheel_sensitivity(flight: Flight, replayer: Replayer, declared: np.ndarray) -> np.ndarray:
+    """(n,) [N per unit C_rr] one-step wheel force's change per unit rolling-resistance coefficient: a second
+    one-step replay with the wheel kernel's term at ROLLING_PROBE on top of the declared model (whose prediction
+    is ``declared``), differenced. It carries what the analytic -C_rr N sign(v) misses: within a 20 ms period the
+    wheel PI's proportional action makes up part of the resistance (the robot's reflected inertia over kp, ~40 ms)."""
+    base = float(np.mean(replayer.nominal["wheel_rolling_resistance"]))
+    replayer.set_model(rolling_resistance=base + ROLLING_PROBE)
+    try:
+        probed = replayer.one_step(flight)["wheel_force"]
+    finally:
+        replayer.set_model()
+    return (probed - declared) / ROLLING_PROBE
+
+
+def rolling_speed(flight: Flight, wheel_radius: float) -> np.ndarray:
+    """(n,) [rad/s] the wheels' rolling rate if they roll without slip: the logged base velocity along its
+    horizontal heading [m/s] over ``wheel_radius`` [m]."""
+    R = np.array([frames.quat_to_matrix(q) for q in flight.quaternion])
+    heading = R[:, :, 0] * np.array([1.0, 1.0, 0.0])
+    heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-9)
+    return np.einsum("ni,ni->n", heading, flight.velocity) / wheel_radius
+
+
+def drives(flight: Flight, regimes: np.ndarray, wheel_radius: float) -> bool:
+    """Whether the log drives on the ground: at least 10 ground rows, of which MIN_ROLLING_SHARE roll faster than
+    MIN_ROLLING_SPEED (:func:`rolling_speed`). The hop logs stand still on the ground (EKF noise: 0.3 rad/s)."""
+    ground = regimes == "ground"
+    rolling = ground & (np.abs(rolling_speed(flight, wheel_radius)) > MIN_ROLLING_SPEED)
+    return int(ground.sum()) >= 10 and rolling.sum() >= MIN_ROLLING_SHARE * ground.sum()
+
+
 def rotor_history(flight: Flight, target: np.ndarray, rows: int) -> np.ndarray:
     """(n, rows, 2) [rad/s] the rotor commands ``target`` (n, 2) of the ``rows`` rows before each row, oldest
     first, the run's first command repeated before its start (a run starts at steady state)."""
@@ -661,13 +897,27 @@ def rotor_history(flight: Flight, target: np.ndarray, rows: int) -> np.ndarray:
 
 
 def datasets(flight: Flight, predicted: dict[str, np.ndarray], regimes: np.ndarray, reference_voltage: float,
-             mass: float, rotor_target: np.ndarray | None = None,
-             history_rows: int = 50) -> dict[str, Dataset]:  # fmt: skip
+             mass: float, rotor_target: np.ndarray | None = None, history_rows: int = 50,
+             yaw_inertia: float | None = None, control_dt: float | None = None,
+             thrust_law: RotorTimeConstant | None = None, wheel_radius: float | None = None,
+             ) -> dict[str, Dataset]:  # fmt: skip
     """Identification data: measured vs one-step predicted "thrust" [N] (airborne rows) and rotor "power" [W]
     (rows with a battery sample at t_{k+1}: V*I minus the declared wheel power, so that an effect on the
     rotors is not diluted by the wheel drives); the measurement of row k is the sample at k+1. With
     ``rotor_target`` (n, 2) [rad/s] (the rotor commands in force per row), the columns "rotor_target" and
-    "rotor_history" (its ``history_rows`` rows before each row, :func:`rotor_history`) are added."""
+    "rotor_history" (its ``history_rows`` rows before each row, :func:`rotor_history`) are added.
+
+    With ``yaw_inertia`` [kg*m^2] and ``control_dt`` [s], also "yaw_torque" [N*m] on airborne rows: measured
+    I (r_{k+1} - r_k) / dt from the gyro against the prediction's, with the per-rotor thrusts "thrust_left" and
+    "thrust_right" [N] (the period mean: ``thrust_law``, the declared rotor law, times the kernel's ratio to it
+    at the period's end; without a law, the end value) and their "thrust_difference". Only where the
+    rotors' thrusts differ (standard deviation of the difference above MIN_THRUST_DIFFERENCE): with equal
+    thrusts the counter-rotating rotors' drag torques cancel and no yaw effect of them can be seen.
+
+    With ``wheel_radius`` [m], also "wheel_force" [N] on ground rows of a log that drives (:func:`drives`):
+    measured m a_x from the accelerometer's body-x sample against the prediction's, with the columns
+    "wheel_normal_load" [N] (the prediction's m g - F_z) and "wheel_speed" [rad/s] (:func:`rolling_speed`).
+    The hops stand on the ground: no wheel output there (it would hold nothing a wheel effect could explain)."""
     n = len(flight)
     nxt = np.arange(1, n)
     same = flight.segment[nxt] == flight.segment[nxt - 1]
@@ -681,7 +931,32 @@ def datasets(flight: Flight, predicted: dict[str, np.ndarray], regimes: np.ndarr
     out = {}
     wheel_next = np.append(predicted["wheel_power"][:-1], np.nan)  # declared wheel power at each row's end
     measured = {"thrust": mass * flight.specific_force[:, 2], "power": flight.power - np.roll(wheel_next, 1)}
-    for output, unit, keep in (("thrust", "N", regimes != "ground"), ("power", "W", np.ones(n, bool))):
+    targets = [("thrust", "N", regimes != "ground"), ("power", "W", np.ones(n, bool))]
+    if yaw_inertia is not None and control_dt is not None and "yaw_torque" in predicted:
+        law = thrust_law if thrust_law is not None and rotor_target is not None else None
+        for k, side in enumerate(("left", "right")):
+            end = predicted[f"thrust_{side}"]
+            if law is None:
+                columns[f"thrust_{side}"] = end
+                continue
+            # The kernel's end-of-period thrust carries the factors the rotor law lacks (supply voltage, thrust
+            # scale, ground effect, arm tilt is not in it): scale the law's period mean by their ratio.
+            mean = law.rotor_outputs(law.declared, columns["rotor_target"], columns["rotor_history"])[:, k]
+            at_end = replace(law, sample="end").rotor_outputs(law.declared, columns["rotor_target"],
+                                                              columns["rotor_history"])[:, k]  # fmt: skip
+            columns[f"thrust_{side}"] = np.where(at_end > 1e-9, end * mean / np.maximum(at_end, 1e-9), end)
+        columns["thrust_difference"] = columns["thrust_left"] - columns["thrust_right"]
+        r = flight.angular_velocity[:, 2]
+        measured["yaw_torque"] = yaw_inertia * (r - np.roll(r, 1)) / control_dt  # row k+1: the period k -> k+1
+        keep = (regimes != "ground") & np.isfinite(columns["thrust_difference"])
+        if keep.any() and np.std(columns["thrust_difference"][keep]) > MIN_THRUST_DIFFERENCE:
+            targets.append(("yaw_torque", "N*m", keep))
+    if wheel_radius is not None and "wheel_force" in predicted and drives(flight, regimes, wheel_radius):
+        columns["wheel_normal_load"] = predicted["wheel_normal_load"]
+        columns["wheel_speed"] = rolling_speed(flight, wheel_radius)
+        measured["wheel_force"] = mass * flight.specific_force[:, 0]
+        targets.append(("wheel_force", "N", regimes == "ground"))
+    for output, unit, keep in targets:
         m = measured[output][rows + 1]
         use = rows[keep[rows] & keep[rows + 1] & np.isfinite(m) & np.isfinite(predicted[output][rows])]
         if len(use) < 10:
@@ -737,17 +1012,50 @@ def _model_terms(identifications: dict[str, Identification]) -> dict[str, float]
                 terms["time_constant"] = e.parameters["time_constant"]  # the total (RotorTimeConstant)
             elif e.name == "ground_effect":
                 terms["ground_effect_radius"] = e.parameters["radius"]
+            elif e.name == "rotor_drag_torque":
+                terms["drag_torque_coefficient"] = e.parameters["drag_coefficient"]
+            elif e.name == "rolling_resistance":
+                terms["rolling_resistance"] = e.parameters["rolling_coefficient"]
     return terms
 
 
 def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
-    """Replay ``flight`` with the declared model, identify what is missing, replay again with it."""
+    """Replay ``flight`` with the declared model, identify what is missing, replay again with it.
+
+    A log that drives on the ground (:func:`drives`) is replayed in drive mode (Replayer.drive): every row and
+    window runs from its run's start with the base forced onto the log, so the wheel PI integrals carry the
+    run's whole speed-error history, and the wheels are loaded rolling without slip; the other logs as before."""
+    flight = split_segments(flight, replayer.config.segment_s)
+    regimes = replayer.regimes(flight)
+    replayer.drive = drives(flight, regimes, float(np.mean(replayer.wheel_radius)))
+    try:
+        return _analyse(flight, replayer, regimes)
+    finally:
+        replayer.drive = False
+
+
+def smoothed_velocity(flight: Flight, half: int) -> Flight:
+    """``flight`` with its horizontal velocity replaced by the centred mean over +-``half`` rows within each run
+    (the replay's state estimate for a drive log, see DRIVE_VELOCITY_SMOOTHING)."""
+    velocity = flight.velocity.copy()
+    runs = flight.runs
+    for r in np.unique(runs):
+        idx = np.flatnonzero(runs == r)
+        csum = np.vstack([np.zeros((1, 2)), np.cumsum(flight.velocity[idx, :2], axis=0)])
+        j = np.arange(len(idx))
+        lo, hi = np.maximum(j - half, 0), np.minimum(j + half + 1, len(idx))
+        velocity[idx, :2] = (csum[hi] - csum[lo]) / (hi - lo)[:, None]
+    return replace(flight, velocity=velocity)
+
+
+def _analyse(flight: Flight, replayer: Replayer, regimes: np.ndarray) -> FlightAnalysis:
     import time as _time
 
     cfg = replayer.config
-    flight = split_segments(flight, cfg.segment_s)
     timings = {}
-    regimes = replayer.regimes(flight)
+    logged = flight  # what the measurements come from
+    if replayer.drive:  # what the replays force the base onto
+        flight = smoothed_velocity(flight, DRIVE_VELOCITY_SMOOTHING)
     replayer.set_model()
     t0 = _time.perf_counter()
     predicted = replayer.one_step(flight)
@@ -755,13 +1063,35 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
     v_ref = float(replayer.robot.reference_voltage[0])
     target = np.abs(replayer.applied_commands(flight)[:, ROTOR : ROTOR + 2])
     history = int(round(ROTOR_HISTORY_S / replayer.sim.control_dt))
-    data = datasets(flight, predicted, regimes, v_ref, replayer.mass, target, history)
+    data = datasets(logged, predicted, regimes, v_ref, replayer.mass, target, history,
+                    yaw_inertia=replayer.yaw_inertia, control_dt=replayer.sim.control_dt,
+                    thrust_law=rotor_time_constant(replayer, "thrust"),
+                    wheel_radius=float(np.mean(replayer.wheel_radius)))  # fmt: skip
+    if "wheel_force" in data:
+        t0 = _time.perf_counter()
+        ds = data["wheel_force"]
+        rows = np.searchsorted(flight.time, ds.columns["time"])
+        sensitivity = wheel_sensitivity(flight, replayer, predicted["wheel_force"])[rows]
+        data["wheel_force"] = replace(ds, columns={**ds.columns, "wheel_force_sensitivity": sensitivity})
+        timings["wheel_sensitivity"] = _time.perf_counter() - t0
+    if "yaw_torque" in data:
+        t0 = _time.perf_counter()
+        ds = data["yaw_torque"]
+        rows = np.searchsorted(flight.time, ds.columns["time"])
+        sensitivity = yaw_sensitivity(flight, replayer, predicted["yaw_torque"])[rows]
+        data["yaw_torque"] = replace(ds, columns={**ds.columns, "yaw_torque_sensitivity": sensitivity})
+        timings["yaw_sensitivity"] = _time.perf_counter() - t0
     t0 = _time.perf_counter()
     idents = {}
     for output, ds in data.items():
-        library = thrust_library(replayer) if output == "thrust" else power_library(replayer)
-        idents[output] = identify(ds, library, regressors=["voltage", "rotor_height", "time"],
-                                  bootstrap=cfg.bootstrap, seed=cfg.seed)  # fmt: skip
+        if output == "yaw_torque":
+            library, screened = yaw_library(replayer), ["thrust_difference", "rotor_height", "time"]
+        elif output == "wheel_force":
+            library, screened = wheel_library(), ["wheel_speed", "wheel_normal_load", "time"]
+        else:
+            library = thrust_library(replayer) if output == "thrust" else power_library(replayer)
+            screened = ["voltage", "rotor_height", "time"]
+        idents[output] = identify(ds, library, regressors=screened, bootstrap=cfg.bootstrap, seed=cfg.seed)
     timings["identify"] = _time.perf_counter() - t0
     one, row_regimes = {}, {}
     for output, ident in idents.items():
@@ -780,14 +1110,19 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
     if terms:
         replayer.set_model(extra_delay=terms.get("extra_delay", 0.0), thrust_exponent=terms.get("thrust_exponent"),
                            power_exponent=terms.get("power_exponent"), time_constant=terms.get("time_constant"),
-                           ground_effect_radius=terms.get("ground_effect_radius"))  # fmt: skip
+                           ground_effect_radius=terms.get("ground_effect_radius"),
+                           drag_torque_coefficient=terms.get("drag_torque_coefficient"),
+                           rolling_resistance=terms.get("rolling_resistance"))  # fmt: skip
         ms_after = replayer.multi_step(flight)
         replayer.set_model()
     else:
         ms_after = ms_before
     timings["multi_step"] = _time.perf_counter() - t0
     win_regime = regimes[ms_before["first_row"]]
-    for metric, unit in (("height_rmse", "m"), ("vertical_speed_rmse", "m/s")):
+    metrics = [("height_rmse", "m"), ("vertical_speed_rmse", "m/s"), ("yaw_rate_rmse", "rad/s")]
+    if replayer.drive:  # the base's speed along its heading [m/s]: what the wheel effects act on
+        metrics.append(("forward_speed_rmse", "m/s"))
+    for metric, unit in metrics:
         b, a = ms_before[metric], ms_after[metric]
         multi[metric] = {"unit": unit, "windows": len(b), "horizon_s": cfg.horizon_s,
                          "before": float(np.sqrt(np.mean(b**2))), "after": float(np.sqrt(np.mean(a**2))),
@@ -796,7 +1131,7 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
                                         for g in REGIMES if np.any(win_regime == g)}}  # fmt: skip
     counts = {g: int(np.sum(regimes == g)) for g in REGIMES}
     windows = {"regime": win_regime, "first_row": ms_before["first_row"]}
-    for metric in ("height_rmse", "vertical_speed_rmse"):
+    for metric, _ in metrics:
         windows[f"{metric}_before"], windows[f"{metric}_after"] = ms_before[metric], ms_after[metric]
     nominal = {k: float(v[0]) for k, v in replayer.nominal.items()}
     nominal["control_period"] = float(replayer.sim.control_dt)

@@ -309,7 +309,11 @@ FLIGHT_TERMS = {
     "extra_delay": ("dbee:rotor:commandDelay", "s", "declared delay + identified extra delay"),
     "time_constant": ("dbee:rotor:timeConstant", "s", "the identified total time constant"),
     "ground_effect_radius": ("dbee:rotor:groundEffectRadius", "m", "the identified effective rotor radius"),
+    "drag_torque_coefficient": ("dbee:rotor:dragTorqueCoefficient", "m", "the identified drag torque per thrust"),
+    "rolling_resistance": ("dbee:wheel:rollingResistance", "-", "the identified rolling-resistance coefficient"),
 }
+# Prims holding each term (dbee.asset's prim names, as write_override addresses them); the default: both arms.
+TERM_PRIMS = {"rolling_resistance": ("left_wheel_joint", "right_wheel_joint")}
 REGIME_COLOURS = {"ground": "tab:brown", "climbing": "tab:green", "airborne": "tab:purple"}
 
 
@@ -343,9 +347,16 @@ def flight_asset_edits(analysis, asset_path: Path) -> dict:
                                  "the asset's sub-period rotor delay holds; the whole periods need a command-"
                                  "history term the simulator does not have"})  # fmt: skip
             continue
-        specs.append({"name": name, "prim": "arm", "unit": unit, "rule": rule})
-        for arm in ("left_arm", "right_arm"):
-            edits[f"{arm}.{name}"] = f"{value:.6g}"
+        prims = TERM_PRIMS.get(term, ("left_arm", "right_arm"))
+        specs.append({"name": name, "prim": "wheel_joint" if term in TERM_PRIMS else "arm", "unit": unit, "rule": rule})
+        for prim in prims:
+            edits[f"{prim}.{name}"] = f"{value:.6g}"
+        if term == "drag_torque_coefficient":  # the asset's coefficient applies only where the term is on
+            switch = "dbee:rotor:dragTorqueEnabled"
+            values[switch] = True
+            specs.append({"name": switch, "prim": "arm", "unit": "-", "rule": "switched on with the identified k"})
+            for arm in ("left_arm", "right_arm"):
+                edits[f"{arm}.{switch}"] = "true"
     return {
         "base": str(asset_path),
         "edits": edits,
@@ -364,14 +375,17 @@ def _rms(x: np.ndarray) -> float:
 def flight_plot_files(analysis, out: Path) -> list[str]:
     """flight_residuals.png (one-step held-out residual before/after against time and supply voltage, coloured
     by regime) and flight_error_per_regime.png (one-step and multi-step RMSE per regime, before vs after)."""
-    outputs = [o for o in ("thrust", "power") if o in analysis.data]
+    outputs = [o for o in ("thrust", "power", "yaw_torque", "wheel_force") if o in analysis.data]
+    # the drag torque follows T_left - T_right; the rolling resistance the wheel speed (its sign) and load
+    against = {"yaw_torque": ("time", "thrust_difference"), "wheel_force": ("wheel_speed", "wheel_normal_load")}
+    units = {"time": "s", "voltage": "V", "thrust_difference": "N", "wheel_speed": "rad/s", "wheel_normal_load": "N"}
     written = []
     if outputs:
         fig = Figure(figsize=(11, 3.6 * len(outputs)))
         for i, output in enumerate(outputs):
             d, ident = analysis.data[output], analysis.identifications[output]
             regime = analysis.row_regimes[output]
-            for j, column in enumerate(("time", "voltage")):
+            for j, column in enumerate(against.get(output, ("time", "voltage"))):
                 ax = fig.add_subplot(len(outputs), 2, 2 * i + j + 1)
                 x = d.columns[column]
                 for g, colour in REGIME_COLOURS.items():
@@ -383,7 +397,7 @@ def flight_plot_files(analysis, out: Path) -> list[str]:
                     ax.scatter(x[m], (d.measured - ident.heldout_after)[m], s=5, c=colour, marker="o",
                                label=f"{g}: with effects (held-out)")  # fmt: skip
                 ax.axhline(0.0, c="k", lw=0.6)
-                unit = "s" if column == "time" else "V"
+                unit = units[column]
                 ax.set(xlabel=f"{column} [{unit}]", ylabel=f"{output} residual [{d.unit}]",
                        title=f"{output}: measured - one-step prediction")  # fmt: skip
                 ax.legend(fontsize=6, ncol=2)

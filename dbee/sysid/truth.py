@@ -16,9 +16,30 @@ A truth case is the declared simulator plus at most one effect the declared mode
 - ``rotor_lag``: the rotors' first-order lag is 0.08 s instead of the declared 0.03 s (a heavier propeller
   or a slower ESC). The time constant is per rotor (ActuatorParams.rotor_time_constant, shape (2,)), not per
   world, so cases with their own time constant fly in their own Simulator (:func:`simulate_truth` groups
-  cases by it); the other cases keep sharing one.
+  cases by it); the other cases keep sharing one;
+- ``rotor_drag_torque``: the propellers' aerodynamic drag pushes back on the body about each rotor axis,
+  Q = -s k T (the rotor kernel's term, switched off in the declared model), with k = 0.016 m (the upper end of
+  the 0.01-0.016 m typical of 5 in propellers, apart from the asset's 0.012 m so that a recovered value is
+  not the declared one read back). With equal thrusts the two counter-rotating rotors' torques cancel, so
+  these flights also hold roll with differential thrust and dither it (``roll_dither``): the yaw residual
+  then follows T_left - T_right. The drag torque is a kernel switch (SimConfig.rotor_drag_torque), so these
+  cases fly in their own Simulator too;
+- ``rolling_resistance``: the wheel kernel's rolling resistance, tau = -C_rr N r clamp(w / w_db, -1, 1) on each
+  wheel (dbee.kernels.drives.wheel_step, off in the declared model), C_rr = 0.04 (a hard floor under small
+  rubber wheels: 0.01-0.05 is typical there; 0.03 left the held-out gain at 2 %, under identify's 5 %).
+  C_rr is per wheel, not per world: its own Simulator. These
+  flights drive on the ground instead of hopping (``drive``, see below).
 
-Every case flies the same kind of flight: vertical hops under a PD + integral height controller with random
+Drive flights (``TruthCase.drive``): resting on the wheels throughout, the rotors below hover at a PWM drawn
+per 0.3 s from DRIVE_PWM (43-79 % of the weight on the rotors: the wheels' normal load varies, which separates
+rolling resistance from a constant force), the wheel speed reference ramped (1 rad/s every second control
+period: gentle enough not to slip the lightly loaded wheels) towards a target drawn per 0.3 s in
+±DRIVE_SPEED (both directions: rolling resistance changes sign with the speed, an offset does not), and the
+base's pitch held by the tilt servos (a PD loop on the logged pitch, PITCH_KP/PITCH_KD): base and arms sit
+above the axle, and on idle tilts the drive torque's reaction tips the base onto its box edge, a contact no
+replay knows about. The flights record the box's lowest corner and the wheels' slip (``Flight.diagnostics``).
+
+Every other case flies the same kind of flight: vertical hops under a PD + integral height controller with random
 height steps and a PWM dither (±25 µs held for random periods: excitation for identification); even
 flights start resting on the wheels, odd ones hovering at 0.3 m, each holding its start command for
 ``TruthConfig.hold_s`` before the controller engages (a log opens in steady state, as replay assumes).
@@ -34,6 +55,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import newton
 import numpy as np
 
 from dbee.deploy import frames
@@ -62,6 +84,12 @@ class TruthCase:
     time_constant: float | None = None  # [s] truth rotor lag; None: the asset's (declared) value
     heights: tuple[float, float] = (0.15, 0.5)  # [m] range of the height steps above resting height
     airborne_start: float = 0.3  # [m] odd flights' start height above resting height
+    drag_torque_coefficient: float = 0.0  # [m] truth rotor drag torque per unit thrust; 0: none
+    # [µs] amplitude of a differential PWM dither (left +, right -) with a roll PD loop on differential thrust;
+    # 0: both rotors get the same PWM and roll is not controlled (the hops are symmetric and stay level)
+    roll_dither: float = 0.0
+    rolling_resistance: float = 0.0  # [-] truth wheel rolling-resistance coefficient C_rr; 0: none
+    drive: bool = False  # ground-driving flights (module docstring) instead of hops
 
     @property
     def label(self) -> str:
@@ -75,12 +103,33 @@ CASES = {
 }
 PROPELLER_RADIUS = 0.0635  # [m] the shipped asset's 5 in propeller (dbee.description): the truth's R
 TRUE_TIME_CONSTANT = 0.08  # [s] truth rotor lag, vs the declared 0.03 s: within the 10-100 ms of small rotors
+TRUE_DRAG_COEFFICIENT = 0.016  # [m] truth drag torque per unit thrust, vs the asset's 0.012 m (switched off)
+# Roll loop of the drag-torque flights, on differential PWM [µs] (left + u, right - u): ~10 rad/s bandwidth,
+# damping ~0.7 on the ~4e-3 kg*m^2 roll inertia with ~5e-3 N/µs thrust slope at hover and 0.2 m arms.
+ROLL_KP = 200.0  # [µs/rad]
+ROLL_KD = 28.0  # [µs/(rad/s)]
+TRUE_ROLLING_RESISTANCE = 0.04  # [-] truth C_rr: hard floor, small rubber wheels (typical 0.01-0.05)
+# Drive flights: rotor PWM range [µs], 1300-1500 µs carry 43-79 % of the weight (hover at 1593 µs): enough thrust for
+# the pitch loop's authority (tilted thrust about the axle; the box stays >= 5 mm up), wheels loaded 0.21-0.57 m g.
+DRIVE_PWM = (1300.0, 1500.0)
+DRIVE_SPEED = 20.0  # [rad/s] largest wheel speed target (0.6 m/s on the 0.03 m wheels)
+DRIVE_PERIOD_S = 0.3  # [s] how long a drawn PWM and speed target hold
+# Pitch loop of the drive flights, tilt reference [rad] per base pitch [rad] and pitch rate [rad/s]: measured on
+# the shipped asset at 2.5e-3 s (50 Hz loop): these keep |pitch| < 0.25 rad and the box >= 5 mm off the floor;
+# 2x the gain or 3x the damping oscillates (the servo lag in a 20 ms loop), half the gain lets the box touch.
+PITCH_KP = 1.2  # [rad/rad]
+PITCH_KD = 0.1  # [rad/(rad/s)]
+PITCH_TILT_LIMIT = 0.8  # [rad] tilt reference bound of the pitch loop
 # Cases for library effects beyond the first three, simulated apart (tests/dbee/sysid/test_truth_effects.py).
 EFFECT_CASES = {
     "ground_effect": TruthCase(
         "ground_effect", ground_effect_radius=PROPELLER_RADIUS, heights=(0.03, 0.2), airborne_start=0.08
     ),  # fmt: skip
     "rotor_lag": TruthCase("rotor_lag", time_constant=TRUE_TIME_CONSTANT),
+    "rotor_drag_torque": TruthCase(
+        "rotor_drag_torque", drag_torque_coefficient=TRUE_DRAG_COEFFICIENT, roll_dither=20.0
+    ),
+    "rolling_resistance": TruthCase("rolling_resistance", rolling_resistance=TRUE_ROLLING_RESISTANCE, drive=True),
 }
 
 
@@ -127,9 +176,9 @@ def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfi
     parameter: cases declaring their own fly apart, in order of first appearance); returns noise-free
     :class:`Flight` rows on a 50 Hz clock per case (segments = flights, each flight's clock starting 1 s
     after the last), in the order of ``cases``."""
-    groups: dict[float | None, dict[str, TruthCase]] = {}
+    groups: dict[tuple, dict[str, TruthCase]] = {}
     for name, case in cases.items():
-        groups.setdefault(case.time_constant, {})[name] = case
+        groups.setdefault((case.time_constant, case.drag_torque_coefficient, case.rolling_resistance), {})[name] = case
     out: dict[str, Flight] = {}
     for group in groups.values():
         out.update(_simulate_group(group, config))
@@ -137,12 +186,16 @@ def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfi
 
 
 def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[str, Flight]:
-    """:func:`simulate_truth` for cases sharing one rotor time constant: one simulator, one world per flight."""
+    """:func:`simulate_truth` for cases sharing one rotor time constant and drag torque coefficient: one
+    simulator, one world per flight."""
     names = list(cases)
     per = config.flights
     n = len(names) * per
+    drag = cases[names[0]].drag_torque_coefficient
     sim = Simulator(SimConfig(asset=Path(config.asset), world_count=n, device=config.device,
-                              physics_dt=config.physics_dt))  # fmt: skip
+                              physics_dt=config.physics_dt, rotor_drag_torque=drag > 0.0))  # fmt: skip
+    if drag > 0.0:
+        sim.params.drag_torque_coefficient.assign(np.full(2, drag, np.float32))
     robot, dt = sim.robot, sim.control_dt
     rng = np.random.default_rng(config.seed)
     channels = PassthroughMap.from_robot(robot)
@@ -155,6 +208,9 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
     tau = cases[names[0]].time_constant
     if tau is not None:
         sim.params.rotor_time_constant.assign(np.full(2, tau, np.float32))
+    c_rr = cases[names[0]].rolling_resistance
+    if c_rr > 0.0:
+        sim.params.wheel_rolling_resistance.assign(np.full(2, c_rr, np.float32))
     case_of = np.repeat(np.arange(len(names)), per)
     voltage_world = np.array([cases[names[c]].thrust_exponent != 0 or cases[names[c]].power_exponent != 0
                               for c in case_of])  # fmt: skip
@@ -165,10 +221,12 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
     low = np.array([cases[names[c]].heights[0] for c in case_of])
     high = np.array([cases[names[c]].heights[1] for c in case_of])
     lift = np.array([cases[names[c]].airborne_start for c in case_of])
+    roll_dither = np.array([cases[names[c]].roll_dither for c in case_of])
+    drive = np.array([cases[names[c]].drive for c in case_of])
     v_ref = float(robot.reference_voltage[0])
     base = sim.index.base_body.numpy()
     rest = float(sim.model.joint_q.numpy()[sim.index.free_q_start[0] + 2])
-    airborne = (np.arange(n) % 2) == 1
+    airborne = ((np.arange(n) % 2) == 1) & ~drive
     start = np.zeros((n, 3))
     start[:, 2] = rest + np.where(airborne, lift, 0.0)
     hover = robot.hover_pwm()
@@ -179,6 +237,7 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
 
     pwm0 = np.tile(neutral, (n, 1))
     pwm0[:, 0:2] = np.where(airborne, round(hover), round(hover - 40.0))[:, None]
+    pwm0[drive, 0:2] = round(np.mean(DRIVE_PWM))
     sim.reset(base_position=start, command=command_of(pwm0))
     steps = int(round(config.duration_s / dt))
     hold = int(round(config.hold_s / dt))
@@ -186,12 +245,20 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
     z_ref = start[:, 2] + np.where(airborne, 0.0, np.minimum(0.25, high))
     integral = np.zeros(n)
     dither = np.zeros(n)
+    differential = np.zeros(n)
     q = sim.states[0].physics.body_q.numpy()[base].astype(np.float64)
     qd = sim.states[0].physics.body_qd.numpy()[base].astype(np.float64)
     v_sys = system_velocity(sim)
     v_prev = v_sys.copy()
     power = np.zeros(n)
     applied_prev = pwm0.copy()
+    drive_rng = np.random.default_rng(config.seed + 2)  # its own stream: the hop cases' draws stay as they were
+    drive_pwm, speed_target, wheel_ref = np.full(n, np.mean(DRIVE_PWM)), np.zeros(n), np.zeros(n)
+    period = max(int(round(DRIVE_PERIOD_S / dt)), 1)
+    box = _box_corners(sim)
+    wheel_radius = float(robot.wheel_radius[0])
+    wheels = sim.index.wheel_body.numpy()
+    clearance, slip = np.full(n, np.inf), np.zeros(n)
     for k in range(steps):
         R = np.array([frames.quat_to_matrix(x) for x in q[:, 3:]])
         if k and k % 20 == 0:
@@ -203,6 +270,28 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
         collective = hover + 400.0 * err - 150.0 * qd[:, 2] + 300.0 * integral + dither
         pwm = np.tile(neutral, (n, 1))
         pwm[:, 0:2] = np.clip(np.round(collective), 1000, 2000)[:, None]
+        if np.any(roll_dither > 0):
+            flip = rng.random(n) < 0.3
+            differential = np.where(flip, rng.choice([-1.0, 1.0], n) * roll_dither, differential)
+            roll = np.arctan2(R[:, 2, 1], R[:, 2, 2])
+            roll_rate = np.einsum("nji,nj->ni", R, qd[:, 3:])[:, 0]
+            u = np.where(roll_dither > 0, differential - ROLL_KP * roll - ROLL_KD * roll_rate, 0.0)
+            pwm[:, 0] = np.clip(np.round(collective + u), 1000, 2000)
+            pwm[:, 1] = np.clip(np.round(collective - u), 1000, 2000)
+        if drive.any():
+            if (k - hold) % period == 0 and k >= hold:
+                drive_pwm = drive_rng.uniform(*DRIVE_PWM, n)
+                speed_target = drive_rng.uniform(-DRIVE_SPEED, DRIVE_SPEED, n)
+            if k >= hold and k % 2 == 0:
+                wheel_ref = wheel_ref + np.clip(speed_target - wheel_ref, -1.0, 1.0)
+            pitch = np.arctan2(R[:, 0, 2], R[:, 2, 2])
+            pitch_rate = np.einsum("nji,nj->ni", R, qd[:, 3:])[:, 1]
+            tilt = np.clip(-PITCH_KP * pitch - PITCH_KD * pitch_rate, -PITCH_TILT_LIMIT, PITCH_TILT_LIMIT)
+            command = np.zeros((n, 6))
+            command[:, 2:4], command[:, 4:6] = wheel_ref[:, None], tilt[:, None]
+            driven = np.array([channels.to_pwm(c) for c in command])
+            driven[:, 0:2] = np.round(drive_pwm)[:, None]
+            pwm = np.where(drive[:, None], driven, pwm)
         if k < hold:
             pwm, integral = pwm0.copy(), np.zeros(n)
         battery = [Battery(open_circuit_voltage=float(v)) for v in v_oc]
@@ -222,6 +311,15 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
         q = sim.states[0].physics.body_q.numpy()[base].astype(np.float64)
         qd = sim.states[0].physics.body_qd.numpy()[base].astype(np.float64)
         v_sys = system_velocity(sim)
+        if drive.any():  # the box's lowest corner [m] above z = 0 and the wheels' slip speed [m/s]
+            body_qd = sim.states[0].physics.body_qd.numpy()
+            R_end = np.array([frames.quat_to_matrix(x) for x in q[:, 3:]])
+            corners = q[:, None, :3] + np.einsum("nij,cj->nci", R_end, box)
+            clearance = np.minimum(clearance, corners[:, :, 2].min(axis=1))
+            forward = np.einsum("ni,ni->n", R_end[:, :, 0], qd[:, :3])
+            for j in range(2):
+                rolling = np.einsum("ni,ni->n", R_end[:, :, 1], body_qd[wheels[:, j], 3:]) * wheel_radius
+                slip = np.maximum(slip, np.abs(forward - rolling))
         act = sim.states[0].actuators
         power = act.rotor_power.numpy().sum(axis=1) + act.wheel_power.numpy().sum(axis=1)
     arrays = {k: np.stack(v, axis=1) for k, v in log.items()}  # (n_worlds, steps, ...)
@@ -239,8 +337,26 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
             command=command_of(pwm), position=cat("pos"), quaternion=cat("quat"), velocity=cat("vel"),
             angular_velocity=cat("omega"), specific_force=cat("sf"), voltage=cat("volt"),
             power=cat("power"), segment=np.repeat(np.arange(len(worlds)), steps), source=f"truth:{name}", pwm=pwm,
+            diagnostics={"min_box_clearance": float(clearance[worlds].min()), "max_slip": float(slip[worlds].max())}
+            if drive[worlds].any() else {},
         )  # fmt: skip
     return out
+
+
+def _box_corners(sim: Simulator) -> np.ndarray:
+    """(8 * boxes, 3) [m] the corners of world 0's base-body box colliders in the base frame."""
+    model = sim.model
+    base = int(sim.index.base_body.numpy()[0])
+    body, kind = model.shape_body.numpy(), model.shape_type.numpy()
+    scale, xform = model.shape_scale.numpy().astype(np.float64), model.shape_transform.numpy().astype(np.float64)
+    out = []
+    for i in np.flatnonzero((body == base) & (kind == int(newton.GeoType.BOX))):
+        R = frames.quat_to_matrix(xform[i, 3:])
+        for signs in np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).T.reshape(-1, 3):
+            out.append(xform[i, :3] + R @ (signs * scale[i]))
+    if not out:
+        raise ValueError("truth drive flights: the asset's base has no box collider to measure the clearance of")
+    return np.array(out)
 
 
 def _noisy(flight: Flight, noise: SensorNoise, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -321,7 +437,9 @@ def write_logs(flight: Flight, stem: Path, config: TruthConfig = TruthConfig()) 
 def make_logs(out: Path, cases: dict[str, TruthCase] | None = None, config: TruthConfig = TruthConfig()) -> dict:
     """Simulate ``cases`` (default :data:`CASES`; :data:`EFFECT_CASES` holds the others) and write each as
     ``out``/<case>.tlog and .bin.
-    Returns {case: {"tlog": path, "bin": path, "truth": TruthCase}}."""
+    Returns {case: {"tlog": path, "bin": path, "truth": TruthCase, "diagnostics": dict}} (diagnostics: of the
+    drive flights, "min_box_clearance" [m] and "max_slip" [m/s], see :class:`Flight`; else empty)."""
     cases = dict(CASES if cases is None else cases)
     flights = simulate_truth(cases, config)
-    return {name: {**write_logs(f, Path(out) / name, config), "truth": cases[name]} for name, f in flights.items()}
+    return {name: {**write_logs(f, Path(out) / name, config), "truth": cases[name], "diagnostics": f.diagnostics}
+            for name, f in flights.items()}  # fmt: skip

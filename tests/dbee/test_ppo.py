@@ -7,6 +7,7 @@ import json
 from dataclasses import replace
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 from dbee.tasks.rsl import train_stair
@@ -113,8 +114,20 @@ def test_training_writes_its_files(trained):
 
 
 def test_resume_continues_the_run(trained):
+    """The checkpoint carries the task's curriculum state (levels, episode counts, random counter), and the
+    resumed run starts from it: episode counts planted in the checkpoint come back (a restart would put them
+    back to 0) and only grow."""
     task, cfg, _ = trained
+    checkpoint = cfg.out / "checkpoint.pt"
+    saved = torch.load(checkpoint, weights_only=False)
+    assert set(saved["curriculum"]) == {"level", "variation", "episode_count", "counter"}
+    assert saved["curriculum"]["episode_count"].shape == (4,)
+    planted = np.array([5, 6, 7, 8], dtype=np.int32)
+    saved["curriculum"]["episode_count"] = planted
+    torch.save(saved, checkpoint)
     summary = train_stair(task, replace(cfg, iterations=3, resume=True), progress=False)
+    after = torch.load(checkpoint, weights_only=False)["curriculum"]["episode_count"]
+    assert (after >= planted).all(), after
     assert summary["iterations_done"] == 3 and summary["env_steps"] == 3 * 4 * 4
     rows = [json.loads(line) for line in (cfg.out / "log.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [0, 1, 2]

@@ -194,7 +194,6 @@ class _ClockworkTask:
 
     def __init__(self):
         import numpy as np
-
         from dbee.kernels.reward import END_REASONS
 
         self.np, self.world_count, self.level_count, self.control_dt = np, 2, 1, 0.02

@@ -157,3 +157,19 @@ def test_evaluate_refuses_a_layer_without_stage_metadata(tmp_path, capsys):
     args = evaluate.parse_args(["--asset", str(bare), "--out", str(tmp_path / "out")])
     assert evaluate.main(args) == 2
     assert "opens Y-up" in capsys.readouterr().err
+
+
+def test_sysid_demo_tiny_run(tmp_path):
+    """scripts/sysid_demo.py end to end on the null case only (2 short flights, CPU-fast step, no bench):
+    the log pair is written, analysed blind, reported, and nothing is proposed."""
+    import sysid_demo
+
+    out = tmp_path / "demo"
+    argv = ["--out", str(out), "--cases", "null", "--flights", "2", "--duration", "0.8", "--physics-dt", "2.5e-3",
+            "--bootstrap", "20", "--skip-bench"]  # fmt: skip
+    assert sysid_demo.main(argv) == 0
+    demo = json.loads((out / "demo.json").read_text())
+    assert list(demo["simulated"]) == ["null"] and "bench" not in demo
+    assert demo["simulated"]["null"]["identified"] == []
+    assert {(out / "logs" / f"null.{ext}").is_file() for ext in ("tlog", "bin")} == {True}
+    assert (out / "null" / "report.md").is_file() and (out / "null" / "summary.json").is_file()

@@ -1,8 +1,10 @@
 """Truth cases for library effects beyond supply voltage and command delay (issue 7 §5), analysed blind.
 
 ``dbee.sysid.truth.EFFECT_CASES``: ``ground_effect`` (the rotor kernel's Cheeseman-Bennett term, R = 0.0635 m,
-flights 0.03-0.2 m above resting height) and ``rotor_lag`` (rotor time constant 0.08 s against the declared
-0.03 s, flown in its own Simulator: the time constant is per rotor, not per world). The null log of the same
+flights 0.03-0.2 m above resting height), ``rotor_lag`` (rotor time constant 0.08 s against the declared
+0.03 s, flown in its own Simulator: the time constant is per rotor, not per world) and ``rotor_drag_torque``
+(the rotors' drag reaction torque, k = 0.016 m, switched off in the declared model; flights with a roll loop
+and a differential-thrust dither, in their own Simulator). The null log of the same
 pipeline is tested in test_replay.py (it yields nothing). Same settings as test_replay.py: physics_dt 2.5e-3 s
 for truth and replay, 4 flights x 1.6 s per case, the .tlog read back.
 
@@ -17,7 +19,15 @@ import pytest
 
 from dbee.sim import DEFAULT_ASSET, GROUND_MESH, GROUND_PLANE, SimConfig, Simulator
 from dbee.sysid.replay import ReplayConfig, Replayer, analyse_flight, read_flight
-from dbee.sysid.truth import EFFECT_CASES, PROPELLER_RADIUS, TRUE_TIME_CONSTANT, TruthConfig, make_logs
+from dbee.sysid.truth import (
+    EFFECT_CASES,
+    PROPELLER_RADIUS,
+    TRUE_DRAG_COEFFICIENT,
+    TRUE_ROLLING_RESISTANCE,
+    TRUE_TIME_CONSTANT,
+    TruthConfig,
+    make_logs,
+)
 
 DT = 2.5e-3  # [s] CPU-fast physics step, the same for the truth and the replay (test_replay.py)
 
@@ -27,7 +37,9 @@ def analyses(tmp_path_factory):
     logs = make_logs(tmp_path_factory.mktemp("effects"), cases=EFFECT_CASES,
                      config=TruthConfig(flights=4, duration_s=1.6, physics_dt=DT))  # fmt: skip
     replayer = Replayer(ReplayConfig(physics_dt=DT, world_count=64, bootstrap=60, segment_s=0.8))
-    return {name: analyse_flight(read_flight(files["tlog"]), replayer) for name, files in logs.items()}
+    out = {name: analyse_flight(read_flight(files["tlog"]), replayer) for name, files in logs.items()}
+    out["_diagnostics"] = {name: files["diagnostics"] for name, files in logs.items()}
+    return out
 
 
 def _effects(analysis):
@@ -77,6 +89,31 @@ def test_rotor_lag_named_and_recovered(analyses):
     _multi_step_drops(a, 0.5)
 
 
+def test_rotor_drag_torque_named_and_recovered(analyses):
+    """The yaw output appears only where the rotors' thrusts differ (the drag-torque flights; the symmetric hops
+    of the other cases have none), and there the drag reaction torque is named with the truth's k inside its
+    interval. Its basis is the simulated sensitivity (a second replay with the term on): the analytic
+    -k sum(s T) gave 0.0149 m [0.0144, 0.0153], the truth outside, because the tilt servos give under the yaw
+    acceleration and the tilted thrusts push back. Measured: k = 0.0157 m [0.0152, 0.0162] vs 0.016; held-out
+    one-step yaw torque 4.2e-3 -> 3.5e-3 N*m (gyro noise 0.01 rad/s differenced over 20 ms is 3.4e-3 N*m on
+    the 4.8e-3 kg*m^2 yaw inertia); multi-step yaw rate 0.052 -> 0.012 rad/s; height and vertical speed
+    unchanged (the term is a pure yaw torque)."""
+    a = analyses["rotor_drag_torque"]
+    found = _effects(a)
+    assert list(found) == [("yaw_torque", "rotor_drag_torque")]
+    e = found[("yaw_torque", "rotor_drag_torque")]
+    lo, hi = e["intervals"]["drag_coefficient"]
+    assert lo <= TRUE_DRAG_COEFFICIENT <= hi
+    assert e["error_after"] < 0.9 * e["error_before"]
+    assert a.model == {"drag_torque_coefficient": pytest.approx(e["parameters"]["drag_coefficient"])}
+    yaw = a.multi_step["yaw_rate_rmse"]
+    assert yaw["after"] < 0.4 * yaw["before"], yaw
+    height = a.multi_step["height_rmse"]
+    assert height["after"] == pytest.approx(height["before"], rel=0.02)
+    for name in ("ground_effect", "rotor_lag"):
+        assert "yaw_torque" not in analyses[name].data, name
+
+
 def test_ground_effect_becomes_an_asset_edit(analyses, tmp_path):
     """The identified effective radius becomes dbee:rotor:groundEffectRadius on both arms (an optional
     attribute the shipped asset leaves unauthored: the override authors it), and the simulator loads it."""
@@ -94,6 +131,29 @@ def test_ground_effect_becomes_an_asset_edit(analyses, tmp_path):
     assert all(float(v) == pytest.approx(radius, rel=1e-5) for v in edits["edits"].values())
     robot = load_robot_params(open_stage(written["override"]))
     assert robot.ground_effect_radius == pytest.approx((radius, radius), rel=1e-5)
+
+
+def test_rotor_drag_torque_becomes_an_asset_edit(analyses, tmp_path):
+    """The identified k becomes dbee:rotor:dragTorqueCoefficient on both arms with dbee:rotor:dragTorqueEnabled
+    switched on (the shipped asset declares k = 0.012 m but leaves the term off), and a replayer on the override
+    applies it: its declared model is the corrected one, so the drag-torque log leaves no yaw effect to find."""
+    import json
+
+    from dbee.asset import load_robot_params, open_stage
+    from dbee.sysid.report import write_flight_report
+
+    a = analyses["rotor_drag_torque"]
+    k = _effects(a)[("yaw_torque", "rotor_drag_torque")]["parameters"]["drag_coefficient"]
+    written = write_flight_report(a, tmp_path / "drag", DEFAULT_ASSET)
+    edits = json.loads(written["asset_edits"].read_text())
+    names = ("dbee:rotor:dragTorqueCoefficient", "dbee:rotor:dragTorqueEnabled")
+    assert set(edits["edits"]) == {f"{arm}.{n}" for arm in ("left_arm", "right_arm") for n in names}
+    assert edits["missing_attributes"] == [] and edits["not_storable"] == []
+    robot = load_robot_params(open_stage(written["override"]))
+    assert robot.drag_torque_enabled
+    assert robot.drag_torque_coefficient == pytest.approx((k, k), rel=1e-5)
+    replayer = Replayer(ReplayConfig(asset=written["override"], physics_dt=DT, world_count=8))
+    assert replayer.nominal["drag_torque_coefficient"] == pytest.approx((k, k), rel=1e-5)
 
 
 def test_ground_effect_asset_attribute_enters_the_simulation(tmp_path):
@@ -131,3 +191,54 @@ def test_ground_effect_asset_attribute_enters_the_simulation(tmp_path):
         gain = 1.0 / (1.0 - (PROPELLER_RADIUS / (4.0 * hub_z)) ** 2)
         assert np.all(gain > 1.015)  # ~+2.1 % at the resting hub height: far above float32 rounding
         np.testing.assert_allclose(thrust[0] / thrust[1], gain, rtol=1e-4)
+
+
+def test_rolling_resistance_named_and_recovered(analyses):
+    """Ground driving on rotors below hover (43-79 % of the weight), the pitch held by the tilt servos: the
+    wheel-force output (m a_x on ground rows) appears only for this log (the other cases stand still on the
+    ground), and rolling resistance is named on it, nothing else anywhere, with the truth's C_rr inside its
+    interval. The truth keeps the base box off the floor (lowest corner >= 5.3 mm up) and the wheels rolling
+    (slip <= 0.02 m/s): no contact the replay does not know. Its basis is the simulated sensitivity (the analytic
+    -N sign(v) is 2.3x larger: the wheel PI makes up most of the resistance within a period; fitted with it,
+    C_rr came out at 0.017). Measured: C_rr = 0.036 [0.027, 0.048] vs 0.04; held-out one-step wheel force
+    0.0722 -> 0.0662 N. Multi-step forward speed does NOT drop (0.0166 -> 0.0192 m/s over 0.4 s windows): the
+    speed loop hides the resistance in closed loop (~8 mm/s transients against 10 mm/s EKF noise); it is
+    recorded, not asserted. Height is unchanged (the term acts along the ground)."""
+    a = analyses["rolling_resistance"]
+    diagnostics = analyses["_diagnostics"]["rolling_resistance"]
+    assert diagnostics["min_box_clearance"] > 2e-3, diagnostics
+    assert diagnostics["max_slip"] < 0.05, diagnostics
+    found = _effects(a)
+    assert list(found) == [("wheel_force", "rolling_resistance")]
+    e = found[("wheel_force", "rolling_resistance")]
+    lo, hi = e["intervals"]["rolling_coefficient"]
+    assert lo <= TRUE_ROLLING_RESISTANCE <= hi
+    assert lo > 0.0  # the null is excluded
+    assert e["error_after"] < 0.95 * e["error_before"]
+    assert a.model == {"rolling_resistance": pytest.approx(e["parameters"]["rolling_coefficient"])}
+    assert "forward_speed_rmse" in a.multi_step
+    height = a.multi_step["height_rmse"]
+    assert height["after"] == pytest.approx(height["before"], rel=0.02)
+    for name in ("ground_effect", "rotor_lag", "rotor_drag_torque"):
+        assert "wheel_force" not in analyses[name].data, name
+        assert "forward_speed_rmse" not in analyses[name].multi_step, name
+
+
+def test_rolling_resistance_becomes_an_asset_edit(analyses, tmp_path):
+    """The identified C_rr becomes dbee:wheel:rollingResistance on both wheel joints (an optional attribute the
+    shipped asset leaves unauthored), and the simulator and a replayer on the override load it."""
+    import json
+
+    from dbee.asset import load_robot_params, open_stage
+    from dbee.sysid.report import write_flight_report
+
+    a = analyses["rolling_resistance"]
+    c_rr = _effects(a)[("wheel_force", "rolling_resistance")]["parameters"]["rolling_coefficient"]
+    written = write_flight_report(a, tmp_path / "rr", DEFAULT_ASSET)
+    edits = json.loads(written["asset_edits"].read_text())
+    assert set(edits["edits"]) == {f"{s}_wheel_joint.dbee:wheel:rollingResistance" for s in ("left", "right")}
+    assert edits["missing_attributes"] == [] and edits["not_storable"] == []
+    robot = load_robot_params(open_stage(written["override"]))
+    assert robot.wheel_rolling_resistance == pytest.approx((c_rr, c_rr), rel=1e-5)
+    replayer = Replayer(ReplayConfig(asset=written["override"], physics_dt=DT, world_count=8))
+    assert replayer.nominal["wheel_rolling_resistance"] == pytest.approx((c_rr, c_rr), rel=1e-5)

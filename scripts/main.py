@@ -6,7 +6,8 @@
 The embedded default is sized for a laptop CPU: 64 worlds and 15 PPO iterations (about 23 k environment
 steps, a few minutes). That is far too little to learn the task; the report says so with its numbers. The
 GPU command is the full-size run; docs/results.md has the H100 training it stands on (scripts/train.py,
-4096 worlds: 419 iterations, 41 M environment steps in 290 s).
+4096 worlds: 419 iterations, 41 M environment steps in 290 s on 2026-12-14; 525 iterations, 51.6 M steps
+in 429 s on 2026-12-15, 100 % success on the pyramid and the single stair in evaluation).
 
 Writes ``OUT/report.md``, ``OUT/training.png``, ``OUT/train/`` (the run: config, log, checkpoint, policy)
 and ``OUT/eval_<controller>/summary.{json,png}``.

@@ -831,42 +831,38 @@ def power_library(replayer: Replayer | None = None) -> list[Effect]:
 
 def yaw_library(replayer: Replayer) -> list[Effect]:
     """Candidates on the yaw-torque output: the rotors' drag reaction torque, with the asset's spin directions,
-    its basis the simulated sensitivity column "yaw_torque_sensitivity" (:func:`yaw_sensitivity`)."""
+    its basis the simulated sensitivity column "yaw_torque_sensitivity" (:func:`sensitivity`)."""
     spins = tuple(int(s) for s in replayer.robot.spin_direction)
-    return [RotorDragTorque("yaw_torque", spins=spins, sensitivity="yaw_torque_sensitivity")]
+    return [RotorDragTorque("yaw_torque", spins=spins, sensitivity=SENSITIVITIES["yaw_torque"][3])]
 
 
-def yaw_sensitivity(flight: Flight, replayer: Replayer, declared: np.ndarray) -> np.ndarray:
-    """(n,) [N*m/m] one-step yaw torque's change per unit rotor drag coefficient: a second one-step replay with
-    the drag-torque term at DRAG_PROBE [m] on top of the declared model (whose prediction is ``declared``),
-    differenced. It carries what the analytic -sum(s T) misses (the tilt servos' give and the tilted thrusts)."""
-    base = replayer.nominal["drag_torque_coefficient"]
-    replayer.set_model(drag_torque_coefficient=float(np.mean(base)) + DRAG_PROBE)
+# Outputs fitted on a simulated sensitivity column: output -> (Replayer.set_model keyword and nominal key of the
+# kernel term, its probe step, the column the effect's basis reads).
+SENSITIVITIES = {
+    "yaw_torque": ("drag_torque_coefficient", "drag_torque_coefficient", DRAG_PROBE, "yaw_torque_sensitivity"),
+    "wheel_force": ("rolling_resistance", "wheel_rolling_resistance", ROLLING_PROBE, "wheel_force_sensitivity"),
+}
+
+
+def sensitivity(flight: Flight, replayer: Replayer, declared: np.ndarray, output: str) -> np.ndarray:
+    """(n,) one-step ``output``'s change per unit of its kernel term (:data:`SENSITIVITIES`): a second one-step
+    replay with the term raised by its probe step on top of the declared model (whose prediction is
+    ``declared``), differenced. It carries what an analytic basis misses: for the yaw torque [N*m/m], the tilt
+    servos' give and the tilted thrusts; for the wheel force [N per unit C_rr], the wheel PI's proportional
+    action making up part of the resistance within a 20 ms period (the robot's reflected inertia over kp)."""
+    term, nominal, probe, _ = SENSITIVITIES[output]
+    replayer.set_model(**{term: float(np.mean(replayer.nominal[nominal])) + probe})
     try:
-        probed = replayer.one_step(flight)["yaw_torque"]
+        probed = replayer.one_step(flight)[output]
     finally:
         replayer.set_model()
-    return (probed - declared) / DRAG_PROBE
+    return (probed - declared) / probe
 
 
 def wheel_library() -> list[Effect]:
     """Candidates on the wheel-force output: rolling resistance (the wheel kernel's law), its basis the simulated
-    sensitivity column "wheel_force_sensitivity" (:func:`wheel_sensitivity`)."""
-    return [RollingResistance("wheel_force", sensitivity="wheel_force_sensitivity")]
-
-
-def wheel_sensitivity(flight: Flight, replayer: Replayer, declared: np.ndarray) -> np.ndarray:
-    """(n,) [N per unit C_rr] one-step wheel force's change per unit rolling-resistance coefficient: a second
-    one-step replay with the wheel kernel's term at ROLLING_PROBE on top of the declared model (whose prediction
-    is ``declared``), differenced. It carries what the analytic -C_rr N sign(v) misses: within a 20 ms period the
-    wheel PI's proportional action makes up part of the resistance (the robot's reflected inertia over kp, ~40 ms)."""
-    base = float(np.mean(replayer.nominal["wheel_rolling_resistance"]))
-    replayer.set_model(rolling_resistance=base + ROLLING_PROBE)
-    try:
-        probed = replayer.one_step(flight)["wheel_force"]
-    finally:
-        replayer.set_model()
-    return (probed - declared) / ROLLING_PROBE
+    sensitivity column "wheel_force_sensitivity" (:func:`sensitivity`)."""
+    return [RollingResistance("wheel_force", sensitivity=SENSITIVITIES["wheel_force"][3])]
 
 
 def rolling_speed(flight: Flight, wheel_radius: float) -> np.ndarray:
@@ -1067,20 +1063,15 @@ def _analyse(flight: Flight, replayer: Replayer, regimes: np.ndarray) -> FlightA
                     yaw_inertia=replayer.yaw_inertia, control_dt=replayer.sim.control_dt,
                     thrust_law=rotor_time_constant(replayer, "thrust"),
                     wheel_radius=float(np.mean(replayer.wheel_radius)))  # fmt: skip
-    if "wheel_force" in data:
+    for output, (*_, column) in SENSITIVITIES.items():
+        if output not in data:
+            continue
         t0 = _time.perf_counter()
-        ds = data["wheel_force"]
+        ds = data[output]
         rows = np.searchsorted(flight.time, ds.columns["time"])
-        sensitivity = wheel_sensitivity(flight, replayer, predicted["wheel_force"])[rows]
-        data["wheel_force"] = replace(ds, columns={**ds.columns, "wheel_force_sensitivity": sensitivity})
-        timings["wheel_sensitivity"] = _time.perf_counter() - t0
-    if "yaw_torque" in data:
-        t0 = _time.perf_counter()
-        ds = data["yaw_torque"]
-        rows = np.searchsorted(flight.time, ds.columns["time"])
-        sensitivity = yaw_sensitivity(flight, replayer, predicted["yaw_torque"])[rows]
-        data["yaw_torque"] = replace(ds, columns={**ds.columns, "yaw_torque_sensitivity": sensitivity})
-        timings["yaw_sensitivity"] = _time.perf_counter() - t0
+        values = sensitivity(flight, replayer, predicted[output], output)[rows]
+        data[output] = replace(ds, columns={**ds.columns, column: values})
+        timings[f"{output}_sensitivity"] = _time.perf_counter() - t0
     t0 = _time.perf_counter()
     idents = {}
     for output, ds in data.items():

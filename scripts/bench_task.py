@@ -9,11 +9,13 @@ bookkeeping, resets with domain randomisation, contact flags, height scan, obser
 the per-step host check that actions are finite. The difference is the task layer's cost.
 
 ``--differentiable-horizon H`` adds the closed-loop differentiable task (``dbee.tasks.differentiable``,
-SemiImplicit at 5e-5 s, single stair): one window of H control steps with a small MLP policy in the loop,
+SemiImplicit at 5e-5 s, single stair): windows of H control steps with a small MLP policy in the loop,
 forward only and forward + backward of the summed reward, per control step, and the device memory the
-window's tapes hold (what SHAC and refinement pay per iteration).
+window's tapes hold (what SHAC and refinement pay per iteration). Each window step replays as graphs (the
+task's default); ``--differentiable-eager`` also times eager launches, for the speed-up.
 
-    python scripts/bench_task.py --device cuda --worlds 4096 --differentiable-horizon 8 --differentiable-worlds 256 1024
+    python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 8 --differentiable-worlds 256 1024 \
+        --differentiable-eager
 """
 
 from __future__ import annotations
@@ -46,6 +48,8 @@ class Args:
     json: Path | None = None
     differentiable_horizon: int = 0  # [control steps] 0: skip the differentiable task
     differentiable_worlds: tuple[int, ...] = (1,)
+    differentiable_windows: int = 2  # timed windows per case (after the compile and capture windows)
+    differentiable_eager: bool = False  # also time the eager (uncaptured) launches, for the speed-up
 
 
 def _time(step, steps: int, device, budget: float) -> tuple[float, int, float]:
@@ -98,13 +102,15 @@ def run_case(worlds: int, args: Args) -> list[dict]:
     return rows
 
 
-def run_differentiable(worlds: int, args: Args) -> list[dict]:
-    """One window of the closed-loop differentiable task: forward, and forward + backward, per control step."""
+def run_differentiable(worlds: int, args: Args, capture: bool) -> list[dict]:
+    """Windows of the closed-loop differentiable task: forward, and forward + backward, per control step,
+    with each window step replayed as graphs (``capture``) or launched eagerly."""
     from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
 
     device = wp.get_device(args.device)
     task = DifferentiableStairTask(DifferentiableTaskConfig(
-        task=StairTaskConfig(terrain="single_stair", world_count=worlds, device=args.device)))  # fmt: skip
+        task=StairTaskConfig(terrain="single_stair", world_count=worlds, device=args.device),
+        capture_graphs=capture))  # fmt: skip
     policy = torch.nn.Sequential(torch.nn.Linear(task.observation_size, 64), torch.nn.ELU(),
                                  torch.nn.Linear(64, 6)).to(task.torch_device)  # fmt: skip
     task.reset()
@@ -121,19 +127,22 @@ def run_differentiable(worlds: int, args: Args) -> list[dict]:
         wp.synchronize_device(device)
         return held
 
+    started = time.perf_counter()
+    for _ in range(2 if capture else 1):  # compile; with capture, the second window records the graphs
+        window(True)
+    warmup = time.perf_counter() - started
+    mode = "graphs" if capture else "eager"
     rows = []
     for backward in (False, True):
-        started = time.perf_counter()
-        window(backward)  # compile
-        warmup = time.perf_counter() - started
         before = gpu_memory_mib(device)
         started = time.perf_counter()
-        held = window(backward)
-        seconds = (time.perf_counter() - started) / horizon
-        name = "differentiable " + ("forward+backward" if backward else "forward")
+        held = [window(backward) for _ in range(args.differentiable_windows)][-1]
+        seconds = (time.perf_counter() - started) / (horizon * args.differentiable_windows)
+        name = f"differentiable {'forward+backward' if backward else 'forward'} ({mode})"
         rows.append(dict(case=name, worlds=worlds, s_per_control_step=seconds,
-                         world_control_steps_per_s=worlds / seconds, timed_steps=horizon, warmup_s=warmup,
-                         gpu_mem_MiB=None if held is None else held - before, vs_bare=math.nan))  # fmt: skip
+                         world_control_steps_per_s=worlds / seconds, timed_steps=horizon * args.differentiable_windows,
+                         warmup_s=warmup, gpu_mem_MiB=None if held is None else held - before,
+                         vs_bare=math.nan))  # fmt: skip
     return rows
 
 
@@ -145,9 +154,10 @@ def main(args: Args) -> list[dict]:
             rows.append(row)
             print(json.dumps(row), flush=True)
     for worlds in args.differentiable_worlds if args.differentiable_horizon > 0 else ():
-        for row in run_differentiable(worlds, args):
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+        for capture in (True, False) if args.differentiable_eager else (True,):
+            for row in run_differentiable(worlds, args, capture):
+                rows.append(row)
+                print(json.dumps(row), flush=True)
     print(f"\n{head['device']}, {head['date']}, commit {head['commit']}, warp {head['warp']}, terrain {args.terrain}\n")
     print("| case | worlds | s / control step | world control steps/s | × bare | GPU MiB held |")
     print("|---|---|---|---|---|---|")
@@ -176,9 +186,12 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--json", type=Path, default=d.json)
     p.add_argument("--differentiable-horizon", type=int, default=d.differentiable_horizon)
     p.add_argument("--differentiable-worlds", type=int, nargs="+", default=list(d.differentiable_worlds))
+    p.add_argument("--differentiable-windows", type=int, default=d.differentiable_windows)
+    p.add_argument("--differentiable-eager", action="store_true", help="also time eager launches (no graphs)")
     a = p.parse_args(argv)
     return Args(a.device, tuple(a.worlds), a.control_steps, a.terrain, a.time_budget, a.json,
-                a.differentiable_horizon, tuple(a.differentiable_worlds))  # fmt: skip
+                a.differentiable_horizon, tuple(a.differentiable_worlds), a.differentiable_windows,
+                a.differentiable_eager)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 #   . /tmp/dbee-gpu/env.sh && DBEE_COMMIT=<c> . scripts/gpu_env.sh && bash scripts/gpu_jobs.sh JOB
 # JOB: a, b (this session's plan: a = hybrid + propellers-only trainings, b = wheels-only + evaluations +
 # 16384-world benchmark), train (the three actuation modes at once; BUDGET, EVAL=1), eval, benchall, bench, refine (RB, RW),
-# compare (CB, CT, ALGOS). Outputs go to $OUT; runs/ stays on the machine for the next call.
+# compare (CB, CT, ALGOS), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH).
+# Outputs go to $OUT; runs/ stays on the machine for the next call.
 # Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
 # and none in folders deeper than two levels, so every job ends by packing $OUT into $OUT/results.tgz and
 # keeping only its top-level logs beside it; (2) the working tree travels with every call, uncommitted edits
@@ -117,6 +118,25 @@ refine)
             --seed 7 --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
     done
     tail -5 "$OUT/refine.log"
+    ;;
+diff)  # the differentiable task replayed as graphs vs eager, then refinement of the hybrid policy and its evaluation
+    timeout 170 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 \
+        --differentiable-worlds 256 1024 4096 --json "$OUT/bench_diff_graphs.json" > "$OUT/bench_diff.log" 2>&1
+    tail -6 "$OUT/bench_diff.log"
+    timeout 80 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 --differentiable-worlds 256 \
+        --differentiable-windows 1 --differentiable-eager --json "$OUT/bench_diff_eager.json" > "$OUT/bench_diff_eager.log" 2>&1
+    tail -4 "$OUT/bench_diff_eager.log"
+    timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda \
+        --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
+        --out runs/refine_hybrid > "$OUT/refine.log" 2>&1
+    mkdir -p "$OUT/refine_hybrid"; cp runs/refine_hybrid/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/refine_hybrid/"
+    tail -4 "$OUT/refine.log"
+    for c in runs/ppo_hybrid/policy.pt runs/refine_hybrid/policy.pt; do
+        n=$(basename $(dirname $c))
+        timeout 60 python scripts/evaluate.py --controller $c --terrain single_stair --worlds 256 --episodes 256 \
+            --device cuda --seed 7 --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
+        tail -1 "$OUT/eval_refine_$n.log"
+    done
     ;;
 compare)
     timeout ${CT:-560} python scripts/compare.py --algos ${ALGOS:-ppo shac refine} --seeds 3 --device cuda \

@@ -48,6 +48,7 @@ from dbee.tasks.stair import StairTaskConfig, build_terrain
 from dbee import terrain as terrains
 from dbee.actuation import ActionMapping
 from dbee.bridge import from_torch, to_torch
+from dbee.capture import CapturedCall
 from dbee.learning.differentiable import SurrogateReward, set_contact_stiffness
 from dbee.observation import ObservationLayout
 from dbee.sensors import HeightScanner
@@ -71,6 +72,7 @@ class DifferentiableTaskConfig:
     proximity_width: float = 0.05  # [m] sigmoid width of the smooth goal bonus (kernels/surrogate.py)
     tilt_eps: float = 1.0e-3  # [-] smoothing of sqrt|g| in the tilt term
     energy_weight: float | None = None  # None: the task's weight; refinement may stress energy (stated with runs)
+    capture_graphs: bool = True  # replay each window step's forward, backward and zeroing as graphs (CPU and CUDA)
 
     def __post_init__(self) -> None:
         if self.task.terrain not in ("single_stair", "gap8", "flat"):
@@ -158,12 +160,14 @@ class DifferentiableStairTask:
         self.base_t = torch.as_tensor(self.base, dtype=torch.long, device=tdev)
         self.goal_t = torch.as_tensor(self.goal_np, device=tdev)
         self._restart = wp.zeros(n, dtype=bool, device=dev)
+        self._window_start = self._allocate_link()  # fixed addresses: the first step's graph reads them
         self.link: _Link | None = None
         self.obs: torch.Tensor | None = None
-        # Physics buffers per control step of a window, reused window after window: allocating 400 states
-        # and contact sets per control step costs as much as the launches. A window's graph must therefore be
-        # backpropagated (or dropped) before the next cut(); _ControlStep.backward checks the window id.
-        self._buffers: list[list] = []
+        # Buffers per control step of a window, reused window after window: allocating 400 states and
+        # contact sets per control step costs as much as the launches, and fixed addresses let each step's
+        # launches replay as graphs. A window's autograd graph must therefore be backpropagated (or dropped)
+        # before the next cut(); _ControlStep.backward checks the window id.
+        self._steps: list[_WindowStep] = []
         self._window_step = 0
         self.window_id = 0
 
@@ -209,9 +213,9 @@ class DifferentiableStairTask:
         if not bool(torch.isfinite(action).all()):
             raise ValueError("action holds NaN or inf: the policy diverged; lower the learning rate")
         alive = self.alive.clone()
-        if self._window_step == len(self._buffers):
-            self._buffers.append(self.sim.rollout_buffers(1))
-        outputs = _ControlStep.apply(self, self.link, action, *self.link.views)
+        if self._window_step == len(self._steps):
+            self._steps.append(_WindowStep(self, self.link))
+        outputs = _ControlStep.apply(self._steps[self._window_step], self.link, action, *self.link.views)
         self._window_step += 1
         reward, obs = outputs[0], outputs[1]
         self.link = self._pending
@@ -275,15 +279,23 @@ class DifferentiableStairTask:
         self.obs = fresh if self.obs is None else torch.where(keep, self.obs.detach(), fresh)
         self.link = self._detached_link()
 
-    def _detached_link(self) -> _Link:
-        """Fresh (graph-free) copies of the simulator's current state: a window starts from constants."""
+    def _allocate_link(self) -> _Link:
         state = self.sim.states[0]
-        arrays = [wp.clone(state.physics.body_q), wp.clone(state.physics.body_qd)]
-        arrays += [wp.clone(getattr(state.actuators, name)) for name in LINK_FIELDS]
-        arrays.append(wp.clone(self.sim.previous_command))
-        for a in arrays:
-            a.requires_grad = True
+        sources = [state.physics.body_q, state.physics.body_qd]
+        sources += [getattr(state.actuators, name) for name in LINK_FIELDS] + [self.sim.previous_command]
+        arrays = [wp.zeros_like(a, requires_grad=True) for a in sources]
         return _Link(arrays, [to_torch(a) for a in arrays])
+
+    def _detached_link(self) -> _Link:
+        """The simulator's current state copied into the window-start buffers (no graph): a window starts
+        from constants."""
+        state = self.sim.states[0]
+        sources = [state.physics.body_q, state.physics.body_qd]
+        sources += [getattr(state.actuators, name) for name in LINK_FIELDS] + [self.sim.previous_command]
+        link = self._window_start
+        for dst, src in zip(link.arrays, sources, strict=True):
+            wp.copy(dst, src)
+        return _Link(link.arrays, [to_torch(a) for a in link.arrays])
 
     def _state_of(self, link: _Link):
         """A SimState whose arrays are ``link``'s (the first physics step of the next control step reads it)."""
@@ -293,16 +305,26 @@ class DifferentiableStairTask:
             setattr(state.actuators, name, a)
         return state
 
-    def _observe(self, state, action: wp.array, tape_outputs: list) -> wp.array:
-        """Goal command, height scan and observation of ``state`` (recorded on the active tape, if any)."""
+    def _observe_buffers(self) -> tuple[wp.array, wp.array, wp.array]:
+        """Goal command (N, 3), heights and observation (N, size) arrays for :meth:`_observe`."""
+        n, dev = self.world_count, self.device
+        shape = self.scanner.values.shape if self.layout.variant == "scan6x6" else self.scanner.ahead_values.shape
+        return (
+            wp.zeros((n, 3), dtype=float, device=dev, requires_grad=True),
+            wp.zeros(shape, dtype=float, device=dev, requires_grad=True),
+            wp.zeros((n, self.layout.size), dtype=float, device=dev, requires_grad=True),
+        )
+
+    def _observe(self, state, action: wp.array, tape_outputs: list, out=None) -> wp.array:
+        """Goal command, height scan and observation of ``state`` (recorded on the active tape, if any),
+        written into ``out`` (from :meth:`_observe_buffers`; default: new arrays)."""
         n, dev, sim = self.world_count, self.device, self.sim
         phys = state.physics
-        goal_cmd = wp.zeros((n, 3), dtype=float, device=dev, requires_grad=True)
+        goal_cmd, heights, obs = out if out is not None else self._observe_buffers()
         wp.launch(goal_command, dim=n, inputs=[phys.body_q, sim.index.base_body, self.goal, 1e-6], outputs=[goal_cmd],
                   device=dev)  # fmt: skip
         c = self.scanner.config
         if self.layout.variant == "scan6x6":
-            heights = wp.zeros(self.scanner.values.shape, dtype=float, device=dev, requires_grad=True)
             wp.launch(
                 height_scan, dim=heights.shape,
                 inputs=[self.scanner.mesh.id, phys.body_q, sim.index.base_body, self.scanner.offsets,
@@ -310,8 +332,7 @@ class DifferentiableStairTask:
                 outputs=[heights], device=dev,
             )  # fmt: skip
         else:
-            heights = wp.clone(self.scanner.ahead(phys.body_q, phys.body_qd, sim.index.base_body))
-        obs = wp.zeros((n, self.layout.size), dtype=float, device=dev, requires_grad=True)
+            wp.copy(heights, self.scanner.ahead(phys.body_q, phys.body_qd, sim.index.base_body))
         wp.launch(
             assemble_observation, dim=n,
             inputs=[phys.body_q, phys.body_qd, sim.index.base_body, state.actuators.wheel_speed, self.wheel_flag,
@@ -362,70 +383,102 @@ class DifferentiableStairTask:
             self.finished.append({"success": bool(reached[i]), "energy": float(energy[i]), "length": int(steps[i])})
 
 
-class _ControlStep(torch.autograd.Function):
-    """(action, link_t views) -> (reward_t, obs_{t+1}, link_{t+1} views).
+class _WindowStep:
+    """Everything one control step of a window reads and writes, at addresses fixed for the task's life.
 
-    Two tapes per control step: the dynamics (action -> command -> physics steps) and the read-out (goal
-    command, height scan, observation, reward) of the new state; the wheel contact flags, which have no
-    gradient, are launched between them, off both tapes.
+    Its arrays: the action (N, 6) [-], the command (N, 6), the physics buffers of ``decimation`` steps, the
+    goal command, heights and observation (N, size), the reward (1, N) [-]. Two tapes record a forward:
+    the dynamics (action -> command -> physics steps) and the read-out (goal command, height scan,
+    observation, reward) of the new state; the wheel contact flags, which have no gradient, are launched
+    between them, off both tapes. Forward, backward and zeroing each replay as a graph from their second
+    call on (:class:`dbee.capture.CapturedCall`): a control step is ~10 launches per physics step, 400
+    physics steps, so launch overhead dominates eager runs. The incoming link is the previous window
+    step's outgoing arrays (or the task's window-start buffers), the same every window.
     """
 
-    @staticmethod
-    def forward(ctx, task: DifferentiableStairTask, link: _Link, action: torch.Tensor, *views: torch.Tensor):
-        sim, n, dev, r, m = task.sim, task.world_count, task.device, task.reward_cfg, task.mapping
-        a = action.detach().to(torch.float32).contiguous()
-        a_wp = from_torch(a)
-        a_wp.requires_grad = True
-        start = task._state_of(link)
-        command = wp.zeros((n, COMMAND_SIZE), dtype=float, device=dev, requires_grad=True)
-        reward = wp.zeros((1, n), dtype=float, device=dev, requires_grad=True)
+    def __init__(self, task: DifferentiableStairTask, link: _Link) -> None:
+        sim, n, dev = task.sim, task.world_count, task.device
+        self.task, self.link_arrays = task, list(link.arrays)
+        self.action = wp.zeros((n, COMMAND_SIZE), dtype=float, device=dev, requires_grad=True)
+        self.command = wp.zeros((n, COMMAND_SIZE), dtype=float, device=dev, requires_grad=True)
+        self.reward = wp.zeros((1, n), dtype=float, device=dev, requires_grad=True)
+        self.observed = task._observe_buffers()
+        self.buffers = sim.rollout_buffers(1)
+        self.start = task._state_of(link)
+        after = self.buffers[-1][0]
+        self.out_arrays = [after.physics.body_q, after.physics.body_qd]
+        self.out_arrays += [getattr(after.actuators, name) for name in LINK_FIELDS] + [self.command]
+        self.dynamics, self.readout = wp.Tape(), wp.Tape()
+        enabled = task.cfg.capture_graphs
+        self.forward = CapturedCall(self._forward, dev, enabled, "differentiable control step (forward)")
+        self.backward = CapturedCall(self._backward, dev, enabled, "differentiable control step (backward)")
+        self.zero = CapturedCall(self._zero, dev, enabled, "differentiable control step (zeroing)")
+
+    def check_link(self, link: _Link) -> None:
+        if any(a.ptr != b.ptr for a, b in zip(link.arrays, self.link_arrays, strict=True)):
+            raise RuntimeError("a window step started from other arrays than its graphs were captured on")
+
+    def _forward(self) -> None:
+        task, sim, n, dev, r, m = self.task, self.task.sim, self.task.world_count, self.task.device, \
+            self.task.reward_cfg, self.task.mapping  # fmt: skip
         wheels, servos, rotors = m.enabled
-        dynamics = wp.Tape()
-        with dynamics:
+        self.dynamics, self.readout = wp.Tape(), wp.Tape()
+        with self.dynamics:
             wp.launch(action_to_command, dim=n,
-                      inputs=[a_wp, m.wheel_scale, m.tilt_scale, m.rotor_scale, wheels, servos, rotors],
-                      outputs=[command], device=dev)  # fmt: skip
-            states = sim.rollout([command], start=start, previous=link.arrays[-1],
-                                 buffers=task._buffers[task._window_step])  # fmt: skip
-        after = states[-1]
+                      inputs=[self.action, m.wheel_scale, m.tilt_scale, m.rotor_scale, wheels, servos, rotors],
+                      outputs=[self.command], device=dev)  # fmt: skip
+            sim.rollout([self.command], start=self.start, previous=self.link_arrays[-1], buffers=self.buffers)
+        after = self.buffers[-1][0]
         task._contact_flags(after)
-        keep: list = []
-        readout = wp.Tape()
-        with readout:
-            obs = task._observe(after, a_wp, keep)
+        with self.readout:
+            task._observe(after, self.action, [], out=self.observed)
             wp.launch(
                 surrogate_reward, dim=n,
                 inputs=[after.physics.body_q, after.physics.body_qd, sim.index.base_body, task.goal,
-                        task.start_distance, keep[0], after.actuators.energy, start.actuators.energy, task.weights, 0,
-                        r.goal_radius, r.terminal_reward, r.proximity_width, r.align_speed, r.energy_scale,
-                        r.speed_limit, *r.tilt_gains, r.tilt_eps],
-                outputs=[reward], device=dev,
+                        task.start_distance, self.observed[0], after.actuators.energy, self.start.actuators.energy,
+                        task.weights, 0, r.goal_radius, r.terminal_reward, r.proximity_width, r.align_speed,
+                        r.energy_scale, r.speed_limit, *r.tilt_gains, r.tilt_eps],
+                outputs=[self.reward], device=dev,
             )  # fmt: skip
-        out_arrays = [after.physics.body_q, after.physics.body_qd]
-        out_arrays += [getattr(after.actuators, name) for name in LINK_FIELDS] + [command]
-        task._pending = _Link(out_arrays, [to_torch(x) for x in out_arrays])
-        ctx.saved = (dynamics, readout, link, a_wp, reward, obs, out_arrays, states, keep)
-        ctx.window = (task, task.window_id)
-        return (to_torch(reward)[0].clone(), to_torch(obs).clone(), *task._pending.views)
+
+    def _backward(self) -> None:
+        # The seeds (reward, observation, outgoing link) are in place; the read-out tape adds its share to the
+        # outgoing state's gradient, then the dynamics tape carries the sum back to the action and the link.
+        self.readout.backward()
+        self.dynamics.backward()
+
+    def _zero(self) -> None:
+        self.readout.zero()
+        self.dynamics.zero()
+
+
+class _ControlStep(torch.autograd.Function):
+    """(action, link_t views) -> (reward_t, obs_{t+1}, link_{t+1} views), through one :class:`_WindowStep`."""
+
+    @staticmethod
+    def forward(ctx, step: _WindowStep, link: _Link, action: torch.Tensor, *views: torch.Tensor):
+        task = step.task
+        step.check_link(link)
+        to_torch(step.action).copy_(action.detach())
+        step.forward()
+        task._pending = _Link(step.out_arrays, [to_torch(x) for x in step.out_arrays])
+        ctx.step = step
+        ctx.window = task.window_id
+        return (to_torch(step.reward)[0].clone(), to_torch(step.observed[2]).clone(), *task._pending.views)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_reward, grad_obs, *grad_link):
-        task, window = ctx.window
-        if task.window_id != window:
+        step = ctx.step
+        if step.task.window_id != ctx.window:
             raise RuntimeError("backward of a window whose physics buffers a later cut() reused: call backward "
                                "(or drop the graph) before the next window")  # fmt: skip
-        dynamics, readout, link, a_wp, reward, obs, out_arrays, _, _ = ctx.saved
-        # The next step's gradient w.r.t. this step's outgoing state first (assigned), then the read-out
-        # tape adds its share to the same buffers, then the dynamics tape carries the sum back.
-        for arr, g in zip(out_arrays, grad_link, strict=True):
-            arr.grad.assign(from_torch(g.to(torch.float32).contiguous(), dtype=arr.dtype))
-        readout.backward(grads={reward: from_torch(grad_reward.to(torch.float32).reshape(1, -1).contiguous()),
-                                obs: from_torch(grad_obs.to(torch.float32).contiguous())})  # fmt: skip
-        dynamics.backward()
-        grad_action = to_torch(a_wp.grad).clone()
-        grad_in = [to_torch(x.grad).clone() for x in link.arrays]
-        readout.zero()
-        dynamics.zero()
-        ctx.saved = None  # the per-physics-step buffers go with the tapes
+        for arr, g in zip(step.out_arrays, grad_link, strict=True):
+            to_torch(arr.grad).copy_(g)
+        to_torch(step.reward.grad)[0].copy_(grad_reward)
+        to_torch(step.observed[2].grad).copy_(grad_obs)
+        step.backward()
+        grad_action = to_torch(step.action.grad).clone()
+        grad_in = [to_torch(x.grad).clone() for x in step.link_arrays]
+        step.zero()
         return (None, None, grad_action, *grad_in)

@@ -59,6 +59,12 @@ def test_closed_loop_gradient_matches_finite_differences(task):
     tape = grad[:, 0].sum().item()
     assert abs(fd) > 1e-4
     assert tape == pytest.approx(fd, rel=0.05), (tape, fd)
+    # The first gradient ran eagerly; the later windows recorded and then replayed each step's graphs: the
+    # replayed forward and backward must give the same gradient to the last bit.
+    assert all(step.forward.captured for step in task._steps[:2])
+    _, replayed = closed_loop(task, start, grad=True)
+    assert task._steps[0].backward.captured and task._steps[0].zero.captured
+    torch.testing.assert_close(replayed, grad, rtol=0.0, atol=0.0)
 
 
 def test_time_out_restarts_worlds_at_the_window_boundary(task):

@@ -50,6 +50,7 @@ class Args:
     differentiable_worlds: tuple[int, ...] = (1,)
     differentiable_windows: int = 2  # timed windows per case (after the compile and capture windows)
     differentiable_eager: bool = False  # also time the eager (uncaptured) launches, for the speed-up
+    task_eager: bool = False  # also time the task stepped eagerly (no CUDA or CPU graph), for the speed-up
 
 
 def _time(step, steps: int, device, budget: float) -> tuple[float, int, float]:
@@ -88,6 +89,16 @@ def run_case(worlds: int, args: Args) -> list[dict]:
     terrain = task.terrain_path
     del task
     gc.collect()
+    if args.task_eager:
+        eager = StairTask(StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain,
+                                          use_cuda_graph=False, use_cpu_graph=False))  # fmt: skip
+        seconds, steps, warmup = _time(functools.partial(eager.step, actions), args.control_steps, device,
+                                       args.time_budget)  # fmt: skip
+        rows.append(dict(case="task (eager)", worlds=worlds, s_per_control_step=seconds,
+                         world_control_steps_per_s=worlds / seconds, timed_steps=steps, warmup_s=warmup,
+                         gpu_mem_MiB=task_mem))  # fmt: skip
+        del eager
+        gc.collect()
     held = gpu_memory_mib(device)
     sim = Simulator(SimConfig(world_count=worlds, device=args.device, terrain=terrain))
     seconds, steps, warmup = _time(sim.step, args.control_steps, device, args.time_budget)
@@ -188,10 +199,11 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--differentiable-worlds", type=int, nargs="+", default=list(d.differentiable_worlds))
     p.add_argument("--differentiable-windows", type=int, default=d.differentiable_windows)
     p.add_argument("--differentiable-eager", action="store_true", help="also time eager launches (no graphs)")
+    p.add_argument("--task-eager", action="store_true", help="also time the task stepped eagerly (no graph)")
     a = p.parse_args(argv)
     return Args(a.device, tuple(a.worlds), a.control_steps, a.terrain, a.time_budget, a.json,
                 a.differentiable_horizon, tuple(a.differentiable_worlds), a.differentiable_windows,
-                a.differentiable_eager)  # fmt: skip
+                a.differentiable_eager, a.task_eager)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -107,7 +107,10 @@ class StairTaskConfig:
     log_every: int = 24  # [control steps] how often info["log"] carries episode statistics
     solver: str = "mujoco"
     physics_dt: float = 1.0e-3  # [s]
-    use_cuda_graph: bool = True
+    use_cuda_graph: bool = True  # replay the task step as a CUDA graph on GPUs
+    # Replay it as a Warp CPU graph on CPUs: same launches, bit-identical results, 3-6x faster at 16-64
+    # worlds (docs/results.md, "CPU graphs"), where Python's per-launch cost dominates.
+    use_cpu_graph: bool = True
     scan: HeightScanConfig = field(default_factory=HeightScanConfig)
     terrain_dir: Path | None = None  # where the terrain USD is written; None: a temporary folder
     # The robot USD, or an override layer over it (scripts/sysid.py writes one); None: the shipped asset.
@@ -469,7 +472,7 @@ class StairTask:
             bad = torch.nonzero(~torch.isfinite(actions))[0].tolist()
             raise ValueError(f"actions[{bad[0]}, {bad[1]}] is not finite; the policy produced NaN or inf")
         self.action_t.copy_(actions)
-        if self.device.is_cuda and self.cfg.use_cuda_graph and self._graph is None:
+        if self._graph is None and (self.cfg.use_cuda_graph if self.device.is_cuda else self.cfg.use_cpu_graph):
             self._graph = self._capture()  # this step runs eagerly while the next ones are recorded
         elif self._graph:
             wp.capture_launch(self._graph)
@@ -483,14 +486,14 @@ class StairTask:
         return self.obs_t, self.reward_t, terminated, self.time_out_t, info
 
     def _capture(self):
-        """Run one task step eagerly (compiling and allocating), then record one as a CUDA graph; returns
-        the graph, or False (eager from then on, with a warning) where a launch cannot be captured."""
+        """Run one task step eagerly (compiling and allocating), then record one as a graph (CUDA or CPU);
+        returns the graph, or False (eager from then on, with a warning) where a launch cannot be captured."""
         self._step_device()
         try:
             with wp.ScopedCapture(device=self.device) as capture:
                 self._step_device()
         except Exception as error:  # noqa: BLE001 - any capture failure falls back to eager stepping
-            warnings.warn(f"StairTask: CUDA graph capture failed ({error}); stepping eagerly", stacklevel=3)
+            warnings.warn(f"StairTask: graph capture failed ({error}); stepping eagerly", stacklevel=3)
             return False
         return capture.graph
 

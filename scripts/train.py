@@ -63,7 +63,7 @@ class Args:
     init: Path | None = None  # refine: the TorchScript policy to start from (a run directory: its policy.pt)
     horizon: int = ShacConfig().horizon  # shac/refine window [control steps]
     anchor_weight: float | None = None  # shac/refine; None: 0 for shac, 1.0 for refine
-    energy_weight: float | None = None  # shac/refine surrogate's energy weight; None: the task's
+    energy_weight: float | None = None  # energy term weight (ppo: task; shac/refine: surrogate); None: SPEC's 0.05
     critic_warmup: int | None = None  # shac/refine; None: 0 for shac, 10 for refine
     actor_learning_rate: float | None = None  # shac/refine; None: 1e-3 for shac, 1e-4 for refine
     init_std: float | None = None  # shac/refine exploration std; None: 0.3 for shac, 0.05 for refine
@@ -77,6 +77,8 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation,
                            terrain_dir=args.out / "terrain")  # fmt: skip
+    if args.energy_weight is not None:  # a stated departure from SPEC's 0.05, recorded in config.json
+        task = replace(task, weights=replace(task.weights, energy=args.energy_weight))
     return task, TrainConfig(ppo=replace(PPOConfig(), steps_per_env=args.steps_per_env), seed=args.seed,
                        iterations=args.iterations, time_budget_s=args.time_budget, out=args.out, resume=args.resume,
                        checkpoint_every=args.checkpoint_every, tensorboard=args.tensorboard)  # fmt: skip
@@ -194,7 +196,7 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--init", type=Path, default=d.init, help="refine: TorchScript policy.pt (or its run directory)")
     p.add_argument("--horizon", type=int, default=d.horizon, help="shac/refine window [control steps]")
     p.add_argument("--anchor-weight", type=float, default=d.anchor_weight, help="shac/refine trust region weight")
-    p.add_argument("--energy-weight", type=float, default=d.energy_weight, help="shac/refine surrogate energy weight")
+    p.add_argument("--energy-weight", type=float, default=d.energy_weight, help="energy term weight")
     p.add_argument("--critic-warmup", type=int, default=d.critic_warmup, help="shac/refine critic-only iterations")
     p.add_argument("--actor-learning-rate", type=float, default=d.actor_learning_rate)
     p.add_argument("--init-std", type=float, default=d.init_std, help="shac/refine exploration noise std [-]")

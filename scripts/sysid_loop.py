@@ -135,34 +135,6 @@ class LoopError(ValueError):
     """Bad arguments or a sysid folder that cannot be used; the message names the fix."""
 
 
-# Stage metadata the simulator's USD import reads from the root layer: a layer without them opens as Y-up in
-# centimetres (USD's fallbacks), which turns and rescales the robot. dbee.asset.write_override does not copy
-# them from the base (seen on scripts/sysid.py's doublebee_sysid.usda), so a layer that lacks them gets the
-# base's, in a copy written next to the evaluation (stage_metadata_fix).
-STAGE_METADATA = ("upAxis", "metersPerUnit", "kilogramsPerUnit", "defaultPrim")
-
-
-def stage_metadata_fix(override: Path, base: Path, out_dir: Path) -> tuple[Path, list[str]]:
-    """``override``, or where its root-layer metadata differ from ``base``'s a copy in ``out_dir`` with the
-    base's (the sublayer made absolute); returns the layer to load and the metadata keys that were copied."""
-    from pxr import Sdf
-
-    layer, base_layer = Sdf.Layer.FindOrOpen(str(override)), Sdf.Layer.FindOrOpen(str(base))
-    wrong = [k for k in STAGE_METADATA if base_layer.pseudoRoot.GetInfo(k) != layer.pseudoRoot.GetInfo(k)]
-    if not wrong:
-        return override, []
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fixed = Sdf.Layer.CreateAnonymous(".usda")
-    fixed.TransferContent(layer)
-    fixed.subLayerPaths.clear()
-    fixed.subLayerPaths.append(str(base))
-    for key in wrong:
-        fixed.pseudoRoot.SetInfo(key, base_layer.pseudoRoot.GetInfo(key))
-    target = out_dir / f"{override.stem}_metadata.usda"
-    fixed.Export(str(target))
-    return target.resolve(), wrong
-
-
 def corrected_model(sysid_dir: Path) -> tuple[Path, Path]:
     """The override layer scripts/sysid.py wrote into ``sysid_dir`` and the asset it sits on (the nominal)."""
     edits_path = sysid_dir / "asset_edits.json"
@@ -293,11 +265,10 @@ def main(args: LoopArgs) -> int:
     if problem is not None:
         print(f"sysid_loop.py: error: {problem}", file=sys.stderr)
         return 2
-    loaded, copied = stage_metadata_fix(override, base, args.out / "corrected")
-    if copied and not args.quiet:
-        print(f"sysid_loop.py: {override} lacks the base's {', '.join(copied)}; evaluating {loaded}", flush=True)
+    # The override carries the base's stage metadata (dbee.asset.write_override), and evaluate.py refuses a
+    # layer that opens Y-up or in centimetres: it is evaluated as written.
     summaries = {}
-    for case, asset in zip(CASES, (base, loaded), strict=True):
+    for case, asset in zip(CASES, (base, override), strict=True):
         status = evaluate.main(evaluate_args(args, case, asset))
         if status != 0:
             return status
@@ -319,8 +290,6 @@ def main(args: LoopArgs) -> int:
         "supply_voltage_reason": reason,
         "nominal_asset": str(base),
         "corrected_asset": str(override),
-        "corrected_asset_loaded": str(loaded),
-        "stage_metadata_copied_from_base": copied,
         "sysid_dir": str(args.sysid_dir.resolve()),
         "effect": {
             "reference_voltage_v": model["reference_voltage_v"][0],

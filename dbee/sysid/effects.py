@@ -447,24 +447,47 @@ class BackEmfTorqueLimit(Effect):
     For a DC motor with a voltage-limited driver, tau = k_t (V - k_e w) / R, so the available torque falls
     linearly with speed w [rad/s] from the stall torque ``stall_torque`` tau_s [N·m] (the declared limit,
     ``dbee:wheel:torqueLimit``) with slope b = k_t k_e / R [N·m·s/rad]; braking gets the same band shifted.
-    b = 0 is the declared constant limit. Bounds: small gear motors have b of 1e-3..0.1; 1 is far beyond.
+    b = 0 is the declared constant limit. Bounds: small gear motors have b of 1e-3..0.1 (free speeds
+    tau_s / b of 1.5..150 rad/s at 0.15 N·m).
+
+    Two forward models. Without ``responses``: the clamp itself on a motor-torque output (``wheel_torque``).
+    With ``responses`` (column names, one per slope in ``probes`` [N·m·s/rad], ascending, > 0): each column is
+    a simulated change of the output at that slope against the declared model (dbee.sysid.replay: a one-step
+    replay with the wheel kernel's band on, differenced), and the output at b is their piecewise-linear
+    interpolation through (0, 0), extrapolated with the last segment's slope. That is what the wheel-force
+    output needs: the band binds only near the free speed, where the force is ~2 (tau_s - b w) / r and changes
+    by ~0.1 N per 1e-4 N·m·s/rad, and the wheel PI's anti-windup carries the clamp into the rows after it; no
+    single sensitivity is linear over that, two replays bracketing the free speed the log shows are.
     """
 
     output: str = "wheel_torque"
     speed: str = "wheel_speed"
     stall_torque: float = 1.0
+    responses: tuple[str, ...] = ()
+    probes: tuple[float, ...] = ()
     name = "back_emf_torque_limit"
-    parameters = (Parameter("torque_speed_slope", "N*m*s/rad", 0.0, 1.0, 0.0, "k_t*k_e/R of the wheel motor"),)
+    parameters = (Parameter("torque_speed_slope", "N*m*s/rad", 0.0, 0.1, 0.0, "k_t*k_e/R of the wheel motor"),)
 
     @property
     def regressors(self) -> tuple[str, ...]:
-        return (self.speed,)
+        return self.responses if self.responses else (self.speed,)
 
     def simulate(self, params, table, base, starts):
+        b = float(params[0])
+        base = np.asarray(base, dtype=np.float64)
+        if self.responses:
+            probes = np.asarray(self.probes, np.float64)
+            if len(probes) != len(self.responses) or not np.all(np.diff(np.r_[0.0, probes]) > 0.0):
+                raise EffectError(f"{self.key}: probes {self.probes} must be ascending slopes > 0, one per response")
+            knots = np.r_[0.0, probes]
+            values = np.stack([np.zeros(len(base))] + [self.column(table, c) for c in self.responses])
+            j = int(np.clip(np.searchsorted(knots, b) - 1, 0, len(knots) - 2))
+            frac = (b - knots[j]) / (knots[j + 1] - knots[j])
+            return base + values[j] + frac * (values[j + 1] - values[j])
         if not self.stall_torque > 0.0:
             raise EffectError(f"{self.key}: stall_torque must be > 0 N*m (the declared wheel torque limit)")
-        drop = float(params[0]) * self.column(table, self.speed)
-        return np.clip(np.asarray(base, dtype=np.float64), -self.stall_torque - drop, self.stall_torque - drop)
+        drop = b * self.column(table, self.speed)
+        return np.clip(base, -self.stall_torque - drop, self.stall_torque - drop)
 
 
 LIBRARY: tuple[type[Effect], ...] = (

@@ -41,8 +41,9 @@ import numpy as np
 
 from dbee.deploy import frames
 from dbee.deploy.channels import PassthroughMap
-from dbee.sim import DEFAULT_ASSET, ROTOR, SimConfig, Simulator
+from dbee.sim import DEFAULT_ASSET, ROTOR, WHEEL, SimConfig, Simulator
 from dbee.sysid.effects import (
+    BackEmfTorqueLimit,
     CommandDelay,
     Effect,
     GroundEffect,
@@ -78,13 +79,16 @@ MIN_ROLLING_SPEED = 1.0
 # [-] share of a log's ground rows that must roll for the log to count as driving (the "wheel_force" output and
 # the drive replay, see analyse_flight); the hop logs have none.
 MIN_ROLLING_SHARE = 0.2
-# [rows] half width of the centred mean the drive replay smooths the logged horizontal velocity with before forcing
-# the base onto it (5 rows, 0.1 s): the wheels roll along the forced velocity and the wheel PI turns its noise
-# (0.01 m/s: 0.33 rad/s at the wheel) into torque, ~0.09 N of force noise; 2 rows cut it to a third while the
-# speed's curvature over 0.1 s stays far below it (measured on the rolling-resistance truth: C_rr 0.027 +- 0.006
-# against 0.004 +- 0.006 unsmoothed, 0.043 +- 0.011 at 4 rows, truth 0.03).
-DRIVE_VELOCITY_SMOOTHING = 2
 ROLLING_PROBE = 0.03  # [-] C_rr step of the wheel-force sensitivity replay: a hard floor's value (0.01-0.05)
+# [rad/s] a rolling ground row whose encoder speed falls short of its wheel speed reference by more than this (same
+# sign) shows the wheel loop saturated: 10x the EKF velocity noise at the wheel (0.01 m/s / 0.03 m), and above
+# the ~1-2 rad/s the PI lags a 25-37 rad/s^2 reference ramp by. A torque limit shows only there.
+SATURATION_SHORTFALL = 3.0
+MIN_SATURATED_ROWS = 10  # [rows] fewer saturated rows (0.2 s) hold no torque-limit information: no candidate
+# [-] relative spacing of the back-EMF response replays around b_0 = tau_s / (the encoder speed the saturated rows
+# reach): on a plateau at the free speed the band's torque is ~0, so b_0 is the slope the log's top speed implies,
+# and the probes 0.9 b_0 and 1.1 b_0 bracket it (the speed's noise and its approach from below shift it by ~5 %).
+BACK_EMF_SPREAD = 0.1
 
 
 class ReplayError(ValueError):
@@ -112,6 +116,12 @@ class ReplayConfig:
     lead_in_s: float = 0.0
     bootstrap: int = 200
     seed: int = 0
+    # Sensor noise the drive replay's state estimate (:func:`fused_state`) weighs the logged signals by: standard
+    # deviations of a motion-capture-fed EKF and an IMU on a vibrating airframe (dbee.sysid.truth.SensorNoise
+    # flies with these; a real log would take its sensors' datasheet values).
+    position_noise: float = 1e-3  # [m] motion capture
+    velocity_noise: float = 0.01  # [m/s] EKF velocity
+    accel_noise: float = 0.1  # [m/s^2] accelerometer with propeller vibration
 
     def __post_init__(self) -> None:
         if self.world_count < 1:
@@ -291,6 +301,7 @@ class Replayer:
             "ground_effect_radius": self.sim.params.ground_effect_radius.numpy()[0].copy(),
             "drag_torque_coefficient": self.sim.params.drag_torque_coefficient.numpy().copy(),
             "wheel_rolling_resistance": self.sim.params.wheel_rolling_resistance.numpy().copy(),
+            "wheel_torque_speed_slope": self.sim.params.wheel_torque_speed_slope.numpy().copy(),
         }
         self.yaw_inertia = yaw_inertia(self.sim)  # [kg*m^2]
         self.wheel_radius = np.asarray(self.robot.wheel_radius, np.float64)  # [m] (2,)
@@ -315,6 +326,7 @@ class Replayer:
         ground_effect_radius: float | None = None,
         drag_torque_coefficient: float | None = None,
         rolling_resistance: float | None = None,
+        torque_speed_slope: float | None = None,
     ) -> tuple[int, float]:
         """Declared model plus effects as kernel terms; returns (whole control periods of delay done on the
         host, kernel delay [s]): a delay longer than one control period is the kernel's sub-period delay
@@ -338,6 +350,8 @@ class Replayer:
         p.drag_torque_coefficient.assign(np.asarray(drag, np.float32))
         c_rr = nom["wheel_rolling_resistance"] if rolling_resistance is None else np.full(2, rolling_resistance)
         p.wheel_rolling_resistance.assign(np.asarray(c_rr, np.float32))
+        slope = nom["wheel_torque_speed_slope"] if torque_speed_slope is None else np.full(2, torque_speed_slope)
+        p.wheel_torque_speed_slope.assign(np.asarray(slope, np.float32))
         self._shift = shift
         return shift, kernel
 
@@ -859,10 +873,52 @@ def sensitivity(flight: Flight, replayer: Replayer, declared: np.ndarray, output
     return (probed - declared) / probe
 
 
-def wheel_library() -> list[Effect]:
+def wheel_library(back_emf: BackEmfTorqueLimit | None = None) -> list[Effect]:
     """Candidates on the wheel-force output: rolling resistance (the wheel kernel's law), its basis the simulated
-    sensitivity column "wheel_force_sensitivity" (:func:`sensitivity`)."""
-    return [RollingResistance("wheel_force", sensitivity=SENSITIVITIES["wheel_force"][3])]
+    sensitivity column "wheel_force_sensitivity" (:func:`sensitivity`), and, where the log saturates its wheel
+    loop, the back-EMF torque limit on its response replays (:func:`back_emf_candidate`)."""
+    out: list[Effect] = [RollingResistance("wheel_force", sensitivity=SENSITIVITIES["wheel_force"][3])]
+    return out + ([back_emf] if back_emf is not None else [])
+
+
+def encoder_speed(flight: Flight, wheel_radius: float) -> np.ndarray:
+    """(n,) [rad/s] what the wheel encoders read if the wheels roll without slip: the rolling rate
+    (:func:`rolling_speed`) less the base's body-y (pitch) rate, as Replayer._roll_wheels sets them."""
+    return rolling_speed(flight, wheel_radius) - flight.angular_velocity[:, 1]
+
+
+def saturated(flight: Flight, regimes: np.ndarray, wheel_radius: float, command: np.ndarray) -> np.ndarray:
+    """(n,) bool: ground rows whose encoder speed (:func:`encoder_speed`) falls short of the mean wheel speed
+    reference of ``command`` (n, 6) by more than SATURATION_SHORTFALL in the reference's direction."""
+    reference = np.mean(command[:, WHEEL : WHEEL + 2], axis=1)
+    shortfall = np.sign(reference) * (reference - encoder_speed(flight, wheel_radius))
+    return (regimes == "ground") & (shortfall > SATURATION_SHORTFALL)
+
+
+def back_emf_candidate(
+    flight: Flight, replayer: Replayer, declared: np.ndarray, regimes: np.ndarray
+) -> tuple[BackEmfTorqueLimit, dict[str, np.ndarray]] | None:
+    """The back-EMF torque-limit candidate on the wheel force and its response columns [N] (n,), or None where
+    fewer than MIN_SATURATED_ROWS rows saturate the wheel loop (:func:`saturated`: a torque limit shows nowhere
+    else). The probes are (1 -+ BACK_EMF_SPREAD) b_0, b_0 = tau_s / the median |encoder speed| of the saturated
+    rows; each is a one-step replay with that slope, less ``declared`` (the declared model's wheel force)."""
+    radius = float(np.mean(replayer.wheel_radius))
+    rows = saturated(flight, regimes, radius, replayer.applied_commands(flight))
+    if rows.sum() < MIN_SATURATED_ROWS:
+        return None
+    stall = float(np.mean(replayer.robot.wheel_torque_limit))
+    b0 = stall / float(np.median(np.abs(encoder_speed(flight, radius)[rows])))
+    probes = (b0 * (1.0 - BACK_EMF_SPREAD), b0 * (1.0 + BACK_EMF_SPREAD))
+    columns = {}
+    try:
+        for i, b in enumerate(probes):
+            replayer.set_model(torque_speed_slope=b)
+            columns[f"wheel_force_back_emf_{i}"] = replayer.one_step(flight)["wheel_force"] - declared
+    finally:
+        replayer.set_model()
+    effect = BackEmfTorqueLimit("wheel_force", speed="wheel_speed", stall_torque=stall,
+                                responses=tuple(columns), probes=probes)  # fmt: skip
+    return effect, columns
 
 
 def rolling_speed(flight: Flight, wheel_radius: float) -> np.ndarray:
@@ -1012,6 +1068,8 @@ def _model_terms(identifications: dict[str, Identification]) -> dict[str, float]
                 terms["drag_torque_coefficient"] = e.parameters["drag_coefficient"]
             elif e.name == "rolling_resistance":
                 terms["rolling_resistance"] = e.parameters["rolling_coefficient"]
+            elif e.name == "back_emf_torque_limit":
+                terms["torque_speed_slope"] = e.parameters["torque_speed_slope"]
     return terms
 
 
@@ -1030,18 +1088,52 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
         replayer.drive = False
 
 
-def smoothed_velocity(flight: Flight, half: int) -> Flight:
-    """``flight`` with its horizontal velocity replaced by the centred mean over +-``half`` rows within each run
-    (the replay's state estimate for a drive log, see DRIVE_VELOCITY_SMOOTHING)."""
-    velocity = flight.velocity.copy()
-    runs = flight.runs
-    for r in np.unique(runs):
-        idx = np.flatnonzero(runs == r)
-        csum = np.vstack([np.zeros((1, 2)), np.cumsum(flight.velocity[idx, :2], axis=0)])
-        j = np.arange(len(idx))
-        lo, hi = np.maximum(j - half, 0), np.minimum(j + half + 1, len(idx))
-        velocity[idx, :2] = (csum[hi] - csum[lo]) / (hi - lo)[:, None]
-    return replace(flight, velocity=velocity)
+def fused_state(flight: Flight, config: ReplayConfig) -> Flight:
+    """``flight`` with its horizontal position and velocity replaced by a fixed-interval (Rauch-Tung-Striebel)
+    smoother's estimate per run and axis: state (p [m], v [m/s]) driven by the accelerometer (the row's world-
+    frame specific force less gravity, the mean over the period ending at the row, as the log holds it) with
+    white noise ``config.accel_noise`` [m/s^2], measured by the logged position (``position_noise`` [m]) and
+    velocity (``velocity_noise`` [m/s]).
+
+    Why: a drive replay forces the base onto this state (Replayer.drive), and the wheel PI integrals it hands
+    the windows are the integral of the forced velocity, i.e. the travelled distance over the wheel radius.
+    Integrated logged velocity random-walks (0.01 m/s at 50 Hz over 1.6 s: 1.8 mm, 0.06 rad at the wheel,
+    0.16 N of PI force), and a centred mean does not remove that low-frequency part; the position does not
+    drift, and the accelerometer ties the two together between samples."""
+    dt_all = np.diff(flight.time)
+    position, velocity = flight.position.copy(), flight.velocity.copy()
+    rot = np.array([frames.quat_to_matrix(q) for q in flight.quaternion])
+    accel = np.einsum("nij,nj->ni", rot, flight.specific_force) - np.array([0.0, 0.0, GRAVITY])
+    meas = np.diag([config.position_noise**2, config.velocity_noise**2])
+    H = np.eye(2)
+    for r in np.unique(flight.runs):
+        idx = np.flatnonzero(flight.runs == r)
+        m = len(idx)
+        for axis in range(2):
+            z = np.stack([flight.position[idx, axis], flight.velocity[idx, axis]], axis=1)
+            x_f, P_f = np.zeros((m, 2)), np.zeros((m, 2, 2))
+            x_p, P_p = np.zeros((m, 2)), np.zeros((m, 2, 2))
+            F_all = np.zeros((m, 2, 2))
+            x, P = z[0].copy(), meas.copy()
+            for j in range(m):
+                if j:
+                    dt = float(dt_all[idx[j] - 1])
+                    F = np.array([[1.0, dt], [0.0, 1.0]])
+                    G = np.array([0.5 * dt * dt, dt])
+                    x = F @ x + G * accel[idx[j], axis]
+                    P = F @ P @ F.T + np.outer(G, G) * config.accel_noise**2
+                    F_all[j] = F
+                x_p[j], P_p[j] = x, P
+                K = P @ H.T @ np.linalg.inv(H @ P @ H.T + meas)
+                x = x + K @ (z[j] - H @ x)
+                P = (np.eye(2) - K @ H) @ P
+                x_f[j], P_f[j] = x, P
+            x_s = x_f.copy()
+            for j in range(m - 2, -1, -1):
+                C = P_f[j] @ F_all[j + 1].T @ np.linalg.inv(P_p[j + 1])
+                x_s[j] = x_f[j] + C @ (x_s[j + 1] - x_p[j + 1])
+            position[idx, axis], velocity[idx, axis] = x_s[:, 0], x_s[:, 1]
+    return replace(flight, position=position, velocity=velocity)
 
 
 def _analyse(flight: Flight, replayer: Replayer, regimes: np.ndarray) -> FlightAnalysis:
@@ -1051,7 +1143,7 @@ def _analyse(flight: Flight, replayer: Replayer, regimes: np.ndarray) -> FlightA
     timings = {}
     logged = flight  # what the measurements come from
     if replayer.drive:  # what the replays force the base onto
-        flight = smoothed_velocity(flight, DRIVE_VELOCITY_SMOOTHING)
+        flight = fused_state(flight, cfg)
     replayer.set_model()
     t0 = _time.perf_counter()
     predicted = replayer.one_step(flight)
@@ -1072,13 +1164,24 @@ def _analyse(flight: Flight, replayer: Replayer, regimes: np.ndarray) -> FlightA
         values = sensitivity(flight, replayer, predicted[output], output)[rows]
         data[output] = replace(ds, columns={**ds.columns, column: values})
         timings[f"{output}_sensitivity"] = _time.perf_counter() - t0
+    back_emf = None
+    if "wheel_force" in data:
+        t0 = _time.perf_counter()
+        back_emf = back_emf_candidate(flight, replayer, predicted["wheel_force"], regimes)
+        if back_emf is not None:
+            ds = data["wheel_force"]
+            rows = np.searchsorted(flight.time, ds.columns["time"])
+            extra = {name: values[rows] for name, values in back_emf[1].items()}
+            data["wheel_force"] = replace(ds, columns={**ds.columns, **extra})
+            timings["wheel_force_back_emf"] = _time.perf_counter() - t0
     t0 = _time.perf_counter()
     idents = {}
     for output, ds in data.items():
         if output == "yaw_torque":
             library, screened = yaw_library(replayer), ["thrust_difference", "rotor_height", "time"]
         elif output == "wheel_force":
-            library, screened = wheel_library(), ["wheel_speed", "wheel_normal_load", "time"]
+            library = wheel_library(back_emf[0] if back_emf is not None else None)
+            screened = ["wheel_speed", "wheel_normal_load", "time"]
         else:
             library = thrust_library(replayer) if output == "thrust" else power_library(replayer)
             screened = ["voltage", "rotor_height", "time"]
@@ -1103,7 +1206,8 @@ def _analyse(flight: Flight, replayer: Replayer, regimes: np.ndarray) -> FlightA
                            power_exponent=terms.get("power_exponent"), time_constant=terms.get("time_constant"),
                            ground_effect_radius=terms.get("ground_effect_radius"),
                            drag_torque_coefficient=terms.get("drag_torque_coefficient"),
-                           rolling_resistance=terms.get("rolling_resistance"))  # fmt: skip
+                           rolling_resistance=terms.get("rolling_resistance"),
+                           torque_speed_slope=terms.get("torque_speed_slope"))  # fmt: skip
         ms_after = replayer.multi_step(flight)
         replayer.set_model()
     else:

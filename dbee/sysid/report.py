@@ -311,9 +311,10 @@ FLIGHT_TERMS = {
     "ground_effect_radius": ("dbee:rotor:groundEffectRadius", "m", "the identified effective rotor radius"),
     "drag_torque_coefficient": ("dbee:rotor:dragTorqueCoefficient", "m", "the identified drag torque per thrust"),
     "rolling_resistance": ("dbee:wheel:rollingResistance", "-", "the identified rolling-resistance coefficient"),
+    "torque_speed_slope": ("dbee:wheel:torqueSpeedSlope", "N*m*s/rad", "the identified back-EMF torque-speed slope"),
 }
 # Prims holding each term (dbee.asset's prim names, as write_override addresses them); the default: both arms.
-TERM_PRIMS = {"rolling_resistance": ("left_wheel_joint", "right_wheel_joint")}
+TERM_PRIMS = {term: ("left_wheel_joint", "right_wheel_joint") for term in ("rolling_resistance", "torque_speed_slope")}
 REGIME_COLOURS = {"ground": "tab:brown", "climbing": "tab:green", "airborne": "tab:purple"}
 
 

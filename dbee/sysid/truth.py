@@ -28,7 +28,14 @@ A truth case is the declared simulator plus at most one effect the declared mode
   wheel (dbee.kernels.drives.wheel_step, off in the declared model), C_rr = 0.04 (a hard floor under small
   rubber wheels: 0.01-0.05 is typical there; 0.03 left the held-out gain at 2 %, under identify's 5 %).
   C_rr is per wheel, not per world: its own Simulator. These
-  flights drive on the ground instead of hopping (``drive``, see below).
+  flights drive on the ground instead of hopping (``drive``, see below);
+- ``back_emf_torque_limit``: the wheel kernel's back-EMF band, torque in [-tau_s - b w, tau_s - b w] (off in the
+  declared model), b = 0.0075 N*m*s/rad: with the asset's 0.15 N*m stall torque a free speed of 20 rad/s (190 rpm,
+  a small 12 V gearmotor), where the asset's power model assumes 105 rad/s. Per wheel: its own Simulator. Its drive
+  flights aim at 24-32 rad/s (forward on even flights, backward on odd ones, the reference ramped 1.5 rad/s every
+  second period), so the wheel loop saturates at the free speed; faster free speeds (30 rad/s and up) need
+  0.9 m/s and more, where these flights' pitch loop lets the box touch the floor and the wheels slip (measured:
+  0.2 m/s slip, box 0.3 mm into the floor, with or without the band).
 
 Drive flights (``TruthCase.drive``): resting on the wheels throughout, the rotors below hover at a PWM drawn
 per 0.3 s from DRIVE_PWM (43-79 % of the weight on the rotors: the wheels' normal load varies, which separates
@@ -68,6 +75,7 @@ from dbee.sysid.replay import GRAVITY, MAX_PHYSICS_DT, Flight, system_velocity
 
 BENCH_THRUST_EXPONENT = 1.603  # [-] docs/results.md, bench identification (2S vs 3S packs)
 BENCH_POWER_EXPONENT = 2.275  # [-] same source
+DRIVE_SPEED = 20.0  # [rad/s] largest wheel speed target of the drive flights (0.6 m/s on the 0.03 m wheels)
 EPOCH_US = 1_765_000_000_000_000  # [µs] a fixed Unix time for the tlog's receive stamps (reproducible files)
 
 
@@ -89,7 +97,13 @@ class TruthCase:
     # 0: both rotors get the same PWM and roll is not controlled (the hops are symmetric and stay level)
     roll_dither: float = 0.0
     rolling_resistance: float = 0.0  # [-] truth wheel rolling-resistance coefficient C_rr; 0: none
+    torque_speed_slope: float = 0.0  # [N*m*s/rad] truth wheel-motor back-EMF slope b; 0: constant torque limit
     drive: bool = False  # ground-driving flights (module docstring) instead of hops
+    # [rad/s] drive flights: range of the wheel speed targets drawn per DRIVE_PERIOD_S (negated on odd flights
+    # with ``drive_alternate``), and the reference's largest step every second control period
+    drive_speed: tuple[float, float] = (-DRIVE_SPEED, DRIVE_SPEED)
+    drive_alternate: bool = False
+    drive_ramp: float = 1.0
 
     @property
     def label(self) -> str:
@@ -112,7 +126,6 @@ TRUE_ROLLING_RESISTANCE = 0.04  # [-] truth C_rr: hard floor, small rubber wheel
 # Drive flights: rotor PWM range [µs], 1300-1500 µs carry 43-79 % of the weight (hover at 1593 µs): enough thrust for
 # the pitch loop's authority (tilted thrust about the axle; the box stays >= 5 mm up), wheels loaded 0.21-0.57 m g.
 DRIVE_PWM = (1300.0, 1500.0)
-DRIVE_SPEED = 20.0  # [rad/s] largest wheel speed target (0.6 m/s on the 0.03 m wheels)
 DRIVE_PERIOD_S = 0.3  # [s] how long a drawn PWM and speed target hold
 # Pitch loop of the drive flights, tilt reference [rad] per base pitch [rad] and pitch rate [rad/s]: measured on
 # the shipped asset at 2.5e-3 s (50 Hz loop): these keep |pitch| < 0.25 rad and the box >= 5 mm off the floor;
@@ -120,6 +133,8 @@ DRIVE_PERIOD_S = 0.3  # [s] how long a drawn PWM and speed target hold
 PITCH_KP = 1.2  # [rad/rad]
 PITCH_KD = 0.1  # [rad/(rad/s)]
 PITCH_TILT_LIMIT = 0.8  # [rad] tilt reference bound of the pitch loop
+TRUE_TORQUE_SPEED_SLOPE = 0.0075  # [N*m*s/rad] truth b: 0.15 N*m stall over a 20 rad/s (190 rpm) no-load speed
+BACK_EMF_DRIVE_SPEED = (24.0, 32.0)  # [rad/s] its flights' targets: beyond the 20 rad/s free speed
 # Cases for library effects beyond the first three, simulated apart (tests/dbee/sysid/test_truth_effects.py).
 EFFECT_CASES = {
     "ground_effect": TruthCase(
@@ -130,6 +145,14 @@ EFFECT_CASES = {
         "rotor_drag_torque", drag_torque_coefficient=TRUE_DRAG_COEFFICIENT, roll_dither=20.0
     ),
     "rolling_resistance": TruthCase("rolling_resistance", rolling_resistance=TRUE_ROLLING_RESISTANCE, drive=True),
+    "back_emf_torque_limit": TruthCase(
+        "back_emf_torque_limit",
+        torque_speed_slope=TRUE_TORQUE_SPEED_SLOPE,
+        drive=True,
+        drive_speed=BACK_EMF_DRIVE_SPEED,
+        drive_alternate=True,
+        drive_ramp=1.5,
+    ),  # fmt: skip
 }
 
 
@@ -178,7 +201,8 @@ def simulate_truth(cases: dict[str, TruthCase], config: TruthConfig = TruthConfi
     after the last), in the order of ``cases``."""
     groups: dict[tuple, dict[str, TruthCase]] = {}
     for name, case in cases.items():
-        groups.setdefault((case.time_constant, case.drag_torque_coefficient, case.rolling_resistance), {})[name] = case
+        key = (case.time_constant, case.drag_torque_coefficient, case.rolling_resistance, case.torque_speed_slope)
+        groups.setdefault(key, {})[name] = case
     out: dict[str, Flight] = {}
     for group in groups.values():
         out.update(_simulate_group(group, config))
@@ -211,6 +235,9 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
     c_rr = cases[names[0]].rolling_resistance
     if c_rr > 0.0:
         sim.params.wheel_rolling_resistance.assign(np.full(2, c_rr, np.float32))
+    slope = cases[names[0]].torque_speed_slope
+    if slope > 0.0:
+        sim.params.wheel_torque_speed_slope.assign(np.full(2, slope, np.float32))
     case_of = np.repeat(np.arange(len(names)), per)
     voltage_world = np.array([cases[names[c]].thrust_exponent != 0 or cases[names[c]].power_exponent != 0
                               for c in case_of])  # fmt: skip
@@ -223,6 +250,9 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
     lift = np.array([cases[names[c]].airborne_start for c in case_of])
     roll_dither = np.array([cases[names[c]].roll_dither for c in case_of])
     drive = np.array([cases[names[c]].drive for c in case_of])
+    speed_low, speed_high = np.array([cases[names[c]].drive_speed for c in case_of]).T
+    speed_sign = np.where([cases[names[c]].drive_alternate for c in case_of], 1 - 2 * (np.arange(n) % 2), 1)
+    drive_ramp = np.array([cases[names[c]].drive_ramp for c in case_of])
     v_ref = float(robot.reference_voltage[0])
     base = sim.index.base_body.numpy()
     rest = float(sim.model.joint_q.numpy()[sim.index.free_q_start[0] + 2])
@@ -281,9 +311,9 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
         if drive.any():
             if (k - hold) % period == 0 and k >= hold:
                 drive_pwm = drive_rng.uniform(*DRIVE_PWM, n)
-                speed_target = drive_rng.uniform(-DRIVE_SPEED, DRIVE_SPEED, n)
+                speed_target = drive_rng.uniform(speed_low, speed_high) * speed_sign
             if k >= hold and k % 2 == 0:
-                wheel_ref = wheel_ref + np.clip(speed_target - wheel_ref, -1.0, 1.0)
+                wheel_ref = wheel_ref + np.clip(speed_target - wheel_ref, -drive_ramp, drive_ramp)
             pitch = np.arctan2(R[:, 0, 2], R[:, 2, 2])
             pitch_rate = np.einsum("nji,nj->ni", R, qd[:, 3:])[:, 1]
             tilt = np.clip(-PITCH_KP * pitch - PITCH_KD * pitch_rate, -PITCH_TILT_LIMIT, PITCH_TILT_LIMIT)

@@ -45,11 +45,10 @@ def sysid_dir(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def corrected_asset(sysid_dir, tmp_path_factory) -> Path:
+def corrected_asset(sysid_dir) -> Path:
     override, base = sysid_loop.corrected_model(sysid_dir)
     assert base == DEFAULT_ASSET.resolve()
-    loaded, _ = sysid_loop.stage_metadata_fix(override, base, tmp_path_factory.mktemp("loaded"))
-    return loaded
+    return override
 
 
 def small_task(tmp_path: Path, asset: Path | None) -> StairTask:

@@ -4,7 +4,8 @@
 flights 0.03-0.2 m above resting height), ``rotor_lag`` (rotor time constant 0.08 s against the declared
 0.03 s, flown in its own Simulator: the time constant is per rotor, not per world) and ``rotor_drag_torque``
 (the rotors' drag reaction torque, k = 0.016 m, switched off in the declared model; flights with a roll loop
-and a differential-thrust dither, in their own Simulator). The null log of the same
+and a differential-thrust dither, in their own Simulator), ``rolling_resistance`` (C_rr = 0.04) and
+``back_emf_torque_limit`` (b = 0.0075 N*m*s/rad), both driving on the ground. The null log of the same
 pipeline is tested in test_replay.py (it yields nothing). Same settings as test_replay.py: physics_dt 2.5e-3 s
 for truth and replay, 4 flights x 1.6 s per case, the .tlog read back.
 
@@ -25,6 +26,7 @@ from dbee.sysid.truth import (
     TRUE_DRAG_COEFFICIENT,
     TRUE_ROLLING_RESISTANCE,
     TRUE_TIME_CONSTANT,
+    TRUE_TORQUE_SPEED_SLOPE,
     TruthConfig,
     make_logs,
 )
@@ -200,10 +202,13 @@ def test_rolling_resistance_named_and_recovered(analyses):
     interval. The truth keeps the base box off the floor (lowest corner >= 5.3 mm up) and the wheels rolling
     (slip <= 0.02 m/s): no contact the replay does not know. Its basis is the simulated sensitivity (the analytic
     -N sign(v) is 2.3x larger: the wheel PI makes up most of the resistance within a period; fitted with it,
-    C_rr came out at 0.017). Measured: C_rr = 0.036 [0.027, 0.048] vs 0.04; held-out one-step wheel force
-    0.0722 -> 0.0662 N. Multi-step forward speed does NOT drop (0.0166 -> 0.0192 m/s over 0.4 s windows): the
-    speed loop hides the resistance in closed loop (~8 mm/s transients against 10 mm/s EKF noise); it is
-    recorded, not asserted. Height is unchanged (the term acts along the ground)."""
+    C_rr came out at 0.017). The replays force the base onto a Rauch-Tung-Striebel smoother's horizontal state
+    (logged position, velocity and accelerometer: replay.fused_state), so the wheel PI integrals the multi-step
+    windows start with are the travelled distance's, not a random walk of the velocity noise; with the 5-row
+    centred mean of the velocity used before, forward speed ROSE with the true effect on (0.0166 -> 0.0192 m/s).
+    Measured: C_rr = 0.037 [0.030, 0.044] vs 0.04; held-out one-step wheel force 0.057 -> 0.048 N; multi-step
+    forward speed 0.0204 -> 0.0088 m/s over 0.4 s windows (against the smoothed state). Height is unchanged (the
+    term acts along the ground)."""
     a = analyses["rolling_resistance"]
     diagnostics = analyses["_diagnostics"]["rolling_resistance"]
     assert diagnostics["min_box_clearance"] > 2e-3, diagnostics
@@ -216,7 +221,8 @@ def test_rolling_resistance_named_and_recovered(analyses):
     assert lo > 0.0  # the null is excluded
     assert e["error_after"] < 0.95 * e["error_before"]
     assert a.model == {"rolling_resistance": pytest.approx(e["parameters"]["rolling_coefficient"])}
-    assert "forward_speed_rmse" in a.multi_step
+    forward = a.multi_step["forward_speed_rmse"]
+    assert forward["after"] < 0.7 * forward["before"], forward
     height = a.multi_step["height_rmse"]
     assert height["after"] == pytest.approx(height["before"], rel=0.02)
     for name in ("ground_effect", "rotor_lag", "rotor_drag_torque"):
@@ -242,3 +248,46 @@ def test_rolling_resistance_becomes_an_asset_edit(analyses, tmp_path):
     assert robot.wheel_rolling_resistance == pytest.approx((c_rr, c_rr), rel=1e-5)
     replayer = Replayer(ReplayConfig(asset=written["override"], physics_dt=DT, world_count=8))
     assert replayer.nominal["wheel_rolling_resistance"] == pytest.approx((c_rr, c_rr), rel=1e-5)
+
+
+def test_back_emf_torque_limit_named_and_recovered(analyses):
+    """Wheel motors with a 20 rad/s free speed (b = 0.0075 N*m*s/rad on the 0.15 N*m stall torque), driven towards
+    24-32 rad/s: the truth's speed stops at ~20 rad/s where the declared model's runs on to 25-32 rad/s. Only this
+    log saturates its wheel loop (encoder speed short of the reference by > 3 rad/s on >= 10 rows; the rolling-
+    resistance log falls short by 2.2 rad/s at most), so only it gets the candidate, fitted on two one-step
+    response replays at 0.9 and 1.1 b_0 (b_0 = tau_s / the saturated rows' median speed) and the declared model.
+    Measured: b = 0.00753 [0.00749, 0.00754] vs 0.0075; held-out one-step wheel force 0.643 -> 0.065 N; multi-step
+    forward speed 0.089 -> 0.023 m/s; rolling resistance not named. A residual structure in the wheel speed remains
+    (held-out R^2 0.3), reported as unexplained."""
+    a = analyses["back_emf_torque_limit"]
+    diagnostics = analyses["_diagnostics"]["back_emf_torque_limit"]
+    assert diagnostics["max_slip"] < 0.05, diagnostics
+    found = _effects(a)
+    assert list(found) == [("wheel_force", "back_emf_torque_limit")]
+    e = found[("wheel_force", "back_emf_torque_limit")]
+    lo, hi = e["intervals"]["torque_speed_slope"]
+    assert lo <= TRUE_TORQUE_SPEED_SLOPE <= hi
+    assert lo > 0.0
+    assert e["error_after"] < 0.3 * e["error_before"]
+    assert a.model == {"torque_speed_slope": pytest.approx(e["parameters"]["torque_speed_slope"])}
+    forward = a.multi_step["forward_speed_rmse"]
+    assert forward["after"] < 0.5 * forward["before"], forward
+    for name in ("rolling_resistance", "rotor_drag_torque", "ground_effect", "rotor_lag"):
+        assert all(n != "back_emf_torque_limit" for _, n in _effects(analyses[name])), name
+
+
+def test_back_emf_torque_limit_becomes_an_asset_edit(analyses, tmp_path):
+    """The identified slope becomes dbee:wheel:torqueSpeedSlope on both wheel joints, and a replayer on the
+    override declares it."""
+    import json
+
+    from dbee.sysid.report import write_flight_report
+
+    a = analyses["back_emf_torque_limit"]
+    b = _effects(a)[("wheel_force", "back_emf_torque_limit")]["parameters"]["torque_speed_slope"]
+    written = write_flight_report(a, tmp_path / "bemf", DEFAULT_ASSET)
+    edits = json.loads(written["asset_edits"].read_text())
+    assert set(edits["edits"]) == {f"{s}_wheel_joint.dbee:wheel:torqueSpeedSlope" for s in ("left", "right")}
+    assert edits["missing_attributes"] == [] and edits["not_storable"] == []
+    replayer = Replayer(ReplayConfig(asset=written["override"], physics_dt=DT, world_count=8))
+    assert replayer.nominal["wheel_torque_speed_slope"] == pytest.approx((b, b), rel=1e-5)

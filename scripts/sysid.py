@@ -74,15 +74,17 @@ def main(args: Args) -> int:
 
 def flight_report(analysis, out: Path, asset: Path | None = None) -> dict[str, Path]:
     """Write ``out``/report.md, summary.json, plots and (with ``asset``) asset_edits.json for a
-    :class:`dbee.sysid.replay.FlightAnalysis` (:func:`dbee.sysid.report.write_flight_report`)."""
+    :class:`dbee.sysid.analysis.FlightAnalysis` (:func:`dbee.sysid.report.write_flight_report`)."""
     from dbee.sysid.report import write_flight_report
 
     return write_flight_report(analysis, out, asset)
 
 
 def flight(path: Path, args: Args) -> int:
+    from dbee.sysid.analysis import analyse_log
+    from dbee.sysid.flight import ReplayError
     from dbee.sysid.logs import LogError
-    from dbee.sysid.replay import ReplayConfig, ReplayError, analyse_log
+    from dbee.sysid.replay import ReplayConfig
 
     if args.asset is not None and not Path(args.asset).is_file():
         print(f"error: --asset {args.asset}: file not found; give the asset the log is replayed on, e.g. "

@@ -22,8 +22,10 @@ import time
 from pathlib import Path
 
 from dbee.calibration import data_dir
+from dbee.sysid.analysis import analyse_flight
 from dbee.sysid.bench import analyse_bench
-from dbee.sysid.replay import ReplayConfig, Replayer, analyse_flight, read_flight
+from dbee.sysid.flight import read_flight
+from dbee.sysid.replay import ReplayConfig, Replayer
 from dbee.sysid.report import write_report
 from dbee.sysid.truth import CASES, EFFECT_CASES, TruthConfig, make_logs
 

@@ -376,7 +376,7 @@ class RotorDragTorque(Effect):
     is ``dbee:rotor:dragTorqueCoefficient``: for small propellers about 0.01-0.02 m, 0.1 m is far beyond.
 
     ``sensitivity`` names an optional column [N*m per m of k] that replaces the analytic basis: the simulated
-    change of the output per unit k (dbee.sysid.replay: a second one-step replay with the term on). On a
+    change of the output per unit k (dbee.sysid.analysis: a second one-step replay with the term on). On a
     vehicle whose tilt servos give a little under the yaw acceleration, the tilted thrusts push back on the
     yaw (7 % of the drag torque on the shipped asset), which the analytic basis does not know; fitted with
     it, k comes out low by that much.
@@ -413,7 +413,7 @@ class RollingResistance(Effect):
     0.5 bounds it.
 
     ``sensitivity`` names an optional column [N per unit C_rr] that replaces the analytic basis: the simulated
-    change of the output per unit C_rr (dbee.sysid.replay: a second one-step replay with the wheel kernel's
+    change of the output per unit C_rr (dbee.sysid.analysis: a second one-step replay with the wheel kernel's
     term on, dbee.kernels.drives.wheel_step). Under a wheel-speed PI loop the analytic -N sign(v) overstates
     the force a period's mean sees: the loop's proportional action makes up part of the resistance within
     the period (its time constant, the robot's reflected inertia over kp, is ~40 ms on the shipped asset).
@@ -452,7 +452,7 @@ class BackEmfTorqueLimit(Effect):
 
     Two forward models. Without ``responses``: the clamp itself on a motor-torque output (``wheel_torque``).
     With ``responses`` (column names, one per slope in ``probes`` [N·m·s/rad], ascending, > 0): each column is
-    a simulated change of the output at that slope against the declared model (dbee.sysid.replay: a one-step
+    a simulated change of the output at that slope against the declared model (dbee.sysid.analysis: a one-step
     replay with the wheel kernel's band on, differenced), and the output at b is their piecewise-linear
     interpolation through (0, 0), extrapolated with the last segment's slope. That is what the wheel-force
     output needs: the band binds only near the free speed, where the force is ~2 (tau_s - b w) / r and changes

@@ -1,10 +1,8 @@
-"""Replay flight logs through the simulator: one-step residuals, multi-step (free simulation) error, regimes.
+"""Replay flight logs through the simulator: one-step residuals, multi-step (free simulation) error.
 
-A flight log (.tlog / .bin) is read into a :class:`Flight`: the logged command (RC outputs -> simulator
-command through :class:`dbee.deploy.channels.PassthroughMap`), the measured state (position, attitude,
-velocity, body rates, accelerometer specific force) and the battery (voltage, current) on one clock.
-
-Two predictions, both by the simulator (:class:`dbee.sim.Simulator`, worlds in parallel):
+A :class:`dbee.sysid.flight.Flight` (a flight log on one clock, :func:`dbee.sysid.flight.read_flight`) is
+replayed by a :class:`Replayer`, two predictions, both by the simulator (:class:`dbee.sim.Simulator`, worlds in
+parallel):
 
 - **one-step**: every row k is a world, reset to the row's *measured* state with the actuator state the
   declared model reaches under the logged command history (rotor speeds by the rotor kernel's own lag and
@@ -22,77 +20,32 @@ Two predictions, both by the simulator (:class:`dbee.sim.Simulator`, worlds in p
 
 Run at ``physics_dt <= MAX_PHYSICS_DT`` only: coarser, the tilt servos chatter (see MAX_PHYSICS_DT). The
 supply-voltage regressor per row comes from the ~10 Hz battery samples through a per-run sag fit
-(:func:`row_voltage`), since the load changes every control period.
+(:func:`dbee.sysid.flight.row_voltage`), since the load changes every control period.
 
-Rows are labelled by regime: "ground" (wheels within ``ground_clearance`` of their resting height), "climbing"
-(airborne, vertical speed above ``climb_speed``) or "airborne". Force identification uses airborne rows only:
-on the ground the contact force, which nothing in a log measures, carries the weight.
+The flight table, regimes and log-side helpers are :mod:`dbee.sysid.flight`; identifying effects from the
+replays (replay -> identify -> replay again) is :mod:`dbee.sysid.analysis`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import newton
 import numpy as np
 
 from dbee.deploy import frames
-from dbee.deploy.channels import PassthroughMap
-from dbee.sim import DEFAULT_ASSET, ROTOR, WHEEL, SimConfig, Simulator
-from dbee.sysid.effects import (
-    BackEmfTorqueLimit,
-    CommandDelay,
-    Effect,
-    GroundEffect,
-    RollingResistance,
-    RotorCommandDelay,
-    RotorDragTorque,
-    RotorLag,
-    RotorTimeConstant,
-    SupplyVoltage,
-)
-from dbee.sysid.identify import Dataset, Identification, identify, rmse
-from dbee.sysid.logs import LogError, LogSeries, align, read_log
+from dbee.sim import DEFAULT_ASSET, ROTOR, SimConfig, Simulator
+from dbee.sysid.flight import GRAVITY, Flight, ReplayError, fill_gaps, label_regimes, settled_on_wheels
 
-GRAVITY = 9.81  # [m/s^2] the simulator's (SimConfig.gravity)
-REGIMES = ("ground", "climbing", "airborne")
 # [s] coarsest physics step at which the shipped asset's tilt-servo loop is numerically sound: at 5e-3 s the
 # servo (kp 0.5 N*m/rad, kd 0.005 N*m*s/rad on a ~1e-5 kg*m^2 arm) falls into a torque-saturated limit cycle
 # once disturbed (tilt ~0.08 rad, rate ~30 rad/s at every control sample), measured at 2.5e-3 and 1e-3 s: none.
 # That chatter is chaotic and no log holds it, so a replay or truth run at a coarser step disagrees with
 # itself by ~0.08 m / 0.8 m/s over 0.4 s windows and biases thrust identification (the arms tilt the thrust).
 MAX_PHYSICS_DT = 2.5e-3
-# [s] command history each identification row carries for the rotor-lag fit (RotorTimeConstant): its start
-# speed is the lag run over this history from steady state, off by exp(-HISTORY_S / tau) of the speed change
-# over it: 4e-6 at the truth's 0.08 s, 4 % at the fit's upper bound 0.3 s (where no fit ends up).
-ROTOR_HISTORY_S = 1.0
-# [N] spread of T_left - T_right below which a log holds no yaw-torque information on the rotors: 1 % of a
-# rotor's hover thrust; the symmetric truth hops have 0 (one PWM for both), the drag-torque flights ~0.1 N.
-MIN_THRUST_DIFFERENCE = 0.02
-DRAG_PROBE = 0.01  # [m] drag coefficient step of the yaw sensitivity replay: the size of a real one (0.01-0.02 m)
-# [rad/s] rolling rate (logged ground speed / wheel radius) above which a ground row shows the wheels rolling:
-# 3 cm/s on the 3 cm wheels, three times the EKF velocity noise (0.01 m/s); the hops stand still on the ground.
-MIN_ROLLING_SPEED = 1.0
-# [-] share of a log's ground rows that must roll for the log to count as driving (the "wheel_force" output and
-# the drive replay, see analyse_flight); the hop logs have none.
-MIN_ROLLING_SHARE = 0.2
-ROLLING_PROBE = 0.03  # [-] C_rr step of the wheel-force sensitivity replay: a hard floor's value (0.01-0.05)
-# [rad/s] a rolling ground row whose encoder speed falls short of its wheel speed reference by more than this (same
-# sign) shows the wheel loop saturated: 10x the EKF velocity noise at the wheel (0.01 m/s / 0.03 m), and above
-# the ~1-2 rad/s the PI lags a 25-37 rad/s^2 reference ramp by. A torque limit shows only there.
-SATURATION_SHORTFALL = 3.0
-MIN_SATURATED_ROWS = 10  # [rows] fewer saturated rows (0.2 s) hold no torque-limit information: no candidate
-# [-] relative spacing of the back-EMF response replays around b_0 = tau_s / (the encoder speed the saturated rows
-# reach): on a plateau at the free speed the band's torque is ~0, so b_0 is the slope the log's top speed implies,
-# and the probes 0.9 b_0 and 1.1 b_0 bracket it (the speed's noise and its approach from below shift it by ~5 %).
-BACK_EMF_SPREAD = 0.1
-
-
-class ReplayError(ValueError):
-    """A log lacks what replay needs, or a replay setting is unusable."""
 
 
 @dataclass(frozen=True)
@@ -116,7 +69,7 @@ class ReplayConfig:
     lead_in_s: float = 0.0
     bootstrap: int = 200
     seed: int = 0
-    # Sensor noise the drive replay's state estimate (:func:`fused_state`) weighs the logged signals by: standard
+    # Sensor noise the drive replay's state estimate (flight.fused_state) weighs the logged signals by: standard
     # deviations of a motion-capture-fed EKF and an IMU on a vibrating airframe (dbee.sysid.truth.SensorNoise
     # flies with these; a real log would take its sensors' datasheet values).
     position_noise: float = 1e-3  # [m] motion capture
@@ -135,140 +88,6 @@ class ReplayConfig:
             raise ReplayError(f"ReplayConfig.lead_in_s = {self.lead_in_s}: must be >= 0 s (0: no lead-in)")
         if not self.horizon_s > 0 or not self.segment_s > 0:
             raise ReplayError("ReplayConfig.horizon_s and segment_s must be > 0 s")
-
-
-@dataclass(frozen=True)
-class Flight:
-    """A flight on one clock; n rows, simulator frames (z up, body FLU), SI units.
-
-    ``command`` (n, 6) is held over [t_k, t_{k+1}); ``specific_force`` (n, 3) [m/s^2] body frame, the sample
-    covering the period that ends at t_k; ``voltage`` [V] and ``power`` [W] (n,) are NaN where the log has no
-    sample at the row; ``segment`` (n,) int labels contiguous runs.
-    """
-
-    time: np.ndarray
-    command: np.ndarray
-    position: np.ndarray
-    quaternion: np.ndarray
-    velocity: np.ndarray
-    angular_velocity: np.ndarray
-    specific_force: np.ndarray
-    voltage: np.ndarray
-    power: np.ndarray
-    segment: np.ndarray
-    source: str = ""
-    skipped: list[str] = field(default_factory=list)
-    pwm: np.ndarray | None = None  # (n, 6) [µs] the RC outputs as logged, where known
-    run: np.ndarray | None = None  # (n,) contiguous runs (actuator states carry over); None: = segment
-    # what a simulated truth knows beyond the log (dbee.sysid.truth drive flights: "min_box_clearance" [m], the
-    # base box's lowest corner above the floor, and "max_slip" [m/s], the wheels' largest slip speed); {} for a log
-    diagnostics: dict = field(default_factory=dict)
-
-    @property
-    def runs(self) -> np.ndarray:
-        return self.segment if self.run is None else self.run
-
-    def __len__(self) -> int:
-        return len(self.time)
-
-
-# -------------------------------------------------------------------------------------------------------
-# reading
-
-# (table name, tlog "MSG.field", DataFlash "MSG.Field"): what a flight needs from each log type.
-_TLOG = {
-    "roll": "ATTITUDE.roll", "pitch": "ATTITUDE.pitch", "yaw": "ATTITUDE.yaw",
-    "p": "ATTITUDE.rollspeed", "q": "ATTITUDE.pitchspeed", "r": "ATTITUDE.yawspeed",
-    "pn": "LOCAL_POSITION_NED.x", "pe": "LOCAL_POSITION_NED.y", "pd": "LOCAL_POSITION_NED.z",
-    "vn": "LOCAL_POSITION_NED.vx", "ve": "LOCAL_POSITION_NED.vy", "vd": "LOCAL_POSITION_NED.vz",
-    "ax": "SCALED_IMU.xacc", "ay": "SCALED_IMU.yacc", "az": "SCALED_IMU.zacc",
-    **{f"out{i}": f"SERVO_OUTPUT_RAW.servo{i}_raw" for i in range(1, 7)},
-    "volt": "BATTERY_STATUS.voltages_0", "curr": "BATTERY_STATUS.current_battery",
-}  # fmt: skip
-_BIN = {
-    "roll": "ATT.Roll", "pitch": "ATT.Pitch", "yaw": "ATT.Yaw",
-    "p": "IMU.GyrX", "q": "IMU.GyrY", "r": "IMU.GyrZ",
-    "pn": "XKF1.PN", "pe": "XKF1.PE", "pd": "XKF1.PD", "vn": "XKF1.VN", "ve": "XKF1.VE", "vd": "XKF1.VD",
-    "ax": "IMU.AccX", "ay": "IMU.AccY", "az": "IMU.AccZ",
-    **{f"out{i}": f"RCOU.C{i}" for i in range(1, 7)},
-    "volt": "BAT.Volt", "curr": "BAT.Curr",
-}  # fmt: skip
-_REFERENCE = {".tlog": "SERVO_OUTPUT_RAW", ".bin": "RCOU"}
-_BATTERY = {".tlog": "BATTERY_STATUS", ".bin": "BAT"}
-
-
-def read_flight(path: str | Path, channels: PassthroughMap | None = None, segment_gap_s: float = 0.1) -> Flight:
-    """Read a .tlog or .bin flight (as :mod:`dbee.sysid.truth` or an ArduPilot with DoubleBee's outputs writes
-    it) into a :class:`Flight` on the RC-output clock. Rows where any state or command column is missing
-    (NaN: a gap, a corrupt stretch) are dropped and split the flight into segments, as are clock gaps longer
-    than ``segment_gap_s`` [s]; what was dropped is listed in ``skipped``. Raises :class:`ReplayError` naming
-    the missing messages when the log cannot drive a replay at all."""
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in _REFERENCE:
-        raise ReplayError(f"{path}: replay reads .tlog or .bin flight logs, not {path.suffix!r}")
-    log: LogSeries = read_log(path)
-    spec = _TLOG if suffix == ".tlog" else _BIN
-    needed = sorted({s.rpartition(".")[0] for k, s in spec.items() if k not in ("volt", "curr")})
-    missing = [m for m in needed if m not in log.messages]
-    if missing:
-        raise ReplayError(
-            f"{path}: no {missing} in the log (it has {sorted(log)[:20]}); replay needs attitude, position/velocity, "
-            "accelerometer and the RC outputs driving the rotors, servos and wheels"
-        )
-    reference = _REFERENCE[suffix]
-    wanted = {k: s for k, s in spec.items() if s.rpartition(".")[0] in log.messages}
-    table = align(log, wanted, reference=reference)
-    skipped = list(table.skipped)
-    t = table.time - table.time[0]
-    c = table.columns
-    state_keys = [k for k in spec if k not in ("volt", "curr")]
-    ok = np.all(np.isfinite(np.stack([c[k] for k in state_keys])), axis=0)
-    if not ok.any():
-        raise ReplayError(f"{path}: no row has every state and command column; skipped: {skipped[:5]}")
-    if (~ok).sum():
-        skipped.append(f"replay: {(~ok).sum()} of {len(ok)} row(s) dropped, a state or command column missing")
-    rows = np.flatnonzero(ok)
-    channels = channels if channels is not None else PassthroughMap()
-    pwm = np.stack([c[f"out{i}"][rows] for i in range(1, 7)], axis=1)
-    command = np.array([channels.to_command(p) for p in pwm])
-    quat = np.array([frames.sim_quat_from_ned_euler(a, b, y) for a, b, y in zip(
-        c["roll"][rows], c["pitch"][rows], c["yaw"][rows], strict=True)])  # fmt: skip
-    ned = np.stack([c[k][rows] for k in ("pn", "pe", "pd")], axis=1)
-    ned_v = np.stack([c[k][rows] for k in ("vn", "ve", "vd")], axis=1)
-    frd = np.stack([c[k][rows] for k in ("p", "q", "r")], axis=1)
-    acc = np.stack([c[k][rows] for k in ("ax", "ay", "az")], axis=1)
-    voltage, power = np.full(len(rows), np.nan), np.full(len(rows), np.nan)
-    battery = _BATTERY[suffix]
-    if "volt" in wanted and "curr" in wanted:
-        sampled = log.messages[battery].time
-        near = np.abs(table.time[rows, None] - sampled[None, :]).min(axis=1) < 1e-3 if len(sampled) else None
-        voltage = c["volt"][rows]
-        if near is not None:
-            power = np.where(near, c["volt"][rows] * c["curr"][rows], np.nan)  # only at real samples: none invented
-    else:
-        skipped.append(f"replay: no {battery} voltage/current; the power output is not available")
-    time = t[rows]
-    breaks = np.ones(len(rows), dtype=bool)
-    breaks[1:] = (np.diff(rows) != 1) | (np.diff(time) > segment_gap_s)
-    return Flight(
-        time=time, command=command, position=frames.flip(ned), quaternion=quat, velocity=frames.flip(ned_v),
-        angular_velocity=frames.flip(frd), specific_force=frames.flip(acc),
-        voltage=voltage, power=power, segment=np.cumsum(breaks) - 1, source=str(path), skipped=skipped, pwm=pwm,
-    )  # fmt: skip
-
-
-def split_segments(flight: Flight, segment_s: float) -> Flight:
-    """Relabel segments so that none is longer than ``segment_s`` [s] (the held-out and bootstrap unit)."""
-    labels = np.empty(len(flight), dtype=np.int64)
-    label = -1
-    start = -math.inf
-    for i in range(len(flight)):
-        if i == 0 or flight.segment[i] != flight.segment[i - 1] or flight.time[i] - start >= segment_s - 1e-9:
-            label += 1
-            start = flight.time[i]
-        labels[i] = label
-    return replace(flight, segment=labels, run=flight.runs)
 
 
 # -------------------------------------------------------------------------------------------------------
@@ -312,7 +131,7 @@ class Replayer:
             for side in ("left", "right")
         ]
         self.wheel_qd = np.stack([qd_start[j] for j in joints], axis=1)
-        # Drive mode (analyse_flight switches it on for logs that drive on the ground, :func:`drives`): every
+        # Drive mode (analyse_flight switches it on for logs that drive on the ground, flight.drives): every
         # replayed row and window starts at its run's start, the wheels rolling without slip at every load.
         self.drive = False
 
@@ -401,7 +220,7 @@ class Replayer:
         sim.reset(base_position=flight.position[pick], base_velocity=flight.velocity[pick],
                   base_orientation=flight.quaternion[pick], command=command[pick])  # fmt: skip
         if self.drive:  # the first row of a drive replay: at rest on both wheels, rolling without slip
-            settled = _on_wheels(flight, self.rest_height, self.config.ground_clearance)
+            settled = settled_on_wheels(flight, self.rest_height, self.config.ground_clearance)
             self._force_base(settled, pick, np.ones(n, dtype=bool), partial=False)
             self._roll_wheels(settled, pick)
         else:
@@ -562,7 +381,7 @@ class Replayer:
         ``lead_in_s`` before the chunk (or at the run's start) so the chunk's first rows have a history too."""
         command = self.applied_commands(flight)
         speed = self.rotor_speeds(flight, command)
-        voltage = _filled(flight.voltage, float(self.robot.reference_voltage[0]))
+        voltage = fill_gaps(flight.voltage, float(self.robot.reference_voltage[0]))
         n, sim = len(flight), self.sim
         keys = (
             "thrust",
@@ -637,7 +456,7 @@ class Replayer:
         log, so the window starts with the unlogged states of the logged history (see :meth:`_replay`)."""
         command = self.applied_commands(flight)
         speed = self.rotor_speeds(flight, command)
-        voltage = _filled(flight.voltage, float(self.robot.reference_voltage[0]))
+        voltage = fill_gaps(flight.voltage, float(self.robot.reference_voltage[0]))
         wins = self.windows(flight)
         sim = self.sim
         lead = self._lead_rows()
@@ -692,7 +511,7 @@ class Replayer:
         return int(round(self.config.lead_in_s / self.sim.control_dt))
 
     def regimes(self, flight: Flight) -> np.ndarray:
-        """(n,) regime label per row (see the module docstring)."""
+        """(n,) regime label per row (:func:`dbee.sysid.flight.label_regimes`)."""
         return label_regimes(flight, self.rest_height, self.config.ground_clearance, self.config.climb_speed)
 
 
@@ -738,508 +557,5 @@ def yaw_inertia(sim: Simulator) -> float:
     return float(total)
 
 
-def label_regimes(flight: Flight, rest_height: float, clearance: float = 0.01, climb_speed: float = 0.1) -> np.ndarray:
-    """ "ground" where the base is within ``clearance`` [m] of ``rest_height`` [m] (its height resting on the
-    wheels on flat ground at z = 0), else "climbing" above ``climb_speed`` [m/s] upwards, else "airborne"."""
-    z, vz = flight.position[:, 2], flight.velocity[:, 2]
-    return np.where(z < rest_height + clearance, "ground", np.where(vz > climb_speed, "climbing", "airborne"))
-
-
-def row_voltage(flight: Flight, load: np.ndarray, default: float) -> np.ndarray:
-    """(n,) [V] supply voltage in force over each row's control period, from battery samples at a lower rate.
-
-    The pack sags with its load (V = V_oc - R*I), and the load changes every control period while the battery
-    is sampled at ~10 Hz: interpolating the samples misses that sag, and a regressor with such errors biases
-    the fitted voltage exponents towards 0 (errors in variables; -1.2 % on the thrust exponent of the truth
-    logs). Per run, the samples are fitted as V = a + s * P with P [W] the declared electrical power at the
-    sample's instant (``load`` (n,): the one-step prediction's power at each row's end, so row k's is
-    ``load[k - 1]``); the rows take that fit plus the linearly interpolated residual of the samples, which
-    keeps every sample exact and follows slow drift. Runs with fewer than 4 samples, or no load variation,
-    fall back to interpolation; ``default`` [V] where a run has no sample at all."""
-    n = len(flight)
-    runs = flight.runs
-    at_start = np.roll(np.asarray(load, np.float64), 1)
-    first = np.ones(n, dtype=bool)
-    first[1:] = runs[1:] != runs[:-1]
-    at_start[first] = load[first]
-    out = _filled(flight.voltage, default)
-    for r in np.unique(runs):
-        rows = np.flatnonzero(runs == r)
-        v, p = flight.voltage[rows], at_start[rows]
-        ok = np.isfinite(v) & np.isfinite(p)
-        if ok.sum() < 4 or np.ptp(p[ok]) <= 0.0 or not np.all(np.isfinite(p)):
-            continue
-        A = np.c_[np.ones(ok.sum()), p[ok]]
-        coef, *_ = np.linalg.lstsq(A, v[ok], rcond=None)
-        fit = coef[0] + coef[1] * p
-        residual = np.full(len(rows), np.nan)
-        residual[ok] = v[ok] - fit[ok]
-        out[rows] = fit + _filled(residual, 0.0)
-    return out
-
-
-def _filled(values: np.ndarray, default: float) -> np.ndarray:
-    """Linear interpolation over NaNs (held at the ends); ``default`` if nothing is finite."""
-    ok = np.isfinite(values)
-    if not ok.any():
-        return np.full(len(values), default)
-    index = np.arange(len(values))
-    return np.interp(index, index[ok], values[ok])
-
-
-def _on_wheels(flight: Flight, rest_height: float, clearance: float) -> Flight:
-    """``flight`` with its ground rows (base within ``clearance`` [m] of ``rest_height`` [m]) put at rest on both
-    wheels on the flat floor: height ``rest_height``, no vertical velocity, no roll nor roll rate (the log's
-    noise there is no state a robot on its wheels can be in, see Replayer._force_base)."""
-    ground = flight.position[:, 2] < rest_height + clearance
-    position, velocity, rate = flight.position.copy(), flight.velocity.copy(), flight.angular_velocity.copy()
-    quat = flight.quaternion.copy()
-    position[ground, 2], velocity[ground, 2], rate[ground, 0] = rest_height, 0.0, 0.0
-    for k in np.flatnonzero(ground):
-        euler = frames.ned_euler_from_sim_quat(quat[k])
-        quat[k] = frames.sim_quat_from_ned_euler(0.0, euler[1], euler[2])
-    return replace(flight, position=position, velocity=velocity, angular_velocity=rate, quaternion=quat)
-
-
 def _transform(body_q: np.ndarray, point: np.ndarray) -> np.ndarray:
     return np.asarray(body_q[:3], np.float64) + frames.quat_to_matrix(np.asarray(body_q[3:], np.float64)) @ point
-
-
-# -------------------------------------------------------------------------------------------------------
-# datasets and analysis
-
-
-def rotor_time_constant(replayer: Replayer, output: str) -> RotorTimeConstant:
-    """The total-rotor-lag candidate on ``output`` ("thrust": the period mean of the thrust polynomial;
-    "power": the rotor power polynomial at the period's end), with the replayer's declared time constant,
-    kernel delay, physics step and PWM map: the rotor kernel's law, re-run on the host."""
-    robot, params = replayer.robot, replayer.sim.params
-    polynomial = robot.thrust_polynomial if output == "thrust" else robot.power_polynomial
-    return RotorTimeConstant(
-        output, declared=float(params.rotor_time_constant.numpy()[0]), delay=float(params.rotor_delay.numpy()[0]),
-        physics_dt=replayer.config.physics_dt, decimation=replayer.sim.decimation,
-        polynomial=tuple(tuple(float(c) for c in row) for row in polynomial), pwm_offset=float(robot.pwm_offset),
-        pwm_gain=float(robot.pwm_gain), pwm_limits=tuple(float(x) for x in robot.pwm_limits),
-        sample="mean" if output == "thrust" else "end",
-    )  # fmt: skip
-
-
-def thrust_library(replayer: Replayer | None = None) -> list[Effect]:
-    """Candidates on the thrust output: supply voltage, rotor lag, command delay, ground effect. With a
-    ``replayer`` the rotor lag is its total time constant through the rotor law (:class:`RotorTimeConstant`,
-    needs the "rotor_target"/"rotor_history" columns); without, an extra lag in series (:class:`RotorLag`)."""
-    lag = rotor_time_constant(replayer, "thrust") if replayer is not None else RotorLag("thrust")
-    return [SupplyVoltage("thrust"), lag, CommandDelay("thrust"), GroundEffect("thrust")]
-
-
-def power_library(replayer: Replayer | None = None) -> list[Effect]:
-    """Candidates on the power output (as :func:`thrust_library`, the delay too through the rotor law:
-    :class:`RotorCommandDelay`; without a replayer, shaft power ∝ speed³: lag power law 3)."""
-    if replayer is None:
-        return [SupplyVoltage("power"), RotorLag("power", power_law=3.0), CommandDelay("power")]
-    # The power rows are the 10 Hz battery samples, five rows apart: CommandDelay's interpolation between rows
-    # cannot delay them by 20 ms; RotorCommandDelay delays each row's command history instead.
-    lag = rotor_time_constant(replayer, "power")
-    return [SupplyVoltage("power"), lag, RotorCommandDelay(**{f.name: getattr(lag, f.name) for f in fields(lag)})]
-
-
-def yaw_library(replayer: Replayer) -> list[Effect]:
-    """Candidates on the yaw-torque output: the rotors' drag reaction torque, with the asset's spin directions,
-    its basis the simulated sensitivity column "yaw_torque_sensitivity" (:func:`sensitivity`)."""
-    spins = tuple(int(s) for s in replayer.robot.spin_direction)
-    return [RotorDragTorque("yaw_torque", spins=spins, sensitivity=SENSITIVITIES["yaw_torque"][3])]
-
-
-# Outputs fitted on a simulated sensitivity column: output -> (Replayer.set_model keyword and nominal key of the
-# kernel term, its probe step, the column the effect's basis reads).
-SENSITIVITIES = {
-    "yaw_torque": ("drag_torque_coefficient", "drag_torque_coefficient", DRAG_PROBE, "yaw_torque_sensitivity"),
-    "wheel_force": ("rolling_resistance", "wheel_rolling_resistance", ROLLING_PROBE, "wheel_force_sensitivity"),
-}
-
-
-def sensitivity(flight: Flight, replayer: Replayer, declared: np.ndarray, output: str) -> np.ndarray:
-    """(n,) one-step ``output``'s change per unit of its kernel term (:data:`SENSITIVITIES`): a second one-step
-    replay with the term raised by its probe step on top of the declared model (whose prediction is
-    ``declared``), differenced. It carries what an analytic basis misses: for the yaw torque [N*m/m], the tilt
-    servos' give and the tilted thrusts; for the wheel force [N per unit C_rr], the wheel PI's proportional
-    action making up part of the resistance within a 20 ms period (the robot's reflected inertia over kp)."""
-    term, nominal, probe, _ = SENSITIVITIES[output]
-    replayer.set_model(**{term: float(np.mean(replayer.nominal[nominal])) + probe})
-    try:
-        probed = replayer.one_step(flight)[output]
-    finally:
-        replayer.set_model()
-    return (probed - declared) / probe
-
-
-def wheel_library(back_emf: BackEmfTorqueLimit | None = None) -> list[Effect]:
-    """Candidates on the wheel-force output: rolling resistance (the wheel kernel's law), its basis the simulated
-    sensitivity column "wheel_force_sensitivity" (:func:`sensitivity`), and, where the log saturates its wheel
-    loop, the back-EMF torque limit on its response replays (:func:`back_emf_candidate`)."""
-    out: list[Effect] = [RollingResistance("wheel_force", sensitivity=SENSITIVITIES["wheel_force"][3])]
-    return out + ([back_emf] if back_emf is not None else [])
-
-
-def encoder_speed(flight: Flight, wheel_radius: float) -> np.ndarray:
-    """(n,) [rad/s] what the wheel encoders read if the wheels roll without slip: the rolling rate
-    (:func:`rolling_speed`) less the base's body-y (pitch) rate, as Replayer._roll_wheels sets them."""
-    return rolling_speed(flight, wheel_radius) - flight.angular_velocity[:, 1]
-
-
-def saturated(flight: Flight, regimes: np.ndarray, wheel_radius: float, command: np.ndarray) -> np.ndarray:
-    """(n,) bool: ground rows whose encoder speed (:func:`encoder_speed`) falls short of the mean wheel speed
-    reference of ``command`` (n, 6) by more than SATURATION_SHORTFALL in the reference's direction."""
-    reference = np.mean(command[:, WHEEL : WHEEL + 2], axis=1)
-    shortfall = np.sign(reference) * (reference - encoder_speed(flight, wheel_radius))
-    return (regimes == "ground") & (shortfall > SATURATION_SHORTFALL)
-
-
-def back_emf_candidate(
-    flight: Flight, replayer: Replayer, declared: np.ndarray, regimes: np.ndarray
-) -> tuple[BackEmfTorqueLimit, dict[str, np.ndarray]] | None:
-    """The back-EMF torque-limit candidate on the wheel force and its response columns [N] (n,), or None where
-    fewer than MIN_SATURATED_ROWS rows saturate the wheel loop (:func:`saturated`: a torque limit shows nowhere
-    else). The probes are (1 -+ BACK_EMF_SPREAD) b_0, b_0 = tau_s / the median |encoder speed| of the saturated
-    rows; each is a one-step replay with that slope, less ``declared`` (the declared model's wheel force)."""
-    radius = float(np.mean(replayer.wheel_radius))
-    rows = saturated(flight, regimes, radius, replayer.applied_commands(flight))
-    if rows.sum() < MIN_SATURATED_ROWS:
-        return None
-    stall = float(np.mean(replayer.robot.wheel_torque_limit))
-    b0 = stall / float(np.median(np.abs(encoder_speed(flight, radius)[rows])))
-    probes = (b0 * (1.0 - BACK_EMF_SPREAD), b0 * (1.0 + BACK_EMF_SPREAD))
-    columns = {}
-    try:
-        for i, b in enumerate(probes):
-            replayer.set_model(torque_speed_slope=b)
-            columns[f"wheel_force_back_emf_{i}"] = replayer.one_step(flight)["wheel_force"] - declared
-    finally:
-        replayer.set_model()
-    effect = BackEmfTorqueLimit("wheel_force", speed="wheel_speed", stall_torque=stall,
-                                responses=tuple(columns), probes=probes)  # fmt: skip
-    return effect, columns
-
-
-def rolling_speed(flight: Flight, wheel_radius: float) -> np.ndarray:
-    """(n,) [rad/s] the wheels' rolling rate if they roll without slip: the logged base velocity along its
-    horizontal heading [m/s] over ``wheel_radius`` [m]."""
-    R = np.array([frames.quat_to_matrix(q) for q in flight.quaternion])
-    heading = R[:, :, 0] * np.array([1.0, 1.0, 0.0])
-    heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-9)
-    return np.einsum("ni,ni->n", heading, flight.velocity) / wheel_radius
-
-
-def drives(flight: Flight, regimes: np.ndarray, wheel_radius: float) -> bool:
-    """Whether the log drives on the ground: at least 10 ground rows, of which MIN_ROLLING_SHARE roll faster than
-    MIN_ROLLING_SPEED (:func:`rolling_speed`). The hop logs stand still on the ground (EKF noise: 0.3 rad/s)."""
-    ground = regimes == "ground"
-    rolling = ground & (np.abs(rolling_speed(flight, wheel_radius)) > MIN_ROLLING_SPEED)
-    return int(ground.sum()) >= 10 and rolling.sum() >= MIN_ROLLING_SHARE * ground.sum()
-
-
-def rotor_history(flight: Flight, target: np.ndarray, rows: int) -> np.ndarray:
-    """(n, rows, 2) [rad/s] the rotor commands ``target`` (n, 2) of the ``rows`` rows before each row, oldest
-    first, the run's first command repeated before its start (a run starts at steady state)."""
-    runs = flight.runs
-    index = np.arange(len(flight))
-    first = np.array([np.flatnonzero(runs == r)[0] for r in np.unique(runs)])[np.searchsorted(np.unique(runs), runs)]
-    back = index[:, None] - np.arange(rows, 0, -1)[None, :]
-    return target[np.maximum(back, first[:, None])]
-
-
-def datasets(flight: Flight, predicted: dict[str, np.ndarray], regimes: np.ndarray, reference_voltage: float,
-             mass: float, rotor_target: np.ndarray | None = None, history_rows: int = 50,
-             yaw_inertia: float | None = None, control_dt: float | None = None,
-             thrust_law: RotorTimeConstant | None = None, wheel_radius: float | None = None,
-             ) -> dict[str, Dataset]:  # fmt: skip
-    """Identification data: measured vs one-step predicted "thrust" [N] (airborne rows) and rotor "power" [W]
-    (rows with a battery sample at t_{k+1}: V*I minus the declared wheel power, so that an effect on the
-    rotors is not diluted by the wheel drives); the measurement of row k is the sample at k+1. With
-    ``rotor_target`` (n, 2) [rad/s] (the rotor commands in force per row), the columns "rotor_target" and
-    "rotor_history" (its ``history_rows`` rows before each row, :func:`rotor_history`) are added.
-
-    With ``yaw_inertia`` [kg*m^2] and ``control_dt`` [s], also "yaw_torque" [N*m] on airborne rows: measured
-    I (r_{k+1} - r_k) / dt from the gyro against the prediction's, with the per-rotor thrusts "thrust_left" and
-    "thrust_right" [N] (the period mean: ``thrust_law``, the declared rotor law, times the kernel's ratio to it
-    at the period's end; without a law, the end value) and their "thrust_difference". Only where the
-    rotors' thrusts differ (standard deviation of the difference above MIN_THRUST_DIFFERENCE): with equal
-    thrusts the counter-rotating rotors' drag torques cancel and no yaw effect of them can be seen.
-
-    With ``wheel_radius`` [m], also "wheel_force" [N] on ground rows of a log that drives (:func:`drives`):
-    measured m a_x from the accelerometer's body-x sample against the prediction's, with the columns
-    "wheel_normal_load" [N] (the prediction's m g - F_z) and "wheel_speed" [rad/s] (:func:`rolling_speed`).
-    The hops stand on the ground: no wheel output there (it would hold nothing a wheel effect could explain)."""
-    n = len(flight)
-    nxt = np.arange(1, n)
-    same = flight.segment[nxt] == flight.segment[nxt - 1]
-    rows = nxt[same] - 1
-    voltage = row_voltage(flight, predicted["power"] + predicted["wheel_power"], reference_voltage)
-    columns = {"time": flight.time, "voltage": voltage, "reference_voltage": np.full(n, reference_voltage),
-               "rotor_height": predicted["rotor_height"]}  # fmt: skip
-    if rotor_target is not None:
-        columns["rotor_target"] = np.asarray(rotor_target, np.float64)
-        columns["rotor_history"] = rotor_history(flight, columns["rotor_target"], history_rows)
-    out = {}
-    wheel_next = np.append(predicted["wheel_power"][:-1], np.nan)  # declared wheel power at each row's end
-    measured = {"thrust": mass * flight.specific_force[:, 2], "power": flight.power - np.roll(wheel_next, 1)}
-    targets = [("thrust", "N", regimes != "ground"), ("power", "W", np.ones(n, bool))]
-    if yaw_inertia is not None and control_dt is not None and "yaw_torque" in predicted:
-        law = thrust_law if thrust_law is not None and rotor_target is not None else None
-        for k, side in enumerate(("left", "right")):
-            end = predicted[f"thrust_{side}"]
-            if law is None:
-                columns[f"thrust_{side}"] = end
-                continue
-            # The kernel's end-of-period thrust carries the factors the rotor law lacks (supply voltage, thrust
-            # scale, ground effect, arm tilt is not in it): scale the law's period mean by their ratio.
-            mean = law.rotor_outputs(law.declared, columns["rotor_target"], columns["rotor_history"])[:, k]
-            at_end = replace(law, sample="end").rotor_outputs(law.declared, columns["rotor_target"],
-                                                              columns["rotor_history"])[:, k]  # fmt: skip
-            columns[f"thrust_{side}"] = np.where(at_end > 1e-9, end * mean / np.maximum(at_end, 1e-9), end)
-        columns["thrust_difference"] = columns["thrust_left"] - columns["thrust_right"]
-        r = flight.angular_velocity[:, 2]
-        measured["yaw_torque"] = yaw_inertia * (r - np.roll(r, 1)) / control_dt  # row k+1: the period k -> k+1
-        keep = (regimes != "ground") & np.isfinite(columns["thrust_difference"])
-        if keep.any() and np.std(columns["thrust_difference"][keep]) > MIN_THRUST_DIFFERENCE:
-            targets.append(("yaw_torque", "N*m", keep))
-    if wheel_radius is not None and "wheel_force" in predicted and drives(flight, regimes, wheel_radius):
-        columns["wheel_normal_load"] = predicted["wheel_normal_load"]
-        columns["wheel_speed"] = rolling_speed(flight, wheel_radius)
-        measured["wheel_force"] = mass * flight.specific_force[:, 0]
-        targets.append(("wheel_force", "N", regimes == "ground"))
-    for output, unit, keep in targets:
-        m = measured[output][rows + 1]
-        use = rows[keep[rows] & keep[rows + 1] & np.isfinite(m) & np.isfinite(predicted[output][rows])]
-        if len(use) < 10:
-            continue
-        out[output] = Dataset(output, unit, measured[output][use + 1], predicted[output][use],
-                              {k: v[use] for k, v in columns.items()}, flight.segment[use],
-                              flight.segment[use])  # fmt: skip
-    return out
-
-
-@dataclass(frozen=True)
-class FlightAnalysis:
-    """Everything :func:`analyse_flight` found: identifications per output and the errors before/after."""
-
-    source: str
-    identifications: dict[str, Identification]
-    one_step: dict[str, dict]  # output -> {"before", "after", "per_regime": {regime: (before, after)}}
-    multi_step: dict[str, dict]  # metric -> {"before", "after", "per_regime": ...} (RMS over windows)
-    regime_counts: dict[str, int]
-    model: dict[str, float]  # kernel terms switched on for the "after" replay
-    skipped: list[str]
-    timings: dict[str, float]
-    data: dict[str, Dataset] = field(default_factory=dict)  # output -> identification rows (plots)
-    row_regimes: dict[str, np.ndarray] = field(default_factory=dict)  # output -> (n_rows,) regime per data row
-    windows: dict[str, np.ndarray] = field(default_factory=dict)  # per window: "<metric>_before/_after", "regime"
-    nominal: dict[str, float] = field(default_factory=dict)  # declared kernel terms (the asset's), SI units
-
-    def effects(self) -> list[dict]:
-        out = []
-        for ident in self.identifications.values():
-            for e in ident.effects:
-                out.append({**e.to_dict(ident.unit), "multi_step": self.multi_step})
-        return out
-
-    def unexplained(self) -> list[dict]:
-        return [{"output": k, **u} for k, ident in self.identifications.items() for u in ident.unexplained]
-
-    def summary(self) -> dict:
-        return {"source": self.source, "effects": self.effects(), "unexplained": self.unexplained(),
-                "one_step": self.one_step, "multi_step": self.multi_step, "regimes": self.regime_counts,
-                "model_after": self.model, "skipped": self.skipped, "timings_s": self.timings}  # fmt: skip
-
-
-def _model_terms(identifications: dict[str, Identification]) -> dict[str, float]:
-    terms: dict[str, float] = {}
-    for output, ident in identifications.items():
-        for e in ident.effects:
-            if e.name == "supply_voltage":
-                terms[f"{output}_exponent"] = e.parameters["exponent"]
-            elif e.name == "command_delay" and "extra_delay" not in terms:
-                terms["extra_delay"] = e.parameters["delay"]
-            elif e.name == "rotor_lag" and "time_constant" not in terms:
-                terms["time_constant"] = e.parameters["time_constant"]  # the total (RotorTimeConstant)
-            elif e.name == "ground_effect":
-                terms["ground_effect_radius"] = e.parameters["radius"]
-            elif e.name == "rotor_drag_torque":
-                terms["drag_torque_coefficient"] = e.parameters["drag_coefficient"]
-            elif e.name == "rolling_resistance":
-                terms["rolling_resistance"] = e.parameters["rolling_coefficient"]
-            elif e.name == "back_emf_torque_limit":
-                terms["torque_speed_slope"] = e.parameters["torque_speed_slope"]
-    return terms
-
-
-def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
-    """Replay ``flight`` with the declared model, identify what is missing, replay again with it.
-
-    A log that drives on the ground (:func:`drives`) is replayed in drive mode (Replayer.drive): every row and
-    window runs from its run's start with the base forced onto the log, so the wheel PI integrals carry the
-    run's whole speed-error history, and the wheels are loaded rolling without slip; the other logs as before."""
-    flight = split_segments(flight, replayer.config.segment_s)
-    regimes = replayer.regimes(flight)
-    replayer.drive = drives(flight, regimes, float(np.mean(replayer.wheel_radius)))
-    try:
-        return _analyse(flight, replayer, regimes)
-    finally:
-        replayer.drive = False
-
-
-def fused_state(flight: Flight, config: ReplayConfig) -> Flight:
-    """``flight`` with its horizontal position and velocity replaced by a fixed-interval (Rauch-Tung-Striebel)
-    smoother's estimate per run and axis: state (p [m], v [m/s]) driven by the accelerometer (the row's world-
-    frame specific force less gravity, the mean over the period ending at the row, as the log holds it) with
-    white noise ``config.accel_noise`` [m/s^2], measured by the logged position (``position_noise`` [m]) and
-    velocity (``velocity_noise`` [m/s]).
-
-    Why: a drive replay forces the base onto this state (Replayer.drive), and the wheel PI integrals it hands
-    the windows are the integral of the forced velocity, i.e. the travelled distance over the wheel radius.
-    Integrated logged velocity random-walks (0.01 m/s at 50 Hz over 1.6 s: 1.8 mm, 0.06 rad at the wheel,
-    0.16 N of PI force), and a centred mean does not remove that low-frequency part; the position does not
-    drift, and the accelerometer ties the two together between samples."""
-    dt_all = np.diff(flight.time)
-    position, velocity = flight.position.copy(), flight.velocity.copy()
-    rot = np.array([frames.quat_to_matrix(q) for q in flight.quaternion])
-    accel = np.einsum("nij,nj->ni", rot, flight.specific_force) - np.array([0.0, 0.0, GRAVITY])
-    meas = np.diag([config.position_noise**2, config.velocity_noise**2])
-    H = np.eye(2)
-    for r in np.unique(flight.runs):
-        idx = np.flatnonzero(flight.runs == r)
-        m = len(idx)
-        for axis in range(2):
-            z = np.stack([flight.position[idx, axis], flight.velocity[idx, axis]], axis=1)
-            x_f, P_f = np.zeros((m, 2)), np.zeros((m, 2, 2))
-            x_p, P_p = np.zeros((m, 2)), np.zeros((m, 2, 2))
-            F_all = np.zeros((m, 2, 2))
-            x, P = z[0].copy(), meas.copy()
-            for j in range(m):
-                if j:
-                    dt = float(dt_all[idx[j] - 1])
-                    F = np.array([[1.0, dt], [0.0, 1.0]])
-                    G = np.array([0.5 * dt * dt, dt])
-                    x = F @ x + G * accel[idx[j], axis]
-                    P = F @ P @ F.T + np.outer(G, G) * config.accel_noise**2
-                    F_all[j] = F
-                x_p[j], P_p[j] = x, P
-                K = P @ H.T @ np.linalg.inv(H @ P @ H.T + meas)
-                x = x + K @ (z[j] - H @ x)
-                P = (np.eye(2) - K @ H) @ P
-                x_f[j], P_f[j] = x, P
-            x_s = x_f.copy()
-            for j in range(m - 2, -1, -1):
-                C = P_f[j] @ F_all[j + 1].T @ np.linalg.inv(P_p[j + 1])
-                x_s[j] = x_f[j] + C @ (x_s[j + 1] - x_p[j + 1])
-            position[idx, axis], velocity[idx, axis] = x_s[:, 0], x_s[:, 1]
-    return replace(flight, position=position, velocity=velocity)
-
-
-def _analyse(flight: Flight, replayer: Replayer, regimes: np.ndarray) -> FlightAnalysis:
-    import time as _time
-
-    cfg = replayer.config
-    timings = {}
-    logged = flight  # what the measurements come from
-    if replayer.drive:  # what the replays force the base onto
-        flight = fused_state(flight, cfg)
-    replayer.set_model()
-    t0 = _time.perf_counter()
-    predicted = replayer.one_step(flight)
-    timings["one_step"] = _time.perf_counter() - t0
-    v_ref = float(replayer.robot.reference_voltage[0])
-    target = np.abs(replayer.applied_commands(flight)[:, ROTOR : ROTOR + 2])
-    history = int(round(ROTOR_HISTORY_S / replayer.sim.control_dt))
-    data = datasets(logged, predicted, regimes, v_ref, replayer.mass, target, history,
-                    yaw_inertia=replayer.yaw_inertia, control_dt=replayer.sim.control_dt,
-                    thrust_law=rotor_time_constant(replayer, "thrust"),
-                    wheel_radius=float(np.mean(replayer.wheel_radius)))  # fmt: skip
-    for output, (*_, column) in SENSITIVITIES.items():
-        if output not in data:
-            continue
-        t0 = _time.perf_counter()
-        ds = data[output]
-        rows = np.searchsorted(flight.time, ds.columns["time"])
-        values = sensitivity(flight, replayer, predicted[output], output)[rows]
-        data[output] = replace(ds, columns={**ds.columns, column: values})
-        timings[f"{output}_sensitivity"] = _time.perf_counter() - t0
-    back_emf = None
-    if "wheel_force" in data:
-        t0 = _time.perf_counter()
-        back_emf = back_emf_candidate(flight, replayer, predicted["wheel_force"], regimes)
-        if back_emf is not None:
-            ds = data["wheel_force"]
-            rows = np.searchsorted(flight.time, ds.columns["time"])
-            extra = {name: values[rows] for name, values in back_emf[1].items()}
-            data["wheel_force"] = replace(ds, columns={**ds.columns, **extra})
-            timings["wheel_force_back_emf"] = _time.perf_counter() - t0
-    t0 = _time.perf_counter()
-    idents = {}
-    for output, ds in data.items():
-        if output == "yaw_torque":
-            library, screened = yaw_library(replayer), ["thrust_difference", "rotor_height", "time"]
-        elif output == "wheel_force":
-            library = wheel_library(back_emf[0] if back_emf is not None else None)
-            screened = ["wheel_speed", "wheel_normal_load", "time"]
-        else:
-            library = thrust_library(replayer) if output == "thrust" else power_library(replayer)
-            screened = ["voltage", "rotor_height", "time"]
-        idents[output] = identify(ds, library, regressors=screened, bootstrap=cfg.bootstrap, seed=cfg.seed)
-    timings["identify"] = _time.perf_counter() - t0
-    one, row_regimes = {}, {}
-    for output, ident in idents.items():
-        ds = data[output]
-        row_regime = regimes[np.searchsorted(flight.time, ds.columns["time"])]
-        row_regimes[output] = row_regime
-        before, after = ds.measured - ident.heldout_before, ds.measured - ident.heldout_after
-        one[output] = {"unit": ds.unit, "before": rmse(before), "after": rmse(after),
-                       "per_regime": {g: (rmse(before[row_regime == g]), rmse(after[row_regime == g]))
-                                      for g in REGIMES if np.any(row_regime == g)}}  # fmt: skip
-    terms = _model_terms(idents)
-    t0 = _time.perf_counter()
-    replayer.set_model()
-    ms_before = replayer.multi_step(flight)
-    multi = {}
-    if terms:
-        replayer.set_model(extra_delay=terms.get("extra_delay", 0.0), thrust_exponent=terms.get("thrust_exponent"),
-                           power_exponent=terms.get("power_exponent"), time_constant=terms.get("time_constant"),
-                           ground_effect_radius=terms.get("ground_effect_radius"),
-                           drag_torque_coefficient=terms.get("drag_torque_coefficient"),
-                           rolling_resistance=terms.get("rolling_resistance"),
-                           torque_speed_slope=terms.get("torque_speed_slope"))  # fmt: skip
-        ms_after = replayer.multi_step(flight)
-        replayer.set_model()
-    else:
-        ms_after = ms_before
-    timings["multi_step"] = _time.perf_counter() - t0
-    win_regime = regimes[ms_before["first_row"]]
-    metrics = [("height_rmse", "m"), ("vertical_speed_rmse", "m/s"), ("yaw_rate_rmse", "rad/s")]
-    if replayer.drive:  # the base's speed along its heading [m/s]: what the wheel effects act on
-        metrics.append(("forward_speed_rmse", "m/s"))
-    for metric, unit in metrics:
-        b, a = ms_before[metric], ms_after[metric]
-        multi[metric] = {"unit": unit, "windows": len(b), "horizon_s": cfg.horizon_s,
-                         "before": float(np.sqrt(np.mean(b**2))), "after": float(np.sqrt(np.mean(a**2))),
-                         "per_regime": {g: (float(np.sqrt(np.mean(b[win_regime == g] ** 2))),
-                                            float(np.sqrt(np.mean(a[win_regime == g] ** 2))))
-                                        for g in REGIMES if np.any(win_regime == g)}}  # fmt: skip
-    counts = {g: int(np.sum(regimes == g)) for g in REGIMES}
-    windows = {"regime": win_regime, "first_row": ms_before["first_row"]}
-    for metric, _ in metrics:
-        windows[f"{metric}_before"], windows[f"{metric}_after"] = ms_before[metric], ms_after[metric]
-    nominal = {k: float(v[0]) for k, v in replayer.nominal.items()}
-    nominal["control_period"] = float(replayer.sim.control_dt)
-    return FlightAnalysis(flight.source, idents, one, multi, counts, terms, list(flight.skipped), timings,
-                          data=data, row_regimes=row_regimes, windows=windows, nominal=nominal)  # fmt: skip
-
-
-def analyse_log(
-    path: str | Path, config: ReplayConfig = ReplayConfig(), replayer: Replayer | None = None
-) -> FlightAnalysis:
-    """:func:`read_flight` then :func:`analyse_flight` (a new :class:`Replayer` unless one is given)."""
-    try:
-        flight = read_flight(path)
-    except LogError as exc:
-        raise ReplayError(str(exc)) from exc
-    return analyse_flight(flight, replayer if replayer is not None else Replayer(config))

@@ -299,7 +299,7 @@ def write_report(analysis: BenchAnalysis, out: str | Path, asset: str | Path | N
 
 
 # -------------------------------------------------------------------------------------------------------
-# flight logs (dbee.sysid.replay.FlightAnalysis)
+# flight logs (dbee.sysid.analysis.FlightAnalysis)
 
 # Kernel terms of a flight analysis (FlightAnalysis.model keys) -> the asset attribute on both arms holding them,
 # its unit and how its value follows from the term and the declared (nominal) value.
@@ -320,7 +320,7 @@ REGIME_COLOURS = {"ground": "tab:brown", "climbing": "tab:green", "airborne": "t
 
 def flight_asset_edits(analysis, asset_path: Path) -> dict:
     """Edits (``write_override`` format: ``PRIM.ATTR`` -> value text, both arms) storing the kernel terms a
-    :class:`dbee.sysid.replay.FlightAnalysis` switched on, and what cannot be stored.
+    :class:`dbee.sysid.analysis.FlightAnalysis` switched on, and what cannot be stored.
 
     A total rotor command delay [s] longer than one control period is not storable: the asset's
     ``dbee:rotor:commandDelay`` is the kernel's sub-period delay, validated to [0, 1 / dbee:control:rate] s

@@ -71,7 +71,8 @@ from dbee.deploy.link import TlogWriter, mavlink
 from dbee.deploy.vehicle_backend import Battery
 from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
 from dbee.sysid.dataflash import write_flight
-from dbee.sysid.replay import GRAVITY, MAX_PHYSICS_DT, Flight, system_velocity
+from dbee.sysid.flight import GRAVITY, Flight
+from dbee.sysid.replay import MAX_PHYSICS_DT, system_velocity
 
 BENCH_THRUST_EXPONENT = 1.603  # [-] docs/results.md, bench identification (2S vs 3S packs)
 BENCH_POWER_EXPONENT = 2.275  # [-] same source

@@ -172,7 +172,7 @@ def test_rotor_time_constant_reruns_the_rotor_law():
     from the declared law's output it reproduces a 0.08 s rotor's to float64 rounding plus the history's
     exp(-1 s / 0.08 s) start error, on any subset of rows; identification recovers 0.08 s within its interval
     where a second lag in series (RotorLag) does not reach a single longer lag."""
-    from dbee.sysid.replay import Flight, rotor_history
+    from dbee.sysid.flight import Flight, rotor_history
 
     effect = RotorTimeConstant(polynomial=((0.0, 0.0, 0.5, 2.0, 1.5),) * 2, pwm_offset=1000.0, pwm_gain=1.5)
     rng = np.random.default_rng(7)

@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from dbee.sim import DEFAULT_ASSET
-from dbee.sysid.replay import ReplayConfig, Replayer, ReplayError, analyse_flight, label_regimes, read_flight
+from dbee.sysid.analysis import analyse_flight
+from dbee.sysid.flight import ReplayError, label_regimes, read_flight
+from dbee.sysid.replay import ReplayConfig, Replayer
 from dbee.sysid.report import write_flight_report
 from dbee.sysid.truth import CASES, TruthConfig, make_logs
 
@@ -148,7 +150,7 @@ def test_sysid_cli_on_a_flight_log(logs, analyses, tmp_path, monkeypatch):
     above MAX_PHYSICS_DT is a clear error (exit 2) rather than a chattering replay."""
     import sysid
 
-    import dbee.sysid.replay as replay
+    import dbee.sysid.analysis as analysis
 
     seen = {}
 
@@ -156,7 +158,7 @@ def test_sysid_cli_on_a_flight_log(logs, analyses, tmp_path, monkeypatch):
         seen["path"], seen["config"] = path, config
         return analyses["supply_voltage"]
 
-    monkeypatch.setattr(replay, "analyse_log", analyse_log)
+    monkeypatch.setattr(analysis, "analyse_log", analyse_log)
     out = tmp_path / "cli"
     args = sysid.Args(path=logs["supply_voltage"]["bin"], out=out, asset=DEFAULT_ASSET, bootstrap=20, physics_dt=DT)
     assert sysid.main(args) == 0

@@ -19,7 +19,9 @@ import numpy as np
 import pytest
 
 from dbee.sim import DEFAULT_ASSET, GROUND_MESH, GROUND_PLANE, SimConfig, Simulator
-from dbee.sysid.replay import ReplayConfig, Replayer, analyse_flight, read_flight
+from dbee.sysid.analysis import analyse_flight
+from dbee.sysid.flight import read_flight
+from dbee.sysid.replay import ReplayConfig, Replayer
 from dbee.sysid.truth import (
     EFFECT_CASES,
     PROPELLER_RADIUS,
@@ -203,7 +205,7 @@ def test_rolling_resistance_named_and_recovered(analyses):
     (slip <= 0.02 m/s): no contact the replay does not know. Its basis is the simulated sensitivity (the analytic
     -N sign(v) is 2.3x larger: the wheel PI makes up most of the resistance within a period; fitted with it,
     C_rr came out at 0.017). The replays force the base onto a Rauch-Tung-Striebel smoother's horizontal state
-    (logged position, velocity and accelerometer: replay.fused_state), so the wheel PI integrals the multi-step
+    (logged position, velocity and accelerometer: flight.fused_state), so the wheel PI integrals the multi-step
     windows start with are the travelled distance's, not a random walk of the velocity noise; with the 5-row
     centred mean of the velocity used before, forward speed ROSE with the true effect on (0.0166 -> 0.0192 m/s).
     Measured: C_rr = 0.037 [0.030, 0.044] vs 0.04; held-out one-step wheel force 0.057 -> 0.048 N; multi-step

@@ -120,10 +120,10 @@ refine)
     tail -5 "$OUT/refine.log"
     ;;
 diff)  # the differentiable task replayed as graphs vs eager, then refinement of the hybrid policy and its evaluation
-    timeout 170 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 \
+    timeout 150 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 \
         --differentiable-worlds 256 1024 4096 --json "$OUT/bench_diff_graphs.json" > "$OUT/bench_diff.log" 2>&1
     tail -6 "$OUT/bench_diff.log"
-    timeout 80 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 --differentiable-worlds 256 \
+    timeout 70 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 --differentiable-worlds 256 \
         --differentiable-windows 1 --differentiable-eager --json "$OUT/bench_diff_eager.json" > "$OUT/bench_diff_eager.log" 2>&1
     tail -4 "$OUT/bench_diff_eager.log"
     timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda \

@@ -158,6 +158,7 @@ class DifferentiableStairTask:
         self.finished: list[dict] = []  # per finished episode: success, energy [J], length [steps]
         self.base = sim.index.base_body.numpy()
         self.base_t = torch.as_tensor(self.base, dtype=torch.long, device=tdev)
+        self.body_world = torch.as_tensor(sim.model.body_world.numpy(), dtype=torch.long, device=tdev)  # (bodies,)
         self.goal_t = torch.as_tensor(self.goal_np, device=tdev)
         self._restart = wp.zeros(n, dtype=bool, device=dev)
         self._window_start = self._allocate_link()  # fixed addresses: the first step's graph reads them
@@ -215,9 +216,20 @@ class DifferentiableStairTask:
         alive = self.alive.clone()
         if self._window_step == len(self._steps):
             self._steps.append(_WindowStep(self, self.link))
-        outputs = _ControlStep.apply(self._steps[self._window_step], self.link, action, *self.link.views)
+        step = self._steps[self._window_step]
+        outputs = _ControlStep.apply(step, self.link, action, *self.link.views)
         self._window_step += 1
         reward, obs = outputs[0], outputs[1]
+        # A world whose physics blew up (SemiImplicit's penalty contacts under a violent impact; seen with a
+        # tumbling robot hitting the ground at 1.2 m/s and 18 rad/s) ends its episode here as a failure
+        # (_update_ends), and nothing of it may reach the policy: its observation and reward become zeros, and
+        # its gradients through this and later steps are dropped (step.grad_mask), since adjoints through a
+        # non-finite state are NaN even under a zero seed.
+        finite = torch.isfinite(obs).all(dim=1) & torch.isfinite(reward)
+        step.grad_mask = alive & finite
+        if not bool(finite.all()):
+            obs = torch.where(finite[:, None], obs, torch.zeros_like(obs))
+            reward = torch.where(finite, reward, torch.zeros_like(reward))
         self.link = self._pending
         self.obs = obs
         self.last_action = action.detach().clone()
@@ -409,6 +421,9 @@ class _WindowStep:
         self.out_arrays = [after.physics.body_q, after.physics.body_qd]
         self.out_arrays += [getattr(after.actuators, name) for name in LINK_FIELDS] + [self.command]
         self.dynamics, self.readout = wp.Tape(), wp.Tape()
+        # (N,) bool, set by DifferentiableStairTask.step after each forward: worlds alive before this step with a
+        # finite result; the others' gradients are zeroed in backward
+        self.grad_mask = torch.ones(n, dtype=torch.bool, device=task.torch_device)
         enabled = task.cfg.capture_graphs
         self.forward = CapturedCall(self._forward, dev, enabled, "differentiable control step (forward)")
         self.backward = CapturedCall(self._backward, dev, enabled, "differentiable control step (backward)")
@@ -478,7 +493,12 @@ class _ControlStep(torch.autograd.Function):
         to_torch(step.reward.grad)[0].copy_(grad_reward)
         to_torch(step.observed[2].grad).copy_(grad_obs)
         step.backward()
-        grad_action = to_torch(step.action.grad).clone()
-        grad_in = [to_torch(x.grad).clone() for x in step.link_arrays]
+        keep = step.grad_mask
+        grad_action = torch.where(keep[:, None], to_torch(step.action.grad), 0.0)
+        grad_in = []
+        for i, x in enumerate(step.link_arrays):  # body_q, body_qd (one row per body), then per-world arrays
+            g = to_torch(x.grad)
+            rows = keep[step.task.body_world] if i < 2 else keep
+            grad_in.append(torch.where(rows.reshape(-1, *([1] * (g.dim() - 1))), g, 0.0))
         step.zero()
         return (None, None, grad_action, *grad_in)

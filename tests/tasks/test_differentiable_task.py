@@ -100,3 +100,28 @@ def test_backward_after_the_buffers_were_reused_is_refused(task):
     task.cut()  # the next window reuses this step's physics buffers
     with pytest.raises(RuntimeError, match="reused"):
         reward.sum().backward()
+
+
+def test_a_diverged_world_reaches_neither_rewards_nor_gradients(task):
+    """A world whose state is non-finite ends as a failure; the other world's reward and gradient are those
+    of a clean run, and nothing non-finite reaches the policy."""
+
+    def one_step(poison: bool):
+        task.reset()
+        task.cut()
+        if poison:  # world 1's base velocity blown up, as SemiImplicit's contacts do under a violent impact
+            task.link.views[1][task.base_t[1]] = float("nan")
+        action = BASE.expand(2, 6).clone().requires_grad_(True)
+        obs, reward, alive = task.step(action)
+        reward.sum().backward()
+        return obs.detach(), reward.detach(), action.grad.clone(), task.alive.clone()
+
+    obs, reward, grad, alive = one_step(poison=False)
+    obs_p, reward_p, grad_p, alive_p = one_step(poison=True)
+    assert torch.isfinite(obs_p).all() and torch.isfinite(reward_p).all() and torch.isfinite(grad_p).all()
+    assert alive.all() and alive_p.tolist() == [True, False]
+    assert reward_p[1] == 0.0 and (grad_p[1] == 0.0).all() and (obs_p[1] == 0.0).all()
+    torch.testing.assert_close(reward_p[0], reward[0], rtol=0.0, atol=0.0)
+    torch.testing.assert_close(grad_p[0], grad[0], rtol=0.0, atol=0.0)
+    task.cut()  # the diverged world restarts from the spawn
+    assert task.alive.all() and torch.isfinite(task.obs).all()

@@ -3,7 +3,7 @@
 #   . /tmp/dbee-gpu/env.sh && DBEE_COMMIT=<c> . scripts/gpu_env.sh && bash scripts/gpu_jobs.sh JOB
 # JOB: a, b (this session's plan: a = hybrid + propellers-only trainings, b = wheels-only + evaluations +
 # 16384-world benchmark), train (the three actuation modes at once; BUDGET, EVAL=1), eval, benchall, bench, refine (RB, RW),
-# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH).
+# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only).
 # Outputs go to $OUT; runs/ stays on the machine for the next call.
 # Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
 # and none in folders deeper than two levels, so every job ends by packing $OUT into $OUT/results.tgz and
@@ -118,6 +118,14 @@ refine)
             --seed 7 --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
     done
     tail -5 "$OUT/refine.log"
+    ;;
+diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds
+    timeout 170 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 \
+        --differentiable-worlds 256 1024 4096 --json "$OUT/bench_diff_graphs.json" > "$OUT/bench_diff.log" 2>&1
+    tail -6 "$OUT/bench_diff.log"
+    timeout 90 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 --differentiable-worlds 256 \
+        --differentiable-windows 1 --differentiable-eager --json "$OUT/bench_diff_eager.json" > "$OUT/bench_diff_eager.log" 2>&1
+    tail -4 "$OUT/bench_diff_eager.log"
     ;;
 diff)  # the differentiable task replayed as graphs vs eager, then refinement of the hybrid policy and its evaluation
     timeout 150 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 \

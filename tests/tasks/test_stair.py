@@ -197,3 +197,25 @@ def test_bad_config_names_the_field(field, value):
 def test_warp_views_are_zero_copy(task):
     assert task.obs_t.data_ptr() == task.observation.ptr
     assert wp.get_device(task.device).is_cuda == task.obs_t.is_cuda
+
+
+def test_graph_replay_matches_eager_stepping(device, tmp_path):
+    """The task step replayed as a graph (CUDA, or Warp's CPU graph) gives the eager step's observations and
+    rewards to the last bit, resets with randomisation included (episodes of 4 steps end inside the run)."""
+
+    def run(graph: bool) -> list[torch.Tensor]:
+        cfg = StairTaskConfig(world_count=2, device=device, terrain="flat", terrain_dir=tmp_path, seed=3,
+                              episode_length_s=0.08, use_cuda_graph=graph, use_cpu_graph=graph)  # fmt: skip
+        task = StairTask(cfg)
+        obs, _ = task.reset()
+        generator = torch.Generator().manual_seed(0)
+        out = []
+        for _ in range(10):
+            action = (torch.rand(2, 6, generator=generator) * 2 - 1).to(obs.device)
+            obs, reward, *_ = task.step(action)
+            out.append(torch.cat([obs, reward[:, None]], dim=1).clone())
+        assert (task._graph is not None and task._graph is not False) == graph
+        return out
+
+    for eager, replayed in zip(run(graph=False), run(graph=True), strict=True):
+        torch.testing.assert_close(replayed, eager, rtol=0.0, atol=0.0)

@@ -29,6 +29,7 @@ import warp as wp
 from dbee.asset import ROOT, SIDES, RobotParams, load_robot_params, open_stage
 from dbee.bridge import TorchViews
 from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
+from dbee.capture import CapturedCall
 from dbee.kernels.drives import servo_step, wheel_step
 from dbee.kernels.power import power_step
 from dbee.kernels.reset import reset_worlds
@@ -365,7 +366,11 @@ class Simulator:
         self.initial = self.new_state()
         self.command = wp.zeros((self.world_count, COMMAND_SIZE), dtype=float, device=self.device)
         self.previous_command = wp.zeros_like(self.command)
-        self._graph = None
+        # CPU graphs stay off here: the CPU callers (sysid replay and truth, the simulated vehicle, demos) were
+        # not audited for host-side changes between steps that a graph would not see
+        self._stepper = CapturedCall(
+            self.control_step, self.device, enabled=self.device.is_cuda and config.use_cuda_graph, name="Simulator.step"
+        )
         self._reset_starts = None
         self.reset()
         self.views = TorchViews(self)
@@ -679,16 +684,7 @@ class Simulator:
         """Advance one control period with the current :attr:`command`; returns the new state."""
         if self.config.requires_grad:
             raise SimulationError("a requires_grad simulator steps through rollout() on a wp.Tape, not step()")
-        if self.device.is_cuda and self.config.use_cuda_graph:
-            if self._graph is None:
-                self.control_step()  # warm-up: compile kernels, allocate lazy buffers
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self.control_step()
-                self._graph = capture.graph
-                return self.states[0]
-            wp.capture_launch(self._graph)
-        else:
-            self.control_step()
+        self._stepper()  # eager first (compile, lazy buffers), then a CUDA graph on GPUs (dbee.capture)
         return self.states[0]
 
     def set_command(self, command: np.ndarray) -> None:

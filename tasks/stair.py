@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 import tempfile
-import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -33,6 +32,7 @@ from dbee.kernels.statistics import TOTALS_HEAD, accumulate_episodes, store_acti
 from dbee import terrain as terrains
 from dbee.actuation import ActionMapping
 from dbee.bridge import to_torch
+from dbee.capture import CapturedCall
 from dbee.observation import ObservationLayout
 from dbee.sensors import HeightScanConfig, HeightScanner
 from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
@@ -260,7 +260,8 @@ class StairTask:
         self.episode_step_t = to_torch(self.episode_step)
         self.reason_t = to_torch(self.reason)
         self.validate_actions = cfg.validate_actions  # switchable at run time (benchmarks turn it off)
-        self._graph = None
+        graph = cfg.use_cuda_graph if self.device.is_cuda else cfg.use_cpu_graph
+        self._stepper = CapturedCall(self._step_device, self.device, enabled=graph, name="StairTask step")
         self._steps = 0
         self.reset()
 
@@ -472,30 +473,13 @@ class StairTask:
             bad = torch.nonzero(~torch.isfinite(actions))[0].tolist()
             raise ValueError(f"actions[{bad[0]}, {bad[1]}] is not finite; the policy produced NaN or inf")
         self.action_t.copy_(actions)
-        if self._graph is None and (self.cfg.use_cuda_graph if self.device.is_cuda else self.cfg.use_cpu_graph):
-            self._graph = self._capture()  # this step runs eagerly while the next ones are recorded
-        elif self._graph:
-            wp.capture_launch(self._graph)
-        else:
-            self._step_device()
+        self._stepper()  # eager on the first call, recorded on the second, replayed after (dbee.capture)
         self._steps += 1
         info: dict = {"time_outs": self.time_out_t, "reason": self.reason_t}
         if self._steps % self.cfg.log_every == 0:
             info["log"] = self.episode_statistics(clear=True, as_log=True)
         terminated = self.done_t & ~self.time_out_t
         return self.obs_t, self.reward_t, terminated, self.time_out_t, info
-
-    def _capture(self):
-        """Run one task step eagerly (compiling and allocating), then record one as a graph (CUDA or CPU);
-        returns the graph, or False (eager from then on, with a warning) where a launch cannot be captured."""
-        self._step_device()
-        try:
-            with wp.ScopedCapture(device=self.device) as capture:
-                self._step_device()
-        except Exception as error:  # noqa: BLE001 - any capture failure falls back to eager stepping
-            warnings.warn(f"StairTask: graph capture failed ({error}); stepping eagerly", stacklevel=3)
-            return False
-        return capture.graph
 
     def episode_statistics(self, clear: bool = True, as_log: bool = False) -> dict:
         """Means over the episodes finished since the last clear (one host copy). ``as_log``: the keys

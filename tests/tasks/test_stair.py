@@ -214,7 +214,7 @@ def test_graph_replay_matches_eager_stepping(device, tmp_path):
             action = (torch.rand(2, 6, generator=generator) * 2 - 1).to(obs.device)
             obs, reward, *_ = task.step(action)
             out.append(torch.cat([obs, reward[:, None]], dim=1).clone())
-        assert (task._graph is not None and task._graph is not False) == graph
+        assert task._stepper.captured == graph
         return out
 
     for eager, replayed in zip(run(graph=False), run(graph=True), strict=True):

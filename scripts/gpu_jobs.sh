@@ -32,6 +32,15 @@ eval_mode() {  # MODE TERRAIN WORLDS: fixed-goal evaluation, one episode per wor
         --worlds "$3" --episodes "$3" --device cuda --seed 1 --quiet --out "$OUT/eval/${1}_$2" > "$OUT/eval_${1}_$2.log" 2>&1
     tail -1 "$OUT/eval_${1}_$2.log"
 }
+diff_bench() {  # GRAPHS_TIMEOUT EAGER_TIMEOUT: the differentiable task's cost per control step, graphs at three
+    # sizes, then graphs and eager at 256 worlds
+    timeout "$1" python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 \
+        --differentiable-worlds 256 1024 4096 --json "$OUT/bench_diff_graphs.json" > "$OUT/bench_diff.log" 2>&1
+    tail -6 "$OUT/bench_diff.log"
+    timeout "$2" python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 --differentiable-worlds 256 \
+        --differentiable-windows 1 --differentiable-eager --json "$OUT/bench_diff_eager.json" > "$OUT/bench_diff_eager.log" 2>&1
+    tail -4 "$OUT/bench_diff_eager.log"
+}
 case "$job" in
 a)  # hybrid then propellers-only, one after the other (one GPU time-slices concurrent processes: no gain)
     B=${BUDGET:-200}
@@ -120,20 +129,10 @@ refine)
     tail -5 "$OUT/refine.log"
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds
-    timeout 170 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 \
-        --differentiable-worlds 256 1024 4096 --json "$OUT/bench_diff_graphs.json" > "$OUT/bench_diff.log" 2>&1
-    tail -6 "$OUT/bench_diff.log"
-    timeout 90 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 --differentiable-worlds 256 \
-        --differentiable-windows 1 --differentiable-eager --json "$OUT/bench_diff_eager.json" > "$OUT/bench_diff_eager.log" 2>&1
-    tail -4 "$OUT/bench_diff_eager.log"
+    diff_bench 170 90
     ;;
 diff)  # the differentiable task replayed as graphs vs eager, then refinement of the hybrid policy and its evaluation
-    timeout 150 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 \
-        --differentiable-worlds 256 1024 4096 --json "$OUT/bench_diff_graphs.json" > "$OUT/bench_diff.log" 2>&1
-    tail -6 "$OUT/bench_diff.log"
-    timeout 70 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 --differentiable-worlds 256 \
-        --differentiable-windows 1 --differentiable-eager --json "$OUT/bench_diff_eager.json" > "$OUT/bench_diff_eager.log" 2>&1
-    tail -4 "$OUT/bench_diff_eager.log"
+    diff_bench 150 70
     timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda \
         --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
         --out runs/refine_hybrid > "$OUT/refine.log" 2>&1

@@ -3,6 +3,7 @@
     python scripts/train.py --algo ppo --device cuda --worlds 4096 --iterations 1500 --out runs/ppo_hybrid
     python scripts/train.py --algo ppo --device cuda --actuation propellers_only --out runs/ppo_prop
     python scripts/train.py --resume --out runs/ppo_hybrid --time-budget 540   # continue in a 10-minute call
+    python scripts/train.py --init runs/ppo_hybrid --energy-weight 0.5 --out runs/ppo_hybrid_ew  # PPO warm start
     python scripts/train.py --algo shac --terrain single_stair --device cuda --worlds 1024 --out runs/shac
     python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --terrain single_stair --out runs/refine
     torchrun --nproc_per_node=4 scripts/train.py --device cuda --worlds 4096 --out runs/ppo_4gpu  # 4 x 4096 worlds
@@ -22,6 +23,11 @@ off: ``NCCL_NVLS_ENABLE=0`` unless set) or, with ``--device cpu``, the CPU over 
 ``--seed + r``; only rank 0 prints and writes OUT (the others build their terrain in a temporary folder); the
 env-step counts and steps/s are totals over ranks; ``--resume`` loads OUT/checkpoint.pt on every rank, so OUT
 must be visible to every node. See docs/design.md, "Multi-GPU training".
+
+``--algo ppo --init POLICY.pt`` warm-starts a new PPO run: the policy's observation normaliser and actor MLP
+are copied in, the critic starts fresh and learns alone for ``--critic-warmup`` iterations (default 10) while
+the actor is frozen, and the action std starts at ``--init-std`` (default 0.4). It is for continuing a policy
+under a changed reward (``--energy-weight``) or terrain; the observation and actuation must match its run.
 """
 
 from __future__ import annotations
@@ -60,28 +66,40 @@ class Args:
     steps_per_env: int = 24
     checkpoint_every: int = 50
     tensorboard: bool = True
-    init: Path | None = None  # refine: the TorchScript policy to start from (a run directory: its policy.pt)
+    init: Path | None = None  # refine, or ppo warm start: the TorchScript policy to start from (or its run directory)
     horizon: int = ShacConfig().horizon  # shac/refine window [control steps]
     anchor_weight: float | None = None  # shac/refine; None: 0 for shac, 1.0 for refine
     energy_weight: float | None = None  # energy term weight (ppo: task; shac/refine: surrogate); None: SPEC's 0.05
-    critic_warmup: int | None = None  # shac/refine; None: 0 for shac, 10 for refine
+    critic_warmup: int | None = None  # [iterations] None: 0 from scratch, 10 from --init (refine, ppo)
     actor_learning_rate: float | None = None  # shac/refine; None: 1e-3 for shac, 1e-4 for refine
-    init_std: float | None = None  # shac/refine exploration std; None: 0.3 for shac, 0.05 for refine
+    init_std: float | None = None  # exploration std; None: ppo 1.0 (0.4 from --init), shac 0.3, refine 0.05
+    # (0.4: the action std the converged 4096-world hybrid PPO run ended with, runs/ppo_hybrid/log.jsonl)
 
 
 def terrain_of(args: Args) -> str:
     return args.terrain if args.terrain is not None else ("pyramid" if args.algo == "ppo" else "single_stair")
 
 
+def policy_file(init: Path) -> Path:
+    return Path(init) / "policy.pt" if Path(init).is_dir() else Path(init)
+
+
 def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
+    """The stair task's and the PPO run's configuration from the flags (``--init``: a warm start)."""
+    init = None if args.init is None else policy_file(args.init)
+    if args.resume and init is not None:
+        raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation,
                            terrain_dir=args.out / "terrain")  # fmt: skip
     if args.energy_weight is not None:  # a stated departure from SPEC's 0.05, recorded in config.json
         task = replace(task, weights=replace(task.weights, energy=args.energy_weight))
-    return task, TrainConfig(ppo=replace(PPOConfig(), steps_per_env=args.steps_per_env), seed=args.seed,
-                       iterations=args.iterations, time_budget_s=args.time_budget, out=args.out, resume=args.resume,
-                       checkpoint_every=args.checkpoint_every, tensorboard=args.tensorboard)  # fmt: skip
+    std = args.init_std if args.init_std is not None else (0.4 if init is not None else PPOConfig().init_std)
+    warmup = args.critic_warmup if args.critic_warmup is not None else (10 if init is not None else 0)
+    ppo = replace(PPOConfig(), steps_per_env=args.steps_per_env, init_std=std)
+    return task, TrainConfig(ppo=ppo, seed=args.seed, iterations=args.iterations, time_budget_s=args.time_budget,
+                             out=args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
+                             tensorboard=args.tensorboard, init=init, critic_warmup=warmup)  # fmt: skip
 
 
 def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
@@ -93,7 +111,7 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
     if refine:
         if init is None:
             raise ValueError("--algo refine needs --init POLICY.pt (e.g. runs/ppo_hybrid/policy.pt)")
-        init = Path(init) / "policy.pt" if Path(init).is_dir() else Path(init)
+        init = policy_file(init)
     elif init is not None:
         raise ValueError("--init is for --algo refine; --algo shac trains from scratch")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
@@ -193,13 +211,13 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--steps-per-env", type=int, default=d.steps_per_env)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument("--no-tensorboard", dest="tensorboard", action="store_false")
-    p.add_argument("--init", type=Path, default=d.init, help="refine: TorchScript policy.pt (or its run directory)")
+    p.add_argument("--init", type=Path, default=d.init, help="refine / ppo warm start: a policy.pt or its run dir")
     p.add_argument("--horizon", type=int, default=d.horizon, help="shac/refine window [control steps]")
     p.add_argument("--anchor-weight", type=float, default=d.anchor_weight, help="shac/refine trust region weight")
     p.add_argument("--energy-weight", type=float, default=d.energy_weight, help="energy term weight")
-    p.add_argument("--critic-warmup", type=int, default=d.critic_warmup, help="shac/refine critic-only iterations")
+    p.add_argument("--critic-warmup", type=int, default=d.critic_warmup, help="critic-only iterations")
     p.add_argument("--actor-learning-rate", type=float, default=d.actor_learning_rate)
-    p.add_argument("--init-std", type=float, default=d.init_std, help="shac/refine exploration noise std [-]")
+    p.add_argument("--init-std", type=float, default=d.init_std, help="exploration noise std [-]")
     a = vars(p.parse_args(argv))
     return Args(**a)
 

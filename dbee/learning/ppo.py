@@ -97,10 +97,17 @@ class TrainConfig:
     out: Path = Path("runs/ppo")
     resume: bool = False  # continue from out/checkpoint.pt
     tensorboard: bool = True
+    init: Path | None = None  # warm start: a TorchScript policy.pt whose normaliser and actor MLP start the run
+    critic_warmup: int = 0  # [iterations] actor frozen while the fresh critic learns the (new) reward's values
+
+    def __post_init__(self) -> None:
+        if self.critic_warmup < 0:
+            raise ValueError(f"critic_warmup {self.critic_warmup}: must be >= 0 iterations")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["out"] = str(self.out)
+        d["init"] = None if self.init is None else str(self.init)
         return d
 
 
@@ -127,6 +134,32 @@ def export_jit(alg, path: Path) -> None:
     tmp = path.with_suffix(".tmp.pt")
     scripted.save(str(tmp))
     os.replace(tmp, path)
+
+
+def load_actor(alg, path: Path) -> None:
+    """Warm start: copy a TorchScript policy's observation normaliser and MLP (as :func:`export_jit` writes
+    them) into ``alg``'s actor. The critic and the action std stay as constructed: the critic has to learn the
+    values of this run's reward, which may differ from the one the policy was trained on."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"--init {path}: no such policy file (a run's policy.pt)")
+    try:
+        source = torch.jit.load(str(path), map_location="cpu").state_dict()
+    except RuntimeError as error:
+        raise ValueError(f"--init {path}: not a TorchScript policy ({error.__class__.__name__})") from error
+    actor = alg.actor
+    for part in ("obs_normalizer", "mlp"):
+        target = getattr(actor, part).state_dict()
+        given = {k[len(part) + 1 :]: v for k, v in source.items() if k.startswith(part + ".")}
+        if set(given) != set(target):
+            raise ValueError(f"--init {path}: its {part} has parameters {sorted(given)}, this run's actor "
+                             f"{sorted(target)}; use the PPO network sizes of the policy's run")  # fmt: skip
+        for key, value in given.items():
+            if tuple(value.shape) != tuple(target[key].shape):
+                raise ValueError(f"--init {path}: {part}.{key} has shape {tuple(value.shape)}, this run's actor "
+                                 f"{tuple(target[key].shape)}; the policy was trained with another observation "
+                                 f"(--observation) or actuation, or other network sizes")  # fmt: skip
+        getattr(actor, part).load_state_dict({k: v.to(target[k].device) for k, v in given.items()})
 
 
 def _gather_ranks(ctx: distributed.DistContext, losses: dict, episode_logs: list[dict], ret_sum: torch.Tensor,
@@ -178,6 +211,8 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         elif main and hasattr(env, "load_curriculum_state"):
             print("resume: the checkpoint holds no curriculum state for this run (older checkpoint or several "
                   "ranks); every world restarts at level 0 with episode count 0")  # fmt: skip
+    elif cfg.init is not None:
+        load_actor(alg, cfg.init)  # on every rank; broadcast below would copy rank 0's anyway
     run_config = {**cfg.to_dict(), "task": task_config}
     if ctx.is_distributed:
         alg.broadcast_parameters()  # rank 0's networks and normalisers everywhere (initial draws differ per seed)
@@ -199,12 +234,17 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
     ret_count = torch.zeros((), device=device)
     obs = env.get_observations().to(device)
     alg.train_mode()
+    trainable = [p for p in alg.actor.parameters() if p.requires_grad]
     started = time.perf_counter()
     status, it = "completed", start_iteration
     last = {}
     for it in range(start_iteration, cfg.iterations):
         t0 = time.perf_counter()
         episode_logs: list[dict] = []
+        warming = cfg.init is not None and it < cfg.critic_warmup
+        for p in trainable:  # frozen: zero KL, so the adaptive schedule keeps the learning rate
+            p.requires_grad_(not warming)
+        alg.actor.obs_normalizer.train(not warming)  # its statistics frozen too: the actor acts exactly as loaded
         with torch.inference_mode():
             for _ in range(cfg.ppo.steps_per_env):
                 actions = alg.act(obs)
@@ -238,7 +278,7 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         row = {"iteration": it, "env_steps": env_steps, "wall_s": wall_before + time.perf_counter() - started,
                "steps_per_s": cfg.ppo.steps_per_env * n * ctx.world_size / it_time, "collect_s": collect,
                "learn_s": it_time - collect, "learning_rate": alg.learning_rate,
-               "action_std": float(alg.get_policy().output_std.detach().mean())}  # fmt: skip
+               "action_std": float(alg.get_policy().output_std.detach().mean()), "critic_warmup": warming}  # fmt: skip
         row.update({f"loss/{k}": float(v) for k, v in losses.items()})
         if int(row_ret_count.item()) > 0:
             row["mean_return"] = float(row_ret_sum.item() / row_ret_count.item())

@@ -148,3 +148,31 @@ def test_divergence_stops_and_keeps_the_last_checkpoint(trained, monkeypatch):
         train_stair(task, replace(cfg, iterations=10, resume=True), progress=False)
     assert (cfg.out / "checkpoint.pt").read_bytes() == before
     assert json.loads((cfg.out / "summary.json").read_text())["status"] == "diverged"
+
+
+def test_warm_start_copies_the_actor_and_freezes_it_during_the_critic_warmup(trained, tmp_path):
+    """``init``: the new run's actor starts as the given policy; during the critic warm-up it stays exactly so
+    (parameters and normaliser statistics), while the critic learns; afterwards the actor trains again."""
+    task, cfg, _ = trained
+    source = torch.jit.load(str(cfg.out / "policy.pt"))
+    obs = torch.randn(16, 58)
+    _, warm = tiny_run(tmp_path / "warm", init=cfg.out / "policy.pt", critic_warmup=2)
+    summary = train_stair(task, warm, progress=False)
+    assert summary["iterations_done"] == 2
+    frozen = torch.jit.load(str(warm.out / "policy.pt"))
+    assert torch.equal(frozen(obs), source(obs))
+    rows = [json.loads(line) for line in (warm.out / "log.jsonl").read_text().splitlines()]
+    assert [r["critic_warmup"] for r in rows] == [True, True] and rows[-1]["loss/value"] > 0
+    assert json.loads((warm.out / "config.json").read_text())["config"]["init"] == str(cfg.out / "policy.pt")
+    train_stair(task, replace(warm, iterations=3, resume=True), progress=False)
+    assert not torch.equal(torch.jit.load(str(warm.out / "policy.pt"))(obs), source(obs))
+
+
+def test_warm_start_refuses_a_policy_of_another_shape(trained, tmp_path):
+    task, _, _ = trained
+    other = torch.jit.script(torch.nn.Sequential(torch.nn.Linear(23, 6)))
+    other.save(str(tmp_path / "other.pt"))
+    with pytest.raises(ValueError, match="obs_normalizer"):
+        train_stair(task, tiny_run(tmp_path / "run", init=tmp_path / "other.pt")[1], progress=False)
+    with pytest.raises(FileNotFoundError, match="no such policy"):
+        train_stair(task, tiny_run(tmp_path / "run", init=tmp_path / "missing.pt")[1], progress=False)

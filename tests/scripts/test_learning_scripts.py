@@ -38,6 +38,17 @@ def test_bad_arguments_exit_non_zero(tmp_path, capsys):
                                                  "--terrain", "flat"])) == 2  # fmt: skip
 
 
+def test_ppo_warm_start_flags(tmp_path):
+    """``--init`` on PPO: a warm start with its own defaults (std 0.4, 10 critic-only iterations), recorded in
+    the run's configuration; with ``--resume`` it is refused."""
+    _, cfg = train.config(train.parse(["--init", str(tmp_path), "--energy-weight", "0.5", "--out", str(tmp_path)]))
+    assert cfg.init == tmp_path / "policy.pt" and cfg.critic_warmup == 10 and cfg.ppo.init_std == 0.4
+    _, scratch = train.config(train.parse(["--out", str(tmp_path)]))
+    assert scratch.init is None and scratch.critic_warmup == 0 and scratch.ppo.init_std == 1.0
+    args = train.parse(["--init", str(tmp_path), "--resume", "--out", str(tmp_path), "--device", "cpu"])
+    assert train.main(args) == 2
+
+
 def test_bench_task_tiny(tmp_path):
     out = tmp_path / "bench.json"
     rows = bench_task.main(bench_task.parse(["--device", "cpu", "--worlds", "2", "--control-steps", "2",

@@ -11,12 +11,14 @@ what differs, and why, term by term:
 - tilt: ``sqrt|g|`` (infinite slope at upright, where the robot spends its time) is replaced by
   ``(g^2 + eps^2)^(1/4) - sqrt(eps)``: 0 and flat at g = 0, within ``sqrt(eps)`` of ``sqrt|g|`` elsewhere.
 - terminal: the task's goal bonus ``terminal_reward * [d < goal_radius]`` (a step in d, zero gradient) is
-  the smooth proximity bonus ``terminal_reward * sigmoid((goal_radius - d) / width)``. The collision and
-  out-of-bounds penalties are left out (no gradient through a contact flag; bounds 3 m / 10 m away), and
-  no episode ends: the caller's horizon is fixed.
+  the smooth proximity bonus ``terminal_reward * sigmoid((goal_radius - d) / width)``. The collision
+  penalty (a step in the propeller-terrain distance) becomes the smooth clearance penalty of
+  :func:`propeller_clearance`, launched after this kernel into the same rewards; the out-of-bounds penalty is
+  left out (bounds 3 m / 10 m away), and no episode ends: the caller's horizon is fixed.
 """
 
 import warp as wp
+from dbee.kernels.contact import distance_to_terrain
 
 SURROGATE_TERM_COUNT = 7
 
@@ -99,3 +101,43 @@ def surrogate_reward(
         + weights[5] * speed
         + weights[6] * terminal
     )
+
+
+@wp.kernel
+def propeller_clearance(
+    terrain: wp.uint64,
+    body_q: wp.array(dtype=wp.transform),
+    arm_body: wp.array2d(dtype=int),
+    rotor_position: wp.array(dtype=wp.vec3),
+    propeller_radius: wp.array(dtype=float),
+    step: int,
+    rim_points: int,
+    margin: float,
+    width: float,
+    penalty: float,
+    # outputs
+    rewards: wp.array2d(dtype=float),
+):
+    """Adds ``penalty * sigmoid((margin - d) / width)`` [-] to ``rewards[step, w]`` for each propeller point:
+    the hub and ``rim_points`` points on the rim of each disc (as :func:`dbee.kernels.contact.propeller_strike`
+    places them), d [m] the point's distance to the terrain mesh.
+
+    The smooth stand-in for the task's collision penalty (``penalty`` < 0, the weighted -10): a step at
+    d = ``margin`` becomes a sigmoid of width ``width`` [m], so the gradient pushes a propeller away from the
+    terrain while it is within a few widths of it (distances beyond ``margin + 12 width`` count as far). Summed
+    over points, not a minimum: a loop-carried minimum has no reliable adjoint, and a disc edge-on to a surface
+    brings one to three points close, as a real strike does. One thread per (world, propeller point), shape
+    (world_count, 2 * (rim_points + 1)).
+    """
+    w, j = wp.tid()
+    per_disc = rim_points + 1
+    k = j / per_disc
+    i = j - k * per_disc
+    local = rotor_position[k]
+    if i < rim_points:
+        angle = 2.0 * wp.pi * float(i) / float(rim_points)
+        r = propeller_radius[k]
+        local = local + wp.vec3(r * wp.cos(angle), r * wp.sin(angle), 0.0)
+    point = wp.transform_point(body_q[arm_body[w, k]], local)
+    d = distance_to_terrain(terrain, point, margin + 12.0 * width)
+    wp.atomic_add(rewards, step, w, penalty / (1.0 + wp.exp(-(margin - d) / width)))

@@ -20,7 +20,8 @@ uses), and why:
 
 - solver: SemiImplicit penalty contacts at 5e-5 s (``docs/design.md``: the one Newton solver whose tape
   gradients agree with finite differences); MuJoCo's are not differentiable in Newton 1.8;
-- reward: the surrogate of ``kernels/surrogate.py`` (smooth tilt and goal terms, no collision penalty);
+- reward: the surrogate of ``kernels/surrogate.py`` (smooth tilt and goal terms; the collision penalty as a
+  smooth propeller-clearance penalty, ``clearance_width``);
 - episode ends are checked per step (goal within ``goal_radius``, a propeller strike, out of bounds: the
   world's later rewards are masked out) but worlds restart only at window boundaries (:meth:`cut`), where
   the gradient is cut anyway; time-outs are detected there too, so they always fall on a boundary;
@@ -42,7 +43,7 @@ from dbee.kernels.contact import propeller_strike, wheel_contact
 from dbee.kernels.goal import goal_command
 from dbee.kernels.height_scan import height_scan
 from dbee.kernels.observation import assemble_observation
-from dbee.kernels.surrogate import surrogate_reward
+from dbee.kernels.surrogate import propeller_clearance, surrogate_reward
 from dbee.tasks.stair import StairTaskConfig, build_terrain
 
 from dbee import terrain as terrains
@@ -71,6 +72,11 @@ class DifferentiableTaskConfig:
     physics_dt: float = 5.0e-5  # [s] SemiImplicit's stable step (docs/design.md)
     proximity_width: float = 0.05  # [m] sigmoid width of the smooth goal bonus (kernels/surrogate.py)
     tilt_eps: float = 1.0e-3  # [-] smoothing of sqrt|g| in the tilt term
+    # [m] sigmoid width of the smooth propeller-strike penalty (kernels/surrogate.py propeller_clearance); None:
+    # no such penalty (the surrogate before 2026-12-15, whose refinement traded strikes for energy). 5 mm: the
+    # penalty and its gradient act within ~3 cm of the terrain (-0.045 per point and step at 3 cm), where a
+    # tilted arm at 1 m/s is one or two control steps (2 cm each) from a strike, and are < 0.001 beyond 5 cm.
+    clearance_width: float | None = 0.005
     energy_weight: float | None = None  # None: the task's weight; refinement may stress energy (stated with runs)
     capture_graphs: bool = True  # replay each window step's forward, backward and zeroing as graphs (CPU and CUDA)
 
@@ -82,6 +88,9 @@ class DifferentiableTaskConfig:
             )
         if self.episode_length_s <= 0.0:
             raise ValueError(f"DifferentiableTaskConfig.episode_length_s = {self.episode_length_s}: must be > 0")
+        if self.clearance_width is not None and self.clearance_width <= 0.0:
+            raise ValueError(f"DifferentiableTaskConfig.clearance_width = {self.clearance_width}: must be > 0 m "
+                             "(None turns the propeller-clearance penalty off)")  # fmt: skip
 
     def surrogate(self) -> SurrogateReward:
         t = self.task
@@ -455,6 +464,15 @@ class _WindowStep:
                         r.energy_scale, r.speed_limit, *r.tilt_gains, r.tilt_eps],
                 outputs=[self.reward], device=dev,
             )  # fmt: skip
+            if task.cfg.clearance_width is not None:
+                t = task.cfg.task
+                wp.launch(
+                    propeller_clearance, dim=(n, 2 * (t.propeller_rim_points + 1)),
+                    inputs=[task.scanner.mesh.id, after.physics.body_q, sim.index.arm_body, sim.params.rotor_position,
+                            task.propeller_radius, 0, t.propeller_rim_points, t.propeller_margin,
+                            task.cfg.clearance_width, -r.terminal_reward * r.weights[6]],
+                    outputs=[self.reward], device=dev,
+                )  # fmt: skip
 
     def _backward(self) -> None:
         # The seeds (reward, observation, outgoing link) are in place; the read-out tape adds its share to the

@@ -298,7 +298,7 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         if progress and main:
             done_frac = (it + 1 - start_iteration) / max(cfg.iterations - start_iteration, 1)
             elapsed = time.perf_counter() - started
-            eta = elapsed / done_frac - elapsed
+            eta = min(elapsed / done_frac - elapsed, max(cfg.time_budget_s - elapsed, 0.0))  # whichever stops first
             nan = float("nan")
             print(f"it {it:5d} | {row['steps_per_s']:9.0f} steps/s | return {row.get('mean_return', nan):8.2f} "
                   f"| success {row.get('episode/success_rate', nan):.3f} | energy "

@@ -8,11 +8,12 @@ import math
 import numpy as np
 import pytest
 import warp as wp
-from conftest import quat_axis_angle, quat_matrix, quat_mul
+from conftest import assert_adjoints_match, quat_axis_angle, quat_matrix, quat_mul
 from dbee.kernels.contact import propeller_strike, wheel_contact
 from dbee.kernels.episode import randomize_world, sample_episode
 from dbee.kernels.observation import assemble_observation
 from dbee.kernels.reward import COLLISION, GOAL, NON_FINITE, OUT_OF_BOUNDS, RUNNING, TIMEOUT, task_reward
+from dbee.kernels.surrogate import propeller_clearance
 
 from dbee.terrain import flat
 
@@ -172,6 +173,42 @@ def test_propeller_strike_on_a_known_plane(device, flat_mesh):
         device=device,
     )  # fmt: skip
     np.testing.assert_array_equal(strike.numpy(), [0, 1, 1])
+
+
+def clearance_inputs(device, poses, rim=8, margin=0.003, width=0.005, penalty=-10.0) -> list:
+    """propeller_clearance's inputs after the terrain: ``poses`` (2 per world), the task's propeller geometry."""
+    hub, radius = (0.0, 0.0, 0.03), 0.0635
+    n = len(poses) // 2
+    return [
+        wp.array(np.array(poses, np.float32), dtype=wp.transform, device=device, requires_grad=True),
+        wp.array(np.arange(2 * n, dtype=np.int32).reshape(n, 2), dtype=int, device=device),
+        wp.array([hub, hub], dtype=wp.vec3, device=device), wp.array([radius, radius], dtype=float, device=device),
+        0, rim, margin, width, penalty,
+    ]  # fmt: skip
+
+
+def test_propeller_clearance_on_a_known_plane(device, flat_mesh):
+    """Each of the 18 propeller points adds penalty * sigmoid((margin - d) / width); a disc far up adds ~0."""
+    h, margin, width = 0.01, 0.003, 0.005
+    level_low = [0, 0, h - 0.03, 0, 0, 0, 1]  # arm frame 3 cm below its hub: the disc lies at height h
+    up = [0, 0.3, 0.2, 0, 0, 0, 1]
+    inputs = clearance_inputs(device, [up, up, level_low, up])
+    rewards = wp.full((1, 2), 1.0, dtype=float, device=device)
+    wp.launch(propeller_clearance, dim=(2, 18), inputs=[flat_mesh.id, *inputs], outputs=[rewards], device=device)
+    per_point = -10.0 / (1.0 + math.exp(-(margin - h) / width))
+    far = -10.0 / (1.0 + math.exp(12.0))  # beyond margin + 12 width: the distance query's cut-off
+    expected = [1.0 + 18 * far, 1.0 + 9 * per_point + 9 * far]  # added to what the rewards held
+    np.testing.assert_allclose(rewards.numpy()[0], expected, rtol=1e-5, atol=1e-6)
+
+
+def test_propeller_clearance_adjoint_matches_finite_differences(device, flat_mesh):
+    # A disc rolled 0.3 rad with its lower rim ~1 cm up (inside the sigmoid's band), and a level one at 1.5 cm.
+    rolled = [0, 0, 0.0, *quat_axis_angle((1, 0.2, 0), 0.3)]
+    level = [0, 0.3, 0.015 - 0.03, 0, 0, 0, 1]
+    inputs = clearance_inputs(device, [rolled, level])
+    rewards = wp.zeros((1, 1), dtype=float, device=device, requires_grad=True)
+    assert_adjoints_match(propeller_clearance, (1, 18), [flat_mesh.id, *inputs], [rewards], {"body_q": 5e-4},
+                          ["rewards"], device, atol=2e-3)  # fmt: skip
 
 
 def run_sampling(device, n, reason, level, episode_count, goal_distance=0.0, heading=math.nan, levels=4):

@@ -90,6 +90,8 @@ def test_bad_input_is_refused(task):
         task.step(torch.full((2, 6), float("nan")))
     with pytest.raises(ValueError, match="fixed-goal"):
         DifferentiableTaskConfig(task=StairTaskConfig(terrain="pyramid"))
+    with pytest.raises(ValueError, match="clearance_width"):
+        DifferentiableTaskConfig(clearance_width=0.0)
 
 
 def test_backward_after_the_buffers_were_reused_is_refused(task):

@@ -75,6 +75,7 @@ class SimConfig:
     # dbee:rotor:dragTorqueEnabled says so: Simulator.rotor_drag_torque is the OR of the two).
     rotor_drag_torque: bool = False
     use_cuda_graph: bool = True  # capture one control step on CUDA devices
+    use_cpu_graph: bool = True  # and as a Warp CPU graph on CPUs (same launches, bit-identical: tests/dbee/test_sim.py)
     gravity: float = 9.81  # [m/s^2]
     spawn_height: float = 0.0  # [m] extra base height above resting on the wheels
     # SemiImplicit holds joints together with penalty springs that also act on angular errors; with the
@@ -366,11 +367,12 @@ class Simulator:
         self.initial = self.new_state()
         self.command = wp.zeros((self.world_count, COMMAND_SIZE), dtype=float, device=self.device)
         self.previous_command = wp.zeros_like(self.command)
-        # CPU graphs stay off here: the CPU callers (sysid replay and truth, the simulated vehicle, demos) were
-        # not audited for host-side changes between steps that a graph would not see
-        self._stepper = CapturedCall(
-            self.control_step, self.device, enabled=self.device.is_cuda and config.use_cuda_graph, name="Simulator.step"
-        )
+        # A graph replays launches on fixed arrays only. Every array control_step reads (states, command, params,
+        # contacts) is allocated once above and written in place by set_command, reset and params[...].assign;
+        # the scalar launch arguments (ground mode, drag switch, deadband) are fixed here: audited 2026-12-15
+        # for every caller of step() (sysid replay and truth, the simulated vehicle, the demo, bench_sim).
+        graph = config.use_cuda_graph if self.device.is_cuda else config.use_cpu_graph
+        self._stepper = CapturedCall(self.control_step, self.device, enabled=graph, name="Simulator.step")
         self._reset_starts = None
         self.reset()
         self.views = TorchViews(self)

@@ -188,6 +188,29 @@ def test_worlds_are_independent_and_runs_are_deterministic(sim):
         assert np.abs(perturbed[:, w] - reference[:, w]).max() > 1e-3
 
 
+def test_graph_replay_matches_eager_steps(sim):
+    """Simulator.step replays a graph from its second call on (a CUDA graph, or Warp's CPU graph): the same
+    trajectory to the last bit as an eager twin, across a reset, a new command and a parameter write."""
+    from dataclasses import replace
+
+    eager = Simulator(replace(sim.config, use_cpu_graph=False, use_cuda_graph=False))
+    n = sim.world_count
+    command = np.tile([0.0, 0.0, 20.0, 15.0, 0.3, -0.2], (n, 1))
+    hover = np.tile(hover_command(sim), (n, 1))
+    start = np.tile([0.0, 0.0, 0.03], (n, 1))
+    runs = []
+    for s in (sim, eager):
+        first = _trajectory(s, command, start)
+        s.params.wheel_kp.assign(s.params.wheel_kp.numpy() * 0.5)  # in place: the graph sees it
+        second = _trajectory(s, hover, start + [0.0, 0.0, 0.2], steps=5)
+        s.params.wheel_kp.assign(s.params.wheel_kp.numpy() * 2.0)
+        runs.append((first, second))
+    assert sim._stepper.captured and not eager._stepper.captured
+    for a, b in zip(runs[0], runs[1], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert np.abs(runs[0][1][-1] - runs[0][1][0]).max() > 1e-4  # it moved: the check could fail
+
+
 def test_torch_views_are_zero_copy(sim):
     sim.reset()
     views = sim.views

@@ -3,7 +3,7 @@
 #   . /tmp/dbee-gpu/env.sh && DBEE_COMMIT=<c> . scripts/gpu_env.sh && bash scripts/gpu_jobs.sh JOB
 # JOB: a, b (this session's plan: a = hybrid + propellers-only trainings, b = wheels-only + evaluations +
 # 16384-world benchmark), train (the three actuation modes at once; BUDGET, EVAL=1), eval, benchall, bench, refine (RB, RW),
-# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only).
+# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (bench, then the CUDA-parametrised tests; PT).
 # Outputs go to $OUT; runs/ stays on the machine for the next call.
 # Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
 # and none in folders deeper than two levels, so every job ends by packing $OUT into $OUT/results.tgz and
@@ -40,6 +40,13 @@ diff_bench() {  # GRAPHS_TIMEOUT EAGER_TIMEOUT: the differentiable task's cost p
     timeout "$2" python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 --differentiable-worlds 256 \
         --differentiable-windows 1 --differentiable-eager --json "$OUT/bench_diff_eager.json" > "$OUT/bench_diff_eager.log" 2>&1
     tail -4 "$OUT/bench_diff_eager.log"
+}
+sim_bench() {  # the bare simulator on the GPU: MuJoCo eager, then SemiImplicit and Featherstone as graphs
+    timeout 80 python scripts/bench_sim.py --device cuda --solvers mujoco --worlds 4096 --no-graph --control-steps 10 \
+        --time-budget 10 --json "$OUT/bench_sim_eager.json" > "$OUT/bench_sim_eager.log" 2>&1; tail -4 "$OUT/bench_sim_eager.log"
+    timeout 150 python scripts/bench_sim.py --device cuda --solvers semi_implicit featherstone --worlds 4096 --graph-only \
+        --grad-worlds 1024 --control-steps 5 --time-budget 15 --json "$OUT/bench_sim_si.json" > "$OUT/bench_sim_si.log" 2>&1
+    tail -8 "$OUT/bench_sim_si.log"
 }
 case "$job" in
 a)  # hybrid then propellers-only, one after the other (one GPU time-slices concurrent processes: no gain)
@@ -102,20 +109,17 @@ eval)
 benchall)
     timeout 200 python scripts/bench_task.py --device cuda --worlds 16384 --control-steps 30 --time-budget 8 \
         --json "$OUT/bench_task_16384.json" > "$OUT/bench_task.log" 2>&1; tail -6 "$OUT/bench_task.log"
-    timeout 60 python scripts/bench_sim.py --device cuda --solvers mujoco --worlds 4096 --no-graph --control-steps 10 \
-        --time-budget 10 --json "$OUT/bench_sim_eager.json" > "$OUT/bench_sim_eager.log" 2>&1; tail -3 "$OUT/bench_sim_eager.log"
-    timeout 150 python scripts/bench_sim.py --device cuda --solvers semi_implicit featherstone --worlds 4096 --graph-only \
-        --grad-worlds 1024 --control-steps 5 --time-budget 10 --json "$OUT/bench_sim_si.json" > "$OUT/bench_sim_si.log" 2>&1
-    tail -6 "$OUT/bench_sim_si.log"
+    sim_bench
     timeout 120 python scripts/bench_task.py --device cuda --worlds --differentiable-horizon 4 --differentiable-worlds 256 1024 \
         --json "$OUT/bench_diff.json" > "$OUT/bench_diff.log" 2>&1; tail -6 "$OUT/bench_diff.log"
     ;;
 bench)
-    python scripts/bench_sim.py --device cuda --solvers mujoco --worlds 4096 --no-graph --control-steps 10 \
-        --time-budget 10 --json "$OUT/bench_sim_eager.json" > "$OUT/bench_sim_eager.log" 2>&1; tail -4 "$OUT/bench_sim_eager.log"
-    python scripts/bench_sim.py --device cuda --solvers semi_implicit featherstone --worlds 4096 --graph-only \
-        --grad-worlds 1024 --control-steps 5 --time-budget 15 --json "$OUT/bench_sim_si.json" > "$OUT/bench_sim_si.log" 2>&1
-    tail -8 "$OUT/bench_sim_si.log"
+    sim_bench
+    ;;
+found)  # issue 2's last items: the Featherstone/SemiImplicit GPU benchmark rows, then the CUDA half of the tests
+    sim_bench
+    timeout ${PT:-360} python -m pytest -q -k cuda -p no:cacheprovider --durations=15 tests > "$OUT/pytest_cuda.log" 2>&1
+    tail -25 "$OUT/pytest_cuda.log"
     ;;
 refine)
     python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda --worlds 1024 --horizon 4 \

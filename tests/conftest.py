@@ -62,6 +62,18 @@ def sim(request, device):
     return Simulator(SimConfig(world_count=WORLD_COUNT, device=device, **FORWARD_CONFIGS[request.param]))
 
 
+# MuJoCo-Warp's CUDA kernels accumulate contact terms with atomics, whose order changes from run to run: two
+# identical CUDA runs differed by up to 1.3e-7 in body poses within 10 control steps (H100, 2026-12-15); on the
+# CPU they agree to the last bit. Reproducibility checks allow this much on CUDA and nothing on the CPU.
+CUDA_REPRODUCIBILITY_ATOL = 1.0e-5
+
+
+def assert_reproduced(actual, desired, device: str) -> None:
+    """Bit-identical on the CPU; within :data:`CUDA_REPRODUCIBILITY_ATOL` on CUDA (atomics' summation order)."""
+    atol = 0.0 if str(device).startswith("cpu") else CUDA_REPRODUCIBILITY_ATOL
+    np.testing.assert_allclose(np.asarray(actual), np.asarray(desired), rtol=0.0, atol=atol)
+
+
 def assert_adjoints_match(kernel, dim, inputs, outputs, steps: dict, outs, device, atol: float = 1e-3) -> None:
     """``warp.autograd.gradcheck`` of ``kernel`` one input at a time, each with its own FD step ``steps[name]``.
 

@@ -107,6 +107,8 @@ class DifferentiableRollout:
         steps, n = actions.shape[0], sim.world_count
         if actions.shape[1:] != (n, COMMAND_SIZE):
             raise ValueError(f"actions have shape {actions.shape}; expected (T, {n}, {COMMAND_SIZE})")
+        if actions.device != dev:  # a launch reads the pointer on the simulator's device: an illegal access on CUDA
+            raise ValueError(f"actions live on {actions.device}, the simulator on {dev}: move them there first")
         rewards = wp.zeros((steps, n), dtype=float, device=dev, requires_grad=True)
         commands = [wp.zeros((n, COMMAND_SIZE), dtype=float, device=dev, requires_grad=True) for _ in range(steps)]
         heading = [wp.zeros((n, 3), dtype=float, device=dev, requires_grad=True) for _ in range(steps)]
@@ -162,23 +164,26 @@ class _RolloutFunction(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, actions: torch.Tensor, rollout: DifferentiableRollout) -> torch.Tensor:
-        a = actions.detach().to(torch.float32).contiguous()  # a no-op (shared memory) for float32 contiguous
+        # On the simulator's device (a CPU tensor for a CUDA simulator is copied there); a no-op, shared memory,
+        # for a float32 contiguous tensor already there.
+        a = actions.detach().to(device=to_torch(rollout.sim.command).device, dtype=torch.float32).contiguous()
         a_wp = from_torch(a)
         a_wp.requires_grad = True  # allocates the Warp-side gradient the tape accumulates into
         tape, rewards = rollout.record(a_wp)
         ctx.rollout_tape = (tape, rewards, a_wp, a)
-        ctx.input_dtype = actions.dtype
-        # torch owns its output (the tape keeps its own buffer), in the input's dtype for gradcheck's sake
-        return to_torch(rewards).clone().to(actions.dtype)
+        ctx.input_dtype, ctx.input_device = actions.dtype, actions.device
+        # torch owns its output (the tape keeps its own buffer), in the input's dtype (for gradcheck's sake) and
+        # on the input's device
+        return to_torch(rewards).clone().to(device=actions.device, dtype=actions.dtype)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_rewards: torch.Tensor):
         tape, rewards, a_wp, _ = ctx.rollout_tape
-        seed = grad_rewards.detach().to(torch.float32).contiguous()
+        seed = grad_rewards.detach().to(device=to_torch(rewards).device, dtype=torch.float32).contiguous()
         tape.backward(grads={rewards: from_torch(seed)})
         grad = to_torch(a_wp.grad).clone()
         # Zeroed, not freed: a retained graph (gradcheck, retain_graph=True) may call backward again; the
         # per-physics-step states go when torch frees the graph and with it ctx.
         tape.zero()
-        return grad.to(ctx.input_dtype), None
+        return grad.to(device=ctx.input_device, dtype=ctx.input_dtype), None

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from conftest import assert_reproduced
 
 from dbee.actuation import rotor_speed_for_pwm
 from dbee.asset import AssetError
@@ -174,15 +175,15 @@ def test_worlds_are_independent_and_runs_are_deterministic(sim):
     command = np.tile([0.0, 0.0, 20.0, 15.0, 0.3, -0.2], (n, 1))
     start = np.tile([0.0, 0.0, 0.03], (n, 1))
     reference = _trajectory(sim, command, start)
-    # Determinism: the same inputs give bit-identical poses.
+    # Determinism: the same inputs give bit-identical poses (on CUDA: to the atomics' rounding, conftest).
     again = _trajectory(sim, command, start)
-    np.testing.assert_array_equal(again, reference)
+    assert_reproduced(again, reference, sim.device)
     # Perturb world n-2's command and world n-1's start height: the other worlds do not change by one bit.
     command2, start2 = command.copy(), start.copy()
     command2[n - 2, 2:4] = (-10.0, 25.0)
     start2[n - 1, 2] = 0.05
     perturbed = _trajectory(sim, command2, start2)
-    np.testing.assert_array_equal(perturbed[:, : n - 2], reference[:, : n - 2])
+    assert_reproduced(perturbed[:, : n - 2], reference[:, : n - 2], sim.device)
     # ... while the perturbed worlds did change (the check above could fail).
     for w in (n - 2, n - 1):
         assert np.abs(perturbed[:, w] - reference[:, w]).max() > 1e-3
@@ -190,7 +191,8 @@ def test_worlds_are_independent_and_runs_are_deterministic(sim):
 
 def test_graph_replay_matches_eager_steps(sim):
     """Simulator.step replays a graph from its second call on (a CUDA graph, or Warp's CPU graph): the same
-    trajectory to the last bit as an eager twin, across a reset, a new command and a parameter write."""
+    trajectory as an eager twin (to the last bit on the CPU, to the atomics' rounding on CUDA), across a reset,
+    a new command and a parameter write."""
     from dataclasses import replace
 
     eager = Simulator(replace(sim.config, use_cpu_graph=False, use_cuda_graph=False))
@@ -207,7 +209,7 @@ def test_graph_replay_matches_eager_steps(sim):
         runs.append((first, second))
     assert sim._stepper.captured and not eager._stepper.captured
     for a, b in zip(runs[0], runs[1], strict=True):
-        np.testing.assert_array_equal(a, b)
+        assert_reproduced(a, b, sim.device)
     assert np.abs(runs[0][1][-1] - runs[0][1][0]).max() > 1e-4  # it moved: the check could fail
 
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from conftest import assert_reproduced
 from dbee.kernels.reward import GOAL, NON_FINITE, TIMEOUT
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
@@ -201,7 +202,8 @@ def test_warp_views_are_zero_copy(task):
 
 def test_graph_replay_matches_eager_stepping(device, tmp_path):
     """The task step replayed as a graph (CUDA, or Warp's CPU graph) gives the eager step's observations and
-    rewards to the last bit, resets with randomisation included (episodes of 4 steps end inside the run)."""
+    rewards (to the last bit on the CPU, to the atomics' rounding on CUDA), resets with randomisation included
+    (episodes of 4 steps end inside the run)."""
 
     def run(graph: bool) -> list[torch.Tensor]:
         cfg = StairTaskConfig(world_count=2, device=device, terrain="flat", terrain_dir=tmp_path, seed=3,
@@ -218,4 +220,4 @@ def test_graph_replay_matches_eager_stepping(device, tmp_path):
         return out
 
     for eager, replayed in zip(run(graph=False), run(graph=True), strict=True):
-        torch.testing.assert_close(replayed, eager, rtol=0.0, atol=0.0)
+        assert_reproduced(replayed.cpu(), eager.cpu(), device)  # CUDA: to the atomics' rounding (conftest)

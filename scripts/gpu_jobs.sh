@@ -118,7 +118,13 @@ bench)
     ;;
 found)  # issue 2's last items: the Featherstone/SemiImplicit GPU benchmark rows, then the CUDA half of the tests
     sim_bench
-    timeout ${PT:-360} python -m pytest -q -k cuda -p no:cacheprovider --durations=15 tests > "$OUT/pytest_cuda.log" 2>&1
+    # From outside the tree (./dbee lacks dbee.kernels; gpu_env.sh's layout has it); without pymavlink in the
+    # bundle (add it to gpu_bundle.py's --extra), the modules that import it are left out
+    here=$PWD; skip=()
+    python -c "import pymavlink" 2>/dev/null || skip=(--ignore="$here/tests/dbee/deploy" --ignore="$here/tests/dbee/sysid"
+                                                       --ignore="$here/tests/scripts/test_deploy_scripts.py")
+    (cd /tmp && timeout ${PT:-360} python -m pytest -q -rfE -k cuda -p no:cacheprovider --durations=15 "${skip[@]}" \
+        "$here/tests" > "$OUT/pytest_cuda.log" 2>&1)
     tail -25 "$OUT/pytest_cuda.log"
     ;;
 refine)

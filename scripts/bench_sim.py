@@ -196,7 +196,17 @@ def main(args: Args) -> dict:
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()},
         "forward": [],
         "gradient": [],
+        "complete": False,  # True once every case ran: the file is rewritten after each row, so a run cut off
+        # by a time limit keeps the rows it measured
     }
+
+    def save() -> None:
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            tmp = args.json.with_name(args.json.name + ".tmp")
+            tmp.write_text(json.dumps(result, indent=2))
+            os.replace(tmp, args.json)
+
     graphs = args.graph if device.is_cuda else (False,)
     for solver in args.solvers:
         if solver not in SOLVERS:
@@ -209,6 +219,7 @@ def main(args: Args) -> dict:
                     row = {"solver": solver, "worlds": worlds, "graph": graph, "error": f"{type(exc).__name__}: {exc}"}
                 result["forward"].append(row)
                 print(json.dumps(row), flush=True)
+                save()
     for worlds in args.grad_worlds:
         try:
             row = gradient_case(worlds, args)
@@ -216,11 +227,9 @@ def main(args: Args) -> dict:
             row = {"worlds": worlds, "error": f"{type(exc).__name__}: {exc}"}
         result["gradient"].append(row)
         print(json.dumps(row), flush=True)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_name(args.json.name + ".tmp")
-        tmp.write_text(json.dumps(result, indent=2))
-        os.replace(tmp, args.json)
+        save()
+    result["complete"] = True
+    save()
     print(to_markdown(result))
     return result
 

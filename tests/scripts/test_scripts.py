@@ -97,7 +97,24 @@ def test_bench_sim_tiny(tmp_path, solver):
     row = result["forward"][0]
     assert "error" not in row, row
     assert row["world_control_steps_per_s"] > 0 and row["worlds"] == 2
-    assert json.loads(out.read_text())["forward"][0]["solver"] == solver
+    saved = json.loads(out.read_text())
+    assert saved["forward"][0]["solver"] == solver and saved["complete"]
+
+
+def test_bench_sim_keeps_its_rows_when_cut_off(tmp_path, monkeypatch):
+    """A run stopped mid-way (a time limit's signal) leaves the rows it measured on disk, marked incomplete."""
+    out = tmp_path / "bench.json"
+
+    def cut_off(*_):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(bench_sim, "gradient_case", cut_off)
+    args = bench_sim.parse(["--device", "cpu", "--worlds", "2", "--solvers", "mujoco", "--control-steps", "1",
+                            "--grad-worlds", "2", "--json", str(out)])  # fmt: skip
+    with pytest.raises(KeyboardInterrupt):
+        bench_sim.main(args)
+    saved = json.loads(out.read_text())
+    assert len(saved["forward"]) == 1 and saved["gradient"] == [] and not saved["complete"]
 
 
 def test_compare_solvers_tiny(tmp_path):

@@ -19,6 +19,14 @@ def distance_to_terrain(terrain: wp.uint64, point: wp.vec3, max_distance: float)
 
 
 @wp.func
+def propeller_rim_point(hub: wp.vec3, radius: float, i: int, rim_points: int):
+    """Rim point ``i`` of ``rim_points`` [m, arm frame], evenly spaced on a disc of ``radius`` [m] around ``hub``
+    in the arm's x-y plane; the propeller points of both the strike check and the clearance penalty."""
+    angle = 2.0 * wp.pi * float(i) / float(rim_points)
+    return hub + wp.vec3(radius * wp.cos(angle), radius * wp.sin(angle), 0.0)
+
+
+@wp.func
 def touches_terrain(terrain: wp.uint64, point: wp.vec3, margin: float, ray_height: float):
     """True if ``point`` lies within ``margin`` [m] of the terrain or inside it. The terrain has no
     overhangs, so a point is inside when the surface straight above it (a downward ray cast from
@@ -91,8 +99,7 @@ def propeller_strike(
         if touches_terrain(terrain, wp.transform_point(X, hub), margin, ray_height):
             hit = int(1)
         for i in range(rim_points):
-            angle = 2.0 * wp.pi * float(i) / float(rim_points)
-            local = hub + wp.vec3(r * wp.cos(angle), r * wp.sin(angle), 0.0)
+            local = propeller_rim_point(hub, r, i, rim_points)
             if touches_terrain(terrain, wp.transform_point(X, local), margin, ray_height):
                 hit = int(1)
     strike[w] = hit

@@ -18,7 +18,7 @@ what differs, and why, term by term:
 """
 
 import warp as wp
-from dbee.kernels.contact import distance_to_terrain
+from dbee.kernels.contact import distance_to_terrain, propeller_rim_point
 
 SURROGATE_TERM_COUNT = 7
 
@@ -133,11 +133,9 @@ def propeller_clearance(
     per_disc = rim_points + 1
     k = j / per_disc
     i = j - k * per_disc
-    local = rotor_position[k]
+    local = rotor_position[k]  # i == rim_points: the hub
     if i < rim_points:
-        angle = 2.0 * wp.pi * float(i) / float(rim_points)
-        r = propeller_radius[k]
-        local = local + wp.vec3(r * wp.cos(angle), r * wp.sin(angle), 0.0)
+        local = propeller_rim_point(local, propeller_radius[k], i, rim_points)
     point = wp.transform_point(body_q[arm_body[w, k]], local)
     d = distance_to_terrain(terrain, point, margin + 12.0 * width)
     wp.atomic_add(rewards, step, w, penalty / (1.0 + wp.exp(-(margin - d) / width)))

@@ -3,7 +3,8 @@
 #   . /tmp/dbee-gpu/env.sh && DBEE_COMMIT=<c> . scripts/gpu_env.sh && bash scripts/gpu_jobs.sh JOB
 # JOB: a, b (this session's plan: a = hybrid + propellers-only trainings, b = wheels-only + evaluations +
 # 16384-world benchmark), train (the three actuation modes at once; BUDGET, EVAL=1), eval, benchall, bench, refine (RB, RW),
-# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (bench, then the CUDA-parametrised tests; PT).
+# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (SemiImplicit gradient rows, then the CUDA-parametrised tests; GT, PT, SIM=1),
+# ppodiff (PPO hybrid from scratch, then its refinement and both evaluations; BUDGET, RB, RW, ET).
 # Outputs go to $OUT; runs/ stays on the machine for the next call.
 # Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
 # and none in folders deeper than two levels, so every job ends by packing $OUT into $OUT/results.tgz and
@@ -47,6 +48,19 @@ sim_bench() {  # the bare simulator on the GPU: MuJoCo eager, then SemiImplicit 
     timeout 150 python scripts/bench_sim.py --device cuda --solvers semi_implicit featherstone --worlds 4096 --graph-only \
         --grad-worlds 1024 --control-steps 5 --time-budget 15 --json "$OUT/bench_sim_si.json" > "$OUT/bench_sim_si.log" 2>&1
     tail -8 "$OUT/bench_sim_si.log"
+}
+refine_and_evaluate() {  # refinement of runs/ppo_hybrid (RB s, RW energy weight, RH horizon), then both evaluated
+    timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda \
+        --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
+        --out runs/refine_hybrid > "$OUT/refine.log" 2>&1
+    mkdir -p "$OUT/refine_hybrid"; cp runs/refine_hybrid/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/refine_hybrid/"
+    tail -4 "$OUT/refine.log"
+    for c in runs/ppo_hybrid/policy.pt runs/refine_hybrid/policy.pt; do
+        n=$(basename $(dirname $c))
+        timeout ${ET:-60} python scripts/evaluate.py --controller $c --terrain single_stair --worlds 256 --episodes 256 \
+            --device cuda --seed 7 --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
+        tail -1 "$OUT/eval_refine_$n.log"
+    done
 }
 case "$job" in
 a)  # hybrid then propellers-only, one after the other (one GPU time-slices concurrent processes: no gain)
@@ -116,8 +130,12 @@ benchall)
 bench)
     sim_bench
     ;;
-found)  # issue 2's last items: the Featherstone/SemiImplicit GPU benchmark rows, then the CUDA half of the tests
-    sim_bench
+found)  # issue 2's last items: the SemiImplicit gradient rows (GT s; SIM=1 adds the forward rows first), then the
+    # CUDA half of the tests (PT s), which reuse the kernels the benchmark compiled
+    [ "${SIM:-0}" = 1 ] && sim_bench
+    timeout ${GT:-170} python scripts/bench_sim.py --device cuda --solvers semi_implicit --worlds 4096 --graph-only \
+        --grad-worlds 256 1024 --control-steps 5 --time-budget 10 --json "$OUT/bench_sim_grad.json" > "$OUT/bench_sim_grad.log" 2>&1
+    tail -8 "$OUT/bench_sim_grad.log"
     # From outside the tree (./dbee lacks dbee.kernels; gpu_env.sh's layout has it); without pymavlink in the
     # bundle (add it to gpu_bundle.py's --extra), the modules that import it are left out
     here=$PWD; skip=()
@@ -128,32 +146,19 @@ found)  # issue 2's last items: the Featherstone/SemiImplicit GPU benchmark rows
     tail -25 "$OUT/pytest_cuda.log"
     ;;
 refine)
-    python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda --worlds 1024 --horizon 4 \
-        --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} --out runs/refine_hybrid > "$OUT/refine.log" 2>&1
-    mkdir -p "$OUT/refine_hybrid"; cp runs/refine_hybrid/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/refine_hybrid/"
-    for c in runs/ppo_hybrid/policy.pt runs/refine_hybrid/policy.pt; do
-        n=$(basename $(dirname $c))
-        python scripts/evaluate.py --controller $c --terrain single_stair --worlds 256 --episodes 256 --device cuda \
-            --seed 7 --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
-    done
-    tail -5 "$OUT/refine.log"
+    refine_and_evaluate
+    ;;
+ppodiff)  # issue 5 on a fresh machine: a PPO hybrid policy (SPEC reward, BUDGET s), then RB s of its refinement
+    # through the differentiable task at RW energy weight, both evaluated on the single stair
+    train_mode hybrid ${BUDGET:-260}
+    refine_and_evaluate
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds
     diff_bench 170 90
     ;;
 diff)  # the differentiable task replayed as graphs vs eager, then refinement of the hybrid policy and its evaluation
     diff_bench 150 70
-    timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda \
-        --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
-        --out runs/refine_hybrid > "$OUT/refine.log" 2>&1
-    mkdir -p "$OUT/refine_hybrid"; cp runs/refine_hybrid/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/refine_hybrid/"
-    tail -4 "$OUT/refine.log"
-    for c in runs/ppo_hybrid/policy.pt runs/refine_hybrid/policy.pt; do
-        n=$(basename $(dirname $c))
-        timeout 60 python scripts/evaluate.py --controller $c --terrain single_stair --worlds 256 --episodes 256 \
-            --device cuda --seed 7 --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
-        tail -1 "$OUT/eval_refine_$n.log"
-    done
+    refine_and_evaluate
     ;;
 energy)  # issue 4's untried lever: the hybrid policy flies because energy is cheap in the reward
     # INIT=1: warm start from runs/ppo_hybrid/policy.pt (train.py --init) instead of training from scratch

@@ -141,9 +141,9 @@ found)  # issue 2's last items: the SemiImplicit gradient rows (GT s; SIM=1 adds
     here=$PWD; skip=()
     python -c "import pymavlink" 2>/dev/null || skip=(--ignore="$here/tests/dbee/deploy" --ignore="$here/tests/dbee/sysid"
                                                        --ignore="$here/tests/scripts/test_deploy_scripts.py")
-    (cd /tmp && timeout ${PT:-360} python -m pytest -q -rfE -k cuda -p no:cacheprovider --durations=15 "${skip[@]}" \
+    (cd /tmp && timeout ${PT:-360} python -m pytest -v -rfE -k cuda -p no:cacheprovider --durations=15 "${skip[@]}" \
         "$here/tests" > "$OUT/pytest_cuda.log" 2>&1)
-    tail -25 "$OUT/pytest_cuda.log"
+    grep -c PASSED "$OUT/pytest_cuda.log"; grep -E "FAILED|ERROR" "$OUT/pytest_cuda.log" | head -20; tail -8 "$OUT/pytest_cuda.log"
     ;;
 refine)
     refine_and_evaluate

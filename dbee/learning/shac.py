@@ -22,6 +22,7 @@ and whether the norm exploded (above ``explode_norm``); an iteration with a non-
 from __future__ import annotations
 
 import copy
+import io
 import json
 import math
 import time
@@ -336,8 +337,15 @@ class ShacLearner:
 
     def export(self, path: Path) -> None:
         """The deterministic policy (obs -> mean action) as TorchScript on the CPU, written atomically."""
-        module = copy.deepcopy(self.actor).to("cpu").eval()
-        scripted = module if isinstance(module, torch.jit.ScriptModule) else torch.jit.script(module)
+        if isinstance(self.actor, torch.jit.ScriptModule):
+            # A TorchScript actor (refinement's --init) goes through its own serialisation: deepcopy + .to() of
+            # one whose parameters carry autograd history warns about reading a non-leaf tensor's .grad.
+            buffer = io.BytesIO()
+            torch.jit.save(self.actor, buffer)
+            buffer.seek(0)
+            scripted = torch.jit.load(buffer, map_location="cpu").eval()
+        else:
+            scripted = torch.jit.script(copy.deepcopy(self.actor).to("cpu").eval())
         tmp = path.with_suffix(".tmp.pt")
         scripted.save(str(tmp))
         tmp.replace(path)

@@ -154,9 +154,10 @@ def test_asset_thrust_and_power_come_from_the_data(bench_dir):
     robot = load_robot_params(open_stage(DEFAULT_ASSET))
     cal = fit_rotor(read_bench_csv(bench_dir / f"{asset_run()}.csv"))
     for side in range(2):
-        # USD stores the doubles as shortest round-trip text: equal to ~1 ulp.
-        np.testing.assert_allclose(robot.thrust_polynomial[side], cal.thrust.coefficients, rtol=1e-14)
-        np.testing.assert_allclose(robot.power_polynomial[side], cal.power.coefficients, rtol=1e-14)
+        # USD stores the doubles as shortest round-trip text (~1 ulp), but the least-squares fit itself differs
+        # between CPUs' LAPACK builds: 5.5e-14 relative on a cancelling coefficient (2026-12-20), so 1e-10.
+        np.testing.assert_allclose(robot.thrust_polynomial[side], cal.thrust.coefficients, rtol=1e-10)
+        np.testing.assert_allclose(robot.power_polynomial[side], cal.power.coefficients, rtol=1e-10)
         assert robot.valid_pwm_range[side] == cal.thrust.pwm_range
 
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import filecmp
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -21,6 +21,24 @@ import build_asset  # noqa: E402
 import demo  # noqa: E402
 import edit_asset  # noqa: E402
 
+# A decimal number with a point or an exponent: the fitted coefficients' digits below ~1e-12 relative depend on
+# the CPU's LAPACK build (two machines differed by 1.9e-13 relative on 2026-12-20), so those compare with rtol.
+FLOAT = re.compile(r"-?\d+\.\d*(?:[eE][-+]?\d+)?|-?\d+[eE][-+]?\d+")
+
+
+def assert_same_usda(built: Path, shipped: Path, rtol: float = 1.0e-9) -> None:
+    """Equal text, except floats equal within ``rtol``; names the first line that differs."""
+    built_lines, shipped_lines = built.read_text().splitlines(), shipped.read_text().splitlines()
+    assert len(built_lines) == len(shipped_lines), f"{shipped} is stale (line count; rerun scripts/build_asset.py)"
+    for number, (a, b) in enumerate(zip(built_lines, shipped_lines, strict=True), 1):
+        same = FLOAT.sub("#", a) == FLOAT.sub("#", b)
+        if same:
+            x, y = (np.array([float(v) for v in FLOAT.findall(line)]) for line in (a, b))
+            same = np.allclose(x, y, rtol=rtol, atol=0.0)
+        assert same, (
+            f"{shipped} is stale at line {number} (rerun scripts/build_asset.py):\n  built:   {a}\n  shipped: {b}"
+        )
+
 
 def test_build_asset_reproduces_the_shipped_asset(bench_dir, tmp_path):
     """The committed asset is exactly what build_asset makes from the description and the data."""
@@ -28,7 +46,7 @@ def test_build_asset_reproduces_the_shipped_asset(bench_dir, tmp_path):
     report = build_asset.main(build_asset.Args(out=out, bench=bench_dir))
     assert report["bench_run"] == "f4_11"
     assert 1500.0 < report["hover_pwm_us"] < 1700.0  # assumed 0.38 kg on 5-inch props: see docs/design.md
-    assert filecmp.cmp(out, ASSET, shallow=False), "assets/doublebee/doublebee.usda is stale: rerun build_asset.py"
+    assert_same_usda(out, ASSET)
 
 
 def test_edit_asset_list_and_set(tmp_path, capsys):

@@ -150,13 +150,14 @@ def gradient_case(worlds: int, args: Args) -> dict:
 
 def to_markdown(result: dict) -> str:
     """The result as the tables docs/results.md holds."""
-    lines = [
-        f"{result['device']}, {result['date']}, commit {result['commit']}, warp {result['warp']}",
-        "",
-        "| solver | dt [s] | worlds | graph | s / control step | world control steps/s | world physics steps/s "
-        "| GPU MiB held |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    lines = [f"{result['device']}, {result['date']}, commit {result['commit']}, warp {result['warp']}"]
+    if result["forward"]:
+        lines += [
+            "",
+            "| solver | dt [s] | worlds | graph | s / control step | world control steps/s | world physics steps/s "
+            "| GPU MiB held |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
     for r in result["forward"]:
         if "error" in r:
             lines.append(f"| {r['solver']} | | {r['worlds']} | {r['graph']} | error: {r['error'][:80]} | | | |")
@@ -237,7 +238,7 @@ def main(args: Args) -> dict:
 def parse(argv: list[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default=Args.device, help="cpu or cuda")
-    parser.add_argument("--worlds", type=int, nargs="+", default=list(Args.worlds))
+    parser.add_argument("--worlds", type=int, nargs="*", default=list(Args.worlds), help="none: gradient rows only")
     parser.add_argument("--solvers", nargs="+", default=list(Args.solvers))
     parser.add_argument("--control-steps", type=int, default=Args.control_steps)
     parser.add_argument("--no-graph", action="store_true", help="only eager stepping")

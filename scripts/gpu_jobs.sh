@@ -49,6 +49,24 @@ sim_bench() {  # the bare simulator on the GPU: MuJoCo eager, then SemiImplicit 
         --grad-worlds 1024 --control-steps 5 --time-budget 15 --json "$OUT/bench_sim_si.json" > "$OUT/bench_sim_si.log" 2>&1
     tail -8 "$OUT/bench_sim_si.log"
 }
+remaining() {  # seconds left of this call's LIMIT (default 540 s: the call's 600 s less unpacking and packing)
+    echo $(( ${LIMIT:-540} - SECONDS ))
+}
+grad_rows() {  # TIMEOUT: forward + backward of one SemiImplicit control step at 256 and 1024 worlds (the forward
+    # rows at 4096 worlds are in docs/results.md since 2026-12-15)
+    timeout "$1" python scripts/bench_sim.py --device cuda --solvers semi_implicit --worlds --graph-only \
+        --grad-worlds 256 1024 --control-steps 5 --time-budget 10 --json "$OUT/bench_sim_grad.json" > "$OUT/bench_sim_grad.log" 2>&1
+    tail -8 "$OUT/bench_sim_grad.log"
+}
+cuda_tests() {  # TIMEOUT: the CUDA-parametrised tests, from outside the tree (./dbee lacks dbee.kernels; gpu_env.sh's
+    # layout has it); without pymavlink in the bundle (gpu_bundle.py's --extra), the modules that import it are left out
+    local here=$PWD skip=()
+    python -c "import pymavlink" 2>/dev/null || skip=(--ignore="$here/tests/dbee/deploy" --ignore="$here/tests/dbee/sysid"
+                                                       --ignore="$here/tests/scripts/test_deploy_scripts.py")
+    (cd /tmp && timeout "$1" python -m pytest -v -rfE -k cuda -p no:cacheprovider --durations=15 "${skip[@]}" \
+        "$here/tests" > "$OUT/pytest_cuda.log" 2>&1)
+    grep -c PASSED "$OUT/pytest_cuda.log"; grep -E "FAILED|ERROR" "$OUT/pytest_cuda.log" | head -20; tail -8 "$OUT/pytest_cuda.log"
+}
 refine_and_evaluate() {  # refinement of runs/ppo_hybrid (RB s, RW energy weight, RH horizon), then both evaluated
     timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda \
         --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
@@ -133,17 +151,8 @@ bench)
 found)  # issue 2's last items: the SemiImplicit gradient rows (GT s; SIM=1 adds the forward rows first), then the
     # CUDA half of the tests (PT s), which reuse the kernels the benchmark compiled
     [ "${SIM:-0}" = 1 ] && sim_bench
-    timeout ${GT:-170} python scripts/bench_sim.py --device cuda --solvers semi_implicit --worlds 4096 --graph-only \
-        --grad-worlds 256 1024 --control-steps 5 --time-budget 10 --json "$OUT/bench_sim_grad.json" > "$OUT/bench_sim_grad.log" 2>&1
-    tail -8 "$OUT/bench_sim_grad.log"
-    # From outside the tree (./dbee lacks dbee.kernels; gpu_env.sh's layout has it); without pymavlink in the
-    # bundle (add it to gpu_bundle.py's --extra), the modules that import it are left out
-    here=$PWD; skip=()
-    python -c "import pymavlink" 2>/dev/null || skip=(--ignore="$here/tests/dbee/deploy" --ignore="$here/tests/dbee/sysid"
-                                                       --ignore="$here/tests/scripts/test_deploy_scripts.py")
-    (cd /tmp && timeout ${PT:-360} python -m pytest -v -rfE -k cuda -p no:cacheprovider --durations=15 "${skip[@]}" \
-        "$here/tests" > "$OUT/pytest_cuda.log" 2>&1)
-    grep -c PASSED "$OUT/pytest_cuda.log"; grep -E "FAILED|ERROR" "$OUT/pytest_cuda.log" | head -20; tail -8 "$OUT/pytest_cuda.log"
+    grad_rows ${GT:-170}
+    cuda_tests ${PT:-360}
     ;;
 refine)
     refine_and_evaluate
@@ -152,6 +161,8 @@ ppodiff)  # issue 5 on a fresh machine: a PPO hybrid policy (SPEC reward, BUDGET
     # through the differentiable task at RW energy weight, both evaluated on the single stair
     train_mode hybrid ${BUDGET:-260}
     refine_and_evaluate
+    left=$(remaining); [ "$left" -gt 45 ] && grad_rows "$left"  # what is left of the call goes to issue 2's rows
+    left=$(remaining); [ "$left" -gt 45 ] && cuda_tests "$left"
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds
     diff_bench 170 90

@@ -11,6 +11,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import threading
 import time
 import urllib.request
@@ -277,25 +278,56 @@ def _drawn_share(pixels: np.ndarray) -> float:
     return float((scene < 245).any(axis=-1).mean())
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not found (Debian: apt-get install -y chromium)")
-def test_viser_page_is_served_and_renders_in_headless_chromium(played, tmp_path):
-    pytest.importorskip("viser", reason="--viewer viser needs the viser package (pip install 'viser>=1.1,<1.2')")
-    from PIL import Image
+def _wait_for_page(port: int, seconds: float = 60.0) -> str:
+    deadline, page = time.monotonic() + seconds, ""
+    while time.monotonic() < deadline and not page:
+        try:
+            page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).read().decode()
+        except OSError:
+            time.sleep(0.2)
+    return page
 
+
+def test_viser_page_is_served_and_takes_the_world_selection(played):
+    pytest.importorskip("viser", reason="--viewer viser needs the viser package (pip install 'viser>=1.1,<1.2')")
     from dbee.viewing.browser import ViserView
 
     port = _free_port()
-    view = ViserView(port=port, speed=0.0, linger=400.0, verbose=False)  # serves through all retries
+    view = ViserView(port=port, speed=0.0, linger=60.0, verbose=False)
     worker = threading.Thread(target=replay, args=(played["out"] / "recording.json", [view]), daemon=True)
     worker.start()
     try:
-        deadline, page = time.monotonic() + 30.0, ""
-        while time.monotonic() < deadline and not page:
-            try:
-                page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).read().decode()
-            except OSError:
-                time.sleep(0.2)
-        assert "<html" in page.lower()
+        assert "<html" in _wait_for_page(port, 30.0).lower()
+        # The world selection, as the page's dropdown hands it over: world 1 shown, its plots refilled.
+        view._requested = "1"
+        deadline = time.monotonic() + 10.0
+        # The selection lands first, the status line on the viewer's next frame: wait for both.
+        while not (view._selected == "1" and "world 1" in view.status.content) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert view._selected == "1" and "world 1" in view.status.content
+    finally:
+        view.stop()
+        worker.join(timeout=30)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not found (Debian: apt-get install -y chromium)")
+def test_viser_page_renders_in_headless_chromium(played, tmp_path):
+    """``scripts/play.py --replay ... --viewer viser`` serves the recording; Chromium's screenshot is not blank.
+
+    The server runs in its own process, as a user runs it: inside the test process its threads competed with
+    what earlier tests left running, and the page then stayed blank in CI (0.1 % drawn) or Chromium hung,
+    while the same test passed alone in 16 s (2026-12-20)."""
+    pytest.importorskip("viser", reason="--viewer viser needs the viser package (pip install 'viser>=1.1,<1.2')")
+    from PIL import Image
+
+    port = _free_port()
+    play = Path(__file__).resolve().parents[2] / "scripts" / "play.py"
+    command = [sys.executable, str(play), "--replay", str(played["out"] / "recording.json"), "--viewer", "viser",
+               "--port", str(port), "--speed", "0", "--linger", "600", "--out", str(tmp_path / "play")]  # fmt: skip
+    server = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        page = _wait_for_page(port, 120.0)
+        assert "<html" in page.lower(), f"play.py served no page on {port}: {server.poll()=}"
         # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
         # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
         for attempt, budget_ms in enumerate((8000, 25000, 60000)):
@@ -309,23 +341,19 @@ def test_viser_page_is_served_and_renders_in_headless_chromium(played, tmp_path)
             try:
                 subprocess.run([CHROMIUM, *flags, f"http://127.0.0.1:{port}/"], capture_output=True, timeout=180)
             except subprocess.TimeoutExpired:
-                # Seen once on a loaded 2-core CI machine: software WebGL stalled. The page was served (asserted
+                # Seen on a loaded 2-core CI machine: software WebGL stalled. The page was served (asserted
                 # above); a hung browser says nothing about it, so skip rather than fail main.
                 pytest.skip("headless Chromium hung for 180 s rendering the viser page (software WebGL, loaded CPU)")
             assert shot.is_file(), "Chromium wrote no screenshot"
             pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)
             if _drawn_share(pixels) > 0.2:
                 break
-        # The world selection, as the page's dropdown hands it over: world 1 shown, its plots refilled.
-        view._requested = "1"
-        deadline = time.monotonic() + 10.0
-        # The selection lands first, the status line on the viewer's next frame: wait for both.
-        while not (view._selected == "1" and "world 1" in view.status.content) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert view._selected == "1" and "world 1" in view.status.content
     finally:
-        view.stop()
-        worker.join(timeout=30)
+        server.terminate()
+        try:
+            server.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            server.kill()
     share = _drawn_share(pixels)
     load = os.getloadavg()[0]
     if share <= 0.2 and load > 1.5 * (os.cpu_count() or 1):

@@ -13,6 +13,16 @@
 # .git/info/exclude and named in the call's carry; on the machine:
 # mkdir /tmp/head && tar -xzf headsrc.tgz -C /tmp/head && cd /tmp/head), and pass that commit as DBEE_COMMIT;
 # (3) the first training of a fresh machine spends ~80 s compiling kernels inside its --time-budget.
+# Shipping, from this repository's root here (2026-12-20; the GPU machine has Python 3.12 and torch 2.11 only):
+#   python ../shared/tools/gpu_bundle.py build --part-mb 60 --extra mujoco mujoco-warp glfw pyopengl absl-py etils \
+#       rsl-rl-lib tensordict cloudpickle pyvers gitpython gitdb smmap tensorboard tensorboard-data-server markdown \
+#       werkzeug markupsafe pytest pluggy iniconfig pymavlink lxml      # 3 parts; 60 MB + the tree stays < 64 MiB
+#   bash scripts/gpu_clang_part.sh; git archive --format=tar HEAD | gzip > headsrc.tgz
+# (fastcrc, pymavlink's optional fast CRC, has no Python 3.12 wheel tagged manylinux_2_28: leave it out; pymavlink
+# falls back to its pure-Python CRC.) Then one call per part, back to back: carry [".gpu-bundle/partK"], command
+# `bash .gpu-bundle/partK/gpu_site.sh`; the last with carry [".gpu-bundle/part3", ".gpu-clang", "headsrc.tgz"] and
+#   bash .gpu-bundle/part3/gpu_site.sh && bash .gpu-clang/install.sh && mkdir -p /tmp/head && tar -xzf headsrc.tgz \
+#   -C /tmp/head && cd /tmp/head && . /tmp/dbee-gpu/env.sh && DBEE_COMMIT=<c> . scripts/gpu_env.sh && bash scripts/gpu_jobs.sh JOB
 set -u
 job=$1
 mkdir -p runs "$OUT"

@@ -155,7 +155,7 @@ def test_asset_thrust_and_power_come_from_the_data(bench_dir):
     cal = fit_rotor(read_bench_csv(bench_dir / f"{asset_run()}.csv"))
     for side in range(2):
         # USD stores the doubles as shortest round-trip text (~1 ulp), but the least-squares fit itself differs
-        # between CPUs' LAPACK builds: 5.5e-14 relative on a cancelling coefficient (2026-12-20), so 1e-10.
+        # between CPUs' LAPACK builds: by up to 2e-13 relative between two machines (2026-12-20), so 1e-10.
         np.testing.assert_allclose(robot.thrust_polynomial[side], cal.thrust.coefficients, rtol=1e-10)
         np.testing.assert_allclose(robot.power_polynomial[side], cal.power.coefficients, rtol=1e-10)
         assert robot.valid_pwm_range[side] == cal.thrust.pwm_range

@@ -314,9 +314,9 @@ def test_viser_page_is_served_and_takes_the_world_selection(played):
 def test_viser_page_renders_in_headless_chromium(played, tmp_path):
     """``scripts/play.py --replay ... --viewer viser`` serves the recording; Chromium's screenshot is not blank.
 
-    The server runs in its own process, as a user runs it: inside the test process its threads competed with
-    what earlier tests left running, and the page then stayed blank in CI (0.1 % drawn) or Chromium hung,
-    while the same test passed alone in 16 s (2026-12-20)."""
+    The server runs in its own process, as a user runs it. Served from a thread of the test process, the page
+    stayed blank in a full CI run (0.1 % drawn) or Chromium hung, while the same test passed alone in 16 s
+    (2026-12-20); what else the suite had left running in that process is the likely cause, not a proven one."""
     pytest.importorskip("viser", reason="--viewer viser needs the viser package (pip install 'viser>=1.1,<1.2')")
     from PIL import Image
 
@@ -324,10 +324,12 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
     play = Path(__file__).resolve().parents[2] / "scripts" / "play.py"
     command = [sys.executable, str(play), "--replay", str(played["out"] / "recording.json"), "--viewer", "viser",
                "--port", str(port), "--speed", "0", "--linger", "600", "--out", str(tmp_path / "play")]  # fmt: skip
-    server = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = tmp_path / "play.log"
+    with log.open("w") as sink:  # a file, not a pipe nobody reads: a full pipe would stall the server
+        server = subprocess.Popen(command, stdout=sink, stderr=subprocess.STDOUT)
     try:
         page = _wait_for_page(port, 120.0)
-        assert "<html" in page.lower(), f"play.py served no page on {port}: {server.poll()=}"
+        assert "<html" in page.lower(), f"play.py served no page on {port} (exit {server.poll()}): {log.read_text()}"
         # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
         # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
         for attempt, budget_ms in enumerate((8000, 25000, 60000)):

@@ -22,7 +22,7 @@ import demo  # noqa: E402
 import edit_asset  # noqa: E402
 
 # A decimal number with a point or an exponent: the fitted coefficients' digits below ~1e-12 relative depend on
-# the CPU's LAPACK build (two machines differed by 1.9e-13 relative on 2026-12-20), so those compare with rtol.
+# the CPU's LAPACK build (two machines differed by up to 2e-13 relative on 2026-12-20), so those compare with rtol.
 FLOAT = re.compile(r"-?\d+\.\d*(?:[eE][-+]?\d+)?|-?\d+[eE][-+]?\d+")
 
 

@@ -135,6 +135,20 @@ def test_bench_sim_keeps_its_rows_when_cut_off(tmp_path, monkeypatch):
     assert len(saved["forward"]) == 1 and saved["gradient"] == [] and not saved["complete"]
 
 
+def test_bench_sim_gradient_rows_only(tmp_path, monkeypatch):
+    """``--worlds`` with no value: no forward case runs, and the report holds only the gradient table."""
+    row = {"solver": "semi_implicit", "physics_dt": 5e-5, "worlds": 2, "horizon_physics_steps": 400,
+           "forward_s": 1.0, "forward_backward_s": 1.5, "gpu_mem_MiB": None}  # fmt: skip
+    monkeypatch.setattr(bench_sim, "forward_case", lambda *_: pytest.fail("--worlds with no value ran a forward case"))
+    monkeypatch.setattr(bench_sim, "gradient_case", lambda worlds, args: dict(row, worlds=worlds))
+    args = bench_sim.parse(["--device", "cpu", "--worlds", "--grad-worlds", "2", "--json", str(tmp_path / "b.json")])
+    assert args.worlds == ()
+    result = bench_sim.main(args)
+    assert result["forward"] == [] and [r["worlds"] for r in result["gradient"]] == [2] and result["complete"]
+    table = bench_sim.to_markdown(result)
+    assert "| graph |" not in table and "| semi_implicit | 5e-05 | 2 | 400 |" in table
+
+
 def test_compare_solvers_tiny(tmp_path):
     import compare_solvers
 

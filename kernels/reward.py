@@ -10,6 +10,8 @@ import warp as wp
 TERM_COUNT = 7
 # Episode end reasons written to ``reason``; dbee.tasks.stair names them.
 RUNNING, GOAL, COLLISION, OUT_OF_BOUNDS, TIMEOUT, NON_FINITE = 0, 1, 2, 3, 4, 5
+# Forms of the target term (``target_form``): SPEC's level exp(-d^2/sigma^2), or progress towards the goal.
+TARGET_LEVEL, TARGET_PROGRESS = 0, 1
 END_REASONS = ("running", "goal", "collision", "out_of_bounds", "timeout", "non_finite")  # indexed by reason
 
 
@@ -34,6 +36,7 @@ def task_reward(
     goal_command: wp.array2d(dtype=float),
     energy: wp.array(dtype=float),
     energy_before: wp.array(dtype=float),
+    distance_before: wp.array(dtype=float),
     strike: wp.array(dtype=int),
     episode_step_in: wp.array(dtype=int),
     weights: wp.array(dtype=float),
@@ -47,6 +50,8 @@ def task_reward(
     speed_limit: float,
     tilt_gain_x: float,
     tilt_gain_y: float,
+    target_form: int,
+    progress_step: float,
     # outputs
     reward: wp.array(dtype=float),
     terms: wp.array2d(dtype=float),
@@ -54,6 +59,7 @@ def task_reward(
     done: wp.array(dtype=bool),
     time_out: wp.array(dtype=bool),
     episode_step_out: wp.array(dtype=int),
+    distance_out: wp.array(dtype=float),
 ):
     """Reward [-] of this control step per world, shape (world_count,), its unweighted ``terms``
     (world_count, 7), and the episode end: ``reason`` (0 running, 1 goal, 2 propeller collision, 3 out of
@@ -61,6 +67,12 @@ def task_reward(
 
     ``energy - energy_before`` [J] is this step's electrical energy E_t; ``goal_command`` holds
     (d_x^B, d_y^B, sin alpha) of the current pose; ``start_distance`` [m] is sigma of the target term.
+
+    Target term: ``target_form`` TARGET_LEVEL is SPEC's exp(-d^2/sigma^2), paid every step (an episode that
+    lingers near the goal collects it longer); TARGET_PROGRESS is the planar distance gained this step over
+    ``progress_step`` [m], clipped to [-1, 1], whose episode sum is the distance covered over ``progress_step``
+    however long it takes (``distance_before`` [m]: the distance after the previous step; at an episode's
+    first step the spawn's ``start_distance``). ``distance_out`` [m] is this step's planar distance to the goal.
     """
     w = wp.tid()
     X = body_q[base_body[w]]
@@ -68,6 +80,7 @@ def task_reward(
     step = episode_step_in[w] + 1
     episode_step_out[w] = step
     if not all_finite(X, V):
+        distance_out[w] = start_distance[w]
         for i in range(TERM_COUNT):
             terms[w, i] = 0.0
         reward[w] = 0.0
@@ -91,8 +104,16 @@ def task_reward(
     dx = p[0] - g[0]
     dy = p[1] - g[1]
     distance = wp.sqrt(dx * dx + dy * dy)
-    sigma = wp.max(start_distance[w], 1.0e-3)
-    target = wp.exp(-(distance * distance) / (sigma * sigma))
+    distance_out[w] = distance
+    target = float(0.0)
+    if target_form == TARGET_PROGRESS:
+        previous = distance_before[w]
+        if step == 1:
+            previous = start_distance[w]
+        target = wp.clamp((previous - distance) / progress_step, -1.0, 1.0)
+    else:
+        sigma = wp.max(start_distance[w], 1.0e-3)
+        target = wp.exp(-(distance * distance) / (sigma * sigma))
     step_energy = wp.max(energy[w] - energy_before[w], 0.0)
     energy_term = wp.exp(-step_energy / energy_scale) - 1.0
     heading = -wp.abs(goal_command[w, 2])

@@ -70,6 +70,8 @@ class Args:
     horizon: int = ShacConfig().horizon  # shac/refine window [control steps]
     anchor_weight: float | None = None  # shac/refine; None: 0 for shac, 1.0 for refine
     energy_weight: float | None = None  # energy term weight (ppo: task; shac/refine: surrogate); None: SPEC's 0.05
+    target_term: str = StairTaskConfig().target_term  # ppo: "level" (SPEC) or "progress" (StairTaskConfig)
+    gamma: float | None = None  # ppo discount per control step; None: PPOConfig's 0.99
     critic_warmup: int | None = None  # [iterations] None: 0 from scratch, 10 from --init (refine, ppo)
     actor_learning_rate: float | None = None  # shac/refine; None: 1e-3 for shac, 1e-4 for refine
     init_std: float | None = None  # exploration std; None: ppo 1.0 (0.4 from --init), shac 0.3, refine 0.05
@@ -90,13 +92,15 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     if args.resume and init is not None:
         raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
-                           terrain=terrain_of(args), observation=args.observation,
+                           terrain=terrain_of(args), observation=args.observation, target_term=args.target_term,
                            terrain_dir=args.out / "terrain")  # fmt: skip
     if args.energy_weight is not None:  # a stated departure from SPEC's 0.05, recorded in config.json
         task = replace(task, weights=replace(task.weights, energy=args.energy_weight))
     std = args.init_std if args.init_std is not None else (0.4 if init is not None else PPOConfig().init_std)
     warmup = args.critic_warmup if args.critic_warmup is not None else (10 if init is not None else 0)
     ppo = replace(PPOConfig(), steps_per_env=args.steps_per_env, init_std=std)
+    if args.gamma is not None:
+        ppo = replace(ppo, gamma=args.gamma)
     return task, TrainConfig(ppo=ppo, seed=args.seed, iterations=args.iterations, time_budget_s=args.time_budget,
                              out=args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
                              tensorboard=args.tensorboard, init=init, critic_warmup=warmup)  # fmt: skip
@@ -116,7 +120,9 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
         raise ValueError("--init is for --algo refine; --algo shac trains from scratch")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, seed=args.seed,
-                           terrain_dir=args.out / "terrain")  # fmt: skip
+                           target_term=args.target_term, terrain_dir=args.out / "terrain")  # fmt: skip
+    if args.gamma is not None:
+        raise ValueError("--gamma is a PPO setting; shac/refine take their discount from ShacConfig")
     diff = DifferentiableTaskConfig(task=task, energy_weight=args.energy_weight)
 
     def pick(value, shac_default, refine_default):
@@ -215,6 +221,13 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--horizon", type=int, default=d.horizon, help="shac/refine window [control steps]")
     p.add_argument("--anchor-weight", type=float, default=d.anchor_weight, help="shac/refine trust region weight")
     p.add_argument("--energy-weight", type=float, default=d.energy_weight, help="energy term weight")
+    p.add_argument(
+        "--target-term",
+        default=d.target_term,
+        choices=["level", "progress"],
+        help="ppo: level = SPEC's exp(-d^2/sigma^2) per step; progress = distance gained per step",
+    )
+    p.add_argument("--gamma", type=float, default=d.gamma, help="ppo discount per control step (default 0.99)")
     p.add_argument("--critic-warmup", type=int, default=d.critic_warmup, help="critic-only iterations")
     p.add_argument("--actor-learning-rate", type=float, default=d.actor_learning_rate)
     p.add_argument("--init-std", type=float, default=d.init_std, help="exploration noise std [-]")

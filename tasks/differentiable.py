@@ -86,6 +86,11 @@ class DifferentiableTaskConfig:
                 f"DifferentiableTaskConfig.task.terrain = {self.task.terrain!r}: the differentiable task builds "
                 "fixed-goal tiles only; use single_stair, gap8 or flat"
             )
+        if self.task.target_term != "level":
+            raise ValueError(
+                f"DifferentiableTaskConfig.task.target_term = {self.task.target_term!r}: the surrogate reward "
+                "(kernels/surrogate.py) has SPEC's level target term only; use target_term='level'"
+            )
         if self.episode_length_s <= 0.0:
             raise ValueError(f"DifferentiableTaskConfig.episode_length_s = {self.episode_length_s}: must be > 0")
         if self.clearance_width is not None and self.clearance_width <= 0.0:

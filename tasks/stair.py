@@ -38,6 +38,7 @@ from dbee.sensors import HeightScanConfig, HeightScanner
 from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
 
 TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
+TARGET_TERMS = ("level", "progress")  # indexed by kernels/reward.py's TARGET_LEVEL, TARGET_PROGRESS
 TERM_NAMES = ("align", "target", "energy", "heading", "tilt", "speed", "terminal")
 TOTALS = (
     "episodes", "goal", "collision", "out_of_bounds", "timeout", "non_finite", "timeout_asymmetric_contact",
@@ -92,6 +93,11 @@ class StairTaskConfig:
     out_of_bounds_extent: float = 10.0  # [m] from the tile centre in x or y
     terminal_reward: float = 10.0
     align_speed: float = 2.0  # [m/s] speed at which the align term saturates
+    # "level": SPEC's target term exp(-d^2/sigma^2) every step. "progress" (a departure from SPEC, for the energy
+    # study of docs/results.md): the distance gained per step at progress_speed earns 1, so an episode's sum is
+    # the same however slowly it gets there and the per-step energy term decides how (kernels/reward.py).
+    target_term: str = "level"
+    progress_speed: float = 2.0  # [m/s] align_speed's value: the speed at which both terms saturate
     energy_scale: float = 20.0  # [J]
     speed_limit: float = 3.0  # [m/s]
     tilt_gains: tuple[float, float] = (3.0, 7.0)  # [-] on sqrt|g_x|, sqrt|g_y|
@@ -124,6 +130,10 @@ class StairTaskConfig:
             raise ValueError(f"StairTaskConfig.terrain = {self.terrain!r}: choose one of {TERRAINS}")
         if self.world_count < 1:
             raise ValueError(f"StairTaskConfig.world_count = {self.world_count}: need at least one world")
+        if self.target_term not in TARGET_TERMS:
+            raise ValueError(f"StairTaskConfig.target_term = {self.target_term!r}: choose one of {TARGET_TERMS}")
+        if not (math.isfinite(self.progress_speed) and self.progress_speed > 0.0):
+            raise ValueError(f"StairTaskConfig.progress_speed = {self.progress_speed}: must be a positive speed in m/s")
         if not 0.0 <= self.randomization < 1.0:
             raise ValueError(f"StairTaskConfig.randomization = {self.randomization}: must lie in [0, 1)")
         v = self.supply_voltage
@@ -223,6 +233,8 @@ class StairTask:
         self.spawn_position = zeros(n, wp.vec3)
         self.spawn_orientation = zeros(n, wp.quat)
         self.energy_before = zeros(n)
+        self.distance_before = zeros(n)
+        self.distance_now = zeros(n)
         self.strike = zeros(n, int)
         self.reward = zeros(n)
         self.terms = zeros((n, TERM_COUNT))
@@ -390,14 +402,17 @@ class StairTask:
             dim=self.world_count,
             inputs=[
                 phys.body_q, phys.body_qd, sim.index.base_body, self.goal, self.tile_origin, self.start_distance,
-                self.goal_cmd, act.energy, self.energy_before, self.strike, self.episode_step, self.weights,
-                self.max_episode_steps, cfg.goal_radius, cfg.out_of_bounds_height, cfg.out_of_bounds_extent,
-                cfg.terminal_reward, cfg.align_speed, cfg.energy_scale, cfg.speed_limit, *cfg.tilt_gains,
+                self.goal_cmd, act.energy, self.energy_before, self.distance_before, self.strike, self.episode_step,
+                self.weights, self.max_episode_steps, cfg.goal_radius, cfg.out_of_bounds_height,
+                cfg.out_of_bounds_extent, cfg.terminal_reward, cfg.align_speed, cfg.energy_scale, cfg.speed_limit,
+                *cfg.tilt_gains, TARGET_TERMS.index(cfg.target_term), cfg.progress_speed * self.control_dt,
             ],
-            outputs=[self.reward, self.terms, self.reason, self.done, self.time_out, self.episode_step],
+            outputs=[self.reward, self.terms, self.reason, self.done, self.time_out, self.episode_step,
+                     self.distance_now],
             device=dev,
         )  # fmt: skip
         wp.copy(self.energy_before, act.energy)
+        wp.copy(self.distance_before, self.distance_now)
         wp.launch(
             accumulate_episodes,
             dim=self.world_count,

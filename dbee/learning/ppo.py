@@ -49,6 +49,11 @@ class PPOConfig:
     critic_hidden: tuple[int, ...] = (256, 128, 64)
     activation: str = "elu"
 
+    def __post_init__(self) -> None:
+        if not (0.0 < self.gamma < 1.0 and 0.0 <= self.lam <= 1.0):
+            raise ValueError(f"PPOConfig.gamma = {self.gamma}, lam = {self.lam}: need gamma in (0, 1) (e.g. 0.995 "
+                             "for a longer horizon) and lam in [0, 1]")  # fmt: skip
+
     def rsl_cfg(self) -> dict:
         """The runner configuration rsl-rl-lib 5.x reads."""
         return {

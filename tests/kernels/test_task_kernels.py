@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import warp as wp
 from conftest import assert_adjoints_match, quat_axis_angle, quat_matrix, quat_mul
+from dbee.kernels import reward as rewards
 from dbee.kernels.contact import propeller_strike, wheel_contact
 from dbee.kernels.episode import randomize_world, sample_episode
 from dbee.kernels.observation import assemble_observation
@@ -21,8 +22,12 @@ WEIGHTS = np.array([0.2, 1.0, 0.05, 0.3, 0.3, 0.1, 1.0], np.float32)
 MAX_STEPS = 100
 
 
-def reward_case(device, pose, velocity, goal, goal_cmd, energy_step, start_distance=2.0, strike=0, step=0):
-    """Run task_reward on one world; ``pose`` = (p, q xyzw), ``velocity`` = (v, w) world frame."""
+def reward_case(
+    device, pose, velocity, goal, goal_cmd, energy_step, start_distance=2.0, strike=0, step=0,
+    distance_before=0.0, target_form=rewards.TARGET_LEVEL, progress_step=0.04, with_distance=False,
+):  # fmt: skip
+    """Run task_reward on one world; ``pose`` = (p, q xyzw), ``velocity`` = (v, w) world frame.
+    ``with_distance``: the planar distance the kernel writes for the next step is returned last."""
 
     def arr(values, dtype):
         return wp.array(np.asarray(values, np.float32), dtype=dtype, device=device)
@@ -31,6 +36,7 @@ def reward_case(device, pose, velocity, goal, goal_cmd, energy_step, start_dista
     outs = [wp.zeros(n, dtype=float, device=device), wp.zeros((n, 7), dtype=float, device=device)]
     outs += [wp.zeros(n, dtype=int, device=device), wp.zeros(n, dtype=bool, device=device)]
     outs += [wp.zeros(n, dtype=bool, device=device), wp.zeros(n, dtype=int, device=device)]
+    outs += [wp.zeros(n, dtype=float, device=device)]
     wp.launch(
         task_reward,
         dim=n,
@@ -38,15 +44,16 @@ def reward_case(device, pose, velocity, goal, goal_cmd, energy_step, start_dista
             arr([[*pose[0], *pose[1]]], wp.transform), arr([[*velocity[0], *velocity[1]]], wp.spatial_vector),
             wp.zeros(1, dtype=int, device=device), arr([goal], wp.vec3), arr([[0, 0, 0]], wp.vec3),
             arr([start_distance], float), arr([goal_cmd], float).reshape((1, 3)), arr([1.0 + energy_step], float),
-            arr([1.0], float), wp.array([strike], dtype=int, device=device),
+            arr([1.0], float), arr([distance_before], float), wp.array([strike], dtype=int, device=device),
             wp.array([step], dtype=int, device=device), arr(WEIGHTS, float), MAX_STEPS, 0.2, 3.0, 10.0, 10.0,
-            2.0, 20.0, 3.0, 3.0, 7.0,
+            2.0, 20.0, 3.0, 3.0, 7.0, target_form, progress_step,
         ],
         outputs=outs,
         device=device,
     )  # fmt: skip
-    reward, terms, reason, done, time_out, step_out = (o.numpy()[0] for o in outs)
-    return reward, terms, int(reason), bool(done), bool(time_out), int(step_out)
+    reward, terms, reason, done, time_out, step_out, distance = (o.numpy()[0] for o in outs)
+    out = (reward, terms, int(reason), bool(done), bool(time_out), int(step_out))
+    return (*out, float(distance)) if with_distance else out
 
 
 def test_each_reward_term_matches_the_hand_computation(device):
@@ -80,6 +87,35 @@ def test_each_reward_term_matches_the_hand_computation(device):
     # Over the speed limit the speed term is exp(-(|v| - 3)^2) - 1.
     _, terms, *_ = reward_case(device, (p, q), ((4.0, 0, 0), (0, 0, 0)), goal, goal_cmd, 0.0)
     assert terms[5] == pytest.approx(math.exp(-1.0) - 1.0, rel=1e-5)
+
+
+def test_progress_target_term_is_the_distance_gained_per_step(device):
+    """The progress form: (d_before - d) / progress_step, clipped to [-1, 1]; at an episode's first step
+    d_before is the spawn's start distance; the kernel hands the planar distance on to the next step."""
+    p, goal = np.array([1.0, 0.5, 0.3]), np.array([2.0, 1.5, 0.0])
+    d = math.hypot(1.0, 1.0)
+    common = dict(pose=(p, (0, 0, 0, 1)), velocity=((0, 0, 0), (0, 0, 0)), goal=goal, goal_cmd=(1, 0, 0))
+    reward, terms, *_, handed_on = reward_case(
+        device, **common, energy_step=0.0, step=10, distance_before=d + 0.01, target_form=rewards.TARGET_PROGRESS,
+        progress_step=0.04, with_distance=True,
+    )  # fmt: skip
+    assert terms[1] == pytest.approx(0.01 / 0.04, rel=1e-4)
+    assert reward == pytest.approx(float(WEIGHTS @ terms), rel=1e-5)
+    assert handed_on == pytest.approx(d, rel=1e-6)
+    # Moving away costs the same; a jump larger than progress_step is clipped.
+    _, terms, *_ = reward_case(device, **common, energy_step=0.0, step=10, distance_before=d - 0.01,
+                               target_form=rewards.TARGET_PROGRESS)  # fmt: skip
+    assert terms[1] == pytest.approx(-0.25, rel=1e-4)
+    _, terms, *_ = reward_case(device, **common, energy_step=0.0, step=10, distance_before=d + 1.0,
+                               target_form=rewards.TARGET_PROGRESS)  # fmt: skip
+    assert terms[1] == pytest.approx(1.0)
+    # First step of an episode (episode_step_in 0): measured from the start distance, not distance_before.
+    _, terms, *_ = reward_case(device, **common, energy_step=0.0, step=0, start_distance=d + 0.02,
+                               distance_before=99.0, target_form=rewards.TARGET_PROGRESS)  # fmt: skip
+    assert terms[1] == pytest.approx(0.5, rel=1e-3)
+    # The level form ignores distance_before.
+    _, terms, *_ = reward_case(device, **common, energy_step=0.0, step=10, distance_before=99.0, start_distance=2.5)
+    assert terms[1] == pytest.approx(math.exp(-(d**2) / 2.5**2), rel=1e-5)
 
 
 @pytest.mark.parametrize(

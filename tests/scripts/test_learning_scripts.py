@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "scripts"))
 
@@ -47,6 +49,20 @@ def test_ppo_warm_start_flags(tmp_path):
     assert scratch.init is None and scratch.critic_warmup == 0 and scratch.ppo.init_std == 1.0
     args = train.parse(["--init", str(tmp_path), "--resume", "--out", str(tmp_path), "--device", "cpu"])
     assert train.main(args) == 2
+
+
+def test_reward_study_flags(tmp_path):
+    """``--target-term`` and ``--gamma`` reach the task and PPO configs; bad values and the gradient path's
+    missing progress form are refused with the field named."""
+    task, cfg = train.config(train.parse(["--target-term", "progress", "--gamma", "0.995", "--energy-weight", "1",
+                                          "--out", str(tmp_path)]))  # fmt: skip
+    assert (task.target_term, cfg.ppo.gamma, task.weights.energy) == ("progress", 0.995, 1.0)
+    default_task, default = train.config(train.parse(["--out", str(tmp_path)]))
+    assert (default_task.target_term, default.ppo.gamma) == ("level", 0.99)
+    with pytest.raises(ValueError, match="gamma"):
+        train.config(train.parse(["--gamma", "1.0", "--out", str(tmp_path)]))
+    with pytest.raises(ValueError, match="target_term"):
+        train.shac_config(train.parse(["--algo", "shac", "--target-term", "progress", "--out", str(tmp_path)]))
 
 
 def test_bench_task_tiny(tmp_path):

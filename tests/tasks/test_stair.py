@@ -184,11 +184,44 @@ def test_paper_layout_has_23_values(device, tmp_path):
     assert torch.isfinite(obs).all()
 
 
+def test_progress_target_term_sums_to_the_distance_covered(device, tmp_path):
+    """target_term="progress": each step's target term is the planar distance to the goal gained that step over
+    progress_speed * control_dt (the first from the spawn's start distance), so driving towards the goal earns
+    a positive sum equal to the distance covered over that step length."""
+    cfg = StairTaskConfig(world_count=2, device=device, terrain="flat", terrain_dir=tmp_path, randomization=0.0,
+                          target_term="progress")  # fmt: skip
+    task = StairTask(cfg)
+    obs, _ = task.reset()
+    s = task.layout.slices()
+    step_length = cfg.progress_speed * task.control_dt  # [m]
+    goal = task.goal.numpy()[:, :2]
+    start = task.start_distance.numpy().copy()
+    targets = []
+    for _ in range(15):
+        cmd = obs[:, s["goal_command"]]
+        action = torch.zeros(2, 6, device=obs.device)
+        action[:, 0] = 0.3 - 0.1 * cmd[:, 2]
+        action[:, 1] = 0.3 + 0.1 * cmd[:, 2]
+        obs, _, terminated, truncated, _ = task.step(action)
+        assert not (terminated | truncated).any()
+        targets.append(task.terms.numpy()[:, 1].copy())
+    distance = np.linalg.norm(base_positions(task)[:, :2] - goal, axis=1)
+    np.testing.assert_allclose(np.sum(targets, axis=0), (start - distance) / step_length, rtol=1e-3, atol=1e-3)
+    assert np.all(np.sum(targets, axis=0) > 0.5)  # it drove towards the goal
+
+
+def test_the_gradient_path_refuses_the_progress_target_term():
+    from dbee.tasks.differentiable import DifferentiableTaskConfig
+
+    with pytest.raises(ValueError, match="target_term"):
+        DifferentiableTaskConfig(task=StairTaskConfig(terrain="single_stair", target_term="progress"))
+
+
 @pytest.mark.parametrize(
     "field, value",
     [("terrain", "moon"), ("world_count", 0), ("randomization", 1.5), ("supply_voltage", 0.0),
      ("supply_voltage", -11.1), ("supply_voltage", float("nan")), ("supply_voltage", float("inf")),
-     ("supply_voltage", True)],
+     ("supply_voltage", True), ("target_term", "fast"), ("progress_speed", 0.0)],
 )  # fmt: skip
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):

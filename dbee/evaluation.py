@@ -66,6 +66,26 @@ class RandomController:
         return 2.0 * uniform - 1.0
 
 
+class ConstantController:
+    """The same action in every world and step (open loop: standing still, driving straight); stateless."""
+
+    def __init__(self, action: tuple[float, ...], world_count: int, device: str | torch.device = "cpu"):
+        values = torch.as_tensor(action, dtype=torch.float32)
+        if values.shape != (6,) or not torch.isfinite(values).all() or values.abs().max() > 1.0:
+            raise ValueError(
+                f"constant action {tuple(action)}: give six finite values in [-1, 1] (wheel L, wheel R, "
+                "tilt L, tilt R, rotor L, rotor R), e.g. constant:0.1,0.1,0,0,0,0"
+            )
+        self.action = values.to(device).expand(world_count, 6).clone()
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        pass
+
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        """Action in [-1, 1], shape (world_count, 6)."""
+        return self.action
+
+
 class PolicyLoadError(ValueError):
     """A checkpoint that cannot serve as a controller; the message names the file and the fix."""
 
@@ -132,7 +152,8 @@ def make_controller(
     seed: int = 0,
     decoupled_preset: int = 1,
 ) -> tuple[Controller, dict]:
-    """A controller by name (``decoupled``, ``random``) or checkpoint path, and its description for records."""
+    """A controller by name (``decoupled``, ``random``, ``constant:a1,...,a6``) or checkpoint path, and its
+    description for records."""
     if name == "decoupled":
         if decoupled_preset not in PRESETS:
             raise ValueError(f"decoupled preset {decoupled_preset}: choose one of {sorted(PRESETS)}")
@@ -141,6 +162,13 @@ def make_controller(
         return controller, {"name": "decoupled", "preset": decoupled_preset, "config": asdict(cfg)}
     if name == "random":
         return RandomController(world_count, seed, device), {"name": "random", "seed": seed}
+    if name.startswith("constant:"):
+        try:
+            action = tuple(float(v) for v in name.removeprefix("constant:").split(","))
+        except ValueError:
+            raise ValueError(f"controller {name!r}: write six numbers after 'constant:', e.g. "
+                             "constant:0.1,0.1,0,0,0,0") from None  # fmt: skip
+        return ConstantController(action, world_count, device), {"name": "constant", "action": list(action)}
     controller = load_controller(name, layout, device)
     path = Path(name).resolve()
     return controller, {"name": "torchscript", "path": str(path), "sha256": file_sha256(path)}

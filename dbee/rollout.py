@@ -28,6 +28,8 @@ class Rollout:
     thrust: np.ndarray  # both rotors together [N]
     tilt: np.ndarray  # (steps, world_count, 2) measured servo angles [rad]
     power: np.ndarray  # electrical, rotors + wheels [W]
+    rotor_power: np.ndarray  # both rotors, P_poly(pwm) [W]
+    wheel_power: np.ndarray  # both wheels, P_rpm(|wheel speed reference|) [W]
     height: np.ndarray  # base z [m]
     weight: float  # robot weight m g [N]
     active: np.ndarray  # bool: the world's first episode is still running at this step
@@ -62,7 +64,8 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
     controller.reset(None)
     obs, _ = task.reset()
     n = task.world_count
-    columns: dict[str, list] = {k: [] for k in ("vx", "vz", "pitch", "thrust", "tilt", "power", "height", "active")}
+    names = ("vx", "vz", "pitch", "thrust", "tilt", "rotor_power", "wheel_power", "height", "active")
+    columns: dict[str, list] = {k: [] for k in names}
     running = np.ones(n, bool)
     end = ["running"] * n
     for _ in range(max_steps):
@@ -72,7 +75,8 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         columns["pitch"].append(pitch_from_gravity(obs[:, slices["projected_gravity"]]).cpu().numpy().copy())
         columns["thrust"].append(views.thrust.sum(dim=1).cpu().numpy().copy())
         columns["tilt"].append(views.tilt.cpu().numpy().copy())
-        columns["power"].append((views.rotor_power.sum(dim=1) + views.wheel_power.sum(dim=1)).cpu().numpy().copy())
+        columns["rotor_power"].append(views.rotor_power.sum(dim=1).cpu().numpy().copy())
+        columns["wheel_power"].append(views.wheel_power.sum(dim=1).cpu().numpy().copy())
         columns["height"].append(views.body_q[base, 2].cpu().numpy().copy())
         columns["active"].append(running.copy())
         obs = advance(task, controller, obs, running, end)
@@ -86,7 +90,9 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         pitch=np.array(columns["pitch"]),
         thrust=np.array(columns["thrust"]),
         tilt=np.array(columns["tilt"]),
-        power=np.array(columns["power"]),
+        power=np.array(columns["rotor_power"]) + np.array(columns["wheel_power"]),
+        rotor_power=np.array(columns["rotor_power"]),
+        wheel_power=np.array(columns["wheel_power"]),
         height=np.array(columns["height"]),
         weight=sim.robot.total_mass * sim.config.gravity,
         active=np.array(columns["active"]),

@@ -4,6 +4,7 @@ robot's weight and how the episodes ended.
 
     python scripts/plot_rollout.py runs/ppo_hybrid/policy.pt --terrain single_stair --worlds 4 --out runs/rollout
     python scripts/plot_rollout.py decoupled --terrain single_stair --stair-height 0.01 --out runs/rollout_dec
+    python scripts/plot_rollout.py constant:0.1,0.1,0,0,0,0 --terrain flat --worlds 8 --max-steps 150 --out runs/drive
 
 Writes ``OUT/rollout.png`` and ``OUT/rollout.json`` (the statistics and the configuration).
 Domain randomisation is off by default so that the weight line is the robot's.
@@ -102,6 +103,8 @@ def main(args: Args) -> int:
         "pitch_deg_max": float(np.degrees(rollout.pitch[active]).max()),
         "thrust_n_max": float(rollout.thrust[active].max()),
         "power_w_mean": float(rollout.power[active].mean()),
+        "rotor_power_w_mean": float(rollout.rotor_power[active].mean()),
+        "wheel_power_w_mean": float(rollout.wheel_power[active].mean()),
         "forward_speed_mps_mean": float(rollout.forward_velocity[active].mean()),
         "weight_n": rollout.weight,
     }
@@ -120,7 +123,12 @@ def main(args: Args) -> int:
 def parse(argv: list[str] | None = None) -> Args:
     d = Args()
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("controller", nargs="?", default=d.controller, help="decoupled, random or a TorchScript policy")
+    p.add_argument(
+        "controller",
+        nargs="?",
+        default=d.controller,
+        help="decoupled, random, constant:a1,...,a6 (six actions in [-1, 1]) or a TorchScript policy",
+    )
     p.add_argument("--terrain", default=d.terrain)
     p.add_argument("--worlds", type=int, default=d.worlds)
     p.add_argument("--stair-height", type=float, default=d.stair_height)

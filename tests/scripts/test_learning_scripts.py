@@ -32,6 +32,31 @@ def test_train_then_plot_the_policy(tmp_path):
     assert (plot_out / "rollout.png").stat().st_size > 10_000
 
 
+def test_standing_still_draws_the_idle_power(tmp_path):
+    """``constant:0,...`` on flat ground: the robot stands on its wheels (no episode ends in 1 s) and draws the
+    rotors' P_poly at 1000 us and the wheels' P_rpm(0) (the asset's idle powers), split in the report."""
+    import numpy as np
+
+    from dbee.asset import load_robot_params, open_stage
+    from dbee.sim import DEFAULT_ASSET
+
+    params = load_robot_params(open_stage(DEFAULT_ASSET))
+    rotor_idle = sum(float(np.polyval(c, -1.0)) for c in params.power_polynomial)  # x = -1 at 1000 us
+    wheel_idle = sum(c[-1] for c in params.wheel_power_polynomial)
+    out = tmp_path / "still"
+    args = plot_rollout.parse(["constant:0,0,0,0,0,0", "--terrain", "flat", "--worlds", "2", "--max-steps", "50",
+                               "--out", str(out)])  # fmt: skip
+    assert plot_rollout.main(args) == 0
+    report = json.loads((out / "rollout.json").read_text())
+    assert report["end_reasons"] == {"running": 2} and report["thrust_over_weight_fraction"] == 0.0
+    recorded = 49 / 50  # the first of the 50 samples is the reset state, before any power was drawn
+    assert report["rotor_power_w_mean"] == pytest.approx(recorded * rotor_idle, rel=1e-3)
+    assert report["wheel_power_w_mean"] == pytest.approx(recorded * wheel_idle, rel=1e-3)
+    assert report["power_w_mean"] == pytest.approx(recorded * (rotor_idle + wheel_idle), rel=1e-3)
+    bad = plot_rollout.parse(["constant:0,0,2", "--terrain", "flat", "--worlds", "1", "--out", str(tmp_path / "b")])
+    assert plot_rollout.main(bad) == 2
+
+
 def test_bad_arguments_exit_non_zero(tmp_path, capsys):
     assert train.main(train.parse(["--algo", "ppo", "--resume", "--out", str(tmp_path / "none"), "--worlds", "2",
                                    "--device", "cpu", "--terrain", "flat"])) == 2  # fmt: skip

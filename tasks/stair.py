@@ -26,7 +26,7 @@ from dbee.kernels.contact import propeller_strike, wheel_contact
 from dbee.kernels.episode import advance_counter, randomize_world, sample_episode
 from dbee.kernels.goal import goal_command
 from dbee.kernels.observation import assemble_observation
-from dbee.kernels.reward import TERM_COUNT, task_reward
+from dbee.kernels.reward import TARGET_LEVEL, TARGET_PROGRESS, TERM_COUNT, task_reward
 from dbee.kernels.statistics import TOTALS_HEAD, accumulate_episodes, store_action
 
 from dbee import terrain as terrains
@@ -45,6 +45,7 @@ TOTALS = (
     "energy_j", "length_steps", "success_energy_j", "success_length_steps",
 )  # fmt: skip
 assert len(TOTALS) == TOTALS_HEAD
+assert (TARGET_TERMS.index("level"), TARGET_TERMS.index("progress")) == (TARGET_LEVEL, TARGET_PROGRESS)
 
 
 @dataclass(frozen=True)

@@ -144,6 +144,11 @@ def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def is_builtin_controller(name: str) -> bool:
+    """Whether ``name`` is one of :func:`make_controller`'s named controllers rather than a file path."""
+    return name in ("decoupled", "random") or name.startswith("constant:")
+
+
 def make_controller(
     name: str,
     layout: ObservationLayout,

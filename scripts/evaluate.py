@@ -6,7 +6,8 @@
         --episodes 4096 --device cuda --out runs/eval/ppo_pyramid
 
 --controller is ``decoupled`` (the paper's baseline, --decoupled-preset 1 or 2), ``random`` (uniform
-actions) or the path of a TorchScript policy. --asset evaluates on another robot model (e.g. the override
+actions), ``constant:a1,...,a6`` (one open-loop action, e.g. standing still) or the path of a TorchScript
+policy. --asset evaluates on another robot model (e.g. the override
 layer scripts/sysid.py writes, which adds the identified supply-voltage effect) and --supply-voltage sets
 the battery voltage [V] of every world; the summary records both and the rotor voltage parameters used.
 Exit status 0 after a completed evaluation, 2 on bad arguments (the message says which).
@@ -32,6 +33,7 @@ from dbee.evaluation import (
     DEFAULT_GOAL_DISTANCE,
     PolicyLoadError,
     evaluate,
+    is_builtin_controller,
     make_controller,
     plot_summary,
     write_json_atomic,
@@ -44,7 +46,9 @@ from dbee.provenance import git_commit
 class EvaluateArgs:
     """The command line, one field per flag (``--episode-length`` for ``episode_length``)."""
 
-    controller: str = field(default="decoupled", metadata={"help": "decoupled, random or a TorchScript policy path"})
+    controller: str = field(
+        default="decoupled", metadata={"help": "decoupled, random, constant:a1,...,a6 or a TorchScript policy path"}
+    )
     terrain: str = field(default="single_stair", metadata={"help": f"one of {', '.join(TERRAINS)}"})
     worlds: int = field(default=4, metadata={"help": "parallel worlds"})
     episodes: int = field(default=8, metadata={"help": "finished episodes to evaluate"})
@@ -124,8 +128,8 @@ def check(args: EvaluateArgs) -> str | None:
         return f"--device {args.device!r}: choose cpu or cuda"
     if args.device.startswith("cuda") and not wp.is_cuda_available():
         return f"--device {args.device}: no CUDA device is available here; use --device cpu"
-    if args.controller not in ("decoupled", "random") and not Path(args.controller).is_file():
-        return f"--controller {args.controller}: no such checkpoint file (or give decoupled / random)"
+    if not is_builtin_controller(args.controller) and not Path(args.controller).is_file():
+        return f"--controller {args.controller}: no such checkpoint file (or give decoupled / random / constant:...)"
     if args.asset is not None and not Path(args.asset).is_file():
         return f"--asset {args.asset}: no such USD file (omit it for the shipped asset)"
     if args.asset is not None:

@@ -35,7 +35,7 @@ from pathlib import Path
 import warp as wp
 from dbee.tasks.stair import TERRAINS, StairTask, StairTaskConfig
 
-from dbee.evaluation import DEFAULT_GOAL_DISTANCE, PolicyLoadError, write_json_atomic
+from dbee.evaluation import DEFAULT_GOAL_DISTANCE, PolicyLoadError, is_builtin_controller, write_json_atomic
 from dbee.observation import LAYOUTS
 from dbee.provenance import record as provenance
 from dbee.viewing.recording import FileRecorder, replay
@@ -51,7 +51,9 @@ OUTPUTS = {"usd": "stage.usda", "file": "recording.json", "rerun": "recording.rr
 class PlayArgs:
     """The command line, one field per flag (``--max-steps`` for ``max_steps``); ``controller`` is positional."""
 
-    controller: str | None = field(default=None, metadata={"help": "decoupled, random, policy.pt or policy.onnx"})
+    controller: str | None = field(
+        default=None, metadata={"help": "decoupled, random, constant:a1,...,a6, policy.pt or policy.onnx"}
+    )
     terrain: str = field(default="gap8", metadata={"help": f"one of {', '.join(TERRAINS)}"})
     worlds: int = field(default=1, metadata={"help": "parallel worlds (keep <= 4 on a CPU)"})
     world: int = field(default=-1, metadata={"help": "the world to show; -1: all"})
@@ -127,8 +129,9 @@ def check(args: PlayArgs) -> str | None:
         return None
     if args.controller is None:
         return "give a CONTROLLER (decoupled, random, policy.pt or policy.onnx) or --replay RECORDING"
-    if args.controller not in ("decoupled", "random") and not Path(args.controller).is_file():
-        return f"{args.controller}: no such policy file (give decoupled, random, a policy.pt or a policy.onnx)"
+    if not is_builtin_controller(args.controller) and not Path(args.controller).is_file():
+        return (f"{args.controller}: no such policy file "
+                "(give decoupled, random, constant:..., a policy.pt or a policy.onnx)")  # fmt: skip
     if args.terrain not in TERRAINS:
         return f"--terrain {args.terrain!r}: choose one of {TERRAINS}"
     if args.worlds < 1 or args.max_steps < 1:

@@ -163,8 +163,8 @@ class OnnxController:
 def load_any_controller(
     name: str, task: StairTask, seed: int = 0, decoupled_preset: int = 1
 ) -> tuple[Controller, dict]:
-    """``decoupled`` (``decoupled_preset`` 1 or 2), ``random``, a TorchScript ``policy.pt`` or an exported
-    ``policy.onnx``; returns the controller and its description for records."""
+    """``decoupled`` (``decoupled_preset`` 1 or 2), ``random``, ``constant:a1,...,a6``, a TorchScript
+    ``policy.pt`` or an exported ``policy.onnx``; returns the controller and its description for records."""
     if name.endswith(".onnx"):
         path = Path(name)
         if not path.is_file():

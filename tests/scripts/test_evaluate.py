@@ -163,12 +163,25 @@ def test_summarize_failure_modes_and_levels():
         (["--worlds", "0"], "--worlds 0: need at least one world"),
         (["--episodes", "0"], "--episodes 0: need at least one episode"),
         (["--decoupled-preset", "3"], "--decoupled-preset 3"),
+        (["--controller", "constant:0,0,2"], "give six finite values in [-1, 1]"),
+        (["--controller", "constant:a,b"], "write six numbers after 'constant:'"),
     ],
 )
 def test_bad_arguments_fail_with_a_message(tmp_path, capsys, extra, message):
     assert evaluate.main(tiny(tmp_path / "eval", *extra)) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "eval" / "summary.json").exists()
+
+
+def test_a_constant_action_is_evaluated_like_any_controller(tmp_path):
+    """``--controller constant:...`` (no file): standing still on the 1 cm stair never reaches the goal; every
+    episode times out, with the rotors and wheels at idle power (a few W)."""
+    out = tmp_path / "eval"
+    assert evaluate.main(tiny(out, "--controller", "constant:0,0,0,0,0,0")) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success_rate"] == 0.0 and summary["failures"]["timeout"] == summary["episodes"]
+    assert 2.0 < summary["power_w_mean"] < 6.0
+    assert summary["config"]["controller"] == {"name": "constant", "action": [0.0] * 6}
 
 
 def test_non_torchscript_checkpoint_fails_with_a_message(tmp_path, capsys):

@@ -27,13 +27,17 @@ class Rollout:
     pitch: np.ndarray  # [rad], positive leans forward
     thrust: np.ndarray  # both rotors together [N]
     tilt: np.ndarray  # (steps, world_count, 2) measured servo angles [rad]
-    power: np.ndarray  # electrical, rotors + wheels [W]
     rotor_power: np.ndarray  # both rotors, P_poly(pwm) [W]
     wheel_power: np.ndarray  # both wheels, P_rpm(|wheel speed reference|) [W]
     height: np.ndarray  # base z [m]
     weight: float  # robot weight m g [N]
     active: np.ndarray  # bool: the world's first episode is still running at this step
     end_reason: list[str]  # per world; "running" if the episode outlasted the recording
+
+    @property
+    def power(self) -> np.ndarray:
+        """Electrical power, rotors + wheels [W], shape (steps, world_count)."""
+        return self.rotor_power + self.wheel_power
 
     def thrust_over_weight_fraction(self) -> float:
         """Fraction of active steps with total thrust above the robot's weight."""
@@ -90,7 +94,6 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         pitch=np.array(columns["pitch"]),
         thrust=np.array(columns["thrust"]),
         tilt=np.array(columns["tilt"]),
-        power=np.array(columns["rotor_power"]) + np.array(columns["wheel_power"]),
         rotor_power=np.array(columns["rotor_power"]),
         wheel_power=np.array(columns["wheel_power"]),
         height=np.array(columns["height"]),

@@ -3,7 +3,7 @@
 #   . /tmp/dbee-gpu/env.sh && DBEE_COMMIT=<c> . scripts/gpu_env.sh && bash scripts/gpu_jobs.sh JOB
 # JOB: a, b (this session's plan: a = hybrid + propellers-only trainings, b = wheels-only + evaluations +
 # 16384-world benchmark), train (the three actuation modes at once; BUDGET, EVAL=1), eval, benchall, bench, refine (RB, RW),
-# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, TARGET=progress, GAMMA; then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (SemiImplicit gradient rows, then the CUDA-parametrised tests; GT, PT, SIM=1),
+# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, TARGET=progress, PSPEED, GAMMA; then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (SemiImplicit gradient rows, then the CUDA-parametrised tests; GT, PT, SIM=1),
 # ppodiff (PPO hybrid from scratch, then its refinement and both evaluations; BUDGET, RB, RW, ET).
 # Outputs go to $OUT; runs/ stays on the machine for the next call.
 # Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
@@ -183,11 +183,12 @@ diff)  # the differentiable task replayed as graphs vs eager, then refinement of
     ;;
 energy)  # issue 4's untried lever: the hybrid policy flies because energy is cheap in the reward
     # INIT=1: warm start from runs/ppo_hybrid/policy.pt (train.py --init) instead of training from scratch
-    # TARGET=progress: the progress target term (StairTaskConfig.target_term); GAMMA: PPO's discount (0.99)
+    # TARGET=progress: the progress target term (StairTaskConfig.target_term); PSPEED: its progress_speed [m/s]
+    # (2.0); GAMMA: PPO's discount (0.99). docs/results.md: at CPU scale EW 3 with PSPEED 2 learned to strike at once
     init=(); [ "${INIT:-0}" = 1 ] && init=(--init runs/ppo_hybrid/policy.pt)
     timeout $(( ${BUDGET:-380} + 60 )) python scripts/train.py --device cuda --worlds 4096 --iterations 3000 \
         --time-budget ${BUDGET:-380} --checkpoint-every 25 --actuation hybrid --energy-weight ${EW:-0.5} --seed 0 \
-        --target-term ${TARGET:-level} --gamma ${GAMMA:-0.99} "${init[@]}" --out runs/ppo_hybrid_ew \
+        --target-term ${TARGET:-level} --progress-speed ${PSPEED:-2.0} --gamma ${GAMMA:-0.99} "${init[@]}" --out runs/ppo_hybrid_ew \
         > "$OUT/train_hybrid_ew.log" 2>&1
     mkdir -p "$OUT/ppo_hybrid_ew"; cp runs/ppo_hybrid_ew/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/ppo_hybrid_ew/"
     tail -2 "$OUT/train_hybrid_ew.log"

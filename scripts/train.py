@@ -71,6 +71,7 @@ class Args:
     anchor_weight: float | None = None  # shac/refine; None: 0 for shac, 1.0 for refine
     energy_weight: float | None = None  # energy term weight (ppo: task; shac/refine: surrogate); None: SPEC's 0.05
     target_term: str = StairTaskConfig().target_term  # ppo: "level" (SPEC) or "progress" (StairTaskConfig)
+    progress_speed: float = StairTaskConfig().progress_speed  # [m/s] ppo, progress target: the pace that earns 1
     gamma: float | None = None  # ppo discount per control step; None: PPOConfig's 0.99
     critic_warmup: int | None = None  # [iterations] None: 0 from scratch, 10 from --init (refine, ppo)
     actor_learning_rate: float | None = None  # shac/refine; None: 1e-3 for shac, 1e-4 for refine
@@ -93,7 +94,7 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
         raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, target_term=args.target_term,
-                           terrain_dir=args.out / "terrain")  # fmt: skip
+                           progress_speed=args.progress_speed, terrain_dir=args.out / "terrain")  # fmt: skip
     if args.energy_weight is not None:  # a stated departure from SPEC's 0.05, recorded in config.json
         task = replace(task, weights=replace(task.weights, energy=args.energy_weight))
     std = args.init_std if args.init_std is not None else (0.4 if init is not None else PPOConfig().init_std)
@@ -226,6 +227,12 @@ def parse(argv: list[str] | None = None) -> Args:
         default=d.target_term,
         choices=["level", "progress"],
         help="ppo: level = SPEC's exp(-d^2/sigma^2) per step; progress = distance gained per step",
+    )
+    p.add_argument(
+        "--progress-speed",
+        type=float,
+        default=d.progress_speed,
+        help="ppo, --target-term progress: the speed [m/s] whose distance per step earns 1",
     )
     p.add_argument("--gamma", type=float, default=d.gamma, help="ppo discount per control step (default 0.99)")
     p.add_argument("--critic-warmup", type=int, default=d.critic_warmup, help="critic-only iterations")

@@ -77,15 +77,17 @@ def test_ppo_warm_start_flags(tmp_path):
 
 
 def test_reward_study_flags(tmp_path):
-    """``--target-term`` and ``--gamma`` reach the task and PPO configs; bad values and the gradient path's
-    missing progress form are refused with the field named."""
+    """``--target-term``, ``--progress-speed`` and ``--gamma`` reach the task and PPO configs; bad values and
+    the gradient path's missing progress form are refused with the field named."""
     task, cfg = train.config(train.parse(["--target-term", "progress", "--gamma", "0.995", "--energy-weight", "1",
-                                          "--out", str(tmp_path)]))  # fmt: skip
-    assert (task.target_term, cfg.ppo.gamma, task.weights.energy) == ("progress", 0.995, 1.0)
+                                          "--progress-speed", "1.0", "--out", str(tmp_path)]))  # fmt: skip
+    assert (task.target_term, cfg.ppo.gamma, task.weights.energy, task.progress_speed) == ("progress", 0.995, 1.0, 1.0)
     default_task, default = train.config(train.parse(["--out", str(tmp_path)]))
-    assert (default_task.target_term, default.ppo.gamma) == ("level", 0.99)
+    assert (default_task.target_term, default.ppo.gamma, default_task.progress_speed) == ("level", 0.99, 2.0)
     with pytest.raises(ValueError, match="gamma"):
         train.config(train.parse(["--gamma", "1.0", "--out", str(tmp_path)]))
+    with pytest.raises(ValueError, match="progress_speed"):
+        train.config(train.parse(["--progress-speed", "0", "--out", str(tmp_path)]))
     with pytest.raises(ValueError, match="target_term"):
         train.shac_config(train.parse(["--algo", "shac", "--target-term", "progress", "--out", str(tmp_path)]))
 

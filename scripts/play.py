@@ -128,7 +128,9 @@ def check(args: PlayArgs) -> str | None:
             return f"--replay {args.replay}: recording not found (make one with --viewer file)"
         return None
     if args.controller is None:
-        return "give a CONTROLLER (decoupled, random, policy.pt or policy.onnx) or --replay RECORDING"
+        return (
+            "give a CONTROLLER (decoupled, random, constant:a1,...,a6, policy.pt or policy.onnx) or --replay RECORDING"
+        )
     if not is_builtin_controller(args.controller) and not Path(args.controller).is_file():
         return (f"{args.controller}: no such policy file "
                 "(give decoupled, random, constant:..., a policy.pt or a policy.onnx)")  # fmt: skip

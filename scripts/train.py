@@ -87,8 +87,16 @@ def policy_file(init: Path) -> Path:
     return Path(init) / "policy.pt" if Path(init).is_dir() else Path(init)
 
 
+def check_progress_speed(args: Args) -> None:
+    """``--progress-speed`` only acts on the progress target term: refuse it where it would be ignored."""
+    if args.target_term != "progress" and args.progress_speed != StairTaskConfig().progress_speed:
+        raise ValueError(f"--progress-speed {args.progress_speed} sets the progress target term's pace: add "
+                         "--target-term progress, or leave --progress-speed out")  # fmt: skip
+
+
 def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     """The stair task's and the PPO run's configuration from the flags (``--init``: a warm start)."""
+    check_progress_speed(args)
     init = None if args.init is None else policy_file(args.init)
     if args.resume and init is not None:
         raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
@@ -111,6 +119,7 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
     """The differentiable task's and the SHAC/refinement run's configuration from the flags."""
     from dbee.tasks.differentiable import DifferentiableTaskConfig
 
+    check_progress_speed(args)
     refine = args.algo == "refine"
     init = args.init
     if refine:

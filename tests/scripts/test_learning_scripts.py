@@ -87,7 +87,9 @@ def test_reward_study_flags(tmp_path):
     with pytest.raises(ValueError, match="gamma"):
         train.config(train.parse(["--gamma", "1.0", "--out", str(tmp_path)]))
     with pytest.raises(ValueError, match="progress_speed"):
-        train.config(train.parse(["--progress-speed", "0", "--out", str(tmp_path)]))
+        train.config(train.parse(["--target-term", "progress", "--progress-speed", "0", "--out", str(tmp_path)]))
+    with pytest.raises(ValueError, match="add --target-term progress"):  # it would be ignored under "level"
+        train.config(train.parse(["--progress-speed", "1.0", "--out", str(tmp_path)]))
     with pytest.raises(ValueError, match="target_term"):
         train.shac_config(train.parse(["--algo", "shac", "--target-term", "progress", "--out", str(tmp_path)]))
 

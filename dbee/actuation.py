@@ -38,6 +38,15 @@ def command_channels(command: np.ndarray, robot: RobotParams) -> np.ndarray:
 
 
 ACTUATION_MODES = ("hybrid", "wheels_only", "propellers_only")
+ACTION_GROUPS = {"wheels": (0, 1), "servos": (2, 3), "rotors": (4, 5)}  # policy action indices per group
+
+
+def newly_enabled_actions(source_mode: str, mode: str) -> tuple[int, ...]:
+    """Action indices that ``mode`` enables and ``source_mode`` held at their neutral: the outputs of a policy
+    trained under ``source_mode`` that its training never shaped (e.g. the rotors and tilts of wheels-only)."""
+    before, after = ActionMapping(mode=source_mode).enabled, ActionMapping(mode=mode).enabled
+    groups = zip(ACTION_GROUPS.values(), before, after, strict=True)
+    return tuple(i for group, was, now in groups if now and not was for i in group)
 
 
 @dataclass(frozen=True)

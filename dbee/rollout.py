@@ -27,8 +27,8 @@ class Rollout:
     pitch: np.ndarray  # [rad], positive leans forward
     thrust: np.ndarray  # both rotors together [N]
     tilt: np.ndarray  # (steps, world_count, 2) measured servo angles [rad]
-    rotor_power: np.ndarray  # both rotors, P_poly(pwm) [W]
-    wheel_power: np.ndarray  # both wheels, P_rpm(|wheel speed reference|) [W]
+    rotor_power: np.ndarray  # both rotors, P_poly(pwm) [W], at the end of the control step from this row's state
+    wheel_power: np.ndarray  # both wheels, P_rpm(|wheel speed reference|) [W], likewise
     height: np.ndarray  # base z [m]
     weight: float  # robot weight m g [N]
     active: np.ndarray  # bool: the world's first episode is still running at this step
@@ -79,11 +79,14 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         columns["pitch"].append(pitch_from_gravity(obs[:, slices["projected_gravity"]]).cpu().numpy().copy())
         columns["thrust"].append(views.thrust.sum(dim=1).cpu().numpy().copy())
         columns["tilt"].append(views.tilt.cpu().numpy().copy())
-        columns["rotor_power"].append(views.rotor_power.sum(dim=1).cpu().numpy().copy())
-        columns["wheel_power"].append(views.wheel_power.sum(dim=1).cpu().numpy().copy())
         columns["height"].append(views.body_q[base, 2].cpu().numpy().copy())
         columns["active"].append(running.copy())
         obs = advance(task, controller, obs, running, end)
+        # The power this step drew (its last physics substep), read after it: an auto-reset at the step's end
+        # clears thrust and energy, not these readings (Simulator.reset_worlds), so an episode's last step
+        # keeps its own power, and the reset state's 0 W never counts.
+        columns["rotor_power"].append(views.rotor_power.sum(dim=1).cpu().numpy().copy())
+        columns["wheel_power"].append(views.wheel_power.sum(dim=1).cpu().numpy().copy())
         if not running.any():
             break
     steps = len(columns["vx"])

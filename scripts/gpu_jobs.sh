@@ -4,7 +4,8 @@
 # JOB: a, b (this session's plan: a = hybrid + propellers-only trainings, b = wheels-only + evaluations +
 # 16384-world benchmark), train (the three actuation modes at once; BUDGET, EVAL=1), eval, benchall, bench, refine (RB, RW),
 # compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, TARGET=progress, PSPEED, GAMMA; then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (SemiImplicit gradient rows, then the CUDA-parametrised tests; GT, PT, SIM=1),
-# ppodiff (PPO hybrid from scratch, then its refinement and both evaluations; BUDGET, RB, RW, ET).
+# ppodiff (PPO hybrid from scratch, then its refinement and both evaluations; BUDGET, RB, RW, ET),
+# ground (wheels-only for WB s, then hybrid warm-started from it: a ground-first curriculum; BUDGET, TARGET, EW, ET).
 # Outputs go to $OUT; runs/ stays on the machine for the next call.
 # Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
 # and none in folders deeper than two levels, so every job ends by packing $OUT into $OUT/results.tgz and
@@ -203,5 +204,21 @@ compare)
         --init runs/ppo_hybrid/policy.pt --budget ${CB:-40} --diff-worlds 512 --out runs/compare \
         > "$OUT/compare_stdout.log" 2>&1
     cp -r runs/compare "$OUT/" ; tail -15 "$OUT/compare_stdout.log"
+    ;;
+ground)  # issue 4's ground-first curriculum: wheels-only from scratch for WB s, then hybrid warm-started from it
+    # (its rotor and tilt actions start at 0: train.py's --init from another actuation) for BUDGET s under TARGET,
+    # EW, PSPEED, GAMMA as in `energy`; both evaluated on the pyramid and the single stair (ET s each)
+    train_mode wheels_only ${WB:-120}
+    timeout $(( ${BUDGET:-220} + 60 )) python scripts/train.py --device cuda --worlds 4096 --iterations 3000 \
+        --time-budget ${BUDGET:-220} --checkpoint-every 25 --actuation hybrid --energy-weight ${EW:-0.05} --seed 0 \
+        --target-term ${TARGET:-level} --progress-speed ${PSPEED:-2.0} --gamma ${GAMMA:-0.99} \
+        --init runs/ppo_wheels_only/policy.pt --out runs/ppo_ground > "$OUT/train_ground.log" 2>&1
+    mkdir -p "$OUT/ppo_ground"; cp runs/ppo_ground/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/ppo_ground/"
+    tail -2 "$OUT/train_ground.log"
+    for terrain in pyramid single_stair; do
+        timeout ${ET:-50} python scripts/evaluate.py --controller runs/ppo_ground/policy.pt --terrain $terrain --worlds 256 \
+            --episodes 256 --device cuda --seed 1 --quiet --out "$OUT/eval/ground_$terrain" > "$OUT/eval_ground_$terrain.log" 2>&1
+        tail -1 "$OUT/eval_ground_$terrain.log"
+    done
     ;;
 esac

@@ -5,6 +5,7 @@ robot's weight and how the episodes ended.
     python scripts/plot_rollout.py runs/ppo_hybrid/policy.pt --terrain single_stair --worlds 4 --out runs/rollout
     python scripts/plot_rollout.py decoupled --terrain single_stair --stair-height 0.01 --out runs/rollout_dec
     python scripts/plot_rollout.py constant:0.1,0.1,0,0,0,0 --terrain flat --worlds 8 --max-steps 150 --out runs/drive
+    python scripts/plot_rollout.py runs/ppo_wheels_only/policy.pt --actuation wheels_only --out runs/rollout_wheels
 
 Writes ``OUT/rollout.png`` and ``OUT/rollout.json`` (the statistics and the configuration).
 Domain randomisation is off by default so that the weight line is the robot's.
@@ -24,6 +25,7 @@ import numpy as np
 import warp as wp
 from dbee.tasks.stair import TERRAINS, StairTask, StairTaskConfig
 
+from dbee.actuation import ACTUATION_MODES
 from dbee.evaluation import PolicyLoadError, make_controller
 from dbee.provenance import record as provenance
 from dbee.rollout import Rollout, record
@@ -32,6 +34,7 @@ from dbee.rollout import Rollout, record
 @dataclass(frozen=True)
 class Args:
     controller: str = "decoupled"
+    actuation: str = "hybrid"  # the policy's own: a wheels-only policy's rotor outputs were never trained
     terrain: str = "single_stair"
     worlds: int = 4
     stair_height: float = 0.10  # [m] single_stair only
@@ -85,6 +88,7 @@ def main(args: Args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = StairTaskConfig(world_count=args.worlds, device=args.device, seed=args.seed, terrain=args.terrain,
+                          actuation=args.actuation,
                           stair_height=args.stair_height, goal_distance=args.goal_distance, terrain_curriculum=False,
                           randomization=args.randomization, terrain_dir=out / "terrain")  # fmt: skip
     task = StairTask(cfg)
@@ -129,6 +133,7 @@ def parse(argv: list[str] | None = None) -> Args:
         default=d.controller,
         help="decoupled, random, constant:a1,...,a6 (six actions in [-1, 1]) or a TorchScript policy",
     )
+    p.add_argument("--actuation", default=d.actuation, choices=ACTUATION_MODES, help="the policy's actuation mode")
     p.add_argument("--terrain", default=d.terrain)
     p.add_argument("--worlds", type=int, default=d.worlds)
     p.add_argument("--stair-height", type=float, default=d.stair_height)

@@ -27,12 +27,15 @@ must be visible to every node. See docs/design.md, "Multi-GPU training".
 ``--algo ppo --init POLICY.pt`` warm-starts a new PPO run: the policy's observation normaliser and actor MLP
 are copied in, the critic starts fresh and learns alone for ``--critic-warmup`` iterations (default 10) while
 the actor is frozen, and the action std starts at ``--init-std`` (default 0.4). It is for continuing a policy
-under a changed reward (``--energy-weight``) or terrain; the observation and actuation must match its run.
+under a changed reward (``--energy-weight``) or terrain; the observation must match its run. Its actuation
+may grow: from a wheels-only run, ``--actuation hybrid`` starts the rotor and tilt actions at exactly 0 (off,
+level), since that run never trained them (a ground-first curriculum; the policy run's config.json says which).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import tempfile
@@ -43,6 +46,7 @@ import warp as wp
 from dbee.tasks.rsl import train_stair
 from dbee.tasks.stair import StairTaskConfig
 
+from dbee.actuation import newly_enabled_actions
 from dbee.learning import distributed
 from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
 from dbee.learning.shac import ShacConfig, ShacTrainConfig, train_shac
@@ -87,6 +91,21 @@ def policy_file(init: Path) -> Path:
     return Path(init) / "policy.pt" if Path(init).is_dir() else Path(init)
 
 
+def init_neutral_actions(init: Path, actuation: str) -> tuple[int, ...]:
+    """The actions a warm start from ``init`` should start at 0: those its run (``config.json`` beside the policy)
+    held at their neutral and ``actuation`` enables. A policy without its run's config.json gives none."""
+    run_config = init.parent / "config.json"
+    if not run_config.is_file():
+        return ()
+    source = json.loads(run_config.read_text()).get("config", {}).get("task", {}).get("actuation")
+    if source is None:
+        return ()
+    neutral = newly_enabled_actions(source, actuation)
+    if neutral:
+        print(f"--init {init}: trained {source}; its actions {list(neutral)} (never trained there) start at 0")
+    return neutral
+
+
 def check_progress_speed(args: Args) -> None:
     """``--progress-speed`` only acts on the progress target term: refuse it where it would be ignored."""
     if args.target_term != "progress" and args.progress_speed != StairTaskConfig().progress_speed:
@@ -110,9 +129,11 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     ppo = replace(PPOConfig(), steps_per_env=args.steps_per_env, init_std=std)
     if args.gamma is not None:
         ppo = replace(ppo, gamma=args.gamma)
+    neutral = () if init is None else init_neutral_actions(init, args.actuation)
     return task, TrainConfig(ppo=ppo, seed=args.seed, iterations=args.iterations, time_budget_s=args.time_budget,
                              out=args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
-                             tensorboard=args.tensorboard, init=init, critic_warmup=warmup)  # fmt: skip
+                             tensorboard=args.tensorboard, init=init, critic_warmup=warmup,
+                             init_neutral_actions=neutral)  # fmt: skip
 
 
 def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:

@@ -104,10 +104,20 @@ class TrainConfig:
     tensorboard: bool = True
     init: Path | None = None  # warm start: a TorchScript policy.pt whose normaliser and actor MLP start the run
     critic_warmup: int = 0  # [iterations] actor frozen while the fresh critic learns the (new) reward's values
+    # Warm start: action indices whose outputs start at exactly 0 (their output-layer rows zeroed). For a policy
+    # whose own run held those actuators at their neutral (a wheels-only policy continued as hybrid: a
+    # ground-first curriculum), whatever it outputs there was never trained; 0 is that neutral (rotors off,
+    # tilts level). scripts/train.py derives them from the policy's run (dbee.actuation.newly_enabled_actions).
+    init_neutral_actions: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.critic_warmup < 0:
             raise ValueError(f"critic_warmup {self.critic_warmup}: must be >= 0 iterations")
+        if self.init_neutral_actions and self.init is None:
+            raise ValueError("init_neutral_actions is for a warm start: give init (--init POLICY.pt) too")
+        bad = [i for i in self.init_neutral_actions if not 0 <= i < 6]
+        if bad:
+            raise ValueError(f"init_neutral_actions {bad}: action indices are 0..5 (dbee.actuation.ACTION_GROUPS)")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -141,10 +151,11 @@ def export_jit(alg, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def load_actor(alg, path: Path) -> None:
+def load_actor(alg, path: Path, neutral_actions: tuple[int, ...] = ()) -> None:
     """Warm start: copy a TorchScript policy's observation normaliser and MLP (as :func:`export_jit` writes
     them) into ``alg``'s actor. The critic and the action std stay as constructed: the critic has to learn the
-    values of this run's reward, which may differ from the one the policy was trained on."""
+    values of this run's reward, which may differ from the one the policy was trained on. The outputs listed in
+    ``neutral_actions`` then start at 0 for every observation (their rows of the last linear layer zeroed)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"--init {path}: no such policy file (a run's policy.pt)")
@@ -165,6 +176,11 @@ def load_actor(alg, path: Path) -> None:
                                  f"{tuple(target[key].shape)}; the policy was trained with another observation "
                                  f"(--observation) or actuation, or other network sizes")  # fmt: skip
         getattr(actor, part).load_state_dict({k: v.to(target[k].device) for k, v in given.items()})
+    if neutral_actions:
+        last = [m for m in actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+        with torch.no_grad():
+            last.weight[list(neutral_actions)] = 0.0
+            last.bias[list(neutral_actions)] = 0.0
 
 
 def _gather_ranks(ctx: distributed.DistContext, losses: dict, episode_logs: list[dict], ret_sum: torch.Tensor,
@@ -217,7 +233,7 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
             print("resume: the checkpoint holds no curriculum state for this run (older checkpoint or several "
                   "ranks); every world restarts at level 0 with episode count 0")  # fmt: skip
     elif cfg.init is not None:
-        load_actor(alg, cfg.init)  # on every rank; broadcast below would copy rank 0's anyway
+        load_actor(alg, cfg.init, cfg.init_neutral_actions)  # on every rank; broadcast below would copy rank 0's anyway
     run_config = {**cfg.to_dict(), "task": task_config}
     if ctx.is_distributed:
         alg.broadcast_parameters()  # rank 0's networks and normalisers everywhere (initial draws differ per seed)

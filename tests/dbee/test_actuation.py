@@ -9,7 +9,14 @@ import pytest
 import warp as wp
 from dbee.kernels.actuation import action_to_command
 
-from dbee.actuation import ActionMapping, command_channels, pwm_for_rotor_speed, rotor_speed_for_pwm
+from dbee.actuation import (
+    ACTUATION_MODES,
+    ActionMapping,
+    command_channels,
+    newly_enabled_actions,
+    pwm_for_rotor_speed,
+    rotor_speed_for_pwm,
+)
 from dbee.asset import load_robot_params, open_stage
 from dbee.observation import ObservationLayout
 from dbee.sim import DEFAULT_ASSET
@@ -51,6 +58,21 @@ def test_actuation_modes_hold_their_neutrals():
         ActionMapping(mode="flying")
     with pytest.raises(ValueError, match="NaN"):
         ActionMapping().command([0, 0, np.nan, 0, 0, 0])
+
+
+@pytest.mark.parametrize("source", ACTUATION_MODES)
+def test_newly_enabled_actions_follow_the_mapping(source):
+    """An action index is newly enabled exactly when the source mode's mapping ignores it and the new mode's
+    does not: checked by mapping each unit action through both modes."""
+    for mode in ACTUATION_MODES:
+        moved = [
+            i
+            for i in range(6)
+            if not ActionMapping(mode=source).command(np.eye(6)[i]).any()
+            and ActionMapping(mode=mode).command(np.eye(6)[i]).any()
+        ]
+        assert list(newly_enabled_actions(source, mode)) == moved
+    assert newly_enabled_actions("wheels_only", "hybrid") == (2, 3, 4, 5)
 
 
 def test_pwm_channels():

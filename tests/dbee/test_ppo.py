@@ -168,6 +168,25 @@ def test_warm_start_copies_the_actor_and_freezes_it_during_the_critic_warmup(tra
     assert not torch.equal(torch.jit.load(str(warm.out / "policy.pt"))(obs), source(obs))
 
 
+def test_warm_start_can_start_actions_at_their_neutral(trained, tmp_path):
+    """``init_neutral_actions`` (a ground-first curriculum: a wheels-only policy continued as hybrid): those
+    outputs start at exactly 0 for every observation, the others act as the source policy does."""
+    task, cfg, _ = trained
+    source = torch.jit.load(str(cfg.out / "policy.pt"))
+    obs = torch.randn(16, 58)
+    _, warm = tiny_run(tmp_path / "warm", init=cfg.out / "policy.pt", critic_warmup=1, iterations=1)
+    warm = replace(warm, init_neutral_actions=(2, 3, 4, 5))
+    train_stair(task, warm, progress=False)
+    started = torch.jit.load(str(warm.out / "policy.pt"))(obs)
+    assert torch.equal(started[:, 2:], torch.zeros(16, 4))
+    assert torch.equal(started[:, :2], source(obs)[:, :2]) and source(obs)[:, 2:].abs().min() > 0
+    assert json.loads((warm.out / "config.json").read_text())["config"]["init_neutral_actions"] == [2, 3, 4, 5]
+    with pytest.raises(ValueError, match="init_neutral_actions is for a warm start"):
+        TrainConfig(init_neutral_actions=(4,))
+    with pytest.raises(ValueError, match=r"init_neutral_actions \[6\]"):
+        TrainConfig(init=cfg.out / "policy.pt", init_neutral_actions=(6,))
+
+
 def test_warm_start_refuses_a_policy_of_another_shape(trained, tmp_path):
     task, _, _ = trained
     other = torch.jit.script(torch.nn.Sequential(torch.nn.Linear(23, 6)))

@@ -49,10 +49,17 @@ def test_standing_still_draws_the_idle_power(tmp_path):
     assert plot_rollout.main(args) == 0
     report = json.loads((out / "rollout.json").read_text())
     assert report["end_reasons"] == {"running": 2} and report["thrust_over_weight_fraction"] == 0.0
-    recorded = 49 / 50  # the first of the 50 samples is the reset state, before any power was drawn
-    assert report["rotor_power_w_mean"] == pytest.approx(recorded * rotor_idle, rel=1e-3)
-    assert report["wheel_power_w_mean"] == pytest.approx(recorded * wheel_idle, rel=1e-3)
-    assert report["power_w_mean"] == pytest.approx(recorded * (rotor_idle + wheel_idle), rel=1e-3)
+    # every one of the 50 samples is a step's own power (none is the reset state's 0 W)
+    assert report["rotor_power_w_mean"] == pytest.approx(rotor_idle, rel=1e-3)
+    assert report["wheel_power_w_mean"] == pytest.approx(wheel_idle, rel=1e-3)
+    assert report["power_w_mean"] == pytest.approx(rotor_idle + wheel_idle, rel=1e-3)
+    wheels = tmp_path / "wheels"  # wheels-only: the rotor and tilt actions map to their neutral
+    args = plot_rollout.parse(["constant:0,0,1,1,1,1", "--actuation", "wheels_only", "--terrain", "flat", "--worlds",
+                               "2", "--max-steps", "20", "--out", str(wheels)])  # fmt: skip
+    assert plot_rollout.main(args) == 0
+    report = json.loads((wheels / "rollout.json").read_text())
+    assert report["thrust_over_weight_fraction"] == 0.0 and report["task"]["actuation"] == "wheels_only"
+    assert report["rotor_power_w_mean"] == pytest.approx(rotor_idle, rel=1e-3)
     bad = plot_rollout.parse(["constant:0,0,2", "--terrain", "flat", "--worlds", "1", "--out", str(tmp_path / "b")])
     assert plot_rollout.main(bad) == 2
 
@@ -92,6 +99,21 @@ def test_reward_study_flags(tmp_path):
         train.config(train.parse(["--progress-speed", "1.0", "--out", str(tmp_path)]))
     with pytest.raises(ValueError, match="target_term"):
         train.shac_config(train.parse(["--algo", "shac", "--target-term", "progress", "--out", str(tmp_path)]))
+
+
+def test_warm_start_from_another_actuation(tmp_path):
+    """``--init`` of a wheels-only run with ``--actuation hybrid``: the rotor and tilt actions start at 0 (read
+    from the policy's config.json); the same actuation, or a policy without its run's config, gives none."""
+    source = tmp_path / "wheels"
+    source.mkdir()
+    (source / "policy.pt").write_bytes(b"")
+    (source / "config.json").write_text(json.dumps({"config": {"task": {"actuation": "wheels_only"}}}))
+    _, cfg = train.config(train.parse(["--init", str(source), "--out", str(tmp_path / "run")]))
+    assert (cfg.init, cfg.init_neutral_actions) == (source / "policy.pt", (2, 3, 4, 5))
+    _, cfg = train.config(train.parse(["--init", str(source), "--actuation", "wheels_only", "--out", str(tmp_path)]))
+    assert cfg.init_neutral_actions == ()
+    (source / "config.json").unlink()
+    assert train.config(train.parse(["--init", str(source), "--out", str(tmp_path)]))[1].init_neutral_actions == ()
 
 
 def test_bench_task_tiny(tmp_path):

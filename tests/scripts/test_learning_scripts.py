@@ -14,6 +14,7 @@ sys.path.insert(0, str(REPO / "scripts"))
 import bench_task  # noqa: E402
 import compare  # noqa: E402
 import plot_rollout  # noqa: E402
+import reward_terms  # noqa: E402
 import train  # noqa: E402
 
 
@@ -30,6 +31,21 @@ def test_train_then_plot_the_policy(tmp_path):
     report = json.loads((plot_out / "rollout.json").read_text())
     assert 0.0 <= report["thrust_over_weight_fraction"] <= 1.0 and report["weight_n"] > 3.0
     assert (plot_out / "rollout.png").stat().st_size > 10_000
+
+
+def test_reward_terms_of_a_run(tmp_path, capsys):
+    """reward_terms.py on a run directory: one row per run with every term per control step (0.02 s, the
+    default asset's 50 Hz); a directory without a log exits 2 and says so."""
+    run = tmp_path / "run"
+    run.mkdir()
+    row = {"reward/target": 30.0, "reward/tilt": -3.0, "episode/length_s": 2.0}  # 100 steps
+    (run / "log.jsonl").write_text(json.dumps(row) + "\n")
+    assert reward_terms.main(reward_terms.parse([str(run), "--json", str(tmp_path / "terms.json")])) == 0
+    terms = json.loads((tmp_path / "terms.json").read_text())["per_step"][str(run)]
+    assert terms["target"] == pytest.approx(0.3) and terms["tilt"] == pytest.approx(-0.03)
+    assert str(run) in capsys.readouterr().out
+    assert reward_terms.main(reward_terms.parse([str(tmp_path / "none")])) == 2
+    assert "no training log" in capsys.readouterr().err
 
 
 def test_standing_still_draws_the_idle_power(tmp_path):

@@ -1,0 +1,44 @@
+"""Reading a training run's ``log.jsonl``: the reward terms per control step, the figure that says what a
+policy pays each step to stay alive (e.g. SPEC's tilt term) against what it earns."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def read_log(run: Path) -> list[dict]:
+    """The rows of ``run/log.jsonl`` (one per iteration); a clear error for a missing file or a bad line."""
+    path = Path(run) / "log.jsonl"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no training log; give a run directory that scripts/train.py wrote")
+    rows = []
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{path}:{number}: not a JSON row ({error.msg}); the log is damaged") from error
+    return rows
+
+
+def per_step_terms(rows: list[dict], control_dt: float, last: int = 50) -> dict[str, float]:
+    """Each weighted reward term per control step [-] over the last ``last`` rows with finished episodes.
+
+    A row holds the mean per-episode sum of each term (``reward/<term>``) and the mean episode length
+    (``episode/length_s``) over the episodes that ended in its iteration; the per-step figure is the ratio
+    of their means over the rows, ``mean(reward/term) / (mean(length_s) / control_dt)``. ``steps`` is that
+    mean length in control steps, ``total`` the sum of the dense terms (terminal excluded) per step. The
+    terms are those the last row names (``dbee.tasks.stair.TERM_NAMES``)."""
+    if control_dt <= 0 or last < 1:
+        raise ValueError(f"control_dt {control_dt} s and last {last}: both must be positive")
+    finished = [r for r in rows if r.get("episode/length_s")]
+    if not finished:
+        raise ValueError("no row of the log has finished episodes (episode/length_s); train longer")
+    window = finished[-last:]
+    steps = sum(r["episode/length_s"] for r in window) / len(window) / control_dt
+    names = [key.removeprefix("reward/") for key in window[-1] if key.startswith("reward/")]
+    out = {"rows": float(len(window)), "steps": steps}
+    for name in names:
+        out[name] = sum(r.get(f"reward/{name}", 0.0) for r in window) / len(window) / steps
+    out["total"] = sum(out[name] for name in names if name != "terminal")
+    return out

@@ -1,0 +1,37 @@
+"""Reward terms per control step from a training log, against a hand computation."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from dbee.learning.runlog import per_step_terms, read_log
+
+ROWS = [
+    {"iteration": 0},  # no episode finished in this iteration: skipped
+    {"reward/target": 10.0, "reward/tilt": -6.0, "reward/terminal": 10.0, "episode/length_s": 1.0},
+    {"reward/target": 20.0, "reward/tilt": -2.0, "reward/terminal": -10.0, "episode/length_s": 3.0},
+]
+
+
+def test_per_step_terms_match_the_hand_computation():
+    # means over the two rows: target 15, tilt -4, terminal 0, length 2 s = 100 steps of 0.02 s
+    terms = per_step_terms(ROWS, control_dt=0.02)
+    assert terms["steps"] == pytest.approx(100.0) and terms["rows"] == 2
+    assert terms["target"] == pytest.approx(0.15) and terms["tilt"] == pytest.approx(-0.04)
+    assert terms["terminal"] == pytest.approx(0.0) and terms["total"] == pytest.approx(0.11)  # terminal left out
+    last = per_step_terms(ROWS, control_dt=0.02, last=1)  # 3 s = 150 steps
+    assert last["target"] == pytest.approx(20.0 / 150) and last["terminal"] == pytest.approx(-10.0 / 150)
+    with pytest.raises(ValueError, match="no row"):
+        per_step_terms(ROWS[:1], control_dt=0.02)
+    with pytest.raises(ValueError, match="control_dt"):
+        per_step_terms(ROWS, control_dt=0.0)
+
+
+def test_read_log_names_the_problem(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no training log"):
+        read_log(tmp_path)
+    (tmp_path / "log.jsonl").write_text(json.dumps(ROWS[1]) + "\n{broken\n")
+    with pytest.raises(ValueError, match=r"log.jsonl:2: not a JSON row"):
+        read_log(tmp_path)

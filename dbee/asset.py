@@ -169,6 +169,18 @@ OPTIONAL_ATTRIBUTES: tuple[tuple[AttributeSpec, object], ...] = (
         ),
         0.0,
     ),
+    (
+        AttributeSpec(
+            "dbee:wheel:powerSpeedLimit",
+            "wheel_joint",
+            "Double",
+            "1/min",
+            "speed at which P_rpm is capped: P_rpm(min(n, limit)), n = |wheel speed reference|; the motor cannot "
+            "run faster than its top speed and the no-load P_rpm has no data above it; 0 (or unauthored) = no cap, "
+            "SPEC's P_rpm on the reference (a departure from SPEC when authored)",
+        ),
+        0.0,
+    ),
 )
 
 
@@ -451,6 +463,8 @@ class RobotParams:
     wheel_torque_speed_slope: tuple[float, float] = (0.0, 0.0)
     # [-] wheel rolling-resistance coefficient (dbee:wheel:rollingResistance); 0: none
     wheel_rolling_resistance: tuple[float, float] = (0.0, 0.0)
+    # [1/min] speed at which the wheel power P_rpm is capped (dbee:wheel:powerSpeedLimit); 0: no cap (SPEC)
+    wheel_power_speed_limit: tuple[float, float] = (0.0, 0.0)
 
     def thrust(self, pwm: float, side: int = 0) -> float:
         """Static thrust [N] of one rotor at ``pwm`` [µs] (host-side, for checks and hover estimates)."""
@@ -525,6 +539,9 @@ def load_robot_params(stage: Usd.Stage) -> RobotParams:
         ),
         wheel_rolling_resistance=tuple(
             float(_get_optional(stage, p, "dbee:wheel:rollingResistance")) for p in _prim_paths("wheel_joint")
+        ),
+        wheel_power_speed_limit=tuple(
+            float(_get_optional(stage, p, "dbee:wheel:powerSpeedLimit")) for p in _prim_paths("wheel_joint")
         ),
     )
 

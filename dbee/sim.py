@@ -185,6 +185,7 @@ class ActuatorParams:
     wheel_torque_limit: wp.array
     wheel_torque_rate_limit: wp.array
     wheel_power_polynomial: wp.array  # (2, 3)
+    wheel_power_speed_limit: wp.array  # (2,) [1/min] P_rpm evaluated at min(n, limit); 0: no cap (SPEC)
     # (N, 2) [m] Cheeseman-Bennett effective rotor radius per (world, rotor); 0 (the asset's default): no ground
     # effect, thrust bit-identical to the declared model. Per world so a batch can mix it on and off.
     ground_effect_radius: wp.array
@@ -231,6 +232,7 @@ class ActuatorParams:
             wheel_power_polynomial=wp.array(
                 np.asarray(p.wheel_power_polynomial, np.float32), dtype=float, device=device
             ),
+            wheel_power_speed_limit=side(p.wheel_power_speed_limit),
             ground_effect_radius=per_world(p.ground_effect_radius),
             wheel_torque_speed_slope=side(p.wheel_torque_speed_slope),
             wheel_rolling_resistance=side(p.wheel_rolling_resistance),
@@ -658,6 +660,7 @@ class Simulator:
                 act_in.energy,
                 p.power_polynomial,
                 p.wheel_power_polynomial,
+                p.wheel_power_speed_limit,
                 p.supply_voltage,
                 p.reference_voltage,
                 p.power_voltage_exponent,

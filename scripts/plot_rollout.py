@@ -41,6 +41,7 @@ class Args:
     goal_distance: float | None = None  # [m] None: the task's evaluation default
     max_steps: int = 500  # [control steps] 10 s
     randomization: float = 0.0
+    asset: Path | None = None  # the robot USD or an override layer over it; None: the shipped asset
     device: str = "cpu"
     seed: int = 0
     out: Path = Path("runs/rollout")
@@ -85,10 +86,14 @@ def main(args: Args) -> int:
     if args.worlds < 1 or args.max_steps < 1:
         print("plot_rollout.py: error: --worlds and --max-steps must be at least 1", file=sys.stderr)
         return 2
+    if args.asset is not None and not Path(args.asset).is_file():
+        print(f"plot_rollout.py: error: --asset {args.asset}: no such USD file (omit it for the shipped asset)",
+              file=sys.stderr)  # fmt: skip
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = StairTaskConfig(world_count=args.worlds, device=args.device, seed=args.seed, terrain=args.terrain,
-                          actuation=args.actuation,
+                          actuation=args.actuation, asset=args.asset,
                           stair_height=args.stair_height, goal_distance=args.goal_distance, terrain_curriculum=False,
                           randomization=args.randomization, terrain_dir=out / "terrain")  # fmt: skip
     task = StairTask(cfg)
@@ -140,6 +145,7 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--goal-distance", type=float, default=d.goal_distance)
     p.add_argument("--max-steps", type=int, default=d.max_steps)
     p.add_argument("--randomization", type=float, default=d.randomization)
+    p.add_argument("--asset", type=Path, default=d.asset, help="robot USD or override layer (edit_asset.py)")
     p.add_argument("--device", default=d.device)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", type=Path, default=d.out)

@@ -77,6 +77,7 @@ class Args:
     target_term: str = StairTaskConfig().target_term  # ppo: "level" (SPEC) or "progress" (StairTaskConfig)
     progress_speed: float = StairTaskConfig().progress_speed  # [m/s] ppo, progress target: the pace that earns 1
     gamma: float | None = None  # ppo discount per control step; None: PPOConfig's 0.99
+    asset: Path | None = None  # ppo: the robot USD or an override layer over it; None: the shipped asset
     critic_warmup: int | None = None  # [iterations] None: 0 from scratch, 10 from --init (refine, ppo)
     actor_learning_rate: float | None = None  # shac/refine; None: 1e-3 for shac, 1e-4 for refine
     init_std: float | None = None  # exploration std; None: ppo 1.0 (0.4 from --init), shac 0.3, refine 0.05
@@ -121,7 +122,10 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
         raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, target_term=args.target_term,
-                           progress_speed=args.progress_speed, terrain_dir=args.out / "terrain")  # fmt: skip
+                           progress_speed=args.progress_speed, terrain_dir=args.out / "terrain",
+                           asset=args.asset)  # fmt: skip
+    if args.asset is not None and not Path(args.asset).is_file():
+        raise FileNotFoundError(f"--asset {args.asset}: no such USD file (omit it for the shipped asset)")
     if args.energy_weight is not None:  # a stated departure from SPEC's 0.05, recorded in config.json
         task = replace(task, weights=replace(task.weights, energy=args.energy_weight))
     std = args.init_std if args.init_std is not None else (0.4 if init is not None else PPOConfig().init_std)
@@ -154,6 +158,8 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
                            target_term=args.target_term, terrain_dir=args.out / "terrain")  # fmt: skip
     if args.gamma is not None:
         raise ValueError("--gamma is a PPO setting; shac/refine take their discount from ShacConfig")
+    if args.asset is not None:
+        raise ValueError("--asset is a PPO setting; the differentiable task (shac/refine) simulates the shipped asset")
     diff = DifferentiableTaskConfig(task=task, energy_weight=args.energy_weight)
 
     def pick(value, shac_default, refine_default):
@@ -265,6 +271,7 @@ def parse(argv: list[str] | None = None) -> Args:
         help="ppo, --target-term progress: the speed [m/s] whose distance per step earns 1",
     )
     p.add_argument("--gamma", type=float, default=d.gamma, help="ppo discount per control step (default 0.99)")
+    p.add_argument("--asset", type=Path, default=d.asset, help="ppo: robot USD or override layer (edit_asset.py)")
     p.add_argument("--critic-warmup", type=int, default=d.critic_warmup, help="critic-only iterations")
     p.add_argument("--actor-learning-rate", type=float, default=d.actor_learning_rate)
     p.add_argument("--init-std", type=float, default=d.init_std, help="exploration noise std [-]")

@@ -58,12 +58,15 @@ class Battery:
 
 
 def _power(robot: RobotParams, pwm: np.ndarray, wheel_ref: np.ndarray) -> float:
-    """The power kernel's model on the host: P_poly(pwm) per rotor + P_rpm(|w_ref|) per wheel [W]."""
+    """The power kernel's model on the host: P_poly(pwm) per rotor + P_rpm(|w_ref|) per wheel [W] (capped at
+    the asset's dbee:wheel:powerSpeedLimit where authored)."""
     total = 0.0
     for k in range(2):
         x = (pwm[k] - PWM_CENTER) / PWM_HALF_RANGE
         total += max(float(np.polyval(robot.power_polynomial[k], x)), 0.0)
         rpm = 60.0 / (2.0 * math.pi) * abs(wheel_ref[k])
+        if robot.wheel_power_speed_limit[k] > 0.0:
+            rpm = min(rpm, robot.wheel_power_speed_limit[k])
         total += max(float(np.polyval(robot.wheel_power_polynomial[k], rpm)), 0.0)
     return total
 

@@ -209,6 +209,7 @@ EFFECT_ATTRIBUTES = {
     "dbee:wheel:torqueSpeedSlope": ("wheel_joint", "N*m*s/rad"),
     "dbee:wheel:rollingResistance": ("wheel_joint", "-"),
     "dbee:rotor:dragTorqueEnabled": ("arm", "-"),
+    "dbee:wheel:powerSpeedLimit": ("wheel_joint", "1/min"),
 }
 
 
@@ -224,6 +225,7 @@ def test_effect_attributes_round_trip_through_an_override(base_copy, tmp_path):
             assert not (attr and attr.HasAuthoredValue()), f"{path}.{name} is authored in the shipped asset"
     p = load_robot_params(stage)
     assert (p.wheel_torque_speed_slope, p.wheel_rolling_resistance, p.drag_torque_enabled) == ((0, 0), (0, 0), False)
+    assert p.wheel_power_speed_limit == (0.0, 0.0)
 
     # Written through the editing API (distinct left/right values, so a swap would show), loaded back.
     edits = {
@@ -233,6 +235,8 @@ def test_effect_attributes_round_trip_through_an_override(base_copy, tmp_path):
         "right_wheel_joint.dbee:wheel:rollingResistance": "0.045",
         "left_arm.dbee:rotor:dragTorqueEnabled": "true",
         "right_arm.dbee:rotor:dragTorqueEnabled": "true",
+        "left_wheel_joint.dbee:wheel:powerSpeedLimit": "1000",
+        "right_wheel_joint.dbee:wheel:powerSpeedLimit": "1100",
     }
     out = tmp_path / "effects.usda"
     write_override(base_copy, edits, out)
@@ -240,11 +244,12 @@ def test_effect_attributes_round_trip_through_an_override(base_copy, tmp_path):
     assert p.wheel_torque_speed_slope == (4e-3, 5.5e-3)  # USD doubles: exact
     assert p.wheel_rolling_resistance == (0.03, 0.045)
     assert p.drag_torque_enabled is True
+    assert p.wheel_power_speed_limit == (1000.0, 1100.0)
     # The override holds just these opinions, each documented with its unit like every dbee attribute.
     layer = Sdf.Layer.FindOrOpen(str(out))
     authored = {str(path) for path in _authored_properties(layer)}
     expected = {f"{ROOT}/joints/{s}_wheel_joint.dbee:wheel:{n}" for s in ("left", "right")
-                for n in ("torqueSpeedSlope", "rollingResistance")}  # fmt: skip
+                for n in ("torqueSpeedSlope", "rollingResistance", "powerSpeedLimit")}  # fmt: skip
     assert authored == expected | {f"{ROOT}/{s}_arm.dbee:rotor:dragTorqueEnabled" for s in ("left", "right")}
     index = {(e.prim, e.attribute): e for e in list_parameters(open_stage(out))}
     specs = {spec.name: spec for spec, _ in OPTIONAL_ATTRIBUTES}
@@ -258,12 +263,14 @@ def test_effect_attributes_round_trip_through_an_override(base_copy, tmp_path):
     np.testing.assert_allclose(params.wheel_torque_speed_slope.numpy(), [4e-3, 5.5e-3], rtol=1e-7)
     np.testing.assert_allclose(params.wheel_rolling_resistance.numpy(), [0.03, 0.045], rtol=1e-7)
     np.testing.assert_allclose(params.wheel_radius.numpy(), p.wheel_radius, rtol=1e-7)
+    np.testing.assert_allclose(params.wheel_power_speed_limit.numpy(), [1000.0, 1100.0], rtol=1e-7)
 
     # Switched back off by a second edit of the same attributes.
     off = {k: ("false" if k.endswith("Enabled") else "0") for k in edits}
     write_override(base_copy, off, tmp_path / "off.usda")
     p = load_robot_params(open_stage(tmp_path / "off.usda"))
     assert (p.wheel_torque_speed_slope, p.wheel_rolling_resistance, p.drag_torque_enabled) == ((0, 0), (0, 0), False)
+    assert p.wheel_power_speed_limit == (0.0, 0.0)
 
 
 @pytest.mark.parametrize(

@@ -21,15 +21,15 @@ POWER_POLY = np.array(
 WHEEL_POLY = np.array([[2.75e-6, 2.75e-3, 0.5], [1.0e-6, 1.0e-3, -0.05]])
 
 
-def arrays(device, pwm, command, energy, grad=False, volts=None, exponent=(2.3, 2.3)):
+def arrays(device, pwm, command, energy, grad=False, volts=None, exponent=(2.3, 2.3), speed_limit=(0.0, 0.0)):
     def arr(a):
         return wp.array(np.asarray(a, np.float32), dtype=float, device=device, requires_grad=grad)
 
     n = len(energy)
     volts = np.full(n, 11.1) if volts is None else volts  # [V] at the reference: the PWM-only model
     voltage = [arr(volts), arr([11.1, 11.1]), arr(exponent)]
-    inputs = [arr(pwm), arr(command), arr(energy), arr(POWER_POLY), arr(WHEEL_POLY), *voltage, WHEEL, PWM_CENTER,
-              PWM_HALF]  # fmt: skip
+    inputs = [arr(pwm), arr(command), arr(energy), arr(POWER_POLY), arr(WHEEL_POLY), arr(speed_limit), *voltage,
+              WHEEL, PWM_CENTER, PWM_HALF]  # fmt: skip
     outputs = [arr(np.zeros((n, 2))), arr(np.zeros((n, 2))), arr(np.zeros(n))]
     return inputs, outputs
 
@@ -88,6 +88,20 @@ def test_power_gradients(device):
     outs = ("rotor_power", "wheel_power", "energy_out")
     # dt 20 ms so dE/dP = dt is large against float32 rounding.
     assert_adjoints_match(power_step, 1, [*inputs, 0.02], outputs, steps, outs, device, atol=2e-3)
+
+
+def test_wheel_power_speed_cap(device):
+    """``wheel_power_speed_limit``: a reference beyond the cap draws P_rpm(cap); below it, or with the cap 0,
+    the formula on the reference. Wheel 0 capped at 1000 1/min, wheel 1 uncapped."""
+    command = np.array([[0, 0, 300.0, 300.0, 0, 0], [0, 0, -50.0, 50.0, 0, 0]])  # 2865 and 477 1/min
+    inputs, outputs = arrays(device, np.full((2, 2), 1000.0), command, np.zeros(2), speed_limit=(1000.0, 0.0))
+    wp.launch(power_step, dim=2, inputs=[*inputs, 1e-3], outputs=outputs, device=device)
+    wheel = outputs[1].numpy().astype(np.float64)
+    n = 60.0 / (2.0 * np.pi) * np.abs(command[:, WHEEL : WHEEL + 2])
+    np.testing.assert_allclose(wheel[0, 0], np.polyval(WHEEL_POLY[0], 1000.0), rtol=1e-5)  # 6.0 W, not 25.9 W
+    np.testing.assert_allclose(wheel[:, 1], np.polyval(WHEEL_POLY[1], n[:, 1]), rtol=1e-5)
+    np.testing.assert_allclose(wheel[1, 0], np.polyval(WHEEL_POLY[0], n[1, 0]), rtol=1e-5)
+    assert np.polyval(WHEEL_POLY[0], n[0, 0]) > 4 * wheel[0, 0]
 
 
 def test_rotor_power_follows_the_supply_voltage(device):

@@ -132,6 +132,19 @@ def test_warm_start_from_another_actuation(tmp_path):
     assert train.config(train.parse(["--init", str(source), "--out", str(tmp_path)]))[1].init_neutral_actions == ()
 
 
+def test_asset_flag(tmp_path):
+    """``--asset`` (an override layer, e.g. the wheel-power cap) reaches the PPO task's config; a missing file
+    and the differentiable task, which simulates the shipped asset, are refused."""
+    from dbee.sim import DEFAULT_ASSET
+
+    task, _ = train.config(train.parse(["--asset", str(DEFAULT_ASSET), "--out", str(tmp_path)]))
+    assert task.asset == DEFAULT_ASSET and task.to_dict()["asset"] == str(DEFAULT_ASSET)
+    with pytest.raises(FileNotFoundError, match="no such USD file"):
+        train.config(train.parse(["--asset", str(tmp_path / "none.usda"), "--out", str(tmp_path)]))
+    with pytest.raises(ValueError, match="--asset is a PPO setting"):
+        train.shac_config(train.parse(["--algo", "shac", "--asset", str(DEFAULT_ASSET), "--out", str(tmp_path)]))
+
+
 def test_bench_task_tiny(tmp_path):
     out = tmp_path / "bench.json"
     rows = bench_task.main(bench_task.parse(["--device", "cpu", "--worlds", "2", "--control-steps", "2",

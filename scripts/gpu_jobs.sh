@@ -6,6 +6,7 @@
 # compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, TARGET=progress, PSPEED, GAMMA; then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (SemiImplicit gradient rows, then the CUDA-parametrised tests; GT, PT, SIM=1),
 # ppodiff (PPO hybrid from scratch, then its refinement and both evaluations; BUDGET, RB, RW, ET),
 # ground (wheels-only for WB s, then hybrid warm-started from it: a ground-first curriculum; BUDGET, TARGET, EW, ET).
+# CAP=1 (energy, ground): train and evaluate under the wheel-power cap (runs/wheel_cap.usda, written on the machine).
 # Outputs go to $OUT; runs/ stays on the machine for the next call.
 # Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
 # and none in folders deeper than two levels, so every job ends by packing $OUT into $OUT/results.tgz and
@@ -60,6 +61,11 @@ sim_bench() {  # the bare simulator on the GPU: MuJoCo eager, then SemiImplicit 
         --grad-worlds 1024 --control-steps 5 --time-budget 15 --json "$OUT/bench_sim_si.json" > "$OUT/bench_sim_si.log" 2>&1
     tail -8 "$OUT/bench_sim_si.log"
 }
+asset=()  # CAP=1: the wheel-power cap at the motor's 1000 1/min top speed (dbee:wheel:powerSpeedLimit, docs/design.md)
+if [ "${CAP:-0}" = 1 ]; then
+    python scripts/edit_asset.py assets/doublebee/doublebee.usda --set left_wheel_joint.dbee:wheel:powerSpeedLimit=1000 \
+        --set right_wheel_joint.dbee:wheel:powerSpeedLimit=1000 --out runs/wheel_cap.usda > /dev/null && asset=(--asset runs/wheel_cap.usda)
+fi
 remaining() {  # seconds left of this call's LIMIT (default 540 s: the call's 600 s less unpacking and packing)
     echo $(( ${LIMIT:-540} - SECONDS ))
 }
@@ -189,13 +195,13 @@ energy)  # issue 4's untried lever: the hybrid policy flies because energy is ch
     init=(); [ "${INIT:-0}" = 1 ] && init=(--init runs/ppo_hybrid/policy.pt)
     timeout $(( ${BUDGET:-380} + 60 )) python scripts/train.py --device cuda --worlds 4096 --iterations 3000 \
         --time-budget ${BUDGET:-380} --checkpoint-every 25 --actuation hybrid --energy-weight ${EW:-0.5} --seed 0 \
-        --target-term ${TARGET:-level} --progress-speed ${PSPEED:-2.0} --gamma ${GAMMA:-0.99} "${init[@]}" --out runs/ppo_hybrid_ew \
+        --target-term ${TARGET:-level} --progress-speed ${PSPEED:-2.0} --gamma ${GAMMA:-0.99} "${init[@]}" "${asset[@]}" --out runs/ppo_hybrid_ew \
         > "$OUT/train_hybrid_ew.log" 2>&1
     mkdir -p "$OUT/ppo_hybrid_ew"; cp runs/ppo_hybrid_ew/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/ppo_hybrid_ew/"
     tail -2 "$OUT/train_hybrid_ew.log"
     for terrain in pyramid single_stair; do
         timeout 60 python scripts/evaluate.py --controller runs/ppo_hybrid_ew/policy.pt --terrain $terrain --worlds 256 \
-            --episodes 256 --device cuda --seed 1 --quiet --out "$OUT/eval/hybrid_ew_$terrain" > "$OUT/eval_ew_$terrain.log" 2>&1
+            --episodes 256 --device cuda --seed 1 --quiet "${asset[@]}" --out "$OUT/eval/hybrid_ew_$terrain" > "$OUT/eval_ew_$terrain.log" 2>&1
         tail -1 "$OUT/eval_ew_$terrain.log"
     done
     ;;
@@ -212,12 +218,12 @@ ground)  # issue 4's ground-first curriculum: wheels-only from scratch for WB s,
     timeout $(( ${BUDGET:-220} + 60 )) python scripts/train.py --device cuda --worlds 4096 --iterations 3000 \
         --time-budget ${BUDGET:-220} --checkpoint-every 25 --actuation hybrid --energy-weight ${EW:-0.05} --seed 0 \
         --target-term ${TARGET:-level} --progress-speed ${PSPEED:-2.0} --gamma ${GAMMA:-0.99} \
-        --init runs/ppo_wheels_only/policy.pt --out runs/ppo_ground > "$OUT/train_ground.log" 2>&1
+        --init runs/ppo_wheels_only/policy.pt "${asset[@]}" --out runs/ppo_ground > "$OUT/train_ground.log" 2>&1
     mkdir -p "$OUT/ppo_ground"; cp runs/ppo_ground/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/ppo_ground/"
     tail -2 "$OUT/train_ground.log"
     for terrain in pyramid single_stair; do
         timeout ${ET:-50} python scripts/evaluate.py --controller runs/ppo_ground/policy.pt --terrain $terrain --worlds 256 \
-            --episodes 256 --device cuda --seed 1 --quiet --out "$OUT/eval/ground_$terrain" > "$OUT/eval_ground_$terrain.log" 2>&1
+            --episodes 256 --device cuda --seed 1 --quiet "${asset[@]}" --out "$OUT/eval/ground_$terrain" > "$OUT/eval_ground_$terrain.log" 2>&1
         tail -1 "$OUT/eval_ground_$terrain.log"
     done
     ;;

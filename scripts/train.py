@@ -98,7 +98,12 @@ def init_neutral_actions(init: Path, actuation: str) -> tuple[int, ...]:
     run_config = init.parent / "config.json"
     if not run_config.is_file():
         return ()
-    source = json.loads(run_config.read_text()).get("config", {}).get("task", {}).get("actuation")
+    try:
+        source = json.loads(run_config.read_text()).get("config", {}).get("task", {}).get("actuation")
+    except json.JSONDecodeError as error:
+        message = (f"--init {init}: {run_config} is not valid JSON ({error.msg}); it says which actuation the "
+                   "policy was trained under: repair it, or move it away to start no action at 0")  # fmt: skip
+        raise ValueError(message) from error
     if source is None:
         return ()
     neutral = newly_enabled_actions(source, actuation)

@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 import urllib.request
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -332,6 +333,7 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
         assert "<html" in page.lower(), f"play.py served no page on {port} (exit {server.poll()}): {log.read_text()}"
         # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
         # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
+        shares, started = [], time.perf_counter()
         for attempt, budget_ms in enumerate((8000, 25000, 60000)):
             shot = tmp_path / f"viser_{attempt}.png"
             profile = tmp_path / f"profile{attempt}"
@@ -348,8 +350,12 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
                 pytest.skip("headless Chromium hung for 180 s rendering the viser page (software WebGL, loaded CPU)")
             assert shot.is_file(), "Chromium wrote no screenshot"
             pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)
-            if _drawn_share(pixels) > 0.2:
+            shares.append(_drawn_share(pixels))
+            if shares[-1] > 0.2:
                 break
+        if len(shares) > 1:  # the suite's slowest test when this happens (135 s in one CI run, 18 s alone)
+            warnings.warn(f"viser screenshot: {len(shares)} Chromium runs in {time.perf_counter() - started:.0f} s, "
+                          f"drawn shares {[round(s, 3) for s in shares]}", stacklevel=1)  # fmt: skip
     finally:
         server.terminate()
         try:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dbee.asset import load_robot_params, open_stage
+from dbee.evaluation import write_json_atomic
 from dbee.learning.runlog import per_step_terms, read_log
 from dbee.sim import DEFAULT_ASSET
 
@@ -47,7 +48,7 @@ def main(args: Args) -> int:
     for run, terms in rows.items():
         print(f"{run:40s} {terms['steps']:6.0f} " + " ".join(f"{terms.get(n, float('nan')):8.3f}" for n in names))
     if args.json is not None:
-        args.json.write_text(json.dumps({"last": args.last, "per_step": rows}, indent=2))
+        write_json_atomic(args.json, {"last": args.last, "per_step": rows})
     return 0
 
 

@@ -174,9 +174,11 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
                       critic_warmup=pick(args.critic_warmup, 0, 10),
                       actor_learning_rate=pick(args.actor_learning_rate, 1.0e-3, 1.0e-4),
                       init_std=pick(args.init_std, 0.3, 0.05))  # fmt: skip
+    neutral = () if init is None else init_neutral_actions(init, args.actuation)
     return diff, ShacTrainConfig(shac=shac, seed=args.seed, iterations=args.iterations,
                                  time_budget_s=args.time_budget, checkpoint_every=args.checkpoint_every,
-                                 out=args.out, resume=args.resume, init=init)  # fmt: skip
+                                 out=args.out, resume=args.resume, init=init,
+                                 init_neutral_actions=neutral)  # fmt: skip
 
 
 def main_shac(args: Args) -> int:

@@ -176,11 +176,25 @@ def load_actor(alg, path: Path, neutral_actions: tuple[int, ...] = ()) -> None:
                                  f"{tuple(target[key].shape)}; the policy was trained with another observation "
                                  f"(--observation) or actuation, or other network sizes")  # fmt: skip
         getattr(actor, part).load_state_dict({k: v.to(target[k].device) for k, v in given.items()})
-    if neutral_actions:
-        last = [m for m in actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
-        with torch.no_grad():
-            last.weight[list(neutral_actions)] = 0.0
-            last.bias[list(neutral_actions)] = 0.0
+    zero_outputs(actor.mlp, neutral_actions)
+
+
+def zero_outputs(mlp: torch.nn.Module, outputs: tuple[int, ...]) -> None:
+    """Make ``mlp``'s listed outputs 0 for every input: their rows of the last linear layer (weight and bias)
+    zeroed. Works on a plain module and on a TorchScript one (:func:`export_jit`'s ``mlp``) alike."""
+    if not outputs:
+        return
+    named = list(mlp.named_parameters())
+    weights = [p for n, p in named if n.endswith("weight") and p.dim() == 2]
+    biases = [p for n, p in named if n.endswith("bias") and p.dim() == 1]
+    if not weights or not biases or weights[-1].shape[0] != biases[-1].shape[0]:
+        raise ValueError("zero_outputs: the network's last layer is not a linear layer with a bias")
+    bad = [i for i in outputs if not 0 <= i < weights[-1].shape[0]]
+    if bad:
+        raise ValueError(f"outputs {bad}: the network has {weights[-1].shape[0]} outputs")
+    with torch.no_grad():
+        weights[-1][list(outputs)] = 0.0
+        biases[-1][list(outputs)] = 0.0
 
 
 def _gather_ranks(ctx: distributed.DistContext, losses: dict, episode_logs: list[dict], ret_sum: torch.Tensor,

@@ -32,7 +32,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from dbee.learning.ppo import TrainingDivergedError, _atomic_torch_save, _atomic_write
+from dbee.learning.ppo import TrainingDivergedError, _atomic_torch_save, _atomic_write, zero_outputs
 from dbee.provenance import record
 
 
@@ -77,6 +77,17 @@ class ShacTrainConfig:
     out: Path = Path("runs/shac")
     resume: bool = False
     init: Path | None = None  # TorchScript policy (obs -> mean action) to refine; None: train from scratch
+    # refinement from a policy whose run held some actuators at their neutral (e.g. wheels-only refined as
+    # hybrid): those outputs were never trained, so they start at 0 (rotors off, tilts level) in both the actor
+    # and the anchor it is pulled towards, as in PPO's TrainConfig.init_neutral_actions
+    init_neutral_actions: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.init_neutral_actions and self.init is None:
+            raise ValueError("init_neutral_actions is for refinement: give init (--init POLICY.pt) too")
+        bad = [i for i in self.init_neutral_actions if not 0 <= i < 6]
+        if bad:
+            raise ValueError(f"init_neutral_actions {bad}: action indices are 0..5 (dbee.actuation.ACTION_GROUPS)")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -191,7 +202,8 @@ class Critic(nn.Module):
 class ShacLearner:
     """Actor, critic, target critic and optimisers; :meth:`iteration` runs one window (see the module doc)."""
 
-    def __init__(self, cfg: ShacConfig, obs_size: int, action_size: int, device: torch.device, init: Path | None):
+    def __init__(self, cfg: ShacConfig, obs_size: int, action_size: int, device: torch.device, init: Path | None,
+                 neutral_actions: tuple[int, ...] = ()):  # fmt: skip
         self.cfg, self.device = cfg, device
         if init is not None:
             init = Path(init)
@@ -205,7 +217,11 @@ class ShacLearner:
             if probe.shape != (2, action_size):
                 raise ValueError(f"--init {init}: maps {obs_size} observations to {tuple(probe.shape[1:])}, "
                                  f"expected ({action_size},); was it trained on this observation layout?")  # fmt: skip
+            for policy in (self.actor, self.anchor):  # export_jit's layout: obs_normalizer, then mlp
+                zero_outputs(getattr(policy, "mlp", policy), neutral_actions)
             self.update_actor_normalizer = False  # the policy's own statistics stay as trained
+        elif neutral_actions:
+            raise ValueError("neutral_actions is for refinement: give init (a TorchScript policy.pt) too")
         else:
             self.actor = MlpActor(obs_size, action_size, cfg.actor_hidden).to(device)
             self.anchor = None
@@ -358,7 +374,7 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     device = env.torch_device
-    learner = ShacLearner(cfg.shac, env.observation_size, 6, device, cfg.init)
+    learner = ShacLearner(cfg.shac, env.observation_size, 6, device, cfg.init, cfg.init_neutral_actions)
     checkpoint = out / "checkpoint.pt"
     env_steps, wall_before = 0, 0.0
     if cfg.resume:

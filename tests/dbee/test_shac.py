@@ -5,8 +5,16 @@ import math
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
-from dbee.learning.shac import Normalizer, ShacConfig, ShacLearner, td_lambda_targets, window_return
+from dbee.learning.shac import (
+    Normalizer,
+    ShacConfig,
+    ShacLearner,
+    ShacTrainConfig,
+    td_lambda_targets,
+    window_return,
+)
 
 
 def test_window_return_hand_example():
@@ -114,3 +122,40 @@ def test_shac_learner_skips_a_non_finite_gradient():
     assert row["grad/nonfinite_fraction"] > 0.0
     assert row["grad/skipped_total"] == 1
     assert all(torch.equal(a, b) for a, b in zip(before, learner.actor_params, strict=True))
+
+
+class _ExportedPolicy(nn.Module):
+    """export_jit's layout: an observation normaliser, then the MLP."""
+
+    def __init__(self):
+        super().__init__()
+        self.obs_normalizer = nn.Identity()
+        self.mlp = nn.Sequential(nn.Linear(3, 8), nn.ELU(), nn.Linear(8, 6))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.obs_normalizer(obs))
+
+
+def test_refinement_starts_untrained_actions_at_their_neutral(tmp_path):
+    """Refining a policy whose run held actions 2..5 at their neutral (wheels-only refined as hybrid): those
+    outputs start at 0 in the actor and in the anchor it is pulled towards; the others keep their values."""
+    torch.manual_seed(0)
+    policy = torch.jit.script(_ExportedPolicy())
+    path = tmp_path / "policy.pt"
+    policy.save(str(path))
+    obs = torch.randn(16, 3)
+    original = policy(obs).detach()
+    assert original[:, 2:].abs().min() > 0.0  # the check below would hold trivially otherwise
+    learner = ShacLearner(ShacConfig(), 3, 6, torch.device("cpu"), init=path, neutral_actions=(2, 3, 4, 5))
+    for net in (learner.actor, learner.anchor):
+        out = net(obs).detach()
+        assert torch.equal(out[:, 2:], torch.zeros(16, 4))
+        torch.testing.assert_close(out[:, :2], original[:, :2])
+    with pytest.raises(ValueError, match="neutral_actions is for refinement"):
+        ShacLearner(ShacConfig(), 3, 6, torch.device("cpu"), init=None, neutral_actions=(2,))
+    with pytest.raises(ValueError, match="has 6 outputs"):
+        ShacLearner(ShacConfig(), 3, 6, torch.device("cpu"), init=path, neutral_actions=(6,))
+    with pytest.raises(ValueError, match="init_neutral_actions is for refinement"):
+        ShacTrainConfig(init_neutral_actions=(2,))
+    with pytest.raises(ValueError, match=r"init_neutral_actions \[7\]"):
+        ShacTrainConfig(init=path, init_neutral_actions=(7,))

@@ -128,6 +128,8 @@ def test_warm_start_from_another_actuation(tmp_path):
     assert (cfg.init, cfg.init_neutral_actions) == (source / "policy.pt", (2, 3, 4, 5))
     _, cfg = train.config(train.parse(["--init", str(source), "--actuation", "wheels_only", "--out", str(tmp_path)]))
     assert cfg.init_neutral_actions == ()
+    refine = train.parse(["--algo", "refine", "--init", str(source), "--out", str(tmp_path / "refine")])
+    assert train.shac_config(refine)[1].init_neutral_actions == (2, 3, 4, 5)  # refinement too
     (source / "config.json").write_text("{broken")
     with pytest.raises(ValueError, match="not valid JSON"):
         train.config(train.parse(["--init", str(source), "--out", str(tmp_path)]))

@@ -3,7 +3,7 @@
 #   . /tmp/dbee-gpu/env.sh && DBEE_COMMIT=<c> . scripts/gpu_env.sh && bash scripts/gpu_jobs.sh JOB
 # JOB: a, b (this session's plan: a = hybrid + propellers-only trainings, b = wheels-only + evaluations +
 # 16384-world benchmark), train (the three actuation modes at once; BUDGET, EVAL=1), eval, benchall, bench, refine (RB, RW),
-# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, TARGET=progress, PSPEED, GAMMA; then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (SemiImplicit gradient rows, then the CUDA-parametrised tests; GT, PT, SIM=1),
+# compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, TARGET=progress, PSPEED, GAMMA; then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (SemiImplicit gradient rows, then the CUDA-parametrised tests in three shards at once; GT, PT, SIM=1),
 # ppodiff (PPO hybrid from scratch, then its refinement and both evaluations; BUDGET, RB, RW, ET),
 # ground (wheels-only for WB s, then hybrid warm-started from it: a ground-first curriculum; BUDGET, TARGET, EW, ET).
 # CAP=1 (energy, ground): train and evaluate under the wheel-power cap (runs/wheel_cap.usda, written on the machine).
@@ -75,14 +75,25 @@ grad_rows() {  # TIMEOUT: forward + backward of one SemiImplicit control step at
         --grad-worlds 256 1024 --control-steps 5 --time-budget 10 --json "$OUT/bench_sim_grad.json" > "$OUT/bench_sim_grad.log" 2>&1
     tail -8 "$OUT/bench_sim_grad.log"
 }
-cuda_tests() {  # TIMEOUT: the CUDA-parametrised tests, from outside the tree (./dbee lacks dbee.kernels; gpu_env.sh's
-    # layout has it); without pymavlink in the bundle (gpu_bundle.py's --extra), the modules that import it are left out
-    local here=$PWD skip=()
-    python -c "import pymavlink" 2>/dev/null || skip=(--ignore="$here/tests/dbee/deploy" --ignore="$here/tests/dbee/sysid"
-                                                       --ignore="$here/tests/scripts/test_deploy_scripts.py")
-    (cd /tmp && timeout "$1" python -m pytest -v -rfE -k cuda -p no:cacheprovider --durations=15 "${skip[@]}" \
-        "$here/tests" > "$OUT/pytest_cuda.log" 2>&1)
-    grep -c PASSED "$OUT/pytest_cuda.log"; grep -E "FAILED|ERROR" "$OUT/pytest_cuda.log" | head -20; tail -8 "$OUT/pytest_cuda.log"
+cuda_tests() {  # TIMEOUT: the CUDA-parametrised tests (~108), from outside the tree (./dbee lacks dbee.kernels;
+    # gpu_env.sh's layout has it), in three shards at once: a fresh machine spends most of the time compiling
+    # (13 tests in 170 s on 2026-12-15), and Warp builds each module in a per-process folder it renames into the
+    # cache, so concurrent processes are safe. Without pymavlink in the bundle (gpu_bundle.py's --extra), the
+    # modules that import it would be left out; none of them has a CUDA parameter.
+    local here=$PWD t=$here/tests i pids=()
+    local shards=("$t/dbee/test_sim.py" "$t/kernels $t/dbee/test_actuation.py $t/dbee/test_asset.py"
+                  "$t/tasks $t/dbee/test_capture.py $t/dbee/test_differentiable.py $t/dbee/test_gradients.py")
+    for i in 0 1 2; do
+        # shellcheck disable=SC2086  # a shard is several paths
+        (cd /tmp && timeout "$1" python -m pytest -v -rfE -k cuda -p no:cacheprovider --durations=10 ${shards[$i]} \
+            > "$OUT/pytest_cuda_$i.log" 2>&1) &
+        pids+=($!)
+    done
+    wait "${pids[@]}"
+    for i in 0 1 2; do
+        echo "shard $i: $(grep -c PASSED "$OUT/pytest_cuda_$i.log") passed"
+        grep -E "^(FAILED|ERROR)" "$OUT/pytest_cuda_$i.log" | head -10; tail -1 "$OUT/pytest_cuda_$i.log"
+    done
 }
 refine_and_evaluate() {  # refinement of runs/ppo_hybrid (RB s, RW energy weight, RH horizon), then both evaluated
     timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda \
@@ -169,7 +180,7 @@ found)  # issue 2's last items: the SemiImplicit gradient rows (GT s; SIM=1 adds
     # CUDA half of the tests (PT s), which reuse the kernels the benchmark compiled
     [ "${SIM:-0}" = 1 ] && sim_bench
     grad_rows ${GT:-170}
-    cuda_tests ${PT:-360}
+    cuda_tests ${PT:-$(remaining)}  # the rest of the call by default
     ;;
 refine)
     refine_and_evaluate

@@ -80,7 +80,8 @@ cuda_tests() {  # TIMEOUT: the CUDA-parametrised tests (~108), from outside the 
     # (13 tests in 170 s on 2026-12-15), and Warp builds each module in a per-process folder it renames into the
     # cache, so concurrent processes are safe. Without pymavlink in the bundle (gpu_bundle.py's --extra), the
     # modules that import it would be left out; none of them has a CUDA parameter.
-    local here=$PWD t=$here/tests i pids=()
+    local here=$PWD i pids=()
+    local t=$here/tests
     local shards=("$t/dbee/test_sim.py" "$t/kernels $t/dbee/test_actuation.py $t/dbee/test_asset.py"
                   "$t/tasks $t/dbee/test_capture.py $t/dbee/test_differentiable.py $t/dbee/test_gradients.py")
     for i in 0 1 2; do

@@ -328,12 +328,14 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
     log = tmp_path / "play.log"
     with log.open("w") as sink:  # a file, not a pipe nobody reads: a full pipe would stall the server
         server = subprocess.Popen(command, stdout=sink, stderr=subprocess.STDOUT)
+    launched = time.perf_counter()
     try:
         page = _wait_for_page(port, 120.0)
+        served_s = time.perf_counter() - launched
         assert "<html" in page.lower(), f"play.py served no page on {port} (exit {server.poll()}): {log.read_text()}"
         # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
         # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
-        shares, started = [], time.perf_counter()
+        shares, chromium_s = [], []
         for attempt, budget_ms in enumerate((8000, 25000, 60000)):
             shot = tmp_path / f"viser_{attempt}.png"
             profile = tmp_path / f"profile{attempt}"
@@ -342,8 +344,10 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
                      "--disable-background-networking", "--disable-component-update", "--disable-sync",
                      f"--user-data-dir={profile}", "--window-size=1280,900", f"--virtual-time-budget={budget_ms}",
                      f"--screenshot={shot}"]  # fmt: skip
+            started = time.perf_counter()
             try:
                 subprocess.run([CHROMIUM, *flags, f"http://127.0.0.1:{port}/"], capture_output=True, timeout=180)
+                chromium_s.append(time.perf_counter() - started)
             except subprocess.TimeoutExpired:
                 # Seen on a loaded 2-core CI machine: software WebGL stalled. The page was served (asserted
                 # above); a hung browser says nothing about it, so skip rather than fail main.
@@ -353,9 +357,11 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
             shares.append(_drawn_share(pixels))
             if shares[-1] > 0.2:
                 break
-        if len(shares) > 1:  # the suite's slowest test when this happens (135 s in one CI run, 18 s alone)
-            warnings.warn(f"viser screenshot: {len(shares)} Chromium runs in {time.perf_counter() - started:.0f} s, "
-                          f"drawn shares {[round(s, 3) for s in shares]}", stacklevel=1)  # fmt: skip
+        # It took 16-20 s alone and 88-135 s in some CI runs, the slowest test there; say where the time went
+        if len(shares) > 1 or served_s + sum(chromium_s) > 60.0:
+            warnings.warn(f"viser screenshot: page served after {served_s:.0f} s, Chromium runs "
+                          f"{[round(t) for t in chromium_s]} s, drawn shares {[round(s, 3) for s in shares]}",
+                          stacklevel=1)  # fmt: skip
     finally:
         server.terminate()
         try:

@@ -113,11 +113,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.critic_warmup < 0:
             raise ValueError(f"critic_warmup {self.critic_warmup}: must be >= 0 iterations")
-        if self.init_neutral_actions and self.init is None:
-            raise ValueError("init_neutral_actions is for a warm start: give init (--init POLICY.pt) too")
-        bad = [i for i in self.init_neutral_actions if not 0 <= i < 6]
-        if bad:
-            raise ValueError(f"init_neutral_actions {bad}: action indices are 0..5 (dbee.actuation.ACTION_GROUPS)")
+        check_neutral_actions(self.init_neutral_actions, self.init, "a warm start")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -177,6 +173,15 @@ def load_actor(alg, path: Path, neutral_actions: tuple[int, ...] = ()) -> None:
                                  f"(--observation) or actuation, or other network sizes")  # fmt: skip
         getattr(actor, part).load_state_dict({k: v.to(target[k].device) for k, v in given.items()})
     zero_outputs(actor.mlp, neutral_actions)
+
+
+def check_neutral_actions(neutral_actions: tuple[int, ...], init: Path | None, purpose: str) -> None:
+    """A run's ``init_neutral_actions``: only with a policy to start from, and only the 6 action indices."""
+    if neutral_actions and init is None:
+        raise ValueError(f"init_neutral_actions is for {purpose}: give init (--init POLICY.pt) too")
+    bad = [i for i in neutral_actions if not 0 <= i < 6]
+    if bad:
+        raise ValueError(f"init_neutral_actions {bad}: action indices are 0..5 (dbee.actuation.ACTION_GROUPS)")
 
 
 def zero_outputs(mlp: torch.nn.Module, outputs: tuple[int, ...]) -> None:

@@ -32,7 +32,13 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from dbee.learning.ppo import TrainingDivergedError, _atomic_torch_save, _atomic_write, zero_outputs
+from dbee.learning.ppo import (
+    TrainingDivergedError,
+    _atomic_torch_save,
+    _atomic_write,
+    check_neutral_actions,
+    zero_outputs,
+)
 from dbee.provenance import record
 
 
@@ -83,11 +89,7 @@ class ShacTrainConfig:
     init_neutral_actions: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
-        if self.init_neutral_actions and self.init is None:
-            raise ValueError("init_neutral_actions is for refinement: give init (--init POLICY.pt) too")
-        bad = [i for i in self.init_neutral_actions if not 0 <= i < 6]
-        if bad:
-            raise ValueError(f"init_neutral_actions {bad}: action indices are 0..5 (dbee.actuation.ACTION_GROUPS)")
+        check_neutral_actions(self.init_neutral_actions, self.init, "refinement")
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -351,7 +351,10 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
             except subprocess.TimeoutExpired:
                 # Seen on a loaded 2-core CI machine: software WebGL stalled. The page was served (asserted
                 # above); a hung browser says nothing about it, so skip rather than fail main.
-                pytest.skip("headless Chromium hung for 180 s rendering the viser page (software WebGL, loaded CPU)")
+                pytest.skip(
+                    f"headless Chromium hung for 180 s rendering the viser page (software WebGL, loaded CPU; "
+                    f"page served after {served_s:.0f} s, earlier Chromium runs {[round(t) for t in chromium_s]} s)"
+                )
             assert shot.is_file(), "Chromium wrote no screenshot"
             pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)
             shares.append(_drawn_share(pixels))

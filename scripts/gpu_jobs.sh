@@ -78,8 +78,8 @@ grad_rows() {  # TIMEOUT: forward + backward of one SemiImplicit control step at
 cuda_tests() {  # TIMEOUT: the CUDA-parametrised tests (~108), from outside the tree (./dbee lacks dbee.kernels;
     # gpu_env.sh's layout has it), in three shards at once: a fresh machine spends most of the time compiling
     # (13 tests in 170 s on 2026-12-15), and Warp builds each module in a per-process folder it renames into the
-    # cache, so concurrent processes are safe. Without pymavlink in the bundle (gpu_bundle.py's --extra), the
-    # modules that import it would be left out; none of them has a CUDA parameter.
+    # cache, so concurrent processes are safe. The shards name the 13 files that use the `device` fixture
+    # (2026-12-21): a new file with a CUDA parameter must join one. The deploy and sysid modules have none.
     local here=$PWD i pids=()
     local t=$here/tests
     local shards=("$t/dbee/test_sim.py" "$t/kernels $t/dbee/test_actuation.py $t/dbee/test_asset.py"

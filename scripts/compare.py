@@ -3,26 +3,28 @@
     python scripts/compare.py --algos ppo shac refine --seeds 3 --device cuda --init runs/ppo_hybrid/policy.pt \\
         --budget 120 --out runs/compare
 
-Every (algorithm, seed) trains with ``scripts/train.py`` for ``--budget`` seconds of wall time on the same
-terrain (default: the single 0.10 m stair, goal 2 m), then its final policy is evaluated by
-``scripts/evaluate.py`` on the MuJoCo stair task (the task PPO trains on; ±20 % randomisation; the same
-evaluation seed for all). ``refine`` starts from ``--init`` (a converged PPO policy), which is evaluated too
-(row ``init``). Writes OUT/compare.json (every run's config, training summary and evaluation; means and
-standard deviations per algorithm; the commands) and OUT/compare.png (training-time success, energy and
-return against wall time and env steps, each algorithm's own training statistics: PPO's on the MuJoCo task,
-SHAC's and refinement's on the differentiable task). Runs whose ``summary.json`` exists are reused, so a
-comparison that outlasts one session continues where it stopped.
+Every (algorithm, seed) trains with ``scripts/train.py`` (a subprocess) for ``--budget`` seconds of wall time on the
+same terrain (default: the single 0.10 m stair, goal 2 m), then its final policy is evaluated by
+``scripts/evaluate.py``'s ``main`` in this process on the MuJoCo stair task (the task PPO trains on; ±20 %
+randomisation; the same evaluation seed for all). ``refine`` starts from ``--init`` (a converged PPO policy), which
+is evaluated too (row ``init``). Writes OUT/compare.json (every run's config, training summary and evaluation; means
+and standard deviations per algorithm; the commands) and OUT/compare.png (training-time success, energy and return
+against wall time and env steps, each algorithm's own training statistics: PPO's on the MuJoCo task, SHAC's and
+refinement's on the differentiable task). Runs whose ``summary.json`` exists are reused, so a comparison that
+outlasts one session continues where it stopped.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import shlex
 import subprocess
 import sys
+import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -74,19 +76,35 @@ def train_command(args: Args, algo: str, seed: int, out: Path) -> list[str]:
     return cmd + list(args.extra.get(algo, []))
 
 
-def eval_command(args: Args, policy: Path, out: Path) -> list[str]:
-    return [sys.executable, str(SCRIPTS / "evaluate.py"), "--controller", str(policy), "--terrain", args.terrain,
-            "--worlds", str(args.eval_worlds), "--episodes", str(args.eval_episodes), "--device", args.device,
-            "--seed", str(args.eval_seed), "--episode-length", str(args.eval_episode_length), "--out", str(out),
-            "--quiet"]  # fmt: skip
+def eval_argv(args: Args, policy: Path, out: Path) -> list[str]:
+    """scripts/evaluate.py's arguments for one policy."""
+    return ["--controller", str(policy), "--terrain", args.terrain, "--worlds", str(args.eval_worlds),
+            "--episodes", str(args.eval_episodes), "--device", args.device, "--seed", str(args.eval_seed),
+            "--episode-length", str(args.eval_episode_length), "--out", str(out), "--quiet"]  # fmt: skip
 
 
 def evaluate_policy(args: Args, policy: Path, out: Path, log: Path) -> dict | None:
+    """scripts/evaluate.py's ``main`` on ``policy``, in this process (its output appended to ``log``).
+
+    In-process because a subprocess paid ~10 s of imports and ~8 s of first task build per policy
+    (2026-12-21, CPU); the second evaluation in one process took 2 s. Training stays in subprocesses."""
     summary = out / "summary.json"
     if not summary.is_file():
-        code = _run(eval_command(args, policy, out), log)
+        import evaluate  # scripts/ is on sys.path: this file's folder
+
+        argv = eval_argv(args, policy, out)
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with log.open("a") as f:
+            f.write("$ " + shlex.join([sys.executable, str(SCRIPTS / "evaluate.py"), *argv]) + "\n")
+            f.flush()
+            try:
+                with contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+                    code = evaluate.main(evaluate.parse_args(argv))
+            except Exception as error:  # one failed evaluation must not lose the other runs of the comparison
+                traceback.print_exc(file=f)
+                code = f"{type(error).__name__}: {error}"
         if not summary.is_file():
-            print(f"evaluation of {policy} exited {code} without a summary; see {log}", flush=True)
+            print(f"evaluation of {policy} ended ({code}) without a summary; see {log}", flush=True)
             return None
     data = json.loads(summary.read_text())
     keep = ("episodes", "success_rate", "energy_j_mean", "success_energy_j_mean", "power_w_mean",

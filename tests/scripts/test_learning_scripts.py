@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -187,6 +188,17 @@ def test_shac_refine_and_compare(tmp_path):
     assert all(r["evaluation"]["episodes"] == 1 and r["training"]["env_steps"] >= 1 for r in result["runs"])
     assert result["init_evaluation"]["episodes"] == 1 and set(result["summary"]) == {"shac", "refine"}
     assert (out / "compare.png").stat().st_size > 10_000
+    # An evaluation that fails (here: --init is no policy) is reported and the comparison still completes.
+    again = tmp_path / "again"
+    shutil.copytree(out / "shac_seed0", again / "shac_seed0")  # trained and evaluated: reused
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a TorchScript file")
+    args = compare.parse(["--algos", "shac", "--seeds", "1", "--device", "cpu", "--init", str(garbage),
+                          "--out", str(again)])  # fmt: skip
+    assert compare.main(args) == 0
+    result = json.loads((again / "compare.json").read_text())
+    assert result["init_evaluation"] is None and result["runs"][0]["evaluation"]["episodes"] == 1
+    assert "evaluate.py: error" in (again / "compare.log").read_text()
 
 
 def test_plot_ablation_from_training_logs(tmp_path):

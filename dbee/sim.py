@@ -674,7 +674,14 @@ class Simulator:
         )
         if self.collision is not None:
             self.collision.collide(phys_in, contacts)
+        tape = active_tape()
+        scopes = len(tape.scopes) if tape is not None else 0
         self.solver.step(phys_in, state_out.physics, self.control, contacts, dt)
+        if tape is not None:
+            # SemiImplicit wraps its step in wp.ScopedTimer, which records a scope on an active tape; Warp uses
+            # scopes only to draw a tape, and ending one scans them all. Over a 60 ms rollout (1200 steps) the
+            # scans took 2 s of 4.9 s (CPU, 2026-12-21). The step's own scopes are balanced: forget them.
+            del tape.scopes[scopes:]
 
     def control_step(self) -> None:
         """One control period of physics, launched eagerly (no graph of its own): for callers that capture
@@ -759,6 +766,12 @@ class Simulator:
                 f"simulation diverged in {len(bad)} world(s), first {bad[:8].tolist()}: reduce physics_dt or "
                 "check the asset's gains against docs/design.md"
             )
+
+
+def active_tape() -> wp.Tape | None:
+    """The ``wp.Tape`` recording now, or None (Warp keeps it on its runtime; no public accessor in 1.19)."""
+    runtime = getattr(getattr(getattr(wp, "_src", None), "context", None), "runtime", None)
+    return getattr(runtime, "tape", None)
 
 
 @dataclass

@@ -111,7 +111,11 @@ def test_initial_state_gradient_is_the_ballistic_lever(grad_sim, buffers):
     grad_sim.reset(base_position=(0.0, 0.0, 0.5), command=command)
     start = grad_sim.state
     tape = wp.Tape()
+    tape.record_scope_begin("caller")
     _, _, loss = loss_and_commands(grad_sim, buffers, command, axis=2, tape=tape)
+    tape.record_scope_end()
+    # The solver's per-step scopes are forgotten (Simulator.physics_step), the caller's kept
+    assert [name for _, name, _ in tape.scopes] == ["caller", None]
     tape.backward(loss)
     # A rigid translation moves every body's COM velocity alike: the directional derivative sums them.
     grad = float(start.physics.body_qd.grad.numpy()[:, 2].sum())

@@ -279,6 +279,19 @@ def _drawn_share(pixels: np.ndarray) -> float:
     return float((scene < 245).any(axis=-1).mean())
 
 
+def _cpu_seconds(pid: int | None = None, children: bool = False) -> float:
+    """CPU time [s] used so far by this process (all its threads), by its children waited for (``children``),
+    or by process ``pid`` (0.0 once it is gone)."""
+    if pid is None:
+        t = os.times()
+        return t.children_user + t.children_system if children else t.user + t.system
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
+
 def _wait_for_page(port: int, seconds: float = 60.0) -> str:
     deadline, page = time.monotonic() + seconds, ""
     while time.monotonic() < deadline and not page:
@@ -336,6 +349,17 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
         # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
         # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
         shares, chromium_s = [], []
+        # Where the CPU goes while Chromium runs (it took 16-20 s alone and 88-187 s in some suites): this
+        # process (threads earlier tests may have left), the play.py server, and the load average
+        cpu_before = (_cpu_seconds(), _cpu_seconds(server.pid), _cpu_seconds(children=True), time.perf_counter())
+
+        def cpu_report() -> str:
+            wall = time.perf_counter() - cpu_before[3]
+            return (f"over {wall:.0f} s the test process used {_cpu_seconds() - cpu_before[0]:.0f} s of CPU, "
+                    f"play.py {_cpu_seconds(server.pid) - cpu_before[1]:.0f} s, the finished Chromium runs "
+                    f"{_cpu_seconds(children=True) - cpu_before[2]:.0f} s; load average "
+                    f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")  # fmt: skip
+
         for attempt, budget_ms in enumerate((8000, 25000, 60000)):
             shot = tmp_path / f"viser_{attempt}.png"
             profile = tmp_path / f"profile{attempt}"
@@ -353,7 +377,8 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
                 # above); a hung browser says nothing about it, so skip rather than fail main.
                 pytest.skip(
                     f"headless Chromium hung for 180 s rendering the viser page (software WebGL, loaded CPU; "
-                    f"page served after {served_s:.0f} s, earlier Chromium runs {[round(t) for t in chromium_s]} s)"
+                    f"page served after {served_s:.0f} s, earlier Chromium runs {[round(t) for t in chromium_s]} s; "
+                    f"{cpu_report()})"
                 )
             assert shot.is_file(), "Chromium wrote no screenshot"
             pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)
@@ -363,7 +388,8 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
         # It took 16-20 s alone and 88-135 s in some CI runs, the slowest test there; say where the time went
         if len(shares) > 1 or served_s + sum(chromium_s) > 60.0:
             warnings.warn(f"viser screenshot: page served after {served_s:.0f} s, Chromium runs "
-                          f"{[round(t) for t in chromium_s]} s, drawn shares {[round(s, 3) for s in shares]}",
+                          f"{[round(t) for t in chromium_s]} s, drawn shares {[round(s, 3) for s in shares]}; "
+                          f"{cpu_report()}",
                           stacklevel=1)  # fmt: skip
     finally:
         server.terminate()

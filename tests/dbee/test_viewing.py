@@ -312,6 +312,12 @@ def test_viser_page_is_served_and_takes_the_world_selection(played):
     worker.start()
     try:
         assert "<html" in _wait_for_page(port, 30.0).lower()
+        # The first frame first: with a cold kernel cache the viewer's kernels compile on it (over 10 s on
+        # 2 cores, 2026-12-21), and the selection below is applied from a frame on
+        deadline = time.monotonic() + 180.0
+        while view.last is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert view.last is not None, "the viewer drew no frame in 180 s"
         # The world selection, as the page's dropdown hands it over: world 1 shown, its plots refilled.
         view._requested = "1"
         deadline = time.monotonic() + 10.0

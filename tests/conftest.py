@@ -6,13 +6,19 @@ per device and forward configuration, and reset it between tests: the default Si
 solver of docs/design.md's decision, MuJoCo-Warp at 1 ms) and Featherstone at 5e-4 s, which stays
 available. The gradient tests build one small SemiImplicit simulator.
 
-Set ``DBEE_WARP_CACHE`` to a folder to use it as Warp's kernel cache (e.g. ``DBEE_WARP_CACHE=$(mktemp -d)``
-for a cold-cache run); ``DBEE_DATA`` points at the measured data (default ``../shared/data``).
+A session of 100 tests or more starts ``tests/warm_kernels.py`` beside it, to compile on the second core what
+the suite reaches late. Set ``DBEE_WARP_CACHE`` to a folder to use it as Warp's kernel cache (e.g.
+``DBEE_WARP_CACHE=$(mktemp -d)`` for a cold-cache run); ``DBEE_DATA`` points at the measured data (default
+``../shared/data``).
 """
 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 import warp as wp
 
@@ -28,6 +34,33 @@ from dbee.calibration import DATA_ENV, data_dir  # noqa: E402
 from dbee.sim import SimConfig, Simulator  # noqa: E402
 
 DEVICES = ["cpu"] + (["cuda"] if wp.is_cuda_available() else [])
+
+# A second process compiles the CPU kernels that the suite reaches late (tests/warm_kernels.py), for sessions
+# of at least this many tests; DBEE_WARM_KERNELS=0 turns it off. With an empty kernel cache on 2 cores the
+# whole suite took 837 s without it and 722 s with it (2026-12-21); nothing in the suite depends on it.
+WARM_KERNELS_MIN_TESTS = 100
+_warm_kernels: subprocess.Popen | None = None
+
+
+def pytest_collection_finish(session) -> None:
+    global _warm_kernels
+    if len(session.items) < WARM_KERNELS_MIN_TESTS or os.environ.get("DBEE_WARM_KERNELS", "1") == "0":
+        return
+    log = Path(tempfile.gettempdir()) / f"dbee-warm-kernels-{os.getpid()}.log"
+    script = Path(__file__).with_name("warm_kernels.py")
+    with log.open("w") as sink:  # a file: a pipe nobody reads would stall it
+        _warm_kernels = subprocess.Popen([sys.executable, str(script)], stdout=sink, stderr=subprocess.STDOUT)
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    if _warm_kernels is not None and _warm_kernels.poll() is None:
+        _warm_kernels.terminate()
+        try:
+            _warm_kernels.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            _warm_kernels.kill()
+
+
 WORLD_COUNT = 4  # worlds of the shared simulator: enough to check that worlds do not interact
 
 

@@ -86,8 +86,8 @@ def eval_argv(args: Args, policy: Path, out: Path) -> list[str]:
 def evaluate_policy(args: Args, policy: Path, out: Path, log: Path) -> dict | None:
     """scripts/evaluate.py's ``main`` on ``policy``, in this process (its output appended to ``log``).
 
-    In-process because a subprocess paid ~10 s of imports and ~8 s of first task build per policy
-    (2026-12-21, CPU); the second evaluation in one process took 2 s. Training stays in subprocesses."""
+    In-process because a subprocess paid the imports (10.4 s) and the first evaluation (9.5 s) for every policy,
+    while a second evaluation in one process took 2.1 s (2026-12-21, CPU). Training stays in subprocesses."""
     summary = out / "summary.json"
     if not summary.is_file():
         import evaluate  # scripts/ is on sys.path: this file's folder

@@ -391,7 +391,7 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
             shares.append(_drawn_share(pixels))
             if shares[-1] > 0.2:
                 break
-        # It took 16-20 s alone and 88-135 s in some CI runs, the slowest test there; say where the time went
+        # It took 16-20 s alone and 88-187 s in some CI runs, the slowest test there; say where the time went
         if len(shares) > 1 or served_s + sum(chromium_s) > 60.0:
             warnings.warn(f"viser screenshot: page served after {served_s:.0f} s, Chromium runs "
                           f"{[round(t) for t in chromium_s]} s, drawn shares {[round(s, 3) for s in shares]}; "

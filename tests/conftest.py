@@ -50,15 +50,23 @@ def pytest_collection_finish(session) -> None:
     script = Path(__file__).with_name("warm_kernels.py")
     with log.open("w") as sink:  # a file: a pipe nobody reads would stall it
         _warm_kernels = subprocess.Popen([sys.executable, str(script)], stdout=sink, stderr=subprocess.STDOUT)
+    _warm_kernels.log = log
 
 
 def pytest_sessionfinish(session, exitstatus) -> None:
-    if _warm_kernels is not None and _warm_kernels.poll() is None:
+    if _warm_kernels is None:
+        return
+    if _warm_kernels.poll() is None:  # still compiling: the suite no longer needs it
         _warm_kernels.terminate()
         try:
             _warm_kernels.wait(timeout=10)
         except subprocess.TimeoutExpired:
             _warm_kernels.kill()
+    elif _warm_kernels.returncode != 0:  # the suite passes without it, but a cold run would be slower: say so
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.ensure_newline()
+            reporter.write_line(f"tests/warm_kernels.py exited {_warm_kernels.returncode}; see {_warm_kernels.log}")
 
 
 WORLD_COUNT = 4  # worlds of the shared simulator: enough to check that worlds do not interact

@@ -7,9 +7,9 @@ solver of docs/design.md's decision, MuJoCo-Warp at 1 ms) and Featherstone at 5e
 available. The gradient tests build one small SemiImplicit simulator.
 
 A session of 100 tests or more starts ``tests/warm_kernels.py`` beside it, to compile on the second core what
-the suite reaches late. Set ``DBEE_WARP_CACHE`` to a folder to use it as Warp's kernel cache (e.g.
-``DBEE_WARP_CACHE=$(mktemp -d)`` for a cold-cache run); ``DBEE_DATA`` points at the measured data (default
-``../shared/data``).
+the suite reaches late; the modules that need none of that run first (``NO_MUJOCO_MODULES``). Set
+``DBEE_WARP_CACHE`` to a folder to use it as Warp's kernel cache (e.g. ``DBEE_WARP_CACHE=$(mktemp -d)`` for a
+cold-cache run); ``DBEE_DATA`` points at the measured data (default ``../shared/data``).
 """
 
 from __future__ import annotations
@@ -51,6 +51,36 @@ def pytest_collection_finish(session) -> None:
     with log.open("w") as sink:  # a file: a pipe nobody reads would stall it
         _warm_kernels = subprocess.Popen([sys.executable, str(script)], stdout=sink, stderr=subprocess.STDOUT)
     _warm_kernels.log = log
+
+
+# Test modules that build no MuJoCo-Warp model, run first (in collection order, the rest after them in theirs):
+# with an empty kernel cache they keep this process busy compiling and running its own kernels, SemiImplicit
+# and the differentiable task for about three minutes, while tests/warm_kernels.py compiles the MuJoCo-Warp
+# task that most later modules build. Paths relative to tests/; a folder names every module under it.
+NO_MUJOCO_MODULES = (
+    "kernels/",
+    "dbee/test_differentiable.py",
+    "dbee/test_gradients.py",
+    "tasks/test_differentiable_task.py",
+    "dbee/test_shac.py",
+    "dbee/test_capture.py",
+    "dbee/test_runlog.py",
+    "dbee/test_actuation.py",
+    "dbee/test_calibration.py",
+    "dbee/sysid/test_identify.py",
+    "dbee/sysid/test_logs.py",
+)
+
+
+@pytest.hookimpl(trylast=True)  # after pytest's own grouping by parametrised session fixtures
+def pytest_collection_modifyitems(session, config, items) -> None:
+    tests = Path(__file__).parent
+
+    def early(item) -> bool:
+        relative = Path(item.path).relative_to(tests).as_posix() if tests in Path(item.path).parents else ""
+        return any(relative == name or (name.endswith("/") and relative.startswith(name)) for name in NO_MUJOCO_MODULES)
+
+    items[:] = [item for item in items if early(item)] + [item for item in items if not early(item)]
 
 
 def pytest_sessionfinish(session, exitstatus) -> None:

@@ -1,18 +1,21 @@
-"""Compile, in a second process, the CPU Warp modules that the suite reaches late (tests/conftest.py starts it).
+"""Compile, in a second process, the CPU Warp modules that the suite needs after its first few minutes.
 
 On an empty kernel cache compiling dominates the suite, and one pytest process compiles on one core of two.
-The suite starts with the MuJoCo-Warp task (deploy, sysid); meanwhile this process compiles what later
-modules need: SemiImplicit with its backward pass on the ground plane (test_differentiable, test_gradients),
-Featherstone (test_sim), and the differentiable stair task's terrain contacts and graphs (tests/tasks).
-Warp builds each module in a folder of its own process and renames it into the cache, so both processes
-may compile the same module at once: the loser's work is wasted, never wrong. On a warm cache this
-process only loads what is there (about 10 s of one core).
+tests/conftest.py starts this process and runs first the modules that build no MuJoCo-Warp model (the
+kernels, the SemiImplicit gradient tests, the differentiable task, the learning and sysid maths); meanwhile
+this process compiles, in the order the rest of the suite first needs them: the MuJoCo-Warp stair task
+(106 s of the 225 s the suite spent compiling on 2026-12-21, all of it in tests/dbee/deploy/test_export.py's
+set-up), Featherstone (30 s, tests/dbee/test_sim.py), and Newton's viewer and ray-cast modules (21 s,
+tests/dbee/test_viewing.py). Warp builds each module in a folder of its own process and renames it into the
+cache, so both processes may compile the same module at once: the loser's work is wasted, never wrong. On a
+warm cache this process only loads what is there (a few seconds of one core).
 
     python tests/warm_kernels.py   # what conftest runs; DBEE_WARM_KERNELS=0 turns it off
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import time
 
@@ -23,23 +26,29 @@ if os.environ.get("DBEE_WARP_CACHE"):  # the same cache as the suite (tests/conf
 wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING  # module loads are logged at LOG_INFO
 
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig  # noqa: E402
-from dbee.tasks.stair import StairTaskConfig  # noqa: E402
+from dbee.tasks.stair import StairTask, StairTaskConfig  # noqa: E402
 
 from dbee.sim import SimConfig, Simulator  # noqa: E402
 
+# Newton modules that the viewing and terrain tests reach through Newton's viewers and mesh loading: whole
+# modules, compiled without running them (their kernels take no per-model closures).
+STATIC_MODULES = (
+    "newton._src.viewer.kernels",
+    "newton._src.geometry.raycast",
+    "newton._src.viewer.viewer_viser_kernels",
+    "newton._src.utils.mesh",
+    "newton._src.geometry.inertia",
+)
 
-def gradient_simulator() -> None:
-    """One taped control step of the gradient configuration on the ground plane, and its backward pass."""
-    sim = Simulator(SimConfig.for_gradients(world_count=1, device="cpu"))
-    sim.reset()
-    command = wp.array(np.zeros((1, 6), np.float32), dtype=float, device="cpu", requires_grad=True)
-    tape = wp.Tape()
-    with tape:
-        states = sim.rollout([command])
-    tape.backward(grads={states[-1].physics.body_q: wp.ones_like(states[-1].physics.body_q)})
+
+def stair_task() -> None:
+    """Two control steps of the MuJoCo-Warp stair task on flat ground, as tests/dbee/deploy/test_export.py's
+    training builds it: the solver, its model-specific collision kernels, and dbee's task kernels."""
+    task = StairTask(StairTaskConfig(world_count=4, device="cpu", terrain="flat", micro_geometry=False))
+    task.reset()
+    for _ in range(2):
+        task.step(torch.zeros((4, 6)))  # six actions (dbee.actuation)
 
 
 def featherstone() -> None:
@@ -49,23 +58,13 @@ def featherstone() -> None:
     sim.step()
 
 
-def differentiable_task() -> None:
-    """Two control steps of the differentiable stair task with a gradient, as tests/tasks builds it."""
-    cfg = DifferentiableTaskConfig(
-        task=StairTaskConfig(terrain="single_stair", world_count=2, device="cpu", micro_geometry=False),
-        spawn_jitter=0.0, yaw_jitter=0.0, episode_length_s=0.06,
-    )  # fmt: skip
-    task = DifferentiableStairTask(cfg)
-    for _ in range(2):  # the second pass records and replays the step's graphs
-        task.reset()
-        task.cut()
-        action = torch.full((2, 6), 0.3, requires_grad=True)
-        _, reward, _ = task.step(action)
-        reward.sum().backward()
+def static_modules() -> None:
+    for name in STATIC_MODULES:
+        wp.load_module(importlib.import_module(name), device="cpu")
 
 
 def main() -> None:
-    for warm in (gradient_simulator, featherstone, differentiable_task):
+    for warm in (stair_task, featherstone, static_modules):
         start = time.perf_counter()
         warm()
         print(f"warm_kernels: {warm.__name__} {time.perf_counter() - start:.1f} s", flush=True)

@@ -9,3 +9,7 @@ cp -r kernels "$src"/dbee/kernels
 cp -r tasks "$src"/dbee/tasks
 export PYTHONPATH="$src${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
 export DBEE_COMMIT="${DBEE_COMMIT:-unknown}"  # the tree sent there has no .git: pass the commit in
+# One kernel cache for every call on the machine, where the job command unpacks the CUDA kernels compiled ahead
+# of time on the CPU machine (scripts/gpu_kernels.py): tar -xJf .gpu-kernels/kernels.tar.xz -C /tmp/dbee-kcache
+mkdir -p /tmp/dbee-kcache
+export WARP_CACHE_PATH=/tmp/dbee-kcache

@@ -20,11 +20,17 @@
 #       rsl-rl-lib tensordict cloudpickle pyvers gitpython gitdb smmap tensorboard tensorboard-data-server markdown \
 #       werkzeug markupsafe pytest pluggy iniconfig pymavlink lxml      # 3 parts; 60 MB + the tree stays < 64 MiB
 #   bash scripts/gpu_clang_part.sh; git archive --format=tar HEAD | gzip > headsrc.tgz
+#   .venv/bin/python scripts/gpu_kernels.py   # optional: the jobs' CUDA kernels compiled here (13 min, 4.4 MiB; after
+#       a change to any Warp code rebuild it, or the changed modules miss and compile there as before)
 # (fastcrc, pymavlink's optional fast CRC, has no Python 3.12 wheel tagged manylinux_2_28: leave it out; pymavlink
 # falls back to its pure-Python CRC.) Then one call per part, back to back: carry [".gpu-bundle/partK"], command
 # `bash .gpu-bundle/partK/gpu_site.sh`; the last with carry [".gpu-bundle/part3", ".gpu-clang", "headsrc.tgz"] and
 #   bash .gpu-bundle/part3/gpu_site.sh && bash .gpu-clang/install.sh && mkdir -p /tmp/head && tar -xzf headsrc.tgz \
 #   -C /tmp/head && cd /tmp/head && . /tmp/dbee-gpu/env.sh && DBEE_COMMIT=<c> . scripts/gpu_env.sh && bash scripts/gpu_jobs.sh JOB
+# With the kernels built, add ".gpu-kernels/kernels.tar.xz" to that carry and, before `cd /tmp/head`,
+#   mkdir -p /tmp/dbee-kcache && tar -xJf .gpu-kernels/kernels.tar.xz -C /tmp/dbee-kcache
+# (gpu_env.sh points Warp there; a kernel whose hash differs on the GPU is compiled there as before. Not yet
+# tried on a GPU machine as of 2026-12-21: compare a job's compile time with and without it.)
 set -u
 job=$1
 mkdir -p runs "$OUT"

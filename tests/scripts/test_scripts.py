@@ -172,3 +172,29 @@ def test_compare_solvers_tiny(tmp_path):
     assert forward["finite"] and forward["x_1s_m"] > 0.0  # 80 ms of driving moved the robot forward
     assert np.isfinite(gradient["tape_gradient"]) and gradient["fd_gradient"] > 0.0
     assert json.loads(out.read_text())["config"]["drive_steps"] == 4
+
+
+def test_gpu_kernels_packs_cuda_binaries_under_the_names_a_cuda_load_looks_for(tmp_path):
+    """scripts/gpu_kernels.py on one small module: NVRTC needs no GPU, and the packed folder carries the
+    module's hash as this process computes it, which a CUDA load on the lent machine computes the same way."""
+    import tarfile
+
+    import warp as wp
+    from dbee.kernels import goal
+    from warp._src.context import runtime
+
+    wp.init()
+    if 90 not in runtime.nvrtc_supported_archs:
+        pytest.skip("this Warp build has no NVRTC for sm_90 (a build without CUDA, e.g. macOS): nothing to test")
+    done = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "gpu_kernels.py"), "--out", str(tmp_path), "--modules", goal.__name__],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "1 of 1 modules for sm_90" in done.stdout
+    identifier = wp.get_module(goal.__name__).get_module_identifier()
+    with tarfile.open(tmp_path / "kernels.tar.xz") as archive:
+        names = {Path(name).name: archive.extractfile(name).read() for name in archive.getnames()}
+    assert set(names) == {f"{identifier}.sm90.cubin", f"{identifier}.sm75.ptx", f"{identifier}.meta"}
+    assert names[f"{identifier}.sm90.cubin"].startswith(b"\x7fELF")
+    assert b".target sm_75" in names[f"{identifier}.sm75.ptx"]

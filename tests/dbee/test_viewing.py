@@ -292,6 +292,31 @@ def _cpu_seconds(pid: int | None = None, children: bool = False) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
 
 
+def _screenshot(arguments: list[str], shot: Path, seconds: float) -> float:
+    """Run headless Chromium until it reports ``shot`` written, then stop it; the seconds that took.
+
+    Chromium writes the screenshot within seconds and may then take a minute or more to exit, idle: on
+    2026-12-21 a run alone wrote it 4 s after the start and exited 57 s later, at no measurable CPU (no D-Bus
+    here, a viser websocket still open). Waiting for the exit made this test take 16-190 s."""
+    log = shot.with_suffix(".log")
+    with log.open("w") as sink:  # a file, not a pipe nobody reads
+        browser = subprocess.Popen([CHROMIUM, *arguments], stdout=sink, stderr=subprocess.STDOUT)
+    started = time.perf_counter()
+    try:
+        while time.perf_counter() - started < seconds:
+            if f"written to file {shot}" in log.read_text(errors="replace") or browser.poll() is not None:
+                return time.perf_counter() - started
+            time.sleep(0.2)
+        raise subprocess.TimeoutExpired(CHROMIUM, seconds)
+    finally:
+        browser.terminate()
+        try:
+            browser.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            browser.kill()
+            browser.wait()
+
+
 def _wait_for_page(port: int, seconds: float = 60.0) -> str:
     deadline, page = time.monotonic() + seconds, ""
     while time.monotonic() < deadline and not page:
@@ -355,7 +380,8 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
         # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
         # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
         shares, chromium_s = [], []
-        # Where the CPU goes while Chromium runs (it took 16-20 s alone and 88-187 s in some suites): this
+        # Where the CPU goes while Chromium runs (16-20 s alone and 88-187 s in some suites while the test waited
+        # for Chromium's exit; _screenshot no longer does, 2026-12-21): this
         # process (threads earlier tests may have left), the play.py server, and the load average
         cpu_before = (_cpu_seconds(), _cpu_seconds(server.pid), _cpu_seconds(children=True), time.perf_counter())
 
@@ -374,15 +400,14 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
                      "--disable-background-networking", "--disable-component-update", "--disable-sync",
                      f"--user-data-dir={profile}", "--window-size=1280,900", f"--virtual-time-budget={budget_ms}",
                      f"--screenshot={shot}"]  # fmt: skip
-            started = time.perf_counter()
             try:
-                subprocess.run([CHROMIUM, *flags, f"http://127.0.0.1:{port}/"], capture_output=True, timeout=180)
-                chromium_s.append(time.perf_counter() - started)
+                chromium_s.append(_screenshot([*flags, f"http://127.0.0.1:{port}/"], shot, 180.0))
             except subprocess.TimeoutExpired:
-                # Seen on a loaded 2-core CI machine: software WebGL stalled. The page was served (asserted
-                # above); a hung browser says nothing about it, so skip rather than fail main.
+                # No screenshot in 180 s (seen before _screenshot stopped waiting for Chromium's exit, which
+                # may have been that). The page was served (asserted above); a hung browser says nothing
+                # about it, so skip rather than fail main.
                 pytest.skip(
-                    f"headless Chromium hung for 180 s rendering the viser page (software WebGL, loaded CPU; "
+                    f"headless Chromium wrote no screenshot of the viser page in 180 s (software WebGL; "
                     f"page served after {served_s:.0f} s, earlier Chromium runs {[round(t) for t in chromium_s]} s; "
                     f"{cpu_report()})"
                 )
@@ -391,7 +416,7 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
             shares.append(_drawn_share(pixels))
             if shares[-1] > 0.2:
                 break
-        # It took 16-20 s alone and 88-187 s in some CI runs, the slowest test there; say where the time went
+        # A slow or retried screenshot says where the time went
         if len(shares) > 1 or served_s + sum(chromium_s) > 60.0:
             warnings.warn(f"viser screenshot: page served after {served_s:.0f} s, Chromium runs "
                           f"{[round(t) for t in chromium_s]} s, drawn shares {[round(s, 3) for s in shares]}; "

@@ -279,12 +279,11 @@ def _drawn_share(pixels: np.ndarray) -> float:
     return float((scene < 245).any(axis=-1).mean())
 
 
-def _cpu_seconds(pid: int | None = None, children: bool = False) -> float:
-    """CPU time [s] used so far by this process (all its threads), by its children waited for (``children``),
-    or by process ``pid`` (0.0 once it is gone)."""
+def _cpu_seconds(pid: int | None = None) -> float:
+    """CPU time [s] used so far by this process (all its threads), or by process ``pid`` (0.0 once it is gone)."""
     if pid is None:
         t = os.times()
-        return t.children_user + t.children_system if children else t.user + t.system
+        return t.user + t.system
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
@@ -292,22 +291,43 @@ def _cpu_seconds(pid: int | None = None, children: bool = False) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
 
 
-def _screenshot(arguments: list[str], shot: Path, seconds: float) -> float:
-    """Run headless Chromium until it reports ``shot`` written, then stop it; the seconds that took.
+def _tree_cpu_seconds(pid: int) -> float:
+    """CPU time [s] used so far by process ``pid`` and its live descendants (Chromium's GPU and renderer
+    processes, which the browser reaps itself, so they never reach this process's children times)."""
+    parents = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            parents[int(stat.parent.name)] = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+    tree, grew = {pid}, True
+    while grew:
+        children = {child for child, parent in parents.items() if parent in tree} - tree
+        tree |= children
+        grew = bool(children)
+    return sum(_cpu_seconds(member) for member in tree)
+
+
+def _screenshot(arguments: list[str], shot: Path, seconds: float) -> tuple[float, float]:
+    """Run headless Chromium until it reports ``shot`` written, then stop it; the wall and CPU seconds
+    [s] of all its processes until then.
 
     Chromium writes the screenshot within seconds and may then take a minute or more to exit, idle: on
-    2026-12-21 a run alone wrote it 4 s after the start and exited 57 s later, at no measurable CPU (no D-Bus
-    here, a viser websocket still open). Waiting for the exit made this test take 16-190 s."""
+    2026-12-21 a run alone wrote it 4 s after the start and exited 57 s later at 0 % CPU (no D-Bus here, a
+    viser websocket still open). Waiting for the exit made this test take 157-186 s alone. In a full suite
+    the same day Chromium's GPU process also rendered at about 185 % CPU for the whole 180 s without writing
+    the screenshot; why only there is not known."""
     log = shot.with_suffix(".log")
     with log.open("w") as sink:  # a file, not a pipe nobody reads
         browser = subprocess.Popen([CHROMIUM, *arguments], stdout=sink, stderr=subprocess.STDOUT)
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), 0.0
     try:
         while time.perf_counter() - started < seconds:
+            cpu = max(cpu, _tree_cpu_seconds(browser.pid))
             if f"written to file {shot}" in log.read_text(errors="replace") or browser.poll() is not None:
-                return time.perf_counter() - started
-            time.sleep(0.2)
-        raise subprocess.TimeoutExpired(CHROMIUM, seconds)
+                return time.perf_counter() - started, cpu
+            time.sleep(0.5)
+        raise subprocess.TimeoutExpired(CHROMIUM, seconds, output=f"{cpu:.0f} s of CPU")
     finally:
         browser.terminate()
         try:
@@ -379,17 +399,17 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
         assert "<html" in page.lower(), f"play.py served no page on {port} (exit {server.poll()}): {log.read_text()}"
         # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
         # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
-        shares, chromium_s = [], []
-        # Where the CPU goes while Chromium runs (16-20 s alone and 88-187 s in some suites while the test waited
-        # for Chromium's exit; _screenshot no longer does, 2026-12-21): this
-        # process (threads earlier tests may have left), the play.py server, and the load average
-        cpu_before = (_cpu_seconds(), _cpu_seconds(server.pid), _cpu_seconds(children=True), time.perf_counter())
+        shares, chromium_s, chromium_cpu_s = [], [], []
+        # Where the CPU goes while Chromium runs (it has taken from 16 s to over 180 s, _screenshot says more):
+        # this process (threads earlier tests may have left), the play.py server, Chromium's own processes,
+        # and the load average
+        cpu_before = (_cpu_seconds(), _cpu_seconds(server.pid), time.perf_counter())
 
         def cpu_report() -> str:
-            wall = time.perf_counter() - cpu_before[3]
+            wall = time.perf_counter() - cpu_before[2]
             return (f"over {wall:.0f} s the test process used {_cpu_seconds() - cpu_before[0]:.0f} s of CPU, "
-                    f"play.py {_cpu_seconds(server.pid) - cpu_before[1]:.0f} s, the finished Chromium runs "
-                    f"{_cpu_seconds(children=True) - cpu_before[2]:.0f} s; load average "
+                    f"play.py {_cpu_seconds(server.pid) - cpu_before[1]:.0f} s, the Chromium runs' processes "
+                    f"{[round(t) for t in chromium_cpu_s]} s; load average "
                     f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")  # fmt: skip
 
         for attempt, budget_ms in enumerate((8000, 25000, 60000)):
@@ -401,15 +421,17 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
                      f"--user-data-dir={profile}", "--window-size=1280,900", f"--virtual-time-budget={budget_ms}",
                      f"--screenshot={shot}"]  # fmt: skip
             try:
-                chromium_s.append(_screenshot([*flags, f"http://127.0.0.1:{port}/"], shot, 180.0))
-            except subprocess.TimeoutExpired:
+                wall, cpu = _screenshot([*flags, f"http://127.0.0.1:{port}/"], shot, 180.0)
+                chromium_s.append(wall)
+                chromium_cpu_s.append(cpu)
+            except subprocess.TimeoutExpired as stopped:
                 # No screenshot in 180 s (seen before _screenshot stopped waiting for Chromium's exit, which
                 # may have been that). The page was served (asserted above); a hung browser says nothing
                 # about it, so skip rather than fail main.
                 pytest.skip(
-                    f"headless Chromium wrote no screenshot of the viser page in 180 s (software WebGL; "
-                    f"page served after {served_s:.0f} s, earlier Chromium runs {[round(t) for t in chromium_s]} s; "
-                    f"{cpu_report()})"
+                    f"headless Chromium wrote no screenshot of the viser page in 180 s, using {stopped.output} "
+                    f"(software WebGL; page served after {served_s:.0f} s, earlier Chromium runs "
+                    f"{[round(t) for t in chromium_s]} s; {cpu_report()})"
                 )
             assert shot.is_file(), "Chromium wrote no screenshot"
             pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)

@@ -84,15 +84,21 @@ def pytest_collection_modifyitems(session, config, items) -> None:
     items[:] = [item for item in items if early(item)] + [item for item in items if not early(item)]
 
 
+def stop_process(process: subprocess.Popen, seconds: float = 10.0) -> None:
+    """Terminate ``process``, and kill it if it has not exited within ``seconds`` [s]; reaped either way."""
+    process.terminate()
+    try:
+        process.wait(timeout=seconds)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
 def pytest_sessionfinish(session, exitstatus) -> None:
     if _warm_kernels is None:
         return
     if _warm_kernels.poll() is None:  # still compiling: the suite no longer needs it
-        _warm_kernels.terminate()
-        try:
-            _warm_kernels.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            _warm_kernels.kill()
+        stop_process(_warm_kernels)
     elif _warm_kernels.returncode != 0:  # the suite passes without it, but a cold run would be slower: say so
         reporter = session.config.pluginmanager.get_plugin("terminalreporter")
         if reporter is not None:

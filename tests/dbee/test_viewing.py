@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import stop_process
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
 from dbee.baseline import pitch_from_gravity
@@ -329,12 +330,7 @@ def _screenshot(arguments: list[str], shot: Path, seconds: float) -> tuple[float
             time.sleep(0.5)
         raise subprocess.TimeoutExpired(CHROMIUM, seconds, output=f"{cpu:.0f} s of CPU")
     finally:
-        browser.terminate()
-        try:
-            browser.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            browser.kill()
-            browser.wait()
+        stop_process(browser)
 
 
 def _wait_for_page(port: int, seconds: float = 60.0) -> str:
@@ -445,11 +441,7 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
                           f"{cpu_report()}",
                           stacklevel=1)  # fmt: skip
     finally:
-        server.terminate()
-        try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        stop_process(server, 30.0)
     share = _drawn_share(pixels)
     load = os.getloadavg()[0]
     if share <= 0.2 and load > 1.5 * (os.cpu_count() or 1):

@@ -313,11 +313,11 @@ def _screenshot(arguments: list[str], shot: Path, seconds: float) -> tuple[float
     """Run headless Chromium until it reports ``shot`` written, then stop it; the wall and CPU seconds
     [s] of all its processes until then.
 
-    Chromium writes the screenshot within seconds and may then take a minute or more to exit, idle: on
-    2026-12-21 a run alone wrote it 4 s after the start and exited 57 s later at 0 % CPU (no D-Bus here, a
-    viser websocket still open). Waiting for the exit made this test take 157-186 s alone. In a full suite
-    the same day Chromium's GPU process also rendered at about 185 % CPU for the whole 180 s without writing
-    the screenshot; why only there is not known."""
+    How long software WebGL takes to reach the screenshot varies a lot for the same page: on 2026-12-21,
+    by hand, two runs one after the other took 6 s and 144 s (written at 143.6 s, exited 0.5 s later); in
+    the test, Chromium's processes once used 197 s of CPU in 104 s, and in a full suite its GPU process ran
+    at about 185 % CPU for the whole 180 s without writing. Why is not known. The CPU figure tells a slow
+    render from a stalled one."""
     log = shot.with_suffix(".log")
     with log.open("w") as sink:  # a file, not a pipe nobody reads
         browser = subprocess.Popen([CHROMIUM, *arguments], stdout=sink, stderr=subprocess.STDOUT)
@@ -396,7 +396,7 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
         # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
         # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
         shares, chromium_s, chromium_cpu_s = [], [], []
-        # Where the CPU goes while Chromium runs (it has taken from 16 s to over 180 s, _screenshot says more):
+        # Where the CPU goes while Chromium runs (it has taken from 6 s to over 180 s, _screenshot says more):
         # this process (threads earlier tests may have left), the play.py server, Chromium's own processes,
         # and the load average
         cpu_before = (_cpu_seconds(), _cpu_seconds(server.pid), time.perf_counter())

@@ -50,23 +50,25 @@ def parse_args(argv: list[str] | None = None) -> Args:
     return Args(out=parsed.out, arch=parsed.arch, ptx_arch=parsed.ptx_arch, modules=tuple(parsed.modules))
 
 
-def run_workloads() -> None:
-    """What the GPU jobs run, on the CPU at toy sizes: the MuJoCo-Warp task on each terrain they use, the
-    SemiImplicit gradient path, the differentiable task, Featherstone."""
-    import numpy as np
+def stair_task(terrain: str, world_count: int = 2, **options) -> None:
+    """Two control steps of the MuJoCo-Warp stair task: the solver, its model-specific collision kernels, and
+    dbee's task kernels (``options``: further StairTaskConfig fields)."""
     import torch
-    import warp as wp
-    from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
     from dbee.tasks.stair import StairTask, StairTaskConfig
+
+    task = StairTask(StairTaskConfig(world_count=world_count, device="cpu", terrain=terrain, **options))
+    task.reset()
+    for _ in range(2):
+        task.step(torch.zeros((world_count, 6)))  # six actions (dbee.actuation)
+
+
+def gradient_step() -> None:
+    """One taped control step of the gradient configuration (SemiImplicit) on the ground plane, and its backward."""
+    import numpy as np
+    import warp as wp
 
     from dbee.sim import SimConfig, Simulator
 
-    for terrain in ("pyramid", "single_stair", "flat", "gap8"):
-        task = StairTask(StairTaskConfig(world_count=2, device="cpu", terrain=terrain))
-        task.reset()
-        for _ in range(2):
-            task.step(torch.zeros((2, 6)))  # six actions (dbee.actuation)
-        print(f"gpu_kernels: stair task on {terrain}", flush=True)
     sim = Simulator(SimConfig.for_gradients(world_count=1, device="cpu"))
     sim.reset()
     command = wp.array(np.zeros((1, 6), np.float32), dtype=float, device="cpu", requires_grad=True)
@@ -74,17 +76,43 @@ def run_workloads() -> None:
     with tape:
         states = sim.rollout([command])
     tape.backward(grads={states[-1].physics.body_q: wp.ones_like(states[-1].physics.body_q)})
-    cfg = DifferentiableTaskConfig(task=StairTaskConfig(terrain="single_stair", world_count=2, device="cpu"))
-    task = DifferentiableStairTask(cfg)
-    for _ in range(2):  # the second pass records and replays the step's graphs
+
+
+def differentiable_task() -> None:
+    """Two windows of one step of the differentiable stair task with a gradient; the second replays graphs."""
+    import torch
+    from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
+    from dbee.tasks.stair import StairTaskConfig
+
+    task = DifferentiableStairTask(
+        DifferentiableTaskConfig(task=StairTaskConfig(terrain="single_stair", world_count=2, device="cpu"))
+    )
+    for _ in range(2):
         task.reset()
         task.cut()
         action = torch.full((2, 6), 0.3, requires_grad=True)
         _, reward, _ = task.step(action)
         reward.sum().backward()
-    sim = Simulator(SimConfig(world_count=2, device="cpu", solver="featherstone", physics_dt=5.0e-4))
+
+
+def featherstone(world_count: int = 2) -> None:
+    """A control step of the Featherstone configuration the physics tests also run (tests/conftest.py)."""
+    from dbee.sim import SimConfig, Simulator
+
+    sim = Simulator(SimConfig(world_count=world_count, device="cpu", solver="featherstone", physics_dt=5.0e-4))
     sim.reset()
     sim.step()
+
+
+def run_workloads() -> None:
+    """What the GPU jobs run, on the CPU at toy sizes: the MuJoCo-Warp task on each terrain they use, the
+    SemiImplicit gradient path, the differentiable task, Featherstone."""
+    for terrain in ("pyramid", "single_stair", "flat", "gap8"):
+        stair_task(terrain)
+        print(f"gpu_kernels: stair task on {terrain}", flush=True)
+    gradient_step()
+    differentiable_task()
+    featherstone()
     print("gpu_kernels: gradients, differentiable task, featherstone", flush=True)
 
 
@@ -126,11 +154,11 @@ def main(args: Args) -> Path:
             print(f"gpu_kernels: {i + 1}/{len(chosen)} compiled, {time.perf_counter() - start:.0f} s", flush=True)
     for line in failed:
         print(f"gpu_kernels: not compiled: {line}")
-    names = {wp.get_module(m.name).get_module_identifier() for m in chosen} if args.modules else None
+    names = {module.get_module_identifier() for module in chosen}  # not what older runs left in the cache
     keep = sorted(
         p.relative_to(cache)
         for p in (cache / wp.config.version).glob("wp_*/*")
-        if p.suffix in (".cubin", ".ptx", ".meta") and (names is None or p.parent.name in names)
+        if p.suffix in (".cubin", ".ptx", ".meta") and p.parent.name in names
     )
     listing = args.out / "files.txt"
     listing.write_text("".join(f"{p}\n" for p in keep))

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import importlib
 import os
+import sys
 import time
+from pathlib import Path
 
 import warp as wp
 
@@ -26,10 +28,8 @@ if os.environ.get("DBEE_WARP_CACHE"):  # the same cache as the suite (tests/conf
 wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING  # module loads are logged at LOG_INFO
 
-import torch  # noqa: E402
-from dbee.tasks.stair import StairTask, StairTaskConfig  # noqa: E402
-
-from dbee.sim import SimConfig, Simulator  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+import gpu_kernels  # noqa: E402  (the same workloads, for the GPU machine's CUDA kernels)
 
 # Newton modules that the viewing and terrain tests reach through Newton's viewers and mesh loading: whole
 # modules, compiled without running them (their kernels take no per-model closures).
@@ -42,32 +42,24 @@ STATIC_MODULES = (
 )
 
 
-def stair_task() -> None:
-    """Two control steps of the MuJoCo-Warp stair task on flat ground, as tests/dbee/deploy/test_export.py's
-    training builds it: the solver, its model-specific collision kernels, and dbee's task kernels."""
-    task = StairTask(StairTaskConfig(world_count=4, device="cpu", terrain="flat", micro_geometry=False))
-    task.reset()
-    for _ in range(2):
-        task.step(torch.zeros((4, 6)))  # six actions (dbee.actuation)
-
-
-def featherstone() -> None:
-    """A control step of the Featherstone configuration the physics tests also run (tests/conftest.py)."""
-    sim = Simulator(SimConfig(world_count=4, device="cpu", solver="featherstone", physics_dt=5.0e-4))
-    sim.reset()
-    sim.step()
-
-
 def static_modules() -> None:
     for name in STATIC_MODULES:
         wp.load_module(importlib.import_module(name), device="cpu")
 
 
+WARM_UPS = (  # name, call: in the order the later test modules first need them
+    # as tests/dbee/deploy/test_export.py's training builds it
+    ("stair_task", lambda: gpu_kernels.stair_task("flat", world_count=4, micro_geometry=False)),
+    ("featherstone", lambda: gpu_kernels.featherstone(world_count=4)),  # the shared simulator's worlds
+    ("static_modules", static_modules),
+)
+
+
 def main() -> None:
-    for warm in (stair_task, featherstone, static_modules):
+    for name, warm in WARM_UPS:
         start = time.perf_counter()
         warm()
-        print(f"warm_kernels: {warm.__name__} {time.perf_counter() - start:.1f} s", flush=True)
+        print(f"warm_kernels: {name} {time.perf_counter() - start:.1f} s", flush=True)
 
 
 if __name__ == "__main__":

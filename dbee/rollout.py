@@ -30,6 +30,7 @@ class Rollout:
     rotor_power: np.ndarray  # both rotors, P_poly(pwm) [W], at the end of the control step from this row's state
     wheel_power: np.ndarray  # both wheels, P_rpm(|wheel speed reference|) [W], likewise
     height: np.ndarray  # base z [m]
+    goal_distance: np.ndarray  # horizontal distance from the base to the goal [m]
     weight: float  # robot weight m g [N]
     active: np.ndarray  # bool: the world's first episode is still running at this step
     end_reason: list[str]  # per world; "running" if the episode outlasted the recording
@@ -38,6 +39,12 @@ class Rollout:
     def power(self) -> np.ndarray:
         """Electrical power, rotors + wheels [W], shape (steps, world_count)."""
         return self.rotor_power + self.wheel_power
+
+    def final_goal_distance(self) -> np.ndarray:
+        """Horizontal distance to the goal at each world's last recorded step of its first episode [m],
+        shape (world_count,): how far short of the goal a timed-out episode stopped."""
+        last = np.maximum(self.active.sum(axis=0) - 1, 0)  # active rows are a prefix of each column
+        return self.goal_distance[last, np.arange(self.goal_distance.shape[1])]
 
     def thrust_over_weight_fraction(self) -> float:
         """Fraction of active steps with total thrust above the robot's weight."""
@@ -68,7 +75,7 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
     controller.reset(None)
     obs, _ = task.reset()
     n = task.world_count
-    names = ("vx", "vz", "pitch", "thrust", "tilt", "rotor_power", "wheel_power", "height", "active")
+    names = ("vx", "vz", "pitch", "thrust", "tilt", "rotor_power", "wheel_power", "height", "goal", "active")
     columns: dict[str, list] = {k: [] for k in names}
     running = np.ones(n, bool)
     end = ["running"] * n
@@ -80,6 +87,8 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         columns["thrust"].append(views.thrust.sum(dim=1).cpu().numpy().copy())
         columns["tilt"].append(views.tilt.cpu().numpy().copy())
         columns["height"].append(views.body_q[base, 2].cpu().numpy().copy())
+        to_goal = task.goal.numpy()[:, :2] - views.body_q[base, :2].cpu().numpy()  # goals are reset per episode
+        columns["goal"].append(np.hypot(to_goal[:, 0], to_goal[:, 1]))
         columns["active"].append(running.copy())
         obs = advance(task, controller, obs, running, end)
         # The power this step drew (its last physics substep), read after it: an auto-reset at the step's end
@@ -100,6 +109,7 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         rotor_power=np.array(columns["rotor_power"]),
         wheel_power=np.array(columns["wheel_power"]),
         height=np.array(columns["height"]),
+        goal_distance=np.array(columns["goal"]),
         weight=sim.robot.total_mass * sim.config.gravity,
         active=np.array(columns["active"]),
         end_reason=end,

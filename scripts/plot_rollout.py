@@ -1,6 +1,6 @@
 """Plot a controller's stair traversal (the paper's Fig. sim_run): body-frame v_x and v_z, pitch, thrust
-against body weight, servo tilt and electrical power over time; report how often thrust exceeds the
-robot's weight and how the episodes ended.
+against body weight, servo tilt, electrical power and distance to the goal over time; report how often
+thrust exceeds the robot's weight, how the episodes ended and how far from the goal each stopped.
 
     python scripts/plot_rollout.py runs/ppo_hybrid/policy.pt --terrain single_stair --worlds 4 --out runs/rollout
     python scripts/plot_rollout.py decoupled --terrain single_stair --stair-height 0.01 --out runs/rollout_dec
@@ -62,6 +62,7 @@ def plot(rollout: Rollout, path: Path, title: str) -> None:
         ("thrust, both rotors [N]", rollout.thrust),
         ("servo tilt [deg]", np.degrees(rollout.tilt.mean(axis=2))),
         ("electrical power [W]", rollout.power),
+        ("distance to goal [m]", rollout.goal_distance),
     ]
     fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.0 * len(panels)), sharex=True)
     for ax, (label, values) in zip(axes, panels, strict=True):
@@ -115,6 +116,7 @@ def main(args: Args) -> int:
         "rotor_power_w_mean": float(rollout.rotor_power[active].mean()),
         "wheel_power_w_mean": float(rollout.wheel_power[active].mean()),
         "forward_speed_mps_mean": float(rollout.forward_velocity[active].mean()),
+        "final_goal_distance_m": [round(float(d), 3) for d in rollout.final_goal_distance()],
         "weight_n": rollout.weight,
     }
     share = 100 * stats["thrust_over_weight_fraction"]

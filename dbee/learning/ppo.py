@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -145,6 +146,18 @@ def export_jit(alg, path: Path) -> None:
     tmp = path.with_suffix(".tmp.pt")
     scripted.save(str(tmp))
     os.replace(tmp, path)
+
+
+def keep_policy(out: Path, iteration: int) -> Path:
+    """Copy ``out/policy.pt`` to ``out/checkpoints/policy_ITERATION.pt`` (atomically): a run's late policy can
+    be worse than an earlier one (a reward optimum that loiters short of the goal; docs/results.md), so every
+    checkpointed policy stays evaluable with ``scripts/evaluate.py --controller``."""
+    kept = out / "checkpoints" / f"policy_{iteration:05d}.pt"
+    kept.parent.mkdir(exist_ok=True)
+    tmp = kept.with_suffix(".tmp.pt")
+    shutil.copyfile(out / "policy.pt", tmp)
+    os.replace(tmp, kept)
+    return kept
 
 
 def load_actor(alg, path: Path, neutral_actions: tuple[int, ...] = ()) -> None:
@@ -353,6 +366,7 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
                                 "wall_s": wall_before + time.perf_counter() - started, "config": run_config,
                                 "curriculum": curriculum}, checkpoint)  # fmt: skip
             export_jit(alg, out / "policy.pt")
+            keep_policy(out, it + 1)
         if over_budget and not finished_all:
             status = "time_budget"
             break

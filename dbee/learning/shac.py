@@ -37,6 +37,7 @@ from dbee.learning.ppo import (
     _atomic_torch_save,
     _atomic_write,
     check_neutral_actions,
+    keep_policy,
     zero_outputs,
 )
 from dbee.provenance import record
@@ -423,6 +424,7 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
                                 "wall_s": wall_before + time.perf_counter() - started, "config": head["config"]},
                                checkpoint)  # fmt: skip
             learner.export(out / "policy.pt")
+            keep_policy(out, learner.iterations_done)
         if over and not done:
             status = "time_budget"
             break

@@ -102,7 +102,11 @@ def test_training_writes_its_files(trained):
     assert summary["env_steps"] == 2 * 4 * 4
     for name in ("config.json", "log.jsonl", "checkpoint.pt", "policy.pt", "summary.json"):
         assert (out / name).is_file(), name
-    assert not list(out.glob("*.tmp*"))  # atomic writes leave no temporaries
+    assert not list(out.glob("**/*.tmp*"))  # atomic writes leave no temporaries
+    # every checkpoint's policy is kept (checkpoint_every=1), the last one identical to policy.pt
+    kept = sorted(p.name for p in (out / "checkpoints").iterdir())
+    assert kept == ["policy_00001.pt", "policy_00002.pt"]
+    assert (out / "checkpoints" / "policy_00002.pt").read_bytes() == (out / "policy.pt").read_bytes()
     rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [0, 1] and all(r["steps_per_s"] > 0 for r in rows)
     config = json.loads((out / "config.json").read_text())

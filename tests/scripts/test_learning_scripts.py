@@ -70,6 +70,8 @@ def test_standing_still_draws_the_idle_power(tmp_path):
     assert report["rotor_power_w_mean"] == pytest.approx(rotor_idle, rel=1e-3)
     assert report["wheel_power_w_mean"] == pytest.approx(wheel_idle, rel=1e-3)
     assert report["power_w_mean"] == pytest.approx(rotor_idle + wheel_idle, rel=1e-3)
+    # standing still, each world ends its recording as far from its goal as it started (SPEC: goals >= 0.5 m)
+    assert all(d >= 0.45 for d in report["final_goal_distance_m"]) and len(report["final_goal_distance_m"]) == 2
     wheels = tmp_path / "wheels"  # wheels-only: the rotor and tilt actions map to their neutral
     args = plot_rollout.parse(["constant:0,0,1,1,1,1", "--actuation", "wheels_only", "--terrain", "flat", "--worlds",
                                "2", "--max-steps", "20", "--out", str(wheels)])  # fmt: skip
@@ -178,6 +180,8 @@ def test_shac_refine_and_compare(tmp_path):
     assert train.main(train.parse([*args, "--iterations", "2", "--resume"])) == 0
     resumed = json.loads((refine / "summary.json").read_text())
     assert resumed["iterations_done"] == 2 and resumed["config"]["algo"] == "refine"
+    kept = sorted(p.name for p in (refine / "checkpoints").iterdir())  # one policy per checkpoint, resume too
+    assert kept == ["policy_00001.pt", "policy_00002.pt"]
     assert train.main(train.parse(["--algo", "refine", "--out", str(tmp_path / "x"), *tiny])) == 2  # no --init
     args = compare.parse(["--algos", "shac", "refine", "--seeds", "1", "--device", "cpu", "--init", str(policy),
                           "--budget", "3", "--diff-worlds", "1", "--horizon", "1", "--eval-worlds", "1",

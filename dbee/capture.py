@@ -10,6 +10,7 @@ back to eager calls with a warning, so a capture problem costs speed, not correc
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Callable
 
@@ -27,6 +28,9 @@ class CapturedCall:
         self.fn, self.device, self.enabled, self.name = fn, device, enabled, name or getattr(fn, "__name__", "call")
         self.calls = 0
         self.graph = None
+        # [s] wall time of the eager first call and of the capturing second one, each up to a device sync:
+        # what setting the graph up cost beyond replays (a start-up cost worth knowing on a 10-minute call)
+        self.setup_seconds = 0.0
 
     @property
     def captured(self) -> bool:
@@ -38,7 +42,18 @@ class CapturedCall:
         if self.graph is not None:
             wp.capture_launch(self.graph)
             return
-        if not self.enabled or self.calls == 1:
+        if not self.enabled:
+            self.fn()
+            return
+        started = time.perf_counter()
+        try:
+            self._first_or_capture()
+        finally:
+            wp.synchronize_device(self.device)  # only on the first two calls: a replay stays asynchronous
+            self.setup_seconds += time.perf_counter() - started
+
+    def _first_or_capture(self) -> None:
+        if self.calls == 1:
             self.fn()
             return
         try:

@@ -256,6 +256,12 @@ class DifferentiableStairTask:
         (alive, time-outs included: bootstrap V) and worlds whose episode ended by a terminal event."""
         return self.alive.clone(), ~self.alive
 
+    def graph_setup_seconds(self) -> float:
+        """[s] spent so far running each window step's forward, backward and zeroing for the first time and
+        capturing them (:attr:`dbee.capture.CapturedCall.setup_seconds`): the task's start-up beyond replays."""
+        calls = [call for step in self._steps for call in (step.forward, step.backward, step.zero)]
+        return sum(call.setup_seconds for call in calls)
+
     def statistics(self, clear: bool = True) -> dict:
         """Means over the episodes finished since the last clear: success rate, energy [J], length [s]."""
         eps = self.finished

@@ -407,6 +407,8 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
                     "steps_per_s": cfg.shac.horizon * env.world_count / it_time,
                     "critic_loss": getattr(learner, "_critic_loss", math.nan)})  # fmt: skip
         row.update({f"episode/{k}": v for k, v in env.statistics().items()})
+        if hasattr(env, "graph_setup_seconds"):  # cumulative: where a slow first iteration went
+            row["time/graph_setup_s"] = env.graph_setup_seconds()
         last = row
         with log_path.open("a") as f:
             f.write(json.dumps(row) + "\n")

@@ -20,9 +20,11 @@ def test_eager_then_recorded_then_replayed(device):
     assert not call.captured and np.all(x.numpy() == 1.0)
     call()  # recorded, then launched once: the recording itself does not run the kernel
     assert call.captured and np.all(x.numpy() == 2.0)
+    setup = call.setup_seconds  # the eager call and the capture are timed, replays are not
+    assert setup > 0.0
     for _ in range(3):
         call()
-    assert np.all(x.numpy() == 5.0)
+    assert np.all(x.numpy() == 5.0) and call.setup_seconds == setup
 
 
 def test_disabled_stays_eager(device):

@@ -173,6 +173,7 @@ def test_shac_refine_and_compare(tmp_path):
     assert shac["status"] == "completed" and shac["env_steps"] == 2 and shac["config"]["algo"] == "shac"
     rows = [json.loads(line) for line in (out / "shac_seed0" / "log.jsonl").read_text().splitlines()]
     assert {"grad/norm_before_clip", "grad/norm_after_clip", "grad/nonfinite_fraction"} <= set(rows[-1])
+    assert rows[-1]["time/graph_setup_s"] >= rows[0]["time/graph_setup_s"] > 0.0  # first calls and captures
     policy = out / "shac_seed0" / "policy.pt"
     refine = tmp_path / "refine"
     args = ["--algo", "refine", "--init", str(policy), "--critic-warmup", "1", "--out", str(refine), *tiny]

@@ -5,6 +5,7 @@
 # 16384-world benchmark), train (the three actuation modes at once; BUDGET, EVAL=1), eval, benchall, bench, refine (RB, RW),
 # compare (CB, CT, ALGOS), energy (PPO hybrid with a larger energy weight EW for BUDGET s, INIT=1 warm-started, TARGET=progress, PSPEED, GAMMA; then evaluations), diff (differentiable-task benchmark with and without graphs, then refine; RB, RW, RH), diffbench (the benchmark only), found (SemiImplicit gradient rows, then the CUDA-parametrised tests in three shards at once; GT, PT, SIM=1),
 # ppodiff (PPO hybrid from scratch, then its refinement and both evaluations; BUDGET, RB, RW, ET),
+# peak (as ppodiff, but refining the kept policy with the best training-time success; BUDGET, RB, RW, ET),
 # ground (wheels-only for WB s, then hybrid warm-started from it: a ground-first curriculum; BUDGET, TARGET, EW, ET).
 # CAP=1 (energy, ground): train and evaluate under the wheel-power cap (runs/wheel_cap.usda, written on the machine).
 # Outputs go to $OUT; runs/ stays on the machine for the next call.
@@ -102,14 +103,16 @@ cuda_tests() {  # TIMEOUT: the CUDA-parametrised tests (~108), from outside the 
         grep -E "^(FAILED|ERROR)" "$OUT/pytest_cuda_$i.log" | head -10; tail -1 "$OUT/pytest_cuda_$i.log"
     done
 }
-refine_and_evaluate() {  # refinement of runs/ppo_hybrid (RB s, RW energy weight, RH horizon), then both evaluated
-    timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --device cuda \
+refine_and_evaluate() {  # [POLICY] refinement of POLICY (default runs/ppo_hybrid/policy.pt; RB s, RW energy weight,
+    # RH horizon), then both evaluated
+    local start=${1:-runs/ppo_hybrid/policy.pt}
+    timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init "$start" --device cuda \
         --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
         --out runs/refine_hybrid > "$OUT/refine.log" 2>&1
     mkdir -p "$OUT/refine_hybrid"; cp runs/refine_hybrid/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/refine_hybrid/"
     tail -4 "$OUT/refine.log"
-    for c in runs/ppo_hybrid/policy.pt runs/refine_hybrid/policy.pt; do
-        n=$(basename $(dirname $c))
+    for c in "$start" runs/refine_hybrid/policy.pt; do
+        n=$(basename "$(dirname "$c")"); [ "$n" = checkpoints ] && n=$(basename "$c" .pt)
         timeout ${ET:-60} python scripts/evaluate.py --controller $c --terrain single_stair --worlds 256 --episodes 256 \
             --device cuda --seed 7 --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
         tail -1 "$OUT/eval_refine_$n.log"
@@ -199,6 +202,14 @@ ppodiff)  # issue 5 on a fresh machine: a PPO hybrid policy (SPEC reward, BUDGET
     # what is left of the call goes to issue 2's rows, then the CUDA tests (`if`, not `&&`: a skip is no failure)
     left=$(remaining); if [ "$left" -gt 45 ]; then grad_rows "$left"; fi
     left=$(remaining); if [ "$left" -gt 45 ]; then cuda_tests "$left"; fi
+    ;;
+peak)  # issue 5's target from a policy at its peak: PPO hybrid for BUDGET s (SPEC's reward peaked at 175 s and then
+    # learned to loiter on 2026-12-21), the kept policy with the best training-time success (scripts/pick_checkpoint.py),
+    # its refinement and both evaluations (RB, RW, ET as in ppodiff)
+    train_mode hybrid ${BUDGET:-200}
+    best=$(python scripts/pick_checkpoint.py runs/ppo_hybrid --json "$OUT/pick.json") || exit 1
+    cp "$best" "$OUT/ppo_hybrid/"
+    refine_and_evaluate "$best"
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds
     diff_bench 170 90

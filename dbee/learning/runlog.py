@@ -1,9 +1,13 @@
 """Reading a training run's ``log.jsonl``: the reward terms per control step, the figure that says what a
-policy pays each step to stay alive (e.g. SPEC's tilt term) against what it earns."""
+policy pays each step to stay alive (e.g. SPEC's tilt term) against what it earns; and which of the run's
+kept policies (``checkpoints/policy_N.pt``) scored best, since a run's last policy can be worse than an
+earlier one (docs/results.md, "A PPO hybrid run that learned to loiter")."""
 
 from __future__ import annotations
 
 import json
+import math
+import re
 from pathlib import Path
 
 
@@ -42,3 +46,32 @@ def per_step_terms(rows: list[dict], control_dt: float, last: int = 50) -> dict[
         out[name] = sum(r.get(f"reward/{name}", 0.0) for r in window) / len(window) / steps
     out["total"] = sum(out[name] for name in names if name != "terminal")
     return out
+
+
+def best_checkpoint(
+    run: Path, rows: list[dict], metric: str = "episode/success_rate", window: int = 10
+) -> tuple[Path, int, float]:
+    """The kept policy ``run/checkpoints/policy_N.pt`` whose ``window`` log rows before it (iterations
+    N - window ... N - 1, the ones that trained it) have the highest mean ``metric``; ``(path, N, score)``.
+    Rows without a finite value of it (no episode ended in that iteration) are skipped; a tie goes to the later
+    checkpoint (more training at the same score)."""
+    if window < 1:
+        raise ValueError(f"window {window}: give at least 1 iteration")
+    folder = Path(run) / "checkpoints"
+    kept = {int(m.group(1)): p for p in folder.glob("policy_*.pt") if (m := re.fullmatch(r"policy_(\d+)\.pt", p.name))}
+    if not kept:
+        raise FileNotFoundError(f"{folder}: no kept policies (policy_N.pt); runs of dbee since 2026-12-21 keep them")
+    by_iteration = {
+        r["iteration"]: r[metric] for r in rows if "iteration" in r and math.isfinite(r.get(metric, math.nan))
+    }
+    if not by_iteration:
+        names = sorted({k for r in rows for k in r})
+        raise ValueError(f"no row of the log has {metric!r}; choose one of {names}")
+    best = None
+    for n, path in sorted(kept.items()):
+        values = [by_iteration[i] for i in range(n - window, n) if i in by_iteration]
+        if values and (best is None or sum(values) / len(values) >= best[2]):
+            best = (path, n, sum(values) / len(values))
+    if best is None:
+        raise ValueError(f"none of the {len(kept)} kept policies has {metric!r} in the {window} rows before it")
+    return best

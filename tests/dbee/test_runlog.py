@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from dbee.learning.runlog import per_step_terms, read_log
+from dbee.learning.runlog import best_checkpoint, per_step_terms, read_log
 
 ROWS = [
     {"iteration": 0},  # no episode finished in this iteration: skipped
@@ -35,3 +35,26 @@ def test_read_log_names_the_problem(tmp_path):
     (tmp_path / "log.jsonl").write_text(json.dumps(ROWS[1]) + "\n{broken\n")
     with pytest.raises(ValueError, match=r"log.jsonl:2: not a JSON row"):
         read_log(tmp_path)
+
+
+def test_best_checkpoint_is_the_peak_before_a_collapse(tmp_path):
+    """Success rises to 1.0 by iteration 40 and collapses after 60 (the loitering run's shape): of the policies
+    kept every 20 iterations the one at 60 scores best over the 10 iterations before it; ties go later."""
+    success = [min(i / 40, 1.0) if i < 60 else 0.4 for i in range(100)]
+    rows = [{"iteration": i, "episode/success_rate": v} for i, v in enumerate(success)]
+    rows[55].pop("episode/success_rate")  # an iteration in which no episode ended
+    rows[56]["episode/success_rate"] = float("nan")
+    (tmp_path / "checkpoints").mkdir()
+    for n in (20, 40, 60, 80, 100):
+        (tmp_path / "checkpoints" / f"policy_{n:05d}.pt").write_bytes(b"")
+    (tmp_path / "checkpoints" / "policy_x.pt").write_bytes(b"")  # not a kept policy's name: ignored
+    path, iteration, score = best_checkpoint(tmp_path, rows, window=10)
+    assert (iteration, score) == (60, 1.0) and path == tmp_path / "checkpoints" / "policy_00060.pt"
+    path, iteration, score = best_checkpoint(tmp_path, rows, window=30)  # 60: rows 30-59 less the 2 skipped
+    assert iteration == 60 and score == pytest.approx((sum(success[30:40]) + 18) / 28)
+    with pytest.raises(ValueError, match="no row of the log has 'episode/energy_j'"):
+        best_checkpoint(tmp_path, rows, metric="episode/energy_j")
+    with pytest.raises(ValueError, match="window 0"):
+        best_checkpoint(tmp_path, rows, window=0)
+    with pytest.raises(FileNotFoundError, match="no kept policies"):
+        best_checkpoint(tmp_path / "none", rows)

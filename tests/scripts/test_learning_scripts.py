@@ -14,6 +14,7 @@ sys.path.insert(0, str(REPO / "scripts"))
 
 import bench_task  # noqa: E402
 import compare  # noqa: E402
+import pick_checkpoint  # noqa: E402
 import plot_rollout  # noqa: E402
 import reward_terms  # noqa: E402
 import train  # noqa: E402
@@ -32,6 +33,12 @@ def test_train_then_plot_the_policy(tmp_path):
     report = json.loads((plot_out / "rollout.json").read_text())
     assert 0.0 <= report["thrust_over_weight_fraction"] <= 1.0 and report["weight_n"] > 3.0
     assert (plot_out / "rollout.png").stat().st_size > 10_000
+    # the run kept its one checkpoint's policy, and pick_checkpoint.py names it (a 1-iteration window)
+    picked = pick_checkpoint.main(pick_checkpoint.parse([str(out), "--metric", "steps_per_s", "--window", "1",
+                                                         "--json", str(tmp_path / "pick.json")]))  # fmt: skip
+    assert picked == 0
+    assert json.loads((tmp_path / "pick.json").read_text())["policy"] == str(out / "checkpoints" / "policy_00001.pt")
+    assert pick_checkpoint.main(pick_checkpoint.parse([str(out), "--metric", "no/such"])) == 2
 
 
 def test_reward_terms_of_a_run(tmp_path, capsys):

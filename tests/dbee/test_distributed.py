@@ -273,8 +273,9 @@ def test_torchrun_trains_with_rank_0_writing(tmp_path):
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert done.stdout.count("it     0 |") == 1 and done.stdout.count("completed: 1 iterations") == 1  # rank 0 only
     assert sorted(p.name for p in out.iterdir()) == [
-        "checkpoint.pt", "config.json", "log.jsonl", "policy.pt", "summary.json", "terrain"
+        "checkpoint.pt", "checkpoints", "config.json", "log.jsonl", "policy.pt", "summary.json", "terrain"
     ]  # fmt: skip
+    assert [p.name for p in (out / "checkpoints").iterdir()] == ["policy_00001.pt"]  # rank 0's, once
     assert [p.name for p in (out / "terrain").iterdir()] == ["flat.usda"]
     assert len((out / "log.jsonl").read_text().splitlines()) == 1  # appended by one rank
     summary = json.loads((out / "summary.json").read_text())

@@ -34,7 +34,8 @@ class BaseDescription:
     box_center: Value = Value(
         (0.0, 0.0, 0.02),
         "m",
-        "box sits mostly above the axle: 1 cm ground clearance under its floor on 6 cm wheels (assumed)",
+        "box sits mostly above the axle: its floor 2 cm above flat ground when upright on 6 cm wheels, so risers "
+        "above 2 cm meet the box before the wheel (assumed; docs/results.md, ground-first section)",
     )
     boom_mass: Value = Value(0.01, "kg", "each carbon boom from the box to a tilt servo (assumed 10 g)")
     com: Value = Value(

@@ -275,8 +275,10 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 def _drawn_share(pixels: np.ndarray) -> float:
     """Share of the 3D view's pixels that are not page-white: below viser's software-WebGL notice, left of
-    its control panel. A canvas that drew nothing stays white; the terrain and robots fill most of it."""
-    scene = pixels[200:, : pixels.shape[1] * 2 // 3]
+    its control panel (at the test's 640 x 450 window the notice ends 132 px down, the panel starts 305 px
+    across). A canvas that drew nothing stays white; the terrain and robots fill most of it."""
+    height, width = pixels.shape[:2]
+    scene = pixels[int(0.31 * height) :, : int(0.45 * width)]
     return float((scene < 245).any(axis=-1).mean())
 
 
@@ -307,6 +309,13 @@ def _tree_cpu_seconds(pid: int) -> float:
         tree |= children
         grew = bool(children)
     return sum(_cpu_seconds(member) for member in tree)
+
+
+# Software WebGL renders every frame of the virtual-time budget, so the cost grows with the pixels: on 2026-12-21
+# (2 cores, nothing else running, 25 s of virtual time, the same served page, two runs each) 1280 x 900 took
+# 110 s and over 200 s, 800 x 600 2.8 and 16 s, 640 x 450 5.3 and 12.8 s (8 s of virtual time: 2.5 and 7.5 s,
+# drawn already). The test used 1280 x 900 before, and took from 6 s to past its 180-s limit.
+WINDOW = "640,450"
 
 
 def _screenshot(arguments: list[str], shot: Path, seconds: float) -> tuple[float, float]:
@@ -414,7 +423,7 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
             flags = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
                      "--use-angle=swiftshader", "--disable-quic", "--no-first-run",
                      "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                     f"--user-data-dir={profile}", "--window-size=1280,900", f"--virtual-time-budget={budget_ms}",
+                     f"--user-data-dir={profile}", f"--window-size={WINDOW}", f"--virtual-time-budget={budget_ms}",
                      f"--screenshot={shot}"]  # fmt: skip
             try:
                 wall, cpu = _screenshot([*flags, f"http://127.0.0.1:{port}/"], shot, 180.0)

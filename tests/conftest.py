@@ -32,6 +32,7 @@ import pytest  # noqa: E402
 
 from dbee.calibration import DATA_ENV, data_dir  # noqa: E402
 from dbee.sim import SimConfig, Simulator  # noqa: E402
+from dbee.viewing.screenshot import stop_process  # noqa: E402  (also for the warm-up process below)
 
 DEVICES = ["cpu"] + (["cuda"] if wp.is_cuda_available() else [])
 
@@ -82,16 +83,6 @@ def pytest_collection_modifyitems(session, config, items) -> None:
         return any(relative == name or (name.endswith("/") and relative.startswith(name)) for name in NO_MUJOCO_MODULES)
 
     items[:] = [item for item in items if early(item)] + [item for item in items if not early(item)]
-
-
-def stop_process(process: subprocess.Popen, seconds: float = 10.0) -> None:
-    """Terminate ``process``, and kill it if it has not exited within ``seconds`` [s]; reaped either way."""
-    process.terminate()
-    try:
-        process.wait(timeout=seconds)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
 
 
 def pytest_sessionfinish(session, exitstatus) -> None:

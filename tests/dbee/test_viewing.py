@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -21,7 +20,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import stop_process
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
 from dbee.baseline import pitch_from_gravity
@@ -31,6 +29,15 @@ from dbee.viewing.clip import ClipRecorder, ClipStyle
 from dbee.viewing.recording import Replay, replay, sidecar_path
 from dbee.viewing.rerun_log import PLOTS, RerunRecorder, body_entity, plot_entity, read_rrd
 from dbee.viewing.rollout import BODIES, Frame, make_scene, pitch_from_quaternion, rotate, run, thrust_arrows
+from dbee.viewing.screenshot import (
+    CHROMIUM,
+    chromium_flags,
+    cpu_seconds,
+    drawn_share,
+    screenshot,
+    stop_process,
+    wait_for_page,
+)
 from dbee.viewing.usd import UsdRecorder
 
 STEPS = 6  # control steps: 7 frames
@@ -270,88 +277,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-def _drawn_share(pixels: np.ndarray) -> float:
-    """Share of the 3D view's pixels that are not page-white: below viser's software-WebGL notice, left of
-    its control panel (at the test's 640 x 450 window the notice ends 132 px down, the panel starts 305 px
-    across). A canvas that drew nothing stays white; the terrain and robots fill most of it."""
-    height, width = pixels.shape[:2]
-    scene = pixels[int(0.31 * height) :, : int(0.45 * width)]
-    return float((scene < 245).any(axis=-1).mean())
-
-
-def _cpu_seconds(pid: int | None = None) -> float:
-    """CPU time [s] used so far by this process (all its threads), or by process ``pid`` (0.0 once it is gone)."""
-    if pid is None:
-        t = os.times()
-        return t.user + t.system
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
-
-
-def _tree_cpu_seconds(pid: int) -> float:
-    """CPU time [s] used so far by process ``pid`` and its live descendants (Chromium's GPU and renderer
-    processes, which the browser reaps itself, so they never reach this process's children times)."""
-    parents = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            parents[int(stat.parent.name)] = int(stat.read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-    tree, grew = {pid}, True
-    while grew:
-        children = {child for child, parent in parents.items() if parent in tree} - tree
-        tree |= children
-        grew = bool(children)
-    return sum(_cpu_seconds(member) for member in tree)
-
-
-# Software WebGL renders every frame of the virtual-time budget, so the cost grows with the pixels: on 2026-12-21
-# (2 cores, nothing else running, 25 s of virtual time, the same served page, two runs each) 1280 x 900 took
-# 110 s and over 200 s, 800 x 600 2.8 and 16 s, 640 x 450 5.3 and 12.8 s (8 s of virtual time: 2.5 and 7.5 s,
-# drawn already). The test used 1280 x 900 before, and took from 6 s to past its 180-s limit.
-WINDOW = "640,450"
-
-
-def _screenshot(arguments: list[str], shot: Path, seconds: float) -> tuple[float, float]:
-    """Run headless Chromium until it reports ``shot`` written, then stop it; the wall and CPU seconds
-    [s] of all its processes until then.
-
-    How long software WebGL takes to reach the screenshot varies a lot for the same page: on 2026-12-21,
-    by hand, two runs one after the other took 6 s and 144 s (written at 143.6 s, exited 0.5 s later); in
-    the test, Chromium's processes once used 197 s of CPU in 104 s, and in a full suite its GPU process ran
-    at about 185 % CPU for the whole 180 s without writing. Why is not known. The CPU figure tells a slow
-    render from a stalled one."""
-    log = shot.with_suffix(".log")
-    with log.open("w") as sink:  # a file, not a pipe nobody reads
-        browser = subprocess.Popen([CHROMIUM, *arguments], stdout=sink, stderr=subprocess.STDOUT)
-    started, cpu = time.perf_counter(), 0.0
-    try:
-        while time.perf_counter() - started < seconds:
-            cpu = max(cpu, _tree_cpu_seconds(browser.pid))
-            if f"written to file {shot}" in log.read_text(errors="replace") or browser.poll() is not None:
-                return time.perf_counter() - started, cpu
-            time.sleep(0.5)
-        raise subprocess.TimeoutExpired(CHROMIUM, seconds, output=f"{cpu:.0f} s of CPU")
-    finally:
-        stop_process(browser)
-
-
-def _wait_for_page(port: int, seconds: float = 60.0) -> str:
-    deadline, page = time.monotonic() + seconds, ""
-    while time.monotonic() < deadline and not page:
-        try:
-            page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).read().decode()
-        except OSError:
-            time.sleep(0.2)
-    return page
-
-
 def test_viser_page_is_served_and_takes_the_world_selection(played):
     pytest.importorskip("viser", reason="--viewer viser needs the viser package (pip install 'viser>=1.1,<1.2')")
     from dbee.viewing.browser import ViserView
@@ -361,7 +286,7 @@ def test_viser_page_is_served_and_takes_the_world_selection(played):
     worker = threading.Thread(target=replay, args=(played["out"] / "recording.json", [view]), daemon=True)
     worker.start()
     try:
-        assert "<html" in _wait_for_page(port, 30.0).lower()
+        assert "<html" in wait_for_page(port, 30.0).lower()
         # The first frame first: with a cold kernel cache the viewer's kernels compile on it (over 10 s on
         # 2 cores, 2026-12-21), and the selection below is applied from a frame on
         deadline = time.monotonic() + 180.0
@@ -399,38 +324,33 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
         server = subprocess.Popen(command, stdout=sink, stderr=subprocess.STDOUT)
     launched = time.perf_counter()
     try:
-        page = _wait_for_page(port, 120.0)
+        page = wait_for_page(port, 120.0)
         served_s = time.perf_counter() - launched
         assert "<html" in page.lower(), f"play.py served no page on {port} (exit {server.poll()}): {log.read_text()}"
-        # As root, without a GPU, on a closed network: software WebGL, no sandbox, no background traffic.
         # Software WebGL on a loaded CPU may not have drawn by the first budget: retry with longer ones.
         shares, chromium_s, chromium_cpu_s = [], [], []
-        # Where the CPU goes while Chromium runs (it has taken from 6 s to over 180 s, _screenshot says more):
+        # Where the CPU goes while Chromium runs (dbee.viewing.screenshot on its variance):
         # this process (threads earlier tests may have left), the play.py server, Chromium's own processes,
         # and the load average
-        cpu_before = (_cpu_seconds(), _cpu_seconds(server.pid), time.perf_counter())
+        cpu_before = (cpu_seconds(), cpu_seconds(server.pid), time.perf_counter())
 
         def cpu_report() -> str:
             wall = time.perf_counter() - cpu_before[2]
-            return (f"over {wall:.0f} s the test process used {_cpu_seconds() - cpu_before[0]:.0f} s of CPU, "
-                    f"play.py {_cpu_seconds(server.pid) - cpu_before[1]:.0f} s, the Chromium runs' processes "
+            return (f"over {wall:.0f} s the test process used {cpu_seconds() - cpu_before[0]:.0f} s of CPU, "
+                    f"play.py {cpu_seconds(server.pid) - cpu_before[1]:.0f} s, the Chromium runs' processes "
                     f"{[round(t) for t in chromium_cpu_s]} s; load average "
                     f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")  # fmt: skip
 
         for attempt, budget_ms in enumerate((8000, 25000, 60000)):
             shot = tmp_path / f"viser_{attempt}.png"
             profile = tmp_path / f"profile{attempt}"
-            flags = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
-                     "--use-angle=swiftshader", "--disable-quic", "--no-first-run",
-                     "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                     f"--user-data-dir={profile}", f"--window-size={WINDOW}", f"--virtual-time-budget={budget_ms}",
-                     f"--screenshot={shot}"]  # fmt: skip
+            flags = chromium_flags(shot, profile, budget_ms)
             try:
-                wall, cpu = _screenshot([*flags, f"http://127.0.0.1:{port}/"], shot, 180.0)
+                wall, cpu = screenshot([*flags, f"http://127.0.0.1:{port}/"], shot, 180.0)
                 chromium_s.append(wall)
                 chromium_cpu_s.append(cpu)
             except subprocess.TimeoutExpired as stopped:
-                # No screenshot in 180 s (seen before _screenshot stopped waiting for Chromium's exit, which
+                # No screenshot in 180 s (seen before screenshot() stopped waiting for Chromium's exit, which
                 # may have been that). The page was served (asserted above); a hung browser says nothing
                 # about it, so skip rather than fail main.
                 pytest.skip(
@@ -440,7 +360,7 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
                 )
             assert shot.is_file(), "Chromium wrote no screenshot"
             pixels = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)
-            shares.append(_drawn_share(pixels))
+            shares.append(drawn_share(pixels))
             if shares[-1] > 0.2:
                 break
         # A slow or retried screenshot says where the time went
@@ -451,7 +371,7 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
                           stacklevel=1)  # fmt: skip
     finally:
         stop_process(server, 30.0)
-    share = _drawn_share(pixels)
+    share = drawn_share(pixels)
     load = os.getloadavg()[0]
     if share <= 0.2 and load > 1.5 * (os.cpu_count() or 1):
         # Seen with another benchmark beside the suite on 2 cores: software WebGL had not drawn in 60 s of
@@ -459,3 +379,22 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
         pytest.skip(f"the 3D view is blank with the CPU overloaded (load average {load:.1f}); rerun when idle")
     assert share > 0.2, f"the 3D view is blank ({100 * share:.1f} % of its pixels drawn)"
     assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 100  # shaded geometry and the panel's text
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not found (Debian: apt-get install -y chromium)")
+def test_bench_viser_screenshot_tiny(played, tmp_path):
+    """scripts/bench_viser_screenshot.py: one screenshot at the test window and the first budget, its row in the
+    JSON; a malformed variant exits 2 with the expected form."""
+    pytest.importorskip("viser", reason="--viewer viser needs the viser package (pip install 'viser>=1.1,<1.2')")
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+    import bench_viser_screenshot as bench
+
+    out = tmp_path / "bench.json"
+    args = bench.parse([str(played["out"] / "recording.json"), "--variants", "640,450:8000", "--repeats", "1",
+                        "--timeout", "120", "--json", str(out)])  # fmt: skip
+    assert bench.main(args) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["window"] == "640,450" and row["virtual_ms"] == 8000
+    if row["wall_s"] is not None:  # a screenshot came (a loaded machine may time out: recorded, not failed)
+        assert row["wall_s"] > 0 and row["drawn_share"] is not None
+    assert bench.main(bench.parse([str(played["out"] / "recording.json"), "--variants", "640x450"])) == 2

@@ -30,6 +30,41 @@ _COMMON_HEAD = (
     ObservationTerm("wheel_contact", 2, "-", "1 if the wheel came within 5 mm of the terrain in the last 3 steps"),
     ObservationTerm("goal_command", 3, "-, -, -", "(d_x^B, d_y^B, sin(alpha)) from pose and goal"),
 )
+
+
+@dataclass(frozen=True)
+class ObservationLimits:
+    """Full-scale ranges of the measured observation terms: each component is clamped to +-limit in the task,
+    the differentiable task and the deployment runtime alike (kernels/observation.py).
+
+    Why: a simulated contact blow-up can report a finite but unphysical state (base angular speeds of thousands
+    of rad/s). One such sample in PPO's running observation normaliser inflates that term's standard deviation
+    for the rest of the run and drowns the real signal: on 2026-12-21 (H100) the hybrid run's angular-velocity
+    std grew from 43-98 rad/s to 584-1072 rad/s within 21 iterations while its success fell from 0.67 to 0.01
+    (docs/results.md, "Observation outliers"). A real sensor saturates; so does the observation.
+    """
+
+    wheel_speed: float = 600.0  # [rad/s] 1.2x the 500 rad/s the largest wheel action asks for (ActionMapping)
+    # [m/s] 3.3x the reward's 3 m/s speed limit: faster than the robot flies or drives; above it, a blow-up
+    linear_speed: float = 10.0
+    # [rad/s] 2000 deg/s, the full-scale range of the gyros on ArduPilot flight controllers (ICM-42688,
+    # ICM-20602, MPU6000 at their widest setting): the real robot never reads more
+    angular_speed: float = 34.9
+
+    def __post_init__(self) -> None:
+        for name in ("wheel_speed", "linear_speed", "angular_speed"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"ObservationLimits.{name} = {getattr(self, name)}: must be a positive range")
+
+    def of(self, term: str) -> float | None:
+        """The limit of observation term ``term`` [its unit], or None where the term is not clamped."""
+        return {"wheel_speed": self.wheel_speed, "base_linear_velocity": self.linear_speed,
+                "base_angular_velocity": self.angular_speed}.get(term)  # fmt: skip
+
+
+SENSOR_LIMITS = ObservationLimits()
+"""The limits every observation is assembled with (not yet a per-robot setting)."""
+
 _PREVIOUS_ACTION = ObservationTerm("previous_action", 6, "-", "the policy's last action in [-1, 1]")
 
 LAYOUTS: dict[str, tuple[ObservationTerm, ...]] = {
@@ -61,6 +96,16 @@ class ObservationLayout:
         return LAYOUTS[self.variant]
 
     @property
+    def limits(self) -> ObservationLimits:
+        """The sensor ranges the observation is clamped to."""
+        return SENSOR_LIMITS
+
+    def limits_args(self) -> tuple[float, float, float]:
+        """kernels/observation.py assemble_observation's limit arguments, in its order."""
+        lim = self.limits
+        return (lim.wheel_speed, lim.linear_speed, lim.angular_speed)
+
+    @property
     def size(self) -> int:
         """Length of the observation vector."""
         return sum(t.size for t in self.terms)
@@ -90,6 +135,13 @@ class ObservationLayout:
     def describe(self) -> list[dict]:
         """The layout as plain data (for policy.json and logs)."""
         return [
-            {"name": t.name, "start": s.start, "stop": s.stop, "unit": t.unit, "source": t.source}
+            {
+                "name": t.name,
+                "start": s.start,
+                "stop": s.stop,
+                "unit": t.unit,
+                "source": t.source,
+                "limit": self.limits.of(t.name),
+            }
             for t, s in zip(self.terms, self.slices().values(), strict=True)
         ]

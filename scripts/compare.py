@@ -11,7 +11,8 @@ is evaluated too (row ``init``). Writes OUT/compare.json (every run's config, tr
 and standard deviations per algorithm; the commands) and OUT/compare.png (training-time success, energy and return
 against wall time and env steps, each algorithm's own training statistics: PPO's on the MuJoCo task, SHAC's and
 refinement's on the differentiable task). Runs whose ``summary.json`` exists are reused, so a comparison that
-outlasts one session continues where it stopped.
+outlasts one session continues where it stopped; a run folder without one (interrupted) is renamed
+``NAME.interrupted-K`` and trained again.
 """
 
 from __future__ import annotations
@@ -112,6 +113,19 @@ def evaluate_policy(args: Args, policy: Path, out: Path, log: Path) -> dict | No
     return {k: data.get(k) for k in keep}
 
 
+def set_aside(run: Path) -> Path | None:
+    """Rename a run that stopped before its summary (a call's time limit, a crash) to ``NAME.interrupted-K``, so
+    its retraining starts clean instead of appending to its log; returns the new path (None: nothing there)."""
+    if not run.exists():
+        return None
+    k = 0
+    while (target := run.with_name(f"{run.name}.interrupted-{k}")).exists():
+        k += 1
+    run.rename(target)
+    print(f"{run} has no summary.json (interrupted): kept as {target.name}, training again", flush=True)
+    return target
+
+
 def read_log(path: Path) -> list[dict]:
     if not path.is_file():
         return []
@@ -194,6 +208,7 @@ def main(args: Args) -> int:
             run = out / f"{algo}_seed{seed}"
             cmd = train_command(args, algo, seed, run)
             if not (run / "summary.json").is_file():
+                set_aside(run)
                 code = _run(cmd, log)
                 if code != 0:
                     print(f"{algo} seed {seed}: training exited {code}; see {log}", flush=True)

@@ -246,7 +246,9 @@ compare)
     timeout ${CT:-560} python scripts/compare.py --algos ${ALGOS:-ppo shac refine} --seeds 3 --device cuda \
         --init "${CINIT:-runs/ppo_hybrid/policy.pt}" --budget ${CB:-40} --diff-worlds 512 --out runs/compare \
         > "$OUT/compare_stdout.log" 2>&1
-    cp -r runs/compare "$OUT/" ; tail -15 "$OUT/compare_stdout.log"
+    # without the kept checkpoints: with them results.tgz outgrew the 16 MiB a returned file may have (2026-12-21)
+    tar -C runs -cf - --exclude=checkpoints --exclude=tensorboard compare | tar -C "$OUT" -xf -
+    tail -15 "$OUT/compare_stdout.log"
     ;;
 ground)  # issue 4's ground-first curriculum: wheels-only from scratch for WB s, then hybrid warm-started from it
     # (its rotor and tilt actions start at 0: train.py's --init from another actuation) for BUDGET s under TARGET,

@@ -207,6 +207,10 @@ def main(args: Args) -> int:
     if args.algo not in ALGOS:
         print(f"--algo {args.algo}: choose one of {ALGOS}", file=sys.stderr)
         return 2
+    if not args.resume and (Path(args.out) / "log.jsonl").is_file():  # its log would run on into the old one's
+        print(f"error: --out {args.out} already holds a run (log.jsonl): add --resume to continue it, or choose a "
+              "new --out", file=sys.stderr)  # fmt: skip
+        return 2
     if args.algo != "ppo":
         return main_shac(args)
     try:

@@ -173,6 +173,9 @@ class DifferentiableStairTask:
         self.base = sim.index.base_body.numpy()
         self.base_t = torch.as_tensor(self.base, dtype=torch.long, device=tdev)
         self.body_world = torch.as_tensor(sim.model.body_world.numpy(), dtype=torch.long, device=tdev)  # (bodies,)
+        # worlds whose gradient a non-finite adjoint cut at some control step (backward_finite), since the last
+        # statistics(); a device tensor, read there
+        self.gradient_cuts = torch.zeros((), dtype=torch.long, device=tdev)
         self.goal_t = torch.as_tensor(self.goal_np, device=tdev)
         self._restart = wp.zeros(n, dtype=bool, device=dev)
         self._window_start = self._allocate_link()  # fixed addresses: the first step's graph reads them
@@ -263,13 +266,17 @@ class DifferentiableStairTask:
         return sum(call.setup_seconds for call in calls)
 
     def statistics(self, clear: bool = True) -> dict:
-        """Means over the episodes finished since the last clear: success rate, energy [J], length [s]."""
+        """Means over the episodes finished since the last clear: success rate, energy [J], length [s]; and
+        ``gradient_cuts``: (world, control step) gradients cut for a non-finite adjoint (:func:`backward_finite`)."""
         eps = self.finished
+        cuts = int(self.gradient_cuts)
         if clear:
             self.finished = []
+            self.gradient_cuts.zero_()
         if not eps:
-            return {}
+            return {"gradient_cuts": cuts} if cuts else {}
         return {
+            "gradient_cuts": cuts,
             "episodes": len(eps),
             "success_rate": float(np.mean([e["success"] for e in eps])),
             "energy_j": float(np.mean([e["energy"] for e in eps])),
@@ -368,7 +375,7 @@ class DifferentiableStairTask:
         wp.launch(
             assemble_observation, dim=n,
             inputs=[phys.body_q, phys.body_qd, sim.index.base_body, state.actuators.wheel_speed, self.wheel_flag,
-                    goal_cmd, heights, action],
+                    goal_cmd, heights, action, *self.layout.limits_args()],
             outputs=[obs], device=dev,
         )  # fmt: skip
         tape_outputs.extend([goal_cmd, heights])
@@ -522,12 +529,37 @@ class _ControlStep(torch.autograd.Function):
         to_torch(step.reward.grad)[0].copy_(grad_reward)
         to_torch(step.observed[2].grad).copy_(grad_obs)
         step.backward()
-        keep = step.grad_mask
-        grad_action = torch.where(keep[:, None], to_torch(step.action.grad), 0.0)
+        task = step.task
+        action_grad = to_torch(step.action.grad)
+        link_grads = [to_torch(x.grad) for x in step.link_arrays]  # body_q, body_qd (rows per body), per world
+        keep = step.grad_mask & backward_finite(action_grad, link_grads, task.body_world)
+        task.gradient_cuts += (step.grad_mask & ~keep).sum()  # a device counter: no sync here
+        grad_action = torch.where(keep[:, None], action_grad, 0.0)
         grad_in = []
-        for i, x in enumerate(step.link_arrays):  # body_q, body_qd (one row per body), then per-world arrays
-            g = to_torch(x.grad)
-            rows = keep[step.task.body_world] if i < 2 else keep
+        for i, g in enumerate(link_grads):
+            rows = keep[task.body_world] if i < 2 else keep
             grad_in.append(torch.where(rows.reshape(-1, *([1] * (g.dim() - 1))), g, 0.0))
         step.zero()
         return (None, None, grad_action, *grad_in)
+
+
+def backward_finite(
+    action_grad: torch.Tensor, link_grads: list[torch.Tensor], body_world: torch.Tensor
+) -> torch.Tensor:
+    """(N,) bool: the worlds whose adjoints out of one control step are all finite.
+
+    ``action_grad`` (N, 6); ``link_grads``: body_q's and body_qd's (bodies, 7 / 6), then per-world arrays (N, ...);
+    ``body_world`` (bodies,) each body's world. A world with a finite forward can still overflow its adjoint
+    through a stiff penalty contact; one NaN in any world would make the whole parameter gradient NaN (the
+    iteration is then skipped: 122 of 147 refinement iterations at 1024 worlds on 2026-12-21, H100). Cutting
+    only that world's gradient at this step keeps the rest: its earlier steps still contribute, as if its
+    window ended here."""
+    finite = torch.isfinite(action_grad).all(dim=1)
+    for i, g in enumerate(link_grads):
+        rows = torch.isfinite(g.reshape(g.shape[0], -1)).all(dim=1)
+        if i < 2:  # per body: a world is finite where all of its bodies are
+            per_world = torch.ones_like(finite)
+            per_world.index_put_((body_world[~rows],), torch.zeros((), dtype=torch.bool, device=finite.device))
+            rows = per_world
+        finite = finite & rows
+    return finite

@@ -369,7 +369,7 @@ class StairTask:
             assemble_observation,
             dim=self.world_count,
             inputs=[phys.body_q, phys.body_qd, sim.index.base_body, sim.state.actuators.wheel_speed, self.wheel_flag,
-                    self.goal_cmd, heights, self.previous_action],
+                    self.goal_cmd, heights, self.previous_action, *self.layout.limits_args()],
             outputs=[self.observation],
             device=dev,
         )  # fmt: skip

@@ -165,6 +165,13 @@ class PolicyContract:
             raise ValueError(
                 f"policy.json observation.size = {obs['size']} but layout {layout.variant} has {layout.size}"
             )
+        for term in obs.get("terms", []):  # exported before 2026-12-21: no limits recorded, nothing to compare
+            if term.get("limit") is not None and term["limit"] != layout.limits.of(term["name"]):
+                raise ValueError(
+                    f"policy.json observation term {term['name']} was clamped to +-{term['limit']} in training; "
+                    f"this runtime clamps it to +-{layout.limits.of(term['name'])} (ObservationLimits): "
+                    "export the policy again with this version or run the version it was trained with"
+                )
         sensing = dict(obs["sensing"])
         sensing["scan"] = HeightScanConfig(**sensing["scan"])
         channels = {k: v for k, v in data["commands"]["rc_passthrough"].items() if k in _field_names(PassthroughMap)}

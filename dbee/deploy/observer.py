@@ -158,7 +158,7 @@ class ObservationBuilder:
             assemble_observation,
             dim=1,
             inputs=[self.body_q, self.body_qd, self.base_body, self.wheel_speed, self.wheel_flag, self.goal_cmd,
-                    heights, self.previous_action],
+                    heights, self.previous_action, *self.layout.limits_args()],
             outputs=[self.observation],
             device=dev,
         )  # fmt: skip

@@ -16,7 +16,9 @@ critic before the actor moves (a fresh critic's bootstrap gradient is noise).
 
 Every iteration logs the gradient norm before and after clipping, the fraction of non-finite gradient entries
 and whether the norm exploded (above ``explode_norm``); an iteration with a non-finite gradient is skipped
-(its count is logged); non-finite parameters stop the run with :class:`TrainingDivergedError`.
+(its count is logged); non-finite parameters stop the run with :class:`TrainingDivergedError`. The
+differentiable task cuts a single world's gradient where its adjoint turns non-finite (``grad/world_cuts``,
+tasks/differentiable.py ``backward_finite``), so one world no longer costs the whole iteration.
 """
 
 from __future__ import annotations
@@ -406,7 +408,10 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
         row.update({"iteration": it, "env_steps": env_steps, "wall_s": wall_before + time.perf_counter() - started,
                     "steps_per_s": cfg.shac.horizon * env.world_count / it_time,
                     "critic_loss": getattr(learner, "_critic_loss", math.nan)})  # fmt: skip
-        row.update({f"episode/{k}": v for k, v in env.statistics().items()})
+        stats = env.statistics()
+        if "gradient_cuts" in stats:  # (world, control step) adjoints cut for non-finite entries this iteration
+            row["grad/world_cuts"] = stats.pop("gradient_cuts")
+        row.update({f"episode/{k}": v for k, v in stats.items()})
         if hasattr(env, "graph_setup_seconds"):  # cumulative: where a slow first iteration went
             row["time/graph_setup_s"] = env.graph_setup_seconds()
         last = row

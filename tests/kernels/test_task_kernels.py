@@ -371,10 +371,7 @@ def test_randomization_stays_in_range(device):
         assert np.all(got[key][0] == 0.0)
 
 
-def test_observation_order(device):
-    q = quat_axis_angle((0, 1, 0), 0.3)
-    R = quat_matrix(q)
-    v, w = np.array([0.5, -0.2, 0.1]), np.array([0.1, 0.2, -0.3])
+def _observe(device, q, v, w, wheel_speed, limits=(600.0, 10.0, 34.9)) -> np.ndarray:
     heights = np.arange(36, dtype=np.float32).reshape(1, 36) / 100
 
     def arr(values, dtype=float):
@@ -385,11 +382,38 @@ def test_observation_order(device):
         assemble_observation,
         dim=1,
         inputs=[arr([[0, 0, 0, *q]], wp.transform), arr([[*v, *w]], wp.spatial_vector), wp.zeros(1, dtype=int,
-                device=device), arr([[3.0, -4.0]]), arr([[1.0, 0.0]]), arr([[0.6, 0.8, 0.5]]), arr(heights),
-                arr([[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]])],
+                device=device), arr([wheel_speed]), arr([[1.0, 0.0]]), arr([[0.6, 0.8, 0.5]]), arr(heights),
+                arr([[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]]), *limits],
         outputs=[obs],
         device=device,
     )  # fmt: skip
+    return obs.numpy()[0]
+
+
+def test_observation_saturates_at_the_sensor_ranges(device):
+    """A blown-up state reads as the sensor's full scale, sign kept; NaN stays NaN for the finiteness checks."""
+    from dbee.observation import SENSOR_LIMITS, ObservationLayout
+
+    layout = ObservationLayout()
+    assert layout.limits_args() == (SENSOR_LIMITS.wheel_speed, SENSOR_LIMITS.linear_speed,
+                                    SENSOR_LIMITS.angular_speed)  # fmt: skip
+    identity = (0.0, 0.0, 0.0, 1.0)
+    got = _observe(device, identity, [50.0, -0.5, -80.0], [4000.0, -3.0, -1.0e6], [900.0, -20.0],
+                   limits=layout.limits_args())  # fmt: skip
+    np.testing.assert_allclose(got[0:2], [600.0, -20.0])
+    np.testing.assert_allclose(got[2:5], [10.0, -0.5, -10.0])
+    np.testing.assert_allclose(got[5:8], [34.9, -3.0, -34.9], rtol=1e-6)
+    got = _observe(device, identity, [np.nan, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0])
+    assert np.isnan(got[2])
+    assert [d["limit"] for d in layout.describe()][:3] == [600.0, 10.0, 34.9]
+
+
+def test_observation_order(device):
+    q = quat_axis_angle((0, 1, 0), 0.3)
+    R = quat_matrix(q)
+    v, w = np.array([0.5, -0.2, 0.1]), np.array([0.1, 0.2, -0.3])
+    heights = np.arange(36, dtype=np.float32).reshape(1, 36) / 100
+    got = _observe(device, q, v, w, [3.0, -4.0])
     expected = np.concatenate(
         [
             [3.0, -4.0],
@@ -402,4 +426,4 @@ def test_observation_order(device):
             np.arange(1, 7) / 10,
         ]
     )
-    np.testing.assert_allclose(obs.numpy()[0], expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)

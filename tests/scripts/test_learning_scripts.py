@@ -14,6 +14,7 @@ sys.path.insert(0, str(REPO / "scripts"))
 
 import bench_task  # noqa: E402
 import compare  # noqa: E402
+import inspect_policy  # noqa: E402
 import pick_checkpoint  # noqa: E402
 import plot_rollout  # noqa: E402
 import reward_terms  # noqa: E402
@@ -191,12 +192,18 @@ def test_shac_refine_and_compare(tmp_path):
     kept = sorted(p.name for p in (refine / "checkpoints").iterdir())  # one policy per checkpoint, resume too
     assert kept == ["policy_00001.pt", "policy_00002.pt"]
     assert train.main(train.parse(["--algo", "refine", "--out", str(tmp_path / "x"), *tiny])) == 2  # no --init
+    assert train.main(train.parse([*args, "--iterations", "1"])) == 2  # OUT holds a run: --resume or a new --out
+    interrupted = out / "refine_seed0"  # as a call's time limit leaves it: a log, no summary
+    interrupted.mkdir(parents=True)
+    (interrupted / "log.jsonl").write_text('{"iteration": 0}\n')
     args = compare.parse(["--algos", "shac", "refine", "--seeds", "1", "--device", "cpu", "--init", str(policy),
                           "--budget", "3", "--diff-worlds", "1", "--horizon", "1", "--eval-worlds", "1",
                           "--eval-episodes", "1", "--eval-episode-length", "0.1", "--out", str(out)])  # fmt: skip
     assert compare.main(args) == 0
     result = json.loads((out / "compare.json").read_text())
     assert [(r["algo"], r["seed"]) for r in result["runs"]] == [("shac", 0), ("refine", 0)]
+    assert (out / "refine_seed0.interrupted-0" / "log.jsonl").is_file()  # set aside, then trained afresh
+    assert "wall_s" in json.loads((out / "refine_seed0" / "log.jsonl").read_text().splitlines()[0])  # not the stub
     assert all(r["evaluation"]["episodes"] == 1 and r["training"]["env_steps"] >= 1 for r in result["runs"])
     assert result["init_evaluation"]["episodes"] == 1 and set(result["summary"]) == {"shac", "refine"}
     assert (out / "compare.png").stat().st_size > 10_000
@@ -235,3 +242,42 @@ def test_plot_ablation_from_training_logs(tmp_path):
     assert abs(table["modes"]["hybrid"]["success_rate"] - 0.85) < 1e-9  # mean of the last two iterations
     assert out.stat().st_size > 10_000
     assert plot_ablation.main(plot_ablation.parse(["--runs", str(tmp_path / "none"), "--out", str(out)])) == 2
+
+
+def test_inspect_policy_reports_the_normaliser_per_term(tmp_path, capsys):
+    """An outlier-inflated angular-velocity std shows beside its sensor range; a policy without a normaliser
+    and a missing file get clear errors."""
+    import torch
+
+    class Normalizer(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            std = torch.ones(1, 58)
+            std[0, 5:8] = 1000.0  # base angular velocity, as after a contact blow-up
+            self.register_buffer("_mean", torch.zeros(1, 58))
+            self.register_buffer("_std", std)
+            self.register_buffer("count", torch.tensor(5.0))
+
+        def forward(self, x):
+            return (x - self._mean) / self._std
+
+    class Policy(torch.nn.Module):
+        def __init__(self, normalizer: bool):
+            super().__init__()
+            self.obs_normalizer = Normalizer() if normalizer else torch.nn.Identity()
+
+        def forward(self, x):
+            return self.obs_normalizer(x)[:, :6]
+
+    good, bare = tmp_path / "policy.pt", tmp_path / "bare.pt"
+    torch.jit.script(Policy(True)).save(str(good))
+    torch.jit.script(Policy(False)).save(str(bare))
+    report = tmp_path / "report.json"
+    assert inspect_policy.main(inspect_policy.parse([str(good), "--json", str(report)])) == 0
+    out = capsys.readouterr().out
+    assert "base_angular_velocity" in out and "sensor range +-34.9" in out
+    terms = json.loads(report.read_text())["policies"][0]["terms"]
+    assert terms["base_angular_velocity"]["std"] == [1000.0] * 3 and terms["wheel_speed"]["limit"] == 600.0
+    assert inspect_policy.main(inspect_policy.parse([str(bare)])) == 2
+    assert "no observation normaliser" in capsys.readouterr().err
+    assert inspect_policy.main(inspect_policy.parse([str(tmp_path / "none.pt")])) == 2

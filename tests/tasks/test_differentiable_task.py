@@ -127,3 +127,33 @@ def test_a_diverged_world_reaches_neither_rewards_nor_gradients(task):
     torch.testing.assert_close(grad_p[0], grad[0], rtol=0.0, atol=0.0)
     task.cut()  # the diverged world restarts from the spawn
     assert task.alive.all() and torch.isfinite(task.obs).all()
+
+
+def test_a_non_finite_adjoint_cuts_only_its_own_world(task):
+    """A finite forward whose backward overflows in one world (here: an infinite seed on world 1's reward, as
+    a stiff contact's adjoint can overflow) costs that world's gradient, not the other's; the cut is counted."""
+    from dbee.tasks.differentiable import backward_finite
+
+    def one_step(seed: torch.Tensor):
+        task.reset()
+        task.cut()
+        task.statistics()  # clears the counter
+        action = BASE.expand(2, 6).clone().requires_grad_(True)
+        _, reward, _ = task.step(action)
+        reward.backward(seed)
+        return action.grad.clone(), task.statistics()
+
+    clean, stats = one_step(torch.tensor([1.0, 1.0]))
+    assert stats.get("gradient_cuts", 0) == 0
+    grad, stats = one_step(torch.tensor([1.0, float("inf")]))
+    assert stats["gradient_cuts"] == 1
+    assert (grad[1] == 0.0).all() and torch.isfinite(grad).all()
+    torch.testing.assert_close(grad[0], clean[0], rtol=0.0, atol=0.0)
+    # the body rows decide per world: body 2 belongs to world 1
+    body_world = torch.tensor([0, 0, 1, 1])
+    q = torch.zeros(4, 7)
+    q[2, 3] = float("nan")
+    assert backward_finite(torch.zeros(2, 6), [q, torch.zeros(4, 6), torch.zeros(2, 2)], body_world).tolist() == [
+        True,
+        False,
+    ]

@@ -7,6 +7,7 @@ its variant with one speed-aligned terrain height instead of the scan; both are 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,12 +59,16 @@ class ObservationLimits:
 
     def of(self, term: str) -> float | None:
         """The limit of observation term ``term`` [its unit], or None where the term is not clamped."""
-        return {"wheel_speed": self.wheel_speed, "base_linear_velocity": self.linear_speed,
-                "base_angular_velocity": self.angular_speed}.get(term)  # fmt: skip
+        limit = {"wheel_speed": self.wheel_speed, "base_linear_velocity": self.linear_speed,
+                 "base_angular_velocity": self.angular_speed}.get(term)  # fmt: skip
+        return limit if limit is not None and math.isfinite(limit) else None
 
 
 SENSOR_LIMITS = ObservationLimits()
-"""The limits every observation is assembled with (not yet a per-robot setting)."""
+"""The limits observations are assembled with (not yet a per-robot setting)."""
+
+NO_LIMITS = ObservationLimits(math.inf, math.inf, math.inf)
+"""No clamping: ``ObservationLayout(saturate=False)``, the ablation of docs/results.md ("Observation outliers")."""
 
 _PREVIOUS_ACTION = ObservationTerm("previous_action", 6, "-", "the policy's last action in [-1, 1]")
 
@@ -86,6 +91,7 @@ class ObservationLayout:
     """Names, slices and units of one observation variant."""
 
     variant: str = "scan6x6"
+    saturate: bool = True  # clamp to SENSOR_LIMITS; False: NO_LIMITS (training ablations only)
 
     def __post_init__(self) -> None:
         if self.variant not in LAYOUTS:
@@ -98,7 +104,7 @@ class ObservationLayout:
     @property
     def limits(self) -> ObservationLimits:
         """The sensor ranges the observation is clamped to."""
-        return SENSOR_LIMITS
+        return SENSOR_LIMITS if self.saturate else NO_LIMITS
 
     def limits_args(self) -> tuple[float, float, float]:
         """kernels/observation.py assemble_observation's limit arguments, in its order."""

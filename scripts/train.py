@@ -64,6 +64,8 @@ class Args:
     actuation: str = "hybrid"
     terrain: str | None = None  # None: pyramid for ppo, single_stair for shac/refine
     observation: str = "scan6x6"
+    # clamp the measured observation terms to the sensor ranges; --no-observation-limits: the ablation
+    saturate_observation: bool = True
     seed: int = 0
     out: Path = Path("runs/ppo")
     resume: bool = False
@@ -127,6 +129,7 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
         raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, target_term=args.target_term,
+                           saturate_observation=args.saturate_observation,
                            progress_speed=args.progress_speed, terrain_dir=args.out / "terrain",
                            asset=args.asset)  # fmt: skip
     if args.asset is not None and not Path(args.asset).is_file():
@@ -160,7 +163,8 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
         raise ValueError("--init is for --algo refine; --algo shac trains from scratch")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, seed=args.seed,
-                           target_term=args.target_term, terrain_dir=args.out / "terrain")  # fmt: skip
+                           target_term=args.target_term, terrain_dir=args.out / "terrain",
+                           saturate_observation=args.saturate_observation)  # fmt: skip
     if args.gamma is not None:
         raise ValueError("--gamma is a PPO setting; shac/refine take their discount from ShacConfig")
     if args.asset is not None:
@@ -259,6 +263,8 @@ def parse(argv: list[str] | None = None) -> Args:
         help="default: pyramid for ppo, single_stair for shac/refine (fixed-goal tiles only)",
     )
     p.add_argument("--observation", default=d.observation, choices=["scan6x6", "paper23"])
+    p.add_argument("--no-observation-limits", dest="saturate_observation", action="store_false",
+                   help="observe without clamping to the sensor ranges (an ablation; docs/results.md)")  # fmt: skip
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", type=Path, default=d.out)
     p.add_argument("--resume", action="store_true")

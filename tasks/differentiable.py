@@ -129,7 +129,7 @@ class DifferentiableStairTask:
     def __init__(self, cfg: DifferentiableTaskConfig = DifferentiableTaskConfig()):
         self.cfg = cfg
         t = cfg.task
-        self.layout = ObservationLayout(t.observation)
+        self.layout = ObservationLayout(t.observation, saturate=t.saturate_observation)
         self.mapping = ActionMapping(mode=t.actuation)
         self.reward_cfg = cfg.surrogate()
         self.terrain, _, _ = build_terrain(t)

@@ -110,6 +110,9 @@ class StairTaskConfig:
     propeller_margin: float = 0.003  # [m] rim-terrain distance that counts as a strike
     propeller_rim_points: int = 8
     propeller_ray_height: float = 0.2  # [m] above a rim point: finds terrain it has sunk into (steps <= 0.13 m)
+    # clamp the measured terms to the sensor ranges (dbee.observation.ObservationLimits); False: the ablation of
+    # docs/results.md ("Observation outliers"), as every run before 2026-12-21 observed
+    saturate_observation: bool = True
     validate_actions: bool = True  # one host check per step that actions are finite (a clear error on NaN)
     log_every: int = 24  # [control steps] how often info["log"] carries episode statistics
     solver: str = "mujoco"
@@ -178,7 +181,7 @@ class StairTask:
 
     def __init__(self, cfg: StairTaskConfig = StairTaskConfig()):
         self.cfg = cfg
-        self.layout = ObservationLayout(cfg.observation)
+        self.layout = ObservationLayout(cfg.observation, saturate=cfg.saturate_observation)
         self.mapping = ActionMapping(mode=cfg.actuation)
         self.terrain, origins, self.level_step_height = build_terrain(cfg)
         folder = (

@@ -406,6 +406,10 @@ def test_observation_saturates_at_the_sensor_ranges(device):
     got = _observe(device, identity, [np.nan, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0])
     assert np.isnan(got[2])
     assert [d["limit"] for d in layout.describe()][:3] == [600.0, 10.0, 34.9]
+    off = ObservationLayout(saturate=False)  # the ablation: nothing clamped, nothing recorded
+    got = _observe(device, identity, [50.0, 0.0, 0.0], [4000.0, 0.0, 0.0], [900.0, 0.0], limits=off.limits_args())
+    np.testing.assert_allclose(got[[0, 2, 5]], [900.0, 50.0, 4000.0])
+    assert [d["limit"] for d in off.describe()][:3] == [None, None, None]
 
 
 def test_observation_order(device):

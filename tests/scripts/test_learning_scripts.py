@@ -281,3 +281,10 @@ def test_inspect_policy_reports_the_normaliser_per_term(tmp_path, capsys):
     assert inspect_policy.main(inspect_policy.parse([str(bare)])) == 2
     assert "no observation normaliser" in capsys.readouterr().err
     assert inspect_policy.main(inspect_policy.parse([str(tmp_path / "none.pt")])) == 2
+
+
+def test_train_observation_limits_flag_reaches_the_task_config():
+    on, _ = train.config(train.parse(["--device", "cpu", "--worlds", "2"]))
+    off, _ = train.config(train.parse(["--device", "cpu", "--worlds", "2", "--no-observation-limits"]))
+    assert on.saturate_observation and not off.saturate_observation
+    assert off.to_dict()["saturate_observation"] is False  # recorded with the run

@@ -33,7 +33,7 @@ from dbee import terrain as terrains
 from dbee.actuation import ActionMapping
 from dbee.bridge import to_torch
 from dbee.capture import CapturedCall
-from dbee.observation import ObservationLayout
+from dbee.observation import SENSOR_LIMITS, ObservationLayout
 from dbee.sensors import HeightScanConfig, HeightScanner
 from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
 
@@ -269,6 +269,17 @@ class StairTask:
 
         # Zero-copy torch views.
         self.obs_t = to_torch(self.observation)
+        # How often a measured term reads at or beyond its sensor range (dbee.observation.SENSOR_LIMITS, whether
+        # or not the layout clamps it): the finite blow-ups of docs/results.md ("Observation outliers").
+        ranges = torch.full((self.layout.size,), math.inf, device=self.obs_t.device)
+        self._range_terms: list[tuple[str, slice]] = []
+        for name, part in self.layout.slices().items():
+            if (limit := SENSOR_LIMITS.of(name)) is not None:
+                ranges[part] = float(np.float32(limit))  # the clamp's float32 value: a clamped reading counts
+                self._range_terms.append((name, part))
+        self._sensor_range = ranges
+        self._at_range = torch.zeros(len(self._range_terms), dtype=torch.long, device=self.obs_t.device)
+        self._at_range_steps = 0
         self.action_t = to_torch(self.action)
         self.reward_t = to_torch(self.reward)
         self.done_t = to_torch(self.done)
@@ -494,6 +505,9 @@ class StairTask:
         self.action_t.copy_(actions)
         self._stepper()  # eager on the first call, recorded on the second, replayed after (dbee.capture)
         self._steps += 1
+        over = self.obs_t.abs() >= self._sensor_range  # on the device, no host sync
+        self._at_range += torch.stack([over[:, part].any(dim=1).sum() for _, part in self._range_terms])
+        self._at_range_steps += 1
         info: dict = {"time_outs": self.time_out_t, "reason": self.reason_t}
         if self._steps % self.cfg.log_every == 0:
             info["log"] = self.episode_statistics(clear=True, as_log=True)
@@ -506,12 +520,18 @@ class StairTask:
         totals = self.totals.numpy().astype(np.float64)
         levels = self.level_totals.numpy().astype(np.float64)
         level = self.level.numpy()
+        at_range = self._at_range.cpu().numpy() / max(self._at_range_steps * self.world_count, 1)
         if clear:
             self.totals.zero_()
             self.level_totals.zero_()
+            self._at_range.zero_()
+            self._at_range_steps = 0
         raw = dict(zip(TOTALS, totals[:TOTALS_HEAD], strict=True))
         episodes = raw["episodes"]
-        out: dict = {"episodes": int(episodes), "level_mean": float(level.mean())}
+        out: dict = {"episodes": int(episodes), "level_mean": float(level.mean()),
+                     # per term: the fraction of world-steps since the last clear reading at the sensor range
+                     "at_sensor_range": {name: float(f) for (name, _), f in zip(self._range_terms, at_range,
+                                                                               strict=True)}}  # fmt: skip
         if episodes > 0:
             valid = max(episodes - raw["non_finite"], 1.0)
             out.update(
@@ -542,6 +562,8 @@ class StairTask:
         if not as_log:
             return out
         log = {"/curriculum/level_mean": out["level_mean"]}
+        for name, fraction in out["at_sensor_range"].items():
+            log[f"/observation/at_range_{name}"] = fraction
         if episodes > 0:
             for name in TERM_NAMES:
                 log[f"/reward/{name}"] = out[f"reward_{name}"]

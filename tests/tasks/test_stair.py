@@ -149,6 +149,27 @@ def test_driving_toward_the_goal_is_rewarded(task):
     assert np.mean(align[-10:]) > 0.05
 
 
+def test_readings_at_the_sensor_range_are_counted(task):
+    """A world spun far beyond the gyro's range reads as the range (clamped) and is counted in the log."""
+    task.reset()
+    still = torch.zeros(WORLDS, 6, device=task.obs_t.device)
+    task.step(still)
+    task.episode_statistics(clear=True)
+    assert set(task.episode_statistics()["at_sensor_range"].values()) == {0.0}  # cleared, nothing yet
+    state = task.sim.state.physics
+    qd = state.joint_qd.numpy()
+    start = task.sim.index.free_qd_start[1]
+    qd[start : start + 6] = [0.0, 0.0, 0.0, 0.0, 0.0, 100.0]  # [m/s, rad/s] a yaw spin beyond the gyro range
+    state.joint_qd.assign(qd)
+    body_qd = state.body_qd.numpy()
+    body_qd[task.sim.index.base_body.numpy()[1]] = [0.0, 0.0, 0.0, 0.0, 0.0, 100.0]
+    state.body_qd.assign(body_qd)
+    obs, *_ = task.step(still)
+    assert obs[1, 5:8].abs().max().item() == pytest.approx(34.9, rel=1e-6)  # clamped to the range
+    stats = task.episode_statistics(clear=True, as_log=True)
+    assert stats["/observation/at_range_base_angular_velocity"] == pytest.approx(1 / WORLDS)
+
+
 def test_logs_every_few_steps(task):
     task.reset()
     still = torch.zeros(WORLDS, 6, device=task.obs_t.device)

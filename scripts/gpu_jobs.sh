@@ -14,6 +14,8 @@
 #   ppodiff: PPO hybrid from scratch, then its refinement and both evaluations (BUDGET, RB, RW, ET)
 #   peak: as ppodiff, but refining the kept policy with the best training-time success (BUDGET, RB, RW, ET)
 #   ground: wheels-only for WB s, then hybrid warm-started from it, a ground-first curriculum (BUDGET, TARGET, EW, ET)
+#   clamp: PPO hybrid from scratch for BUDGET s with the observation clamped to the sensor ranges (OFF=1: without,
+#     the ablation, into runs/ppo_hybrid_noclamp), then pyramid and single-stair evaluations (ET s each)
 # CAP=1 (energy, ground): train and evaluate under the wheel-power cap (runs/wheel_cap.usda, written on the machine).
 # Outputs go to $OUT; runs/ stays on the machine for the next call.
 # Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
@@ -249,6 +251,20 @@ compare)
     # without the kept checkpoints: with them results.tgz outgrew the 16 MiB a returned file may have (2026-12-21)
     tar -C runs -cf - --exclude=checkpoints --exclude=tensorboard compare | tar -C "$OUT" -xf -
     tail -15 "$OUT/compare_stdout.log"
+    ;;
+clamp)  # do PPO's collapses of 2026-12-21 go with the observation clamped (docs/results.md, "Observation outliers")?
+    # log.jsonl's observation/at_range_<term> says how often a reading sat at a sensor range
+    name=ppo_hybrid; flag=(); [ "${OFF:-0}" = 1 ] && { name=ppo_hybrid_noclamp; flag=(--no-observation-limits); }
+    timeout $(( ${BUDGET:-260} + 60 )) python scripts/train.py --device cuda --worlds 4096 --iterations 3000 \
+        --time-budget ${BUDGET:-260} --checkpoint-every 25 --actuation hybrid --seed 0 "${flag[@]}" --out runs/$name \
+        > "$OUT/train_$name.log" 2>&1
+    mkdir -p "$OUT/$name"; cp runs/$name/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/$name/"
+    tail -2 "$OUT/train_$name.log"
+    for terrain in pyramid single_stair; do
+        timeout ${ET:-60} python scripts/evaluate.py --controller runs/$name/policy.pt --terrain $terrain --worlds 256 \
+            --episodes 256 --device cuda --seed 1 --quiet --out "$OUT/eval/${name}_$terrain" > "$OUT/eval_${name}_$terrain.log" 2>&1
+        tail -1 "$OUT/eval_${name}_$terrain.log"
+    done
     ;;
 ground)  # issue 4's ground-first curriculum: wheels-only from scratch for WB s, then hybrid warm-started from it
     # (its rotor and tilt actions start at 0: train.py's --init from another actuation) for BUDGET s under TARGET,

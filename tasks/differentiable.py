@@ -173,7 +173,7 @@ class DifferentiableStairTask:
         self.base = sim.index.base_body.numpy()
         self.base_t = torch.as_tensor(self.base, dtype=torch.long, device=tdev)
         self.body_world = torch.as_tensor(sim.model.body_world.numpy(), dtype=torch.long, device=tdev)  # (bodies,)
-        # worlds whose gradient a non-finite adjoint cut at some control step (backward_finite), since the last
+        # (world, control step) gradients cut for a non-finite adjoint (backward_finite) since the last
         # statistics(); a device tensor, read there
         self.gradient_cuts = torch.zeros((), dtype=torch.long, device=tdev)
         self.goal_t = torch.as_tensor(self.goal_np, device=tdev)
@@ -551,7 +551,7 @@ def backward_finite(
     ``action_grad`` (N, 6); ``link_grads``: body_q's and body_qd's (bodies, 7 / 6), then per-world arrays (N, ...);
     ``body_world`` (bodies,) each body's world. A world with a finite forward can still overflow its adjoint
     through a stiff penalty contact; one NaN in any world would make the whole parameter gradient NaN (the
-    iteration is then skipped: 122 of 147 refinement iterations at 1024 worlds on 2026-12-21, H100). Cutting
+    iteration is then skipped: 122 of 137 actor iterations of a 1024-world refinement on 2026-12-21, H100). Cutting
     only that world's gradient at this step keeps the rest: its earlier steps still contribute, as if its
     window ended here."""
     finite = torch.isfinite(action_grad).all(dim=1)

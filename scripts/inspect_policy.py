@@ -38,10 +38,16 @@ def normaliser(path: Path) -> tuple[np.ndarray, np.ndarray, float]:
     except RuntimeError as error:
         raise ValueError(f"{path}: not a TorchScript policy ({str(error).splitlines()[0]})") from error
     buffers = {name.rsplit(".", 1)[-1]: t for name, t in module.named_buffers() if "normalizer" in name}
-    if "_mean" not in buffers or "_std" not in buffers:
-        raise ValueError(f"{path}: the policy has no observation normaliser (no *normalizer._mean/_std buffers)")
     count = float(buffers["count"]) if "count" in buffers else float("nan")
-    return buffers["_mean"].numpy().reshape(-1), buffers["_std"].numpy().reshape(-1), count
+    if "_mean" in buffers and "_std" in buffers:  # rsl-rl's, as PPO and refinement export it
+        return buffers["_mean"].numpy().reshape(-1), buffers["_std"].numpy().reshape(-1), count
+    if "mean" in buffers and "var" in buffers:  # dbee.learning.shac.Normalizer, as SHAC from scratch exports it
+        from dbee.learning.shac import Normalizer
+
+        std = np.sqrt(buffers["var"].numpy().reshape(-1) + Normalizer(1).eps)  # its forward's std
+        return buffers["mean"].numpy().reshape(-1), std, count
+    raise ValueError(f"{path}: the policy has no observation normaliser (no normalizer._mean/_std or .mean/.var "
+                     "buffers)")  # fmt: skip
 
 
 def describe(path: Path) -> dict:

@@ -278,6 +278,16 @@ def test_inspect_policy_reports_the_normaliser_per_term(tmp_path, capsys):
     assert "base_angular_velocity" in out and "sensor range +-34.9" in out
     terms = json.loads(report.read_text())["policies"][0]["terms"]
     assert terms["base_angular_velocity"]["std"] == [1000.0] * 3 and terms["wheel_speed"]["limit"] == 600.0
+    from dbee.learning.shac import MlpActor
+
+    shac = tmp_path / "shac.pt"  # SHAC's own normaliser layout (mean, var)
+    actor = MlpActor(58, 6, (8,))
+    actor.normalizer.var[5:8] = 1.0e6
+    torch.jit.script(actor).save(str(shac))
+    assert inspect_policy.main(inspect_policy.parse([str(shac)])) == 0
+    std = inspect_policy.describe(shac)["terms"]["base_angular_velocity"]["std"]
+    assert std == [pytest.approx(1000.0, rel=1e-6)] * 3
+    capsys.readouterr()
     assert inspect_policy.main(inspect_policy.parse([str(bare)])) == 2
     assert "no observation normaliser" in capsys.readouterr().err
     assert inspect_policy.main(inspect_policy.parse([str(tmp_path / "none.pt")])) == 2

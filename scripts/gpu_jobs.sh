@@ -4,7 +4,7 @@
 # JOB (settings in capitals are environment variables):
 #   a, b: the 2026-12-15 plan (a: hybrid and propellers-only trainings; b: wheels-only, the evaluations, the
 #     16384-world benchmark); train: the three actuation modes at once (BUDGET, EVAL=1); eval; benchall; bench
-#   refine (RB, RW); diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
+#   refine (RB, RW, START, RESUME=1); diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json
 #     are reused, so ALGOS=ppo, then shac, then refine can fill one comparison over three calls on a warm machine
@@ -113,14 +113,16 @@ cuda_tests() {  # TIMEOUT: the CUDA-parametrised tests (~108), from outside the 
     done
 }
 refine_and_evaluate() {  # [POLICY] refinement of POLICY (default runs/ppo_hybrid/policy.pt; RB s, RW energy weight,
-    # RH horizon), then both evaluated
-    local start=${1:-runs/ppo_hybrid/policy.pt}
-    timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init "$start" --device cuda \
+    # RH horizon), then both evaluated. RESUME=1: continue runs/refine_hybrid (its checkpoint: policy, critic,
+    # optimisers) for RB s more, POLICY being the one it started from (its anchor), and evaluate only the refined one
+    local start=${1:-runs/ppo_hybrid/policy.pt} from=(--init "${1:-runs/ppo_hybrid/policy.pt}")
+    [ "${RESUME:-0}" = 1 ] && { from+=(--resume); start=; }
+    timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine "${from[@]}" --device cuda \
         --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
         --out runs/refine_hybrid > "$OUT/refine.log" 2>&1
     mkdir -p "$OUT/refine_hybrid"; cp runs/refine_hybrid/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/refine_hybrid/"
     tail -4 "$OUT/refine.log"
-    for c in "$start" runs/refine_hybrid/policy.pt; do
+    for c in $start runs/refine_hybrid/policy.pt; do
         n=$(basename "$(dirname "$c")"); [ "$n" = checkpoints ] && n=$(basename "$c" .pt)
         timeout ${ET:-60} python scripts/evaluate.py --controller $c --terrain single_stair --worlds 256 --episodes 256 \
             --device cuda --seed 7 --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
@@ -201,8 +203,8 @@ found)  # issue 2's last items: the SemiImplicit gradient rows (GT s; SIM=1 adds
     grad_rows ${GT:-170}
     cuda_tests ${PT:-$(remaining)}  # the rest of the call by default
     ;;
-refine)
-    refine_and_evaluate
+refine)  # START: the policy to refine (default runs/ppo_hybrid/policy.pt); RESUME=1 continues the last refinement
+    refine_and_evaluate ${START:-}
     ;;
 ppodiff)  # issue 5 on a fresh machine: a PPO hybrid policy (SPEC reward, BUDGET s), then RB s of its refinement
     # through the differentiable task at RW energy weight, both evaluated on the single stair

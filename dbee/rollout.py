@@ -12,6 +12,7 @@ import torch
 from dbee.baseline import pitch_from_gravity
 from dbee.evaluation import Controller
 from dbee.kernels.reward import END_REASONS
+from dbee.sim import WHEEL
 
 if TYPE_CHECKING:  # the task is passed in: dbee never imports dbee.tasks at run time
     from dbee.tasks.stair import StairTask
@@ -30,6 +31,9 @@ class Rollout:
     rotor_power: np.ndarray  # both rotors, P_poly(pwm) [W], at the end of the control step from this row's state
     wheel_power: np.ndarray  # both wheels, P_rpm(|wheel speed reference|) [W], likewise
     height: np.ndarray  # base z [m]
+    wheel_speed: np.ndarray  # (steps, world_count, 2) encoder speed [rad/s] at the step's start (unclamped)
+    wheel_reference: np.ndarray  # (steps, world_count, 2) the speed reference that drove it there [rad/s]
+    wheel_contact: np.ndarray  # (steps, world_count, 2) bool: the wheel's contact flag at the step's start
     goal_distance: np.ndarray  # horizontal distance from the base to the goal [m]
     weight: float  # robot weight m g [N]
     active: np.ndarray  # bool: the world's first episode is still running at this step
@@ -45,6 +49,24 @@ class Rollout:
         shape (world_count,): how far short of the goal a timed-out episode stopped."""
         last = np.maximum(self.active.sum(axis=0) - 1, 0)  # active rows are a prefix of each column
         return self.goal_distance[last, np.arange(self.goal_distance.shape[1])]
+
+    def wheel_speed_statistics(self, limit: float) -> dict:
+        """|encoder wheel speed| [rad/s] over the active wheel-steps: quantiles (p50, p90, p99, max) and the
+        fraction above ``limit`` [rad/s], for all wheels, those off the ground and those in contact."""
+        active = np.repeat(self.active[..., None], 2, axis=2)
+        speed = np.abs(self.wheel_speed)
+        out = {}
+        for name, mask in (("all", active), ("off_ground", active & ~self.wheel_contact),
+                           ("in_contact", active & self.wheel_contact)):  # fmt: skip
+            s = speed[mask]
+            out[name] = {
+                "wheel_steps": int(s.size),
+                "quantiles_rad_s": [round(float(q), 1) for q in np.quantile(s, (0.5, 0.9, 0.99, 1.0))]
+                if s.size
+                else None,
+                "fraction_above_limit": float((s > limit).mean()) if s.size else None,
+            }
+        return {"limit_rad_s": limit, **out}
 
     def thrust_over_weight_fraction(self) -> float:
         """Fraction of active steps with total thrust above the robot's weight."""
@@ -75,7 +97,21 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
     controller.reset(None)
     obs, _ = task.reset()
     n = task.world_count
-    names = ("vx", "vz", "pitch", "thrust", "tilt", "rotor_power", "wheel_power", "height", "goal", "active")
+    names = (
+        "vx",
+        "vz",
+        "pitch",
+        "thrust",
+        "tilt",
+        "rotor_power",
+        "wheel_power",
+        "height",
+        "goal",
+        "active",
+        "wheel_speed",
+        "wheel_reference",
+        "wheel_contact",
+    )
     columns: dict[str, list] = {k: [] for k in names}
     running = np.ones(n, bool)
     end = ["running"] * n
@@ -90,6 +126,11 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         to_goal = task.goal.numpy()[:, :2] - views.body_q[base, :2].cpu().numpy()  # goals are reset per episode
         columns["goal"].append(np.hypot(to_goal[:, 0], to_goal[:, 1]))
         columns["active"].append(running.copy())
+        columns["wheel_speed"].append(views.wheel_speed.cpu().numpy().copy())  # the observation's may be clamped
+        columns["wheel_reference"].append(
+            views.command[:, WHEEL : WHEEL + 2].cpu().numpy().copy()
+        )  # the last step's command
+        columns["wheel_contact"].append(obs[:, slices["wheel_contact"]].cpu().numpy() > 0.5)
         obs = advance(task, controller, obs, running, end)
         # The power this step drew (its last physics substep), read after it: an auto-reset at the step's end
         # clears thrust and energy, not these readings (Simulator.reset_worlds), so an episode's last step
@@ -109,6 +150,9 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         rotor_power=np.array(columns["rotor_power"]),
         wheel_power=np.array(columns["wheel_power"]),
         height=np.array(columns["height"]),
+        wheel_speed=np.array(columns["wheel_speed"]),
+        wheel_reference=np.array(columns["wheel_reference"]),
+        wheel_contact=np.array(columns["wheel_contact"]),
         goal_distance=np.array(columns["goal"]),
         weight=sim.robot.total_mass * sim.config.gravity,
         active=np.array(columns["active"]),

@@ -80,6 +80,11 @@ def test_standing_still_draws_the_idle_power(tmp_path):
     assert report["power_w_mean"] == pytest.approx(rotor_idle + wheel_idle, rel=1e-3)
     # standing still, each world ends its recording as far from its goal as it started (SPEC: goals >= 0.5 m)
     assert all(d >= 0.45 for d in report["final_goal_distance_m"]) and len(report["final_goal_distance_m"]) == 2
+    spin = report["wheel_speed"]  # standing on its wheels (it settles onto them first), braked at a zero reference
+    assert spin["limit_rad_s"] == 500.0 and spin["all"]["wheel_steps"] == 2 * 2 * 50
+    assert spin["in_contact"]["wheel_steps"] + spin["off_ground"]["wheel_steps"] == 200
+    assert spin["in_contact"]["wheel_steps"] > 150
+    assert spin["all"]["fraction_above_limit"] == 0.0 and spin["all"]["quantiles_rad_s"][-1] < 20.0
     wheels = tmp_path / "wheels"  # wheels-only: the rotor and tilt actions map to their neutral
     args = plot_rollout.parse(["constant:0,0,1,1,1,1", "--actuation", "wheels_only", "--terrain", "flat", "--worlds",
                                "2", "--max-steps", "20", "--out", str(wheels)])  # fmt: skip

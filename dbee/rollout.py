@@ -12,7 +12,6 @@ import torch
 from dbee.baseline import pitch_from_gravity
 from dbee.evaluation import Controller
 from dbee.kernels.reward import END_REASONS
-from dbee.sim import WHEEL
 
 if TYPE_CHECKING:  # the task is passed in: dbee never imports dbee.tasks at run time
     from dbee.tasks.stair import StairTask
@@ -32,7 +31,6 @@ class Rollout:
     wheel_power: np.ndarray  # both wheels, P_rpm(|wheel speed reference|) [W], likewise
     height: np.ndarray  # base z [m]
     wheel_speed: np.ndarray  # (steps, world_count, 2) encoder speed [rad/s] at the step's start (unclamped)
-    wheel_reference: np.ndarray  # (steps, world_count, 2) the speed reference that drove it there [rad/s]
     wheel_contact: np.ndarray  # (steps, world_count, 2) bool: the wheel's contact flag at the step's start
     goal_distance: np.ndarray  # horizontal distance from the base to the goal [m]
     weight: float  # robot weight m g [N]
@@ -59,13 +57,9 @@ class Rollout:
         for name, mask in (("all", active), ("off_ground", active & ~self.wheel_contact),
                            ("in_contact", active & self.wheel_contact)):  # fmt: skip
             s = speed[mask]
-            out[name] = {
-                "wheel_steps": int(s.size),
-                "quantiles_rad_s": [round(float(q), 1) for q in np.quantile(s, (0.5, 0.9, 0.99, 1.0))]
-                if s.size
-                else None,
-                "fraction_above_limit": float((s > limit).mean()) if s.size else None,
-            }
+            quantiles = [round(float(q), 1) for q in np.quantile(s, (0.5, 0.9, 0.99, 1.0))] if s.size else None
+            fraction = float((s > limit).mean()) if s.size else None
+            out[name] = {"wheel_steps": int(s.size), "quantiles_rad_s": quantiles, "fraction_above_limit": fraction}
         return {"limit_rad_s": limit, **out}
 
     def thrust_over_weight_fraction(self) -> float:
@@ -97,21 +91,8 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
     controller.reset(None)
     obs, _ = task.reset()
     n = task.world_count
-    names = (
-        "vx",
-        "vz",
-        "pitch",
-        "thrust",
-        "tilt",
-        "rotor_power",
-        "wheel_power",
-        "height",
-        "goal",
-        "active",
-        "wheel_speed",
-        "wheel_reference",
-        "wheel_contact",
-    )
+    names = ("vx", "vz", "pitch", "thrust", "tilt", "rotor_power", "wheel_power", "height", "goal", "active",
+             "wheel_speed", "wheel_contact")  # fmt: skip
     columns: dict[str, list] = {k: [] for k in names}
     running = np.ones(n, bool)
     end = ["running"] * n
@@ -127,9 +108,6 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         columns["goal"].append(np.hypot(to_goal[:, 0], to_goal[:, 1]))
         columns["active"].append(running.copy())
         columns["wheel_speed"].append(views.wheel_speed.cpu().numpy().copy())  # the observation's may be clamped
-        columns["wheel_reference"].append(
-            views.command[:, WHEEL : WHEEL + 2].cpu().numpy().copy()
-        )  # the last step's command
         columns["wheel_contact"].append(obs[:, slices["wheel_contact"]].cpu().numpy() > 0.5)
         obs = advance(task, controller, obs, running, end)
         # The power this step drew (its last physics substep), read after it: an auto-reset at the step's end
@@ -151,7 +129,6 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         wheel_power=np.array(columns["wheel_power"]),
         height=np.array(columns["height"]),
         wheel_speed=np.array(columns["wheel_speed"]),
-        wheel_reference=np.array(columns["wheel_reference"]),
         wheel_contact=np.array(columns["wheel_contact"]),
         goal_distance=np.array(columns["goal"]),
         weight=sim.robot.total_mass * sim.config.gravity,

@@ -11,7 +11,7 @@ def make(speed: np.ndarray, contact: np.ndarray, active: np.ndarray) -> Rollout:
     zeros = np.zeros((steps, worlds))
     return Rollout(time=np.arange(steps) * 0.02, forward_velocity=zeros, vertical_velocity=zeros, pitch=zeros,
                    thrust=zeros, tilt=np.zeros((steps, worlds, 2)), rotor_power=zeros, wheel_power=zeros,
-                   height=zeros, wheel_speed=speed, wheel_reference=np.zeros_like(speed), wheel_contact=contact,
+                   height=zeros, wheel_speed=speed, wheel_contact=contact,
                    goal_distance=zeros, weight=3.73, active=active, end_reason=["running"] * worlds)  # fmt: skip
 
 

@@ -189,6 +189,9 @@ class EpisodeRecord:
     energy_j: float  # [J]
     length_steps: int  # [control steps]
     duration_s: float  # [s]
+    # [J] the part of energy_j the wheels drew, P_rpm(|reference|) summed over the episode's control steps (the
+    # reference, and so its power, holds for a whole control step); NaN where it was not recorded
+    wheel_energy_j: float = math.nan
 
     @property
     def power_w(self) -> float:
@@ -218,6 +221,8 @@ def evaluate(
     records: list[EpisodeRecord] = []
     quota = np.full(n, episodes // n) + (np.arange(n) < episodes % n)  # episodes each world contributes
     counted = np.zeros(n, dtype=np.int64)
+    wheel_power = task.sim.views.wheel_power  # (N, 2) [W], this control step's, read after the step
+    wheel_energy = torch.zeros(n, dtype=torch.float64, device=wheel_power.device)  # [J] per running episode
     started = last_report = time.monotonic()
     steps = 0
     while len(records) < episodes:
@@ -227,11 +232,14 @@ def evaluate(
         action = controller(obs)
         obs, _, terminated, truncated, _ = task.step(action)
         steps += 1
+        # An auto-reset at the step's end leaves this reading as the step drew it (Simulator.reset_worlds).
+        wheel_energy += wheel_power.sum(dim=1).double() * task.control_dt
         done_t = terminated | truncated
         done = done_t.cpu().numpy()
         if done.any():
             reasons, energy = task.last_reason.numpy(), task.last_energy.numpy()
             lengths = task.last_length.numpy()
+            wheel = wheel_energy.cpu().numpy()
             for w in np.flatnonzero(done):
                 if counted[w] >= quota[w]:
                     continue  # this world's quota is full: later episodes would over-sample short ones
@@ -241,8 +249,17 @@ def evaluate(
                     reason = "timeout_asymmetric_contact"
                 length = int(lengths[w])
                 records.append(
-                    EpisodeRecord(int(w), int(level[w]), reason, float(energy[w]), length, length * task.control_dt)
+                    EpisodeRecord(
+                        int(w),
+                        int(level[w]),
+                        reason,
+                        float(energy[w]),
+                        length,
+                        length * task.control_dt,
+                        float(wheel[w]),
+                    )
                 )
+            wheel_energy[done_t.to(wheel_energy.device)] = 0.0
             controller.reset(done_t)
         now = time.monotonic()
         if progress and (now - last_report >= progress_every_s or len(records) == episodes):
@@ -289,12 +306,22 @@ def summarize(records: Sequence[EpisodeRecord], level_step_height: Sequence[floa
         "time_to_goal_s_min": min((r.duration_s for r in goals), default=None),
         "success_energy_j_mean": _mean([r.energy_j for r in goals]),
         "success_power_w_mean": _mean([r.power_w for r in goals]),
+        # where the energy goes: the wheels' share (their reference's P_rpm), the rest is the rotors'
+        "wheel_energy_j_mean": _mean([r.wheel_energy_j for r in valid]),
+        "success_wheel_energy_j_mean": _mean([r.wheel_energy_j for r in goals]),
         "failures": failures,
         "failure_rates": {mode: k / count if count else None for mode, k in failures.items()},
         "per_difficulty": per_difficulty,
         "control_dt_s": control_dt,
         "episode_records": [
-            {"world": r.world, "level": r.level, "reason": r.reason, "energy_j": r.energy_j, "duration_s": r.duration_s}
+            {
+                "world": r.world,
+                "level": r.level,
+                "reason": r.reason,
+                "energy_j": r.energy_j,
+                "wheel_energy_j": r.wheel_energy_j,
+                "duration_s": r.duration_s,
+            }
             for r in records
         ],
     }

@@ -216,10 +216,11 @@ def main(args: EvaluateArgs) -> int:
     write_json_atomic(args.out / "summary.json", summary)
     name = described["name"] + (f" {described['preset']}" if "preset" in described else "")
     plot_summary(summary, args.out / "summary.png", title=f"{name} on {args.terrain}")
-    energy, power = summary["energy_j_mean"], summary["power_w_mean"]
+    energy, power, wheel = summary["energy_j_mean"], summary["power_w_mean"], summary["wheel_energy_j_mean"]
     print(
         f"{name} on {args.terrain}: success {summary['success_rate']:.2f} over {summary['episodes']} episodes, "
-        f"energy {energy if energy is not None else float('nan'):.1f} J, "
+        f"energy {energy if energy is not None else float('nan'):.1f} J "
+        f"(wheels {wheel if wheel is not None else float('nan'):.1f} J), "
         f"power {power if power is not None else float('nan'):.1f} W; wrote {args.out / 'summary.json'}"
     )
     return 0

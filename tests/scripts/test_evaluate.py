@@ -8,11 +8,15 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 from dbee.tasks.stair import StairTaskConfig
 
+from dbee.actuation import ActionMapping
+from dbee.asset import load_robot_params, open_stage
 from dbee.evaluation import (
     FAILURE_MODES,
     EpisodeRecord,
@@ -22,6 +26,7 @@ from dbee.evaluation import (
     summarize,
 )
 from dbee.observation import ObservationLayout
+from dbee.sim import DEFAULT_ASSET
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "scripts"))
@@ -184,6 +189,24 @@ def test_a_constant_action_is_evaluated_like_any_controller(tmp_path):
     assert summary["config"]["controller"] == {"name": "constant", "action": [0.0] * 6}
 
 
+def test_wheel_energy_is_the_reference_power_over_the_episode(tmp_path):
+    """A constant wheel action 0.1 (reference 50 rad/s on both wheels) draws P_rpm(60/(2 pi)·50) per wheel for
+    every control step: the episode's wheel energy is that times its duration, a part of its total energy."""
+    out = tmp_path / "eval"
+    assert evaluate.main(tiny(out, "--controller", "constant:0.1,0.1,0,0,0,0")) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    params = load_robot_params(open_stage(DEFAULT_ASSET))
+    rpm = 60.0 / (2.0 * math.pi) * 0.1 * ActionMapping().wheel_scale
+    per_wheel = [float(np.polyval(c, rpm)) for c in params.wheel_power_polynomial]
+    for record in summary["episode_records"]:
+        expected = sum(per_wheel) * record["duration_s"]
+        assert record["wheel_energy_j"] == pytest.approx(expected, rel=1e-4)
+        assert 0.0 < record["wheel_energy_j"] < record["energy_j"]
+    assert summary["wheel_energy_j_mean"] == pytest.approx(
+        np.mean([r["wheel_energy_j"] for r in summary["episode_records"]])
+    )
+
+
 def test_non_torchscript_checkpoint_fails_with_a_message(tmp_path, capsys):
     bogus = tmp_path / "bogus.pt"
     bogus.write_bytes(b"\x00" * 64)
@@ -218,6 +241,8 @@ class _ClockworkTask:
         self.last_energy = _Host(np.array([10.0, 50.0]))
         self.last_length = _Host(np.array([1, 5]))
         self.steps = 0
+        # wheels: world 0 draws 2 W, world 1 draws 4 W, every step
+        self.sim = SimpleNamespace(views=SimpleNamespace(wheel_power=torch.tensor([[1.0, 1.0], [2.0, 2.0]])))
 
     def reset(self):
         return torch.zeros(2, self.layout.size), {}
@@ -250,3 +275,6 @@ def test_evaluate_takes_each_worlds_first_episodes():
     assert sorted(r["world"] for r in summary["episode_records"]) == [0, 0, 1, 1]
     assert summary["success_rate"] == 0.5
     assert summary["steps"] == 10  # world 1's second goal
+    # each episode's wheel energy counts its own steps only: 1 step at 2 W, 5 steps at 4 W (0.02 s each)
+    wheel = sorted((r["world"], round(r["wheel_energy_j"], 9)) for r in summary["episode_records"])
+    assert wheel == [(0, 0.04), (0, 0.04), (1, 0.4), (1, 0.4)]

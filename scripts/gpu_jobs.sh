@@ -4,7 +4,7 @@
 # JOB (settings in capitals are environment variables):
 #   a, b: the 2026-12-15 plan (a: hybrid and propellers-only trainings; b: wheels-only, the evaluations, the
 #     16384-world benchmark); train: the three actuation modes at once (BUDGET, EVAL=1); eval; benchall; bench
-#   refine (RB, RW, RA, START, RESUME=1); anchors: refinements at several anchor weights and learning rates (START, CONFIGS, RB, RW, RESUME=1); diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
+#   refine (RB, RW, RA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1); diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json
 #     are reused, so ALGOS=ppo, then shac, then refine can fill one comparison over three calls on a warm machine
@@ -112,13 +112,12 @@ cuda_tests() {  # TIMEOUT: the CUDA-parametrised tests (~108), from outside the 
         grep -E "^(FAILED|ERROR)" "$OUT/pytest_cuda_$i.log" | head -10; tail -1 "$OUT/pytest_cuda_$i.log"
     done
 }
-refine_run() {  # POLICY OUT [--resume]: RB s of refinement of POLICY at RW energy weight, RH horizon, RA anchor weight
-    # and RLR actor learning rate (train.py's 1.0 and 1e-4 where unset), into OUT; its files to $OUT/$(basename OUT)
-    local anchor=()
-    [ -n "${RA:-}" ] && anchor+=(--anchor-weight "$RA"); [ -n "${RLR:-}" ] && anchor+=(--actor-learning-rate "$RLR")
+refine_run() {  # POLICY OUT [--resume]: RB s of refinement of POLICY at RW energy weight, RH horizon, and the extra
+    # train.py flags in EXTRA (commas for spaces: "--anchor-weight,0.1"), into OUT; its files to $OUT/$(basename OUT)
+    local extra=(); IFS=, read -r -a extra <<< "${EXTRA:-}"
     timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init "$1" ${3:-} --device cuda \
         --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
-        "${anchor[@]}" --out "$2" > "$OUT/refine_$(basename "$2").log" 2>&1
+        "${extra[@]}" --out "$2" > "$OUT/refine_$(basename "$2").log" 2>&1
     mkdir -p "$OUT/$(basename "$2")"; cp "$2"/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/$(basename "$2")/"
     tail -4 "$OUT/refine_$(basename "$2").log"
 }
@@ -127,7 +126,7 @@ eval_stair() {  # POLICY NAME: the refinement's evaluation, 256 first episodes o
         --device cuda --seed 7 --quiet --out "$OUT/eval_refine/$2" > "$OUT/eval_refine_$2.log" 2>&1
     tail -1 "$OUT/eval_refine_$2.log"
 }
-refine_and_evaluate() {  # [POLICY] refinement of POLICY (default runs/ppo_hybrid/policy.pt; RB, RW, RH, RA as in
+refine_and_evaluate() {  # [POLICY] refinement of POLICY (default runs/ppo_hybrid/policy.pt; RB, RW, RH, EXTRA as in
     # refine_run) into runs/refine_hybrid, then both evaluated. RESUME=1: continue runs/refine_hybrid (its checkpoint:
     # policy, critic, optimisers) for RB s more, POLICY being the one it started from (its anchor), and evaluate only
     # the refined one
@@ -232,15 +231,14 @@ peak)  # issue 5's target from a policy at its peak: PPO hybrid for BUDGET s (SP
     cp "$best" "$OUT/ppo_hybrid/"
     refine_and_evaluate "$best"
     ;;
-anchors)  # issue 5(b): the start (START, default runs/ppo_hybrid/policy.pt) evaluated, then refined at each
-    # "ANCHOR/LEARNING_RATE" of CONFIGS (default "0.1/1e-4 0.01/1e-4"), RB s each at RW, into runs/refine_aA_lrL, each
-    # evaluated on the single stair. RESUME=1: continue each named refinement for RB s more (no start evaluation)
+refines)  # issue 5(b): the start (START, default runs/ppo_hybrid/policy.pt) evaluated, then one refinement per entry of
+    # CONFIGS, "NAME:FLAG,VALUE,..." (extra train.py flags, commas for spaces; default: two anchor weights), RB s each at
+    # RW, into runs/refine_NAME, each evaluated on the single stair. RESUME=1: continue each for RB s more
     start=${START:-runs/ppo_hybrid/policy.pt} resume=
     if [ "${RESUME:-0}" = 1 ]; then resume=--resume; else eval_stair "$start" start; fi
-    for c in ${CONFIGS:-0.1/1e-4 0.01/1e-4}; do
-        name=refine_a${c%/*}_lr${c#*/}
-        RA=${c%/*} RLR=${c#*/} refine_run "$start" "runs/$name" $resume
-        eval_stair "runs/$name/policy.pt" "$name"
+    for c in ${CONFIGS:-a0.1:--anchor-weight,0.1 a0.01:--anchor-weight,0.01}; do
+        EXTRA="${c#*:}" refine_run "$start" "runs/refine_${c%%:*}" $resume
+        eval_stair "runs/refine_${c%%:*}/policy.pt" "refine_${c%%:*}"
     done
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds

@@ -46,7 +46,7 @@ import warp as wp
 from dbee.tasks.rsl import train_stair
 from dbee.tasks.stair import StairTaskConfig
 
-from dbee.actuation import newly_enabled_actions
+from dbee.actuation import ACTION_GROUPS, newly_enabled_actions
 from dbee.learning import distributed
 from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
 from dbee.learning.shac import ShacConfig, ShacTrainConfig, train_shac
@@ -83,7 +83,20 @@ class Args:
     critic_warmup: int | None = None  # [iterations] None: 0 from scratch, 10 from --init (refine, ppo)
     actor_learning_rate: float | None = None  # shac/refine; None: 1e-3 for shac, 1e-4 for refine
     init_std: float | None = None  # exploration std; None: ppo 1.0 (0.4 from --init), shac 0.3, refine 0.05
+    # shac/refine: the action groups (dbee.actuation.ACTION_GROUPS) the analytic gradient trains; None: all
+    gradient_actions: tuple[str, ...] | None = None
+    action_bound_weight: float = ShacConfig().action_bound_weight  # shac/refine: pull of the means into [-1, 1]
     # (0.4: the action std the converged 4096-world hybrid PPO run ended with, runs/ppo_hybrid/log.jsonl)
+
+
+def gradient_action_indices(groups: tuple[str, ...] | None) -> tuple[int, ...] | None:
+    """Action indices of the named groups (``ACTION_GROUPS``), or None (all actions) for None or "all"."""
+    if groups is None or "all" in groups:
+        return None
+    unknown = [g for g in groups if g not in ACTION_GROUPS]
+    if unknown:
+        raise ValueError(f"--gradient-actions {' '.join(unknown)}: choose from all {' '.join(ACTION_GROUPS)}")
+    return tuple(sorted({i for g in groups for i in ACTION_GROUPS[g]}))
 
 
 def terrain_of(args: Args) -> str:
@@ -177,7 +190,9 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
     shac = ShacConfig(horizon=args.horizon, anchor_weight=pick(args.anchor_weight, 0.0, 1.0),
                       critic_warmup=pick(args.critic_warmup, 0, 10),
                       actor_learning_rate=pick(args.actor_learning_rate, 1.0e-3, 1.0e-4),
-                      init_std=pick(args.init_std, 0.3, 0.05))  # fmt: skip
+                      init_std=pick(args.init_std, 0.3, 0.05),
+                      gradient_actions=gradient_action_indices(args.gradient_actions),
+                      action_bound_weight=args.action_bound_weight)  # fmt: skip
     neutral = () if init is None else init_neutral_actions(init, args.actuation)
     return diff, ShacTrainConfig(shac=shac, seed=args.seed, iterations=args.iterations,
                                  time_budget_s=args.time_budget, checkpoint_every=args.checkpoint_every,
@@ -292,6 +307,18 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--critic-warmup", type=int, default=d.critic_warmup, help="critic-only iterations")
     p.add_argument("--actor-learning-rate", type=float, default=d.actor_learning_rate)
     p.add_argument("--init-std", type=float, default=d.init_std, help="exploration noise std [-]")
+    p.add_argument(
+        "--action-bound-weight",
+        type=float,
+        default=d.action_bound_weight,
+        help="shac/refine: weight of relu(|mean| - 1)^2, which pulls saturated means back where they have a gradient",
+    )
+    p.add_argument(
+        "--gradient-actions",
+        nargs="+",
+        default=d.gradient_actions,
+        help="shac/refine: action groups the analytic gradient trains (all, wheels, servos, rotors; default all)",
+    )
     a = vars(p.parse_args(argv))
     return Args(**a)
 

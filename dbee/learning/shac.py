@@ -11,7 +11,8 @@ happen at window boundaries (the gradient is cut there anyway).
 Refinement (``init`` = a trained policy's TorchScript file, e.g. PPO's ``policy.pt``): the same loop starting
 from that policy's mean action, its observation normaliser frozen, with ``anchor_weight`` pulling the mean
 actions towards the initial policy's on the visited observations (a trust region that keeps what PPO learned
-while the gradient trades the reward terms, energy among them), and ``critic_warmup`` iterations that fit the
+while the gradient trades the reward terms, energy among them; both clipped to [-1, 1], as the task executes
+them), and ``critic_warmup`` iterations that fit the
 critic before the actor moves (a fresh critic's bootstrap gradient is noise).
 
 Every iteration logs the gradient norm before and after clipping, the fraction of non-finite gradient entries
@@ -66,12 +67,23 @@ class ShacConfig:
     anchor_weight: float = 0.0  # refinement: weight of |mean - initial mean|^2 on the visited observations
     action_bound_weight: float = 0.01  # pulls means into [-1, 1], where the (clipped) dynamics have a gradient
     critic_warmup: int = 0  # [iterations] critic-only iterations before the actor moves
+    # action indices (dbee.actuation.ACTION_GROUPS) whose analytic gradient reaches the actor; None: all. The
+    # others still act but are detached from the return, so they move only through shared layers, where the
+    # anchor holds them: refinement of the wheel references alone keeps the learned flight (docs/results.md)
+    gradient_actions: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
             raise ValueError(f"ShacConfig.horizon = {self.horizon}: need at least one control step")
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.lam <= 1.0:
             raise ValueError("ShacConfig.gamma must lie in (0, 1] and lam in [0, 1]")
+        if self.action_bound_weight < 0.0 or self.anchor_weight < 0.0:
+            raise ValueError("ShacConfig.action_bound_weight and anchor_weight must be >= 0")
+        if self.gradient_actions is not None and (
+            not self.gradient_actions or any(not 0 <= i < 6 for i in self.gradient_actions)
+        ):
+            raise ValueError(f"ShacConfig.gradient_actions = {self.gradient_actions}: give action indices in 0..5 "
+                             "(ACTION_GROUPS: wheels 0 1, servos 2 3, rotors 4 5), or None for all")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -117,6 +129,14 @@ def window_return(rewards: torch.Tensor, alive: torch.Tensor, final_value: torch
     factors = gamma ** torch.arange(steps, dtype=rewards.dtype, device=rewards.device)
     ret = (factors[:, None] * rewards * alive.to(rewards.dtype)).sum(dim=0)
     return ret + gamma**steps * bootstrap.to(rewards.dtype) * final_value
+
+
+def anchor_penalty(mean: torch.Tensor, reference: torch.Tensor, weight: float) -> torch.Tensor:
+    """Refinement's trust region per world, (N,): ``weight * sum_i (clip(mean_i) - clip(reference_i))^2`` over
+    the (N, 6) mean actions, clipped to [-1, 1] as the task executes them. A saturated mean moved towards the
+    bound acts the same, so the anchor does not hold it out there; the bound pull (``action_bound_weight``)
+    brings it back where the clipped dynamics have a gradient."""
+    return weight * (mean.clamp(-1.0, 1.0) - reference.clamp(-1.0, 1.0)).square().sum(dim=1)
 
 
 def td_lambda_targets(rewards: torch.Tensor, values: torch.Tensor, alive: torch.Tensor, bootstrap: torch.Tensor,
@@ -266,10 +286,16 @@ class ShacLearner:
         obs = env.cut()
         train_actor = self.iterations_done >= cfg.critic_warmup
         std = torch.exp(self.log_std).clamp_min(cfg.min_std)
+        passes = None  # (6,) bool: the actions whose gradient reaches the actor
+        if cfg.gradient_actions is not None:
+            passes = torch.zeros(self.log_std.shape[0], dtype=torch.bool, device=self.device)
+            passes[list(cfg.gradient_actions)] = True
         observations, rewards, alive_list, penalties = [obs.detach()], [], [], []
         for _ in range(cfg.horizon):
             mean = self.actor(obs)
             action = mean + std * torch.randn_like(mean)
+            if passes is not None:
+                action = torch.where(passes, action, action.detach())
             if not train_actor:
                 action = action.detach()
             obs, reward, alive = env.step(action)
@@ -280,7 +306,7 @@ class ShacLearner:
             if self.anchor is not None and cfg.anchor_weight > 0.0:
                 with torch.no_grad():
                     reference = self.anchor(observations[-2])
-                penalty = penalty + cfg.anchor_weight * (mean - reference).square().sum(dim=1)
+                penalty = penalty + anchor_penalty(mean, reference, cfg.anchor_weight)
             penalties.append(penalty)
         bootstrap, _ = env.window_end()
         r = torch.stack(rewards)

@@ -1,6 +1,7 @@
 """SHAC's losses on hand examples, the normaliser, and the learner on a small differentiable toy problem."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from dbee.learning.shac import (
     ShacConfig,
     ShacLearner,
     ShacTrainConfig,
+    anchor_penalty,
     td_lambda_targets,
     window_return,
 )
@@ -37,6 +39,17 @@ def test_td_lambda_hand_example(lam, expected):
     # G_0 = 1 + 0.5 ((1 - lam) 4 + lam 6): 3.5 at lam 0.5, 4 (Monte Carlo) at 1, 3 (TD(0)) at 0
     assert targets[1, 0].item() == pytest.approx(6.0)
     assert targets[0, 0].item() == pytest.approx(expected)
+
+
+def test_anchor_penalty_compares_executed_actions():
+    """Means and references beyond [-1, 1] act as the bound: 2 against 3 costs nothing, 0.5 against 3 costs
+    weight * 0.5^2, -0.2 against -0.6 costs weight * 0.4^2; the gradient of a saturated mean is zero."""
+    mean = torch.tensor([[2.0, 0.5, -0.2, 0.0, 0.0, 0.0]], requires_grad=True)
+    reference = torch.tensor([[3.0, 3.0, -0.6, 0.0, 0.0, 0.0]])
+    penalty = anchor_penalty(mean, reference, 2.0)
+    assert penalty.item() == pytest.approx(2.0 * (0.25 + 0.16))
+    penalty.sum().backward()
+    assert mean.grad[0, 0] == 0.0 and mean.grad[0, 1].item() == pytest.approx(2.0 * 2 * (0.5 - 1.0))
 
 
 def test_td_lambda_stops_at_episode_end_and_honours_bootstrap():
@@ -122,6 +135,23 @@ def test_shac_learner_skips_a_non_finite_gradient():
     assert row["grad/nonfinite_fraction"] > 0.0
     assert row["grad/skipped_total"] == 1
     assert all(torch.equal(a, b) for a, b in zip(before, learner.actor_params, strict=True))
+
+
+def test_gradient_actions_limit_what_the_return_trains():
+    """The toy's reward depends on action 0 only: with the gradient passing through the rotor actions (4, 5) alone
+    the return gives the actor no gradient at all; through action 0 it does. Bad indices fail by name."""
+    torch.manual_seed(0)
+    cfg = ShacConfig(horizon=4, actor_hidden=(8,), critic_hidden=(8,), action_bound_weight=0.0)
+    norms = {}
+    for actions in ((4, 5), (0,)):
+        env = PointMass()
+        learner = ShacLearner(replace(cfg, gradient_actions=actions), env.observation_size, 6, env.torch_device, None)
+        env.reset()
+        norms[actions] = learner.iteration(env)["grad/norm_before_clip"]
+    assert norms[(4, 5)] == 0.0 and norms[(0,)] > 1e-3, norms
+    for bad in ((), (6,)):
+        with pytest.raises(ValueError, match="gradient_actions"):
+            ShacConfig(gradient_actions=bad)
 
 
 class _ExportedPolicy(nn.Module):

@@ -175,6 +175,19 @@ def test_bench_task_tiny(tmp_path):
     assert json.loads(out.read_text())["rows"][2]["vs_bare"] == 1.0
 
 
+def test_gradient_actions_flag(tmp_path):
+    """``--gradient-actions`` names action groups; they reach ShacConfig as indices; an unknown group is refused."""
+    _, cfg = train.shac_config(train.parse(["--algo", "shac", "--gradient-actions", "wheels", "--out", str(tmp_path)]))
+    assert cfg.shac.gradient_actions == (0, 1)
+    _, cfg = train.shac_config(train.parse(["--algo", "shac", "--gradient-actions", "rotors", "wheels",
+                                            "--out", str(tmp_path)]))  # fmt: skip
+    assert cfg.shac.gradient_actions == (0, 1, 4, 5)
+    _, cfg = train.shac_config(train.parse(["--algo", "shac", "--out", str(tmp_path)]))
+    assert cfg.shac.gradient_actions is None
+    with pytest.raises(ValueError, match="--gradient-actions propellers"):
+        train.shac_config(train.parse(["--algo", "shac", "--gradient-actions", "propellers", "--out", str(tmp_path)]))
+
+
 def test_shac_refine_and_compare(tmp_path):
     """train.py --algo shac, then refine from its policy and resume it, then compare.py over both (the shac run
     reused from its summary, refine trained in a subprocess, every policy evaluated on the MuJoCo task)."""

@@ -6,7 +6,10 @@ what differs, and why, term by term:
 - align: ``(v . d) / max(|v_xy|, align_speed)``, the same value as the task's
   ``(v . d) / |v_xy| * clamp(|v_xy| / align_speed, 0, 1)`` but without its ``|v_xy| > 1e-6`` branch and
   the 0/0 in its adjoint at rest.
-- target: ``exp(-d^2 / sigma^2)`` from d^2 directly (same value; no sqrt adjoint at the goal).
+- target: ``exp(-d^2 / sigma^2)`` from d^2 directly (same value; no sqrt adjoint at the goal); or, with
+  ``target_form`` TARGET_PROGRESS, the task's progress form ``clamp((d_before - d) / progress_step, -1, 1)``
+  with d_before from ``body_q_before`` (the pose the control step started from; the task takes it from its
+  previous step, which is the same pose), d smoothed as ``sqrt(d^2 + 1e-12)``.
 - energy, heading, speed: as the task (``max``/``abs`` have subgradients; the speed hinge is squared).
 - tilt: ``sqrt|g|`` (infinite slope at upright, where the robot spends its time) is replaced by
   ``(g^2 + eps^2)^(1/4) - sqrt(eps)``: 0 and flat at g = 0, within ``sqrt(eps)`` of ``sqrt|g|`` elsewhere.
@@ -19,6 +22,7 @@ what differs, and why, term by term:
 
 import warp as wp
 from dbee.kernels.contact import distance_to_terrain, propeller_rim_point
+from dbee.kernels.reward import TARGET_PROGRESS
 
 SURROGATE_TERM_COUNT = 7
 
@@ -32,6 +36,7 @@ def smooth_sqrt_abs(x: float, eps: float):
 @wp.kernel
 def surrogate_reward(
     body_q: wp.array(dtype=wp.transform),
+    body_q_before: wp.array(dtype=wp.transform),
     body_qd: wp.array(dtype=wp.spatial_vector),
     base_body: wp.array(dtype=int),
     goal: wp.array(dtype=wp.vec3),
@@ -50,6 +55,8 @@ def surrogate_reward(
     tilt_gain_x: float,
     tilt_gain_y: float,
     tilt_eps: float,
+    target_form: int,
+    progress_step: float,
     # outputs
     rewards: wp.array2d(dtype=float),
 ):
@@ -58,7 +65,10 @@ def surrogate_reward(
     ``rewards`` has shape (steps, world_count); ``goal`` (N,) [m]; ``start_distance`` (N,) [m] is sigma of
     the target term; ``goal_command`` (N, 3) = (d_x^B, d_y^B, sin alpha) of the current pose;
     ``energy - energy_before`` [J] is this step's electrical energy; ``weights`` (7,) in term order;
-    ``proximity_width`` [m] the sigmoid width of the goal bonus; ``tilt_eps`` [-] the tilt smoothing.
+    ``proximity_width`` [m] the sigmoid width of the goal bonus; ``tilt_eps`` [-] the tilt smoothing;
+    ``body_q_before`` the bodies' poses at the control step's start (read by the progress form only);
+    ``target_form`` TARGET_LEVEL or TARGET_PROGRESS (kernels/reward.py); ``progress_step`` [m] the distance
+    per step that earns the progress form 1.
     """
     w = wp.tid()
     X = body_q[base_body[w]]
@@ -76,8 +86,16 @@ def surrogate_reward(
     dx = p[0] - g[0]
     dy = p[1] - g[1]
     distance_sq = dx * dx + dy * dy
-    sigma = wp.max(start_distance[w], 1.0e-3)
-    target = wp.exp(-distance_sq / (sigma * sigma))
+    target = float(0.0)
+    if target_form == TARGET_PROGRESS:
+        before = wp.transform_get_translation(body_q_before[base_body[w]])
+        bx = before[0] - g[0]
+        by = before[1] - g[1]
+        distance_before = wp.sqrt(bx * bx + by * by + 1.0e-12)
+        target = wp.clamp((distance_before - wp.sqrt(distance_sq + 1.0e-12)) / progress_step, -1.0, 1.0)
+    else:
+        sigma = wp.max(start_distance[w], 1.0e-3)
+        target = wp.exp(-distance_sq / (sigma * sigma))
     step_energy = wp.max(energy[w] - energy_before[w], 0.0)
     energy_term = wp.exp(-step_energy / energy_scale) - 1.0
     heading = -wp.abs(goal_command[w, 2])

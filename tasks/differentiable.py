@@ -44,7 +44,7 @@ from dbee.kernels.goal import goal_command
 from dbee.kernels.height_scan import height_scan
 from dbee.kernels.observation import assemble_observation
 from dbee.kernels.surrogate import propeller_clearance, surrogate_reward
-from dbee.tasks.stair import StairTaskConfig, build_terrain
+from dbee.tasks.stair import TARGET_TERMS, StairTaskConfig, build_terrain
 
 from dbee import terrain as terrains
 from dbee.actuation import ActionMapping
@@ -86,18 +86,14 @@ class DifferentiableTaskConfig:
                 f"DifferentiableTaskConfig.task.terrain = {self.task.terrain!r}: the differentiable task builds "
                 "fixed-goal tiles only; use single_stair, gap8 or flat"
             )
-        if self.task.target_term != "level":
-            raise ValueError(
-                f"DifferentiableTaskConfig.task.target_term = {self.task.target_term!r}: the surrogate reward "
-                "(kernels/surrogate.py) has SPEC's level target term only; use target_term='level'"
-            )
         if self.episode_length_s <= 0.0:
             raise ValueError(f"DifferentiableTaskConfig.episode_length_s = {self.episode_length_s}: must be > 0")
         if self.clearance_width is not None and self.clearance_width <= 0.0:
             raise ValueError(f"DifferentiableTaskConfig.clearance_width = {self.clearance_width}: must be > 0 m "
                              "(None turns the propeller-clearance penalty off)")  # fmt: skip
 
-    def surrogate(self) -> SurrogateReward:
+    def surrogate(self, control_dt: float) -> SurrogateReward:
+        """The surrogate's settings from the task's; ``control_dt`` [s] turns the progress speed into a step."""
         t = self.task
         weights = list(t.weights.as_array().tolist())
         if self.energy_weight is not None:
@@ -106,6 +102,7 @@ class DifferentiableTaskConfig:
             weights=tuple(weights), goal_radius=t.goal_radius, terminal_reward=t.terminal_reward,
             proximity_width=self.proximity_width, align_speed=t.align_speed, energy_scale=t.energy_scale,
             speed_limit=t.speed_limit, tilt_gains=t.tilt_gains, tilt_eps=self.tilt_eps,
+            target_form=TARGET_TERMS.index(t.target_term), progress_step=t.progress_speed * control_dt,
         )  # fmt: skip
 
 
@@ -131,7 +128,6 @@ class DifferentiableStairTask:
         t = cfg.task
         self.layout = ObservationLayout(t.observation, saturate=t.saturate_observation)
         self.mapping = ActionMapping(mode=t.actuation)
-        self.reward_cfg = cfg.surrogate()
         self.terrain, _, _ = build_terrain(t)
         folder = Path(t.terrain_dir) if t.terrain_dir is not None else Path(tempfile.mkdtemp(prefix="dbee-dterrain-"))
         folder.mkdir(parents=True, exist_ok=True)
@@ -146,6 +142,7 @@ class DifferentiableStairTask:
         self.world_count, self.device = n, dev
         self.torch_device = to_torch(sim.command).device
         self.control_dt = sim.control_dt
+        self.reward_cfg = cfg.surrogate(sim.control_dt)
         self.max_episode_steps = int(round(cfg.episode_length_s / sim.control_dt))
         self.scanner = HeightScanner(self.terrain, n, dev, t.scan)
         q0 = sim.index.free_q_start[0]
@@ -476,10 +473,11 @@ class _WindowStep:
             task._observe(after, self.action, [], out=self.observed)
             wp.launch(
                 surrogate_reward, dim=n,
-                inputs=[after.physics.body_q, after.physics.body_qd, sim.index.base_body, task.goal,
-                        task.start_distance, self.observed[0], after.actuators.energy, self.start.actuators.energy,
-                        task.weights, 0, r.goal_radius, r.terminal_reward, r.proximity_width, r.align_speed,
-                        r.energy_scale, r.speed_limit, *r.tilt_gains, r.tilt_eps],
+                inputs=[after.physics.body_q, self.start.physics.body_q, after.physics.body_qd,
+                        sim.index.base_body, task.goal, task.start_distance, self.observed[0],
+                        after.actuators.energy, self.start.actuators.energy, task.weights, 0, r.goal_radius,
+                        r.terminal_reward, r.proximity_width, r.align_speed, r.energy_scale, r.speed_limit,
+                        *r.tilt_gains, r.tilt_eps, r.target_form, r.progress_step],
                 outputs=[self.reward], device=dev,
             )  # fmt: skip
             if task.cfg.clearance_width is not None:

@@ -32,6 +32,7 @@ from dbee.actuation import ActionMapping
 from dbee.bridge import from_torch, to_torch
 from dbee.kernels.actuation import action_to_command
 from dbee.kernels.goal import goal_command
+from dbee.kernels.reward import TARGET_LEVEL, TARGET_PROGRESS
 from dbee.kernels.surrogate import surrogate_reward
 from dbee.sim import COMMAND_SIZE, Simulator
 
@@ -52,12 +53,17 @@ class SurrogateReward:
     speed_limit: float = 3.0  # [m/s]
     tilt_gains: tuple[float, float] = (3.0, 7.0)
     tilt_eps: float = 1.0e-3  # [-] surrogate only: smoothing of sqrt|g| (value within sqrt(eps) = 0.03)
+    target_form: int = TARGET_LEVEL  # kernels/reward.py: SPEC's level term, or TARGET_PROGRESS
+    progress_step: float = 0.04  # [m] progress form: distance per control step that earns 1 (2 m/s at 0.02 s)
 
     def __post_init__(self) -> None:
         if len(self.weights) != 7:
             raise ValueError(f"SurrogateReward.weights has {len(self.weights)} entries; expected 7 (task order)")
         if self.proximity_width <= 0.0 or self.tilt_eps <= 0.0:
             raise ValueError("SurrogateReward.proximity_width and tilt_eps must be positive")
+        if self.target_form not in (TARGET_LEVEL, TARGET_PROGRESS) or self.progress_step <= 0.0:
+            raise ValueError(f"SurrogateReward.target_form = {self.target_form} (TARGET_LEVEL or TARGET_PROGRESS) "
+                             f"and progress_step = {self.progress_step} m (> 0)")  # fmt: skip
 
 
 def set_contact_stiffness(sim: Simulator, ke: float) -> None:
@@ -135,10 +141,10 @@ class DifferentiableRollout:
                     surrogate_reward,
                     dim=n,
                     inputs=[
-                        phys.body_q, phys.body_qd, sim.index.base_body, self.goal, self.start_distance, heading[t],
-                        after.actuators.energy, before.actuators.energy, self.weights, t, r.goal_radius,
-                        r.terminal_reward, r.proximity_width, r.align_speed, r.energy_scale, r.speed_limit,
-                        *r.tilt_gains, r.tilt_eps,
+                        phys.body_q, before.physics.body_q, phys.body_qd, sim.index.base_body, self.goal,
+                        self.start_distance, heading[t], after.actuators.energy, before.actuators.energy,
+                        self.weights, t, r.goal_radius, r.terminal_reward, r.proximity_width, r.align_speed,
+                        r.energy_scale, r.speed_limit, *r.tilt_gains, r.tilt_eps, r.target_form, r.progress_step,
                     ],
                     outputs=[rewards],
                     device=dev,

@@ -13,6 +13,7 @@ import pytest
 import torch
 import warp as wp
 from conftest import assert_adjoints_match
+from dbee.kernels.reward import TARGET_LEVEL, TARGET_PROGRESS
 from dbee.kernels.surrogate import surrogate_reward
 
 from dbee.actuation import ActionMapping, rotor_speed_for_pwm
@@ -31,30 +32,51 @@ def flight(device):
     return sim, DifferentiableRollout(sim, goal=(2.0, 0.0, 0.0)), action
 
 
-def test_surrogate_reward_adjoint_matches_finite_differences(device):
+@pytest.mark.parametrize("target_form", [TARGET_LEVEL, TARGET_PROGRESS])
+def test_surrogate_reward_adjoint_matches_finite_differences(device, target_form):
     # Two worlds: one slow (align's max picks align_speed), one fast and over the speed limit, both tilted
-    # and off the goal heading, so no max/abs kink lies within the FD steps.
+    # and off the goal heading, so no max/abs kink lies within the FD steps; the progress form's previous
+    # poses lie 2-3 cm further from the goal (inside its clamp).
     def quat(axis, angle):
         axis = np.asarray(axis, float) / np.linalg.norm(axis)
         return [*(axis * np.sin(angle / 2)), np.cos(angle / 2)]
 
     body_q = np.array([[0.3, 0.1, 0.1, *quat((1, 2, 0.5), 0.2)], [1.5, -0.4, 0.2, *quat((-1, 1, 0.3), 0.1)]])
+    body_q_before = body_q.copy()
+    body_q_before[:, 0] -= (0.02, -0.03)
     body_qd = np.array([[0.5, 0.2, 0.1, 0.0, 0.1, 0.0], [3.0, 1.0, 0.5, 0.2, 0.0, 0.1]])
 
     def arr(values, dtype=float):
         return wp.array(np.asarray(values, np.float32), dtype=dtype, device=device, requires_grad=True)
 
     r = SurrogateReward()
-    inputs = [
-        arr(body_q, wp.transform), arr(body_qd, wp.spatial_vector), wp.array([0, 1], dtype=int, device=device),
-        arr([[2.0, 0.0, 0.0], [1.7, -0.3, 0.0]], wp.vec3), arr([2.0, 1.0]),
-        arr([[0.8, 0.6, 0.6], [0.6, -0.8, -0.8]]), arr([5.0, 3.0]), arr([1.0, 2.0]), arr(r.weights), 0,
-        r.goal_radius, r.terminal_reward, r.proximity_width, r.align_speed, r.energy_scale, r.speed_limit,
-        *r.tilt_gains, r.tilt_eps,
-    ]  # fmt: skip
+    goal = [[2.0, 0.0, 0.0], [1.7, -0.3, 0.0]]
+
+    def inputs(form, weights=r.weights):
+        return [
+            arr(body_q, wp.transform), arr(body_q_before, wp.transform), arr(body_qd, wp.spatial_vector),
+            wp.array([0, 1], dtype=int, device=device), arr(goal, wp.vec3), arr([2.0, 1.0]),
+            arr([[0.8, 0.6, 0.6], [0.6, -0.8, -0.8]]), arr([5.0, 3.0]), arr([1.0, 2.0]), arr(weights), 0,
+            r.goal_radius, r.terminal_reward, r.proximity_width, r.align_speed, r.energy_scale, r.speed_limit,
+            *r.tilt_gains, r.tilt_eps, form, r.progress_step,
+        ]  # fmt: skip
+
     rewards = wp.zeros((1, 2), dtype=float, device=device, requires_grad=True)
     steps = {"body_q": 1e-3, "body_qd": 1e-3, "goal_command": 1e-3, "energy": 1e-2, "goal": 1e-3}
-    assert_adjoints_match(surrogate_reward, 2, inputs, [rewards], steps, ["rewards"], device, atol=2e-3)
+    if target_form == TARGET_PROGRESS:  # (d_before - d) / 4 cm magnifies float32 rounding: wider steps
+        steps.update(body_q_before=1e-2, goal=1e-2)
+    assert_adjoints_match(surrogate_reward, 2, inputs(target_form), [rewards], steps, ["rewards"], device, atol=2e-3)
+    # the target term alone, against its closed form
+    only_target = [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    out = wp.zeros((1, 2), dtype=float, device=device)
+    wp.launch(surrogate_reward, dim=2, inputs=inputs(target_form, only_target), outputs=[out], device=device)
+    d = np.linalg.norm(body_q[:, :2] - np.asarray(goal)[:, :2], axis=1)
+    if target_form == TARGET_PROGRESS:
+        d_before = np.linalg.norm(body_q_before[:, :2] - np.asarray(goal)[:, :2], axis=1)
+        expected = np.clip((d_before - d) / r.progress_step, -1.0, 1.0)
+    else:
+        expected = np.exp(-(d**2) / np.array([2.0, 1.0]) ** 2)
+    np.testing.assert_allclose(out.numpy()[0], expected, rtol=1e-4, atol=1e-5)
 
 
 def test_flight_segment_return_gradient_matches_finite_differences(flight):

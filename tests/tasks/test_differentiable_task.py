@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
-from dbee.tasks.stair import StairTaskConfig
+from dbee.tasks.stair import RewardWeights, StairTaskConfig
 
 
 @pytest.fixture(scope="module")
@@ -157,3 +157,32 @@ def test_a_non_finite_adjoint_cuts_only_its_own_world(task):
         True,
         False,
     ]
+
+
+def test_progress_surrogate_sums_to_the_distance_covered():
+    """target_term="progress" on the gradient path: with every other weight at 0 (and no clearance penalty) a
+    step's surrogate reward is the planar distance to the goal gained over progress_speed * control_dt, so
+    driving towards the goal sums to the distance covered over that step length, as the task's term does."""
+    only_target = RewardWeights(align=0.0, target=1.0, energy=0.0, heading=0.0, tilt=0.0, speed=0.0, terminal=0.0)
+    cfg = DifferentiableTaskConfig(
+        task=StairTaskConfig(terrain="flat", world_count=2, device="cpu", target_term="progress", weights=only_target),
+        spawn_jitter=0.0, yaw_jitter=0.0, episode_length_s=1.0, clearance_width=None,
+    )  # fmt: skip
+    task = DifferentiableStairTask(cfg)
+    base = task.sim.index.base_body.numpy()
+
+    def distance() -> np.ndarray:
+        position = task.link.views[0].detach().cpu().numpy()[base, :2]
+        return np.linalg.norm(position - task.goal.numpy()[:, :2], axis=1)
+
+    task.reset()
+    task.cut()
+    before = distance()
+    total = torch.zeros(2)
+    for _ in range(10):
+        _, reward, alive = task.step(torch.tensor([0.3, 0.3, 0.0, 0.0, 0.0, 0.0]).expand(2, 6).clone())
+        assert alive.all()
+        total += reward.detach()
+    step_length = cfg.task.progress_speed * task.control_dt  # [m]
+    np.testing.assert_allclose(total.numpy(), (before - distance()) / step_length, rtol=1e-3, atol=1e-3)
+    assert (total > 0.2).all()  # it drove towards the goal (8 mm or more while the wheels spin up)

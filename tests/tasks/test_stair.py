@@ -231,13 +231,6 @@ def test_progress_target_term_sums_to_the_distance_covered(device, tmp_path):
     assert np.all(np.sum(targets, axis=0) > 0.5)  # it drove towards the goal
 
 
-def test_the_gradient_path_refuses_the_progress_target_term():
-    from dbee.tasks.differentiable import DifferentiableTaskConfig
-
-    with pytest.raises(ValueError, match="target_term"):
-        DifferentiableTaskConfig(task=StairTaskConfig(terrain="single_stair", target_term="progress"))
-
-
 @pytest.mark.parametrize(
     "field, value",
     [("terrain", "moon"), ("world_count", 0), ("randomization", 1.5), ("supply_voltage", 0.0),

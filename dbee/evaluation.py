@@ -66,6 +66,28 @@ class RandomController:
         return 2.0 * uniform - 1.0
 
 
+class AirborneWheelScale:
+    """An ablation wrapper: ``controller``'s wheel actions (0, 1) times ``scale`` in the worlds whose observation
+    flags both wheels off the ground, every other action as it was. ``scale`` 0 asks whether a policy needs
+    its wheel references in the air (spun-up wheels are reaction wheels for pitch: docs/results.md)."""
+
+    def __init__(self, controller: Controller, layout: ObservationLayout, scale: float):
+        if not math.isfinite(scale):
+            raise ValueError(f"airborne wheel scale = {scale}: give a finite factor (0 zeroes them)")
+        self.controller, self.scale = controller, float(scale)
+        self.contact = layout.slices()["wheel_contact"]
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        self.controller.reset(mask)
+
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        """The wrapped controller's action (N, 6), wheel columns scaled where both contact flags are 0."""
+        action = self.controller(observation).clone()
+        airborne = (observation[:, self.contact] < 0.5).all(dim=1)
+        action[airborne, 0:2] = action[airborne, 0:2] * self.scale
+        return action
+
+
 class ConstantController:
     """The same action in every world and step (open loop: standing still, driving straight); stateless."""
 

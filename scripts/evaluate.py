@@ -31,6 +31,7 @@ from dbee.actuation import ACTUATION_MODES
 from dbee.baseline import PRESETS
 from dbee.evaluation import (
     DEFAULT_GOAL_DISTANCE,
+    AirborneWheelScale,
     PolicyLoadError,
     evaluate,
     is_builtin_controller,
@@ -77,6 +78,11 @@ class EvaluateArgs:
         default=None,
         metadata={"help": "[V] battery voltage in every world; default the rotors' reference voltage "
                   "(the PWM-only model's operating point)"},
+    )  # fmt: skip
+    airborne_wheel_scale: float | None = field(
+        default=None,
+        metadata={"help": "ablation: multiply the controller's wheel actions by this factor while both wheels are "
+                  "off the ground (0: no wheel references in the air); default off"},
     )  # fmt: skip
     quiet: bool = field(default=False, metadata={"help": "no progress lines"})
 
@@ -143,6 +149,8 @@ def check(args: EvaluateArgs) -> str | None:
                 "metersPerUnit = 1 on its root layer (an override layer must repeat them; scripts/sysid_loop.py "
                 "copies them from the base)"
             )
+    if args.airborne_wheel_scale is not None and not math.isfinite(args.airborne_wheel_scale):
+        return f"--airborne-wheel-scale {args.airborne_wheel_scale}: give a finite factor (0 zeroes the references)"
     if args.supply_voltage is not None and not (math.isfinite(args.supply_voltage) and args.supply_voltage > 0.0):
         return f"--supply-voltage {args.supply_voltage}: must be a positive, finite voltage in V (e.g. 10.8)"
     return None
@@ -197,6 +205,9 @@ def main(args: EvaluateArgs) -> int:
     if problem is not None:
         print(f"evaluate.py: error: {problem}", file=sys.stderr)
         return 2
+    if args.airborne_wheel_scale is not None:
+        controller = AirborneWheelScale(controller, layout, args.airborne_wheel_scale)
+        described = {**described, "airborne_wheel_scale": args.airborne_wheel_scale}
     args.out.mkdir(parents=True, exist_ok=True)
     task = StairTask(cfg)
     result = evaluate(task, controller, args.episodes, progress=not args.quiet)

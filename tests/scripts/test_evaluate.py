@@ -19,6 +19,8 @@ from dbee.actuation import ActionMapping
 from dbee.asset import load_robot_params, open_stage
 from dbee.evaluation import (
     FAILURE_MODES,
+    AirborneWheelScale,
+    ConstantController,
     EpisodeRecord,
     PolicyLoadError,
     RandomController,
@@ -137,6 +139,28 @@ def test_random_controller_is_seeded_and_in_range():
     assert first.shape == (4, 6) and first.abs().max() <= 1.0
     torch.testing.assert_close(first, again)
     assert not torch.equal(first, RandomController(4, seed=8)(torch.zeros(4, 58)))
+
+
+def test_airborne_wheel_scale_touches_only_airborne_wheel_actions(tmp_path):
+    """The ablation wrapper scales the wheel actions of worlds with both contact flags 0, nothing else; the
+    command line records it and refuses a non-finite factor."""
+    layout = ObservationLayout()
+    contact = layout.slices()["wheel_contact"]
+    obs = torch.zeros(3, layout.size)
+    obs[1, contact] = torch.tensor([1.0, 0.0])  # one wheel down: not airborne
+    obs[2, contact] = 1.0
+    action = (0.8, -0.6, 0.3, 0.2, 0.5, 0.4)
+    wrapped = AirborneWheelScale(ConstantController(action, 3), layout, 0.25)
+    out = wrapped(obs)
+    expected = torch.tensor([action] * 3)
+    expected[0, 0:2] *= 0.25
+    torch.testing.assert_close(out, expected)
+    out_dir = tmp_path / "eval"
+    assert evaluate.main(tiny(out_dir, "--controller", "constant:0.1,0.1,0,0,0,0", "--airborne-wheel-scale", "0")) == 0
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["config"]["controller"]["airborne_wheel_scale"] == 0.0
+    assert "--airborne-wheel-scale 0.0" in summary["config"]["command_line"]
+    assert evaluate.main(tiny(out_dir, "--airborne-wheel-scale", "nan")) == 2
 
 
 def test_summarize_failure_modes_and_levels():

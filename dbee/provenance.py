@@ -14,12 +14,18 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def git_commit() -> str:
-    """Short commit of the working tree, ``$DBEE_COMMIT`` where the tree has no .git (the GPU machine's copy)."""
+    """Short commit of the working tree, with ``-dirty`` appended where tracked files differ from it (the result
+    came from code no commit holds); ``$DBEE_COMMIT`` where the tree has no .git (the GPU machine's copy)."""
     if os.environ.get("DBEE_COMMIT"):
         return os.environ["DBEE_COMMIT"]
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO)
-        return out.stdout.strip() or "unknown"
+        commit = out.stdout.strip()
+        if not commit:
+            return "unknown"
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                                text=True, cwd=REPO)  # fmt: skip
+        return commit + ("-dirty" if status.stdout.strip() else "")
     except OSError:
         return "unknown"
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -92,7 +94,9 @@ def test_decoupled_end_to_end_writes_summary_and_plot(tmp_path):
     assert task["terrain"] == "single_stair" and task["goal_distance"] == 2.0 and task["episode_length_s"] == 0.5
     assert task["randomization"] == 0.2 and task["seed"] == 3
     assert config["controller"]["name"] == "decoupled" and config["controller"]["preset"] == 2
-    assert config["seed"] == 3 and config["git_commit"] and config["date"]
+    assert config["seed"] == 3 and config["date"]
+    # a commit, marked -dirty where tracked files differ from it ($DBEE_COMMIT on a tree without .git)
+    assert re.fullmatch(r"[0-9a-f]{7,40}(-dirty)?|unknown", config["git_commit"]) or os.environ.get("DBEE_COMMIT")
     assert "--controller decoupled" in config["command_line"] and "--episode-length 0.5" in config["command_line"]
     assert (out / "summary.png").read_bytes()[:8] == PNG_MAGIC
     assert not list(out.glob("*.tmp"))

@@ -76,7 +76,7 @@ class Args:
     horizon: int = ShacConfig().horizon  # shac/refine window [control steps]
     anchor_weight: float | None = None  # shac/refine; None: 0 for shac, 1.0 for refine
     energy_weight: float | None = None  # energy term weight (ppo: task; shac/refine: surrogate); None: SPEC's 0.05
-    target_term: str = StairTaskConfig().target_term  # ppo: "level" (SPEC) or "progress" (StairTaskConfig)
+    target_term: str = StairTaskConfig().target_term  # "level" (SPEC) or "progress" (StairTaskConfig; any algo)
     progress_speed: float = StairTaskConfig().progress_speed  # [m/s] ppo, progress target: the pace that earns 1
     gamma: float | None = None  # ppo discount per control step; None: PPOConfig's 0.99
     asset: Path | None = None  # ppo: the robot USD or an override layer over it; None: the shipped asset
@@ -176,7 +176,8 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
         raise ValueError("--init is for --algo refine; --algo shac trains from scratch")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, seed=args.seed,
-                           target_term=args.target_term, terrain_dir=args.out / "terrain",
+                           target_term=args.target_term, progress_speed=args.progress_speed,
+                           terrain_dir=args.out / "terrain",
                            saturate_observation=args.saturate_observation)  # fmt: skip
     if args.gamma is not None:
         raise ValueError("--gamma is a PPO setting; shac/refine take their discount from ShacConfig")
@@ -294,13 +295,14 @@ def parse(argv: list[str] | None = None) -> Args:
         "--target-term",
         default=d.target_term,
         choices=["level", "progress"],
-        help="ppo: level = SPEC's exp(-d^2/sigma^2) per step; progress = distance gained per step",
+        help="level = SPEC's exp(-d^2/sigma^2) per step; progress = distance gained per step (shac/refine: the "
+        "surrogate's same forms)",
     )
     p.add_argument(
         "--progress-speed",
         type=float,
         default=d.progress_speed,
-        help="ppo, --target-term progress: the speed [m/s] whose distance per step earns 1",
+        help="--target-term progress: the speed [m/s] whose distance per step earns 1",
     )
     p.add_argument("--gamma", type=float, default=d.gamma, help="ppo discount per control step (default 0.99)")
     p.add_argument("--asset", type=Path, default=d.asset, help="ppo: robot USD or override layer (edit_asset.py)")

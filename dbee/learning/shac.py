@@ -64,12 +64,12 @@ class ShacConfig:
     min_std: float = 0.02
     actor_hidden: tuple[int, ...] = (256, 128, 64)
     critic_hidden: tuple[int, ...] = (256, 128, 64)
-    anchor_weight: float = 0.0  # refinement: weight of |mean - initial mean|^2 on the visited observations
+    anchor_weight: float = 0.0  # refinement: weight of |clip(mean) - clip(initial mean)|^2 (anchor_penalty)
     action_bound_weight: float = 0.01  # pulls means into [-1, 1], where the (clipped) dynamics have a gradient
     critic_warmup: int = 0  # [iterations] critic-only iterations before the actor moves
     # action indices (dbee.actuation.ACTION_GROUPS) whose analytic gradient reaches the actor; None: all. The
     # others still act but are detached from the return, so they move only through shared layers, where the
-    # anchor holds them: refinement of the wheel references alone keeps the learned flight (docs/results.md)
+    # anchor holds them: one actuator group (e.g. the wheel references) refined, the rest held (docs/results.md)
     gradient_actions: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from dbee.kernels.reward import TARGET_PROGRESS
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "scripts"))
@@ -116,8 +117,8 @@ def test_ppo_warm_start_flags(tmp_path):
 
 
 def test_reward_study_flags(tmp_path):
-    """``--target-term``, ``--progress-speed`` and ``--gamma`` reach the task and PPO configs; bad values and
-    the gradient path's missing progress form are refused with the field named."""
+    """``--target-term``, ``--progress-speed`` and ``--gamma`` reach the task and PPO configs, the first two the
+    gradient path's surrogate as well; bad values are refused with the field named."""
     task, cfg = train.config(train.parse(["--target-term", "progress", "--gamma", "0.995", "--energy-weight", "1",
                                           "--progress-speed", "1.0", "--out", str(tmp_path)]))  # fmt: skip
     assert (task.target_term, cfg.ppo.gamma, task.weights.energy, task.progress_speed) == ("progress", 0.995, 1.0, 1.0)
@@ -129,8 +130,12 @@ def test_reward_study_flags(tmp_path):
         train.config(train.parse(["--target-term", "progress", "--progress-speed", "0", "--out", str(tmp_path)]))
     with pytest.raises(ValueError, match="add --target-term progress"):  # it would be ignored under "level"
         train.config(train.parse(["--progress-speed", "1.0", "--out", str(tmp_path)]))
-    with pytest.raises(ValueError, match="target_term"):
-        train.shac_config(train.parse(["--algo", "shac", "--target-term", "progress", "--out", str(tmp_path)]))
+    # the gradient path has the progress form too, at the given pace (4 cm per step at 2 m/s and 50 Hz)
+    diff, _ = train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--target-term", "progress",
+                                             "--progress-speed", "1.0", "--out", str(tmp_path)]))  # fmt: skip
+    assert (diff.task.target_term, diff.task.progress_speed) == ("progress", 1.0)
+    surrogate = diff.surrogate(0.02)
+    assert surrogate.target_form == TARGET_PROGRESS and surrogate.progress_step == pytest.approx(0.02)
 
 
 def test_warm_start_from_another_actuation(tmp_path):

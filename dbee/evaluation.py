@@ -292,6 +292,46 @@ def evaluate(
     return summary
 
 
+def evaluate_differentiable(task, controller: Controller, window: int = 8) -> dict:
+    """Each world's first episode on the differentiable task (``dbee.tasks.differentiable``: the gradient
+    path's nominal SemiImplicit model, no randomisation) under ``controller``, without gradients. Returns the
+    success rate, energy and time-to-goal means and the per-episode records (world, success, energy [J],
+    length [s]): what a refinement's own model says of a policy, to set beside :func:`evaluate` on MuJoCo.
+    Episodes end inside ``window``-step windows; ended worlds restart at the next window (``task.cut``)."""
+    n = task.world_count
+    first: dict[int, dict] = {}
+    controller.reset(None)
+    obs = task.reset()
+    task.statistics(clear=True)
+    windows = 0
+    limit = task.max_episode_steps // window + 2  # every episode times out by then
+    with torch.no_grad():
+        while len(first) < n:
+            if windows > limit:
+                raise RuntimeError(f"evaluate_differentiable: {n - len(first)} worlds never ended an episode")
+            obs = task.cut()
+            restarted = torch.zeros(n, dtype=torch.bool, device=obs.device)
+            for record in task.finished:
+                restarted[record["world"]] = True
+                first.setdefault(record["world"], record)
+            task.finished = []
+            if restarted.any():
+                controller.reset(restarted)
+            for _ in range(window):
+                obs, _, _ = task.step(controller(obs))
+            windows += 1
+    records = [{**first[w], "length_s": first[w]["length"] * task.control_dt} for w in range(n)]
+    goals = [r for r in records if r["success"]]
+    return {
+        "episodes": n,
+        "success_rate": len(goals) / n,
+        "energy_j_mean": float(np.mean([r["energy"] for r in records])),
+        "success_energy_j_mean": _mean([r["energy"] for r in goals]),
+        "time_to_goal_s_mean": _mean([r["length_s"] for r in goals]),
+        "episode_records": records,
+    }
+
+
 def _mean(values: Sequence[float]) -> float | None:
     values = [v for v in values if math.isfinite(v)]
     return float(np.mean(values)) if values else None

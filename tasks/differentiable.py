@@ -166,7 +166,7 @@ class DifferentiableStairTask:
         self.reached = torch.zeros(n, dtype=torch.bool, device=tdev)
         self.episode_energy = torch.zeros(n, device=tdev)
         self.last_action = torch.zeros(n, COMMAND_SIZE, device=tdev)
-        self.finished: list[dict] = []  # per finished episode: success, energy [J], length [steps]
+        self.finished: list[dict] = []  # per finished episode: world, success, energy [J], length [steps]
         self.base = sim.index.base_body.numpy()
         self.base_t = torch.as_tensor(self.base, dtype=torch.long, device=tdev)
         self.body_world = torch.as_tensor(sim.model.body_world.numpy(), dtype=torch.long, device=tdev)  # (bodies,)
@@ -416,7 +416,9 @@ class DifferentiableStairTask:
         energy = self.episode_energy.cpu().numpy()
         steps = self.episode_step.cpu().numpy()
         for i in idx:
-            self.finished.append({"success": bool(reached[i]), "energy": float(energy[i]), "length": int(steps[i])})
+            self.finished.append(
+                {"world": int(i), "success": bool(reached[i]), "energy": float(energy[i]), "length": int(steps[i])}
+            )
 
 
 class _WindowStep:

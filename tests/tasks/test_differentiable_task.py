@@ -186,3 +186,25 @@ def test_progress_surrogate_sums_to_the_distance_covered():
     step_length = cfg.task.progress_speed * task.control_dt  # [m]
     np.testing.assert_allclose(total.numpy(), (before - distance()) / step_length, rtol=1e-3, atol=1e-3)
     assert (total > 0.2).all()  # it drove towards the goal (8 mm or more while the wheels spin up)
+
+
+def test_evaluate_differentiable_takes_each_worlds_first_episode(task):
+    """dbee.evaluation.evaluate_differentiable on the 0.06-s task: both worlds time out after 3 steps (no goal),
+    each counted once, with the energy its episode drew; the script refuses a terrain the task cannot build."""
+    from dbee.evaluation import ConstantController, evaluate_differentiable
+
+    result = evaluate_differentiable(task, ConstantController(tuple(BASE.tolist()), 2), window=3)
+    assert result["episodes"] == 2 and result["success_rate"] == 0.0
+    assert result["success_energy_j_mean"] is None and result["time_to_goal_s_mean"] is None
+    records = result["episode_records"]
+    assert [r["world"] for r in records] == [0, 1]
+    assert all(r["length"] == 3 and r["length_s"] == pytest.approx(0.06) and r["energy"] > 0.0 for r in records)
+    assert result["energy_j_mean"] == pytest.approx(np.mean([r["energy"] for r in records]))
+
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+    import evaluate_differentiable
+
+    assert evaluate_differentiable.main(evaluate_differentiable.parse(["--terrain", "pyramid"])) == 2

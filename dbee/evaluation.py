@@ -292,34 +292,43 @@ def evaluate(
     return summary
 
 
-def evaluate_differentiable(task, controller: Controller, window: int = 8) -> dict:
+def evaluate_differentiable(
+    task, controller: Controller, window: int = 8, progress: bool = True, progress_every_s: float = 5.0
+) -> dict:
     """Each world's first episode on the differentiable task (``dbee.tasks.differentiable``: the gradient
     path's nominal SemiImplicit model, no randomisation) under ``controller``, without gradients. Returns the
     success rate, energy and time-to-goal means and the per-episode records (world, success, energy [J],
     length [s]): what a refinement's own model says of a policy, to set beside :func:`evaluate` on MuJoCo.
-    Episodes end inside ``window``-step windows; ended worlds restart at the next window (``task.cut``)."""
+    Episodes end inside ``window``-step windows; ended worlds restart at the next window (``task.cut``), where
+    a timeout is also recognised, so a ``window`` that divides the episode's steps (8 into 200) keeps
+    timeouts at their length."""
     n = task.world_count
     first: dict[int, dict] = {}
     controller.reset(None)
     obs = task.reset()
-    task.statistics(clear=True)
+    task.take_finished()
     windows = 0
     limit = task.max_episode_steps // window + 2  # every episode times out by then
+    started = last_report = time.monotonic()
     with torch.no_grad():
         while len(first) < n:
             if windows > limit:
                 raise RuntimeError(f"evaluate_differentiable: {n - len(first)} worlds never ended an episode")
             obs = task.cut()
             restarted = torch.zeros(n, dtype=torch.bool, device=obs.device)
-            for record in task.finished:
+            for record in task.take_finished():
                 restarted[record["world"]] = True
                 first.setdefault(record["world"], record)
-            task.finished = []
             if restarted.any():
                 controller.reset(restarted)
             for _ in range(window):
                 obs, _, _ = task.step(controller(obs))
             windows += 1
+            now = time.monotonic()
+            if progress and now - last_report >= progress_every_s:
+                print(f"[evaluate_differentiable] episodes {len(first)}/{n}, {windows * window} steps, "
+                      f"{now - started:.1f} s", flush=True)  # fmt: skip
+                last_report = now
     records = [{**first[w], "length_s": first[w]["length"] * task.control_dt} for w in range(n)]
     goals = [r for r in records if r["success"]]
     return {

@@ -256,6 +256,12 @@ class DifferentiableStairTask:
         (alive, time-outs included: bootstrap V) and worlds whose episode ended by a terminal event."""
         return self.alive.clone(), ~self.alive
 
+    def take_finished(self) -> list[dict]:
+        """The episodes recorded since the last take (at window starts, :meth:`cut`), each ``{"world", "success",
+        "energy" [J], "length" [control steps]}``, and forget them (``statistics`` sees them no more)."""
+        taken, self.finished = self.finished, []
+        return taken
+
     def graph_setup_seconds(self) -> float:
         """[s] spent so far running each window step's forward, backward and zeroing for the first time and
         capturing them (:attr:`dbee.capture.CapturedCall.setup_seconds`): the task's start-up beyond replays."""

@@ -193,7 +193,7 @@ def test_evaluate_differentiable_takes_each_worlds_first_episode(task):
     each counted once, with the energy its episode drew; the script refuses a terrain the task cannot build."""
     from dbee.evaluation import ConstantController, evaluate_differentiable
 
-    result = evaluate_differentiable(task, ConstantController(tuple(BASE.tolist()), 2), window=3)
+    result = evaluate_differentiable(task, ConstantController(tuple(BASE.tolist()), 2), window=3, progress=False)
     assert result["episodes"] == 2 and result["success_rate"] == 0.0
     assert result["success_energy_j_mean"] is None and result["time_to_goal_s_mean"] is None
     records = result["episode_records"]

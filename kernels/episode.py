@@ -7,9 +7,14 @@ from dbee.kernels.reward import GOAL, NON_FINITE, RUNNING
 
 
 @wp.func
-def uniform_factor(state: wp.uint32, spread: float):
-    """1 + spread * U(-1, 1): a multiplicative factor uniform in [1 - spread, 1 + spread]."""
-    return 1.0 + spread * (2.0 * wp.randf(state) - 1.0)
+def uniform_factor(u: float, spread: float):
+    """1 + spread * (2u - 1): a multiplicative factor uniform in [1 - spread, 1 + spread] for u uniform in [0, 1).
+
+    It takes the sample, not the generator: a ``wp.func`` gets its arguments by value, so ``wp.randf(state)``
+    inside it would not advance the caller's state, and every call of one thread would return the same
+    number (until 2026-12-22 it did: one factor for every body, the friction, both rotors and both servos of
+    a world). Call it as ``uniform_factor(wp.randf(state), spread)`` in the kernel."""
+    return 1.0 + spread * (2.0 * u - 1.0)
 
 
 @wp.kernel
@@ -161,17 +166,17 @@ def randomize_world(
     state = wp.rand_init(seed + 7919, w + mask.shape[0] * counter[0])
     for j in range(world_bodies.shape[1]):
         b = world_bodies[w, j]
-        f = uniform_factor(state, spread)
+        f = uniform_factor(wp.randf(state), spread)
         m = nominal_mass[b] * f
         inertia = nominal_inertia[b] * f
         body_mass[b] = m
         body_inv_mass[b] = 1.0 / m
         body_inertia[b] = inertia
         body_inv_inertia[b] = wp.inverse(inertia)
-    f_mu = uniform_factor(state, spread)
+    f_mu = uniform_factor(wp.randf(state), spread)
     for j in range(world_shapes.shape[1]):
         s = world_shapes[w, j]
         shape_friction[s] = nominal_friction[s] * f_mu
     for k in range(2):
-        thrust_scale[w, k] = uniform_factor(state, spread)
-        servo_speed_limit[w, k] = nominal_servo_speed_limit[k] * uniform_factor(state, spread)
+        thrust_scale[w, k] = uniform_factor(wp.randf(state), spread)
+        servo_speed_limit[w, k] = nominal_servo_speed_limit[k] * uniform_factor(wp.randf(state), spread)

@@ -2,10 +2,11 @@
 
     python scripts/evaluate_differentiable.py --controller runs/ppo_hybrid/policy.pt --worlds 64 --out runs/deval
 
-The gradient path's model (``dbee.tasks.differentiable``: SemiImplicit, one nominal robot, the spawn jittered
-instead of randomised) is not the MuJoCo task ``scripts/evaluate.py`` runs; set the two side by side to see
-whether a change that pays on one pays on the other. Each world runs its first episode; --airborne-wheel-scale
-applies the same ablation as evaluate.py. Exit status 0 after a completed evaluation, 2 on bad arguments.
+The gradient path's model (``dbee.tasks.differentiable``: SemiImplicit, randomised robots as the MuJoCo task's
+but for the wheels, friction x --friction-scale) is not the MuJoCo task ``scripts/evaluate.py`` runs; set the
+two side by side to see whether a change that pays on one pays on the other. Each world runs its first
+episode; --airborne-wheel-scale applies the same ablation as evaluate.py. Exit status 0 after a completed
+evaluation, 2 on bad arguments.
 """
 
 from __future__ import annotations
@@ -38,8 +39,12 @@ class Args:
     terrain: str = "single_stair"
     worlds: int = 64
     device: str = "cpu"
-    seed: int = 0  # spawn jitter
+    seed: int = 0  # randomisation and spawn jitter
     episode_length: float = DifferentiableTaskConfig().episode_length_s  # [s]
+    randomization: float = StairTaskConfig().randomization  # [-] domain-randomisation half-width (the MuJoCo task's)
+    spawn_jitter: float = DifferentiableTaskConfig().spawn_jitter  # [m]
+    yaw_jitter: float = DifferentiableTaskConfig().yaw_jitter  # [rad]
+    friction_scale: float = DifferentiableTaskConfig().friction_scale  # [-] SemiImplicit friction calibration
     airborne_wheel_scale: float | None = None  # ablation: wheel actions x this while both wheels are off the ground
     out: Path = Path("runs/eval_differentiable")
 
@@ -55,10 +60,16 @@ def main(args: Args) -> int:
     if problem is not None:
         print(f"evaluate_differentiable.py: error: {problem}", file=sys.stderr)
         return 2
+    try:
+        task_cfg = StairTaskConfig(world_count=args.worlds, device=args.device, seed=args.seed, terrain=args.terrain,
+                                   randomization=args.randomization, terrain_dir=args.out / "terrain")  # fmt: skip
+        cfg = DifferentiableTaskConfig(task=task_cfg, episode_length_s=args.episode_length,
+                                       spawn_jitter=args.spawn_jitter, yaw_jitter=args.yaw_jitter,
+                                       friction_scale=args.friction_scale)  # fmt: skip
+    except ValueError as error:
+        print(f"evaluate_differentiable.py: error: {error}", file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
-    task_cfg = StairTaskConfig(world_count=args.worlds, device=args.device, seed=args.seed, terrain=args.terrain,
-                               terrain_dir=args.out / "terrain")  # fmt: skip
-    cfg = DifferentiableTaskConfig(task=task_cfg, episode_length_s=args.episode_length)
     task = DifferentiableStairTask(cfg)
     try:
         controller, described = make_controller(args.controller, task.layout, args.worlds, task.torch_device)
@@ -88,8 +99,14 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--terrain", default=d.terrain, help=f"one of {', '.join(TERRAINS)}")
     p.add_argument("--worlds", type=int, default=d.worlds, help="worlds = episodes (each world's first)")
     p.add_argument("--device", default=d.device)
-    p.add_argument("--seed", type=int, default=d.seed, help="spawn jitter seed")
+    p.add_argument("--seed", type=int, default=d.seed, help="randomisation and spawn jitter seed")
     p.add_argument("--episode-length", type=float, default=d.episode_length, help="[s] episode timeout")
+    p.add_argument("--randomization", type=float, default=d.randomization,
+                   help="[-] domain-randomisation half-width; 0: the nominal robot in every world")  # fmt: skip
+    p.add_argument("--spawn-jitter", type=float, default=d.spawn_jitter, help="[m] spawn offset half-width")
+    p.add_argument("--yaw-jitter", type=float, default=d.yaw_jitter, help="[rad] spawn yaw half-width")
+    p.add_argument("--friction-scale", type=float, default=d.friction_scale,
+                   help="[-] contact friction x this (SemiImplicit against MuJoCo, docs/results.md)")  # fmt: skip
     p.add_argument("--airborne-wheel-scale", type=float, default=d.airborne_wheel_scale,
                    help="ablation: wheel actions x this while both wheels are off the ground")  # fmt: skip
     p.add_argument("--out", type=Path, default=d.out)

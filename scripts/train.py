@@ -86,6 +86,12 @@ class Args:
     # shac/refine: the action groups (dbee.actuation.ACTION_GROUPS) the analytic gradient trains; None: all
     gradient_actions: tuple[str, ...] | None = None
     action_bound_weight: float = ShacConfig().action_bound_weight  # shac/refine: pull of the means into [-1, 1]
+    randomization: float = StairTaskConfig().randomization  # [-] domain-randomisation half-width (any algo)
+    # shac/refine: the differentiable task's spawn jitter [m], yaw jitter [rad] and friction calibration [-]
+    # (DifferentiableTaskConfig's defaults; a field the differentiable task has no use for is refused for ppo)
+    spawn_jitter: float | None = None
+    yaw_jitter: float | None = None
+    friction_scale: float | None = None
     # (0.4: the action std the converged 4096-world hybrid PPO run ended with, runs/ppo_hybrid/log.jsonl)
 
 
@@ -140,11 +146,15 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     init = None if args.init is None else policy_file(args.init)
     if args.resume and init is not None:
         raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
+    given = [f for f in ("spawn_jitter", "yaw_jitter", "friction_scale") if getattr(args, f) is not None]
+    if given:
+        flags = " ".join("--" + f.replace("_", "-") for f in given)
+        raise ValueError(f"{flags}: settings of the differentiable task (--algo shac or refine), not of PPO's")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, target_term=args.target_term,
                            saturate_observation=args.saturate_observation,
                            progress_speed=args.progress_speed, terrain_dir=args.out / "terrain",
-                           asset=args.asset)  # fmt: skip
+                           asset=args.asset, randomization=args.randomization)  # fmt: skip
     if args.asset is not None and not Path(args.asset).is_file():
         raise FileNotFoundError(f"--asset {args.asset}: no such USD file (omit it for the shipped asset)")
     if args.energy_weight is not None:  # a stated departure from SPEC's 0.05, recorded in config.json
@@ -177,13 +187,15 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, seed=args.seed,
                            target_term=args.target_term, progress_speed=args.progress_speed,
-                           terrain_dir=args.out / "terrain",
+                           terrain_dir=args.out / "terrain", randomization=args.randomization,
                            saturate_observation=args.saturate_observation)  # fmt: skip
     if args.gamma is not None:
         raise ValueError("--gamma is a PPO setting; shac/refine take their discount from ShacConfig")
     if args.asset is not None:
         raise ValueError("--asset is a PPO setting; the differentiable task (shac/refine) simulates the shipped asset")
-    diff = DifferentiableTaskConfig(task=task, energy_weight=args.energy_weight)
+    chosen = {f: getattr(args, f) for f in ("spawn_jitter", "yaw_jitter", "friction_scale")}
+    diff = DifferentiableTaskConfig(task=task, energy_weight=args.energy_weight,
+                                    **{f: v for f, v in chosen.items() if v is not None})  # fmt: skip
 
     def pick(value, shac_default, refine_default):
         return value if value is not None else (refine_default if refine else shac_default)
@@ -321,6 +333,12 @@ def parse(argv: list[str] | None = None) -> Args:
         default=d.gradient_actions,
         help="shac/refine: action groups the analytic gradient trains (all, wheels, servos, rotors; default all)",
     )
+    p.add_argument("--randomization", type=float, default=d.randomization,
+                   help="[-] randomisation half-width: mass, inertia, friction, thrust, servo speed")  # fmt: skip
+    p.add_argument("--spawn-jitter", type=float, default=d.spawn_jitter, help="shac/refine: [m] spawn offset")
+    p.add_argument("--yaw-jitter", type=float, default=d.yaw_jitter, help="shac/refine: [rad] spawn yaw")
+    p.add_argument("--friction-scale", type=float, default=d.friction_scale,
+                   help="shac/refine: SemiImplicit's contact friction x this (default 1)")  # fmt: skip
     a = vars(p.parse_args(argv))
     return Args(**a)
 

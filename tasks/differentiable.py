@@ -25,7 +25,12 @@ uses), and why:
 - episode ends are checked per step (goal within ``goal_radius``, a propeller strike, out of bounds: the
   world's later rewards are masked out) but worlds restart only at window boundaries (:meth:`cut`), where
   the gradient is cut anyway; time-outs are detected there too, so they always fall on a boundary;
-- no domain randomisation (a differentiable rollout of one nominal model); the spawn is jittered instead;
+- domain randomisation as the MuJoCo task's (``task.randomization``, :mod:`dbee.tasks.randomization`: mass,
+  inertia, friction, thrust, servo speed per world and episode), drawn from its own stream, so the same
+  distribution of robots but not the same robots, except that the wheels keep their nominal mass and inertia
+  (SemiImplicit's stability); the spawn is the stair tiles' fixed point unless
+  ``spawn_jitter``/``yaw_jitter`` ask for more (until 2026-12-22 the task had no randomisation and jittered
+  the spawn by 5 cm and 0.1 rad instead, a start the MuJoCo task never gives on these tiles);
 - terrains: fixed-goal tiles only (the pyramid's curriculum and random goals are not built here).
 """
 
@@ -44,6 +49,7 @@ from dbee.kernels.goal import goal_command
 from dbee.kernels.height_scan import height_scan
 from dbee.kernels.observation import assemble_observation
 from dbee.kernels.surrogate import propeller_clearance, surrogate_reward
+from dbee.tasks.randomization import DomainRandomization
 from dbee.tasks.stair import TARGET_TERMS, StairTaskConfig, build_terrain
 
 from dbee import terrain as terrains
@@ -66,9 +72,17 @@ class DifferentiableTaskConfig:
 
     task: StairTaskConfig = field(default_factory=lambda: StairTaskConfig(terrain="single_stair", world_count=64))
     episode_length_s: float = 4.0  # [s] the single stair takes ~1 s; shorter than the MuJoCo task's 20 s
-    spawn_jitter: float = 0.05  # [m] half-width of the uniform spawn offset in x and y
-    yaw_jitter: float = 0.1  # [rad] half-width of the uniform spawn yaw
+    # The MuJoCo task spawns on the stair tiles at one point, heading +x (StairTask.spawn_half_width 0); the
+    # randomised robots (task.randomization) make the worlds differ. A jitter widens the starts beyond it.
+    spawn_jitter: float = 0.0  # [m] half-width of the uniform spawn offset in x and y
+    yaw_jitter: float = 0.0  # [rad] half-width of the uniform spawn yaw
     contact_stiffness: float | None = None  # [N/m]; None: the asset's 1e4
+    # [-] every contact friction coefficient times this (before randomisation), a calibration knob against
+    # MuJoCo: SemiImplicit's penalty friction grips less than MuJoCo's soft-constraint friction at the same
+    # coefficient. Replaying one MuJoCo rollout's actions open loop, the landed wheel spins at 48-66 rad/s
+    # under SemiImplicit with the asset's 0.8 and at -13 to 14 rad/s with 2x, against -11 to 25 under MuJoCo;
+    # but closed loop, 2x raised the start policy's energy per success (docs/results.md, 2026-12-22), so 1.
+    friction_scale: float = 1.0
     physics_dt: float = 5.0e-5  # [s] SemiImplicit's stable step (docs/design.md)
     proximity_width: float = 0.05  # [m] sigmoid width of the smooth goal bonus (kernels/surrogate.py)
     tilt_eps: float = 1.0e-3  # [-] smoothing of sqrt|g| in the tilt term
@@ -88,6 +102,9 @@ class DifferentiableTaskConfig:
             )
         if self.episode_length_s <= 0.0:
             raise ValueError(f"DifferentiableTaskConfig.episode_length_s = {self.episode_length_s}: must be > 0")
+        if not self.friction_scale > 0.0:
+            raise ValueError(f"DifferentiableTaskConfig.friction_scale = {self.friction_scale}: must be > 0 "
+                             "(1 keeps the asset's friction)")  # fmt: skip
         if self.clearance_width is not None and self.clearance_width <= 0.0:
             raise ValueError(f"DifferentiableTaskConfig.clearance_width = {self.clearance_width}: must be > 0 m "
                              "(None turns the propeller-clearance penalty off)")  # fmt: skip
@@ -138,6 +155,14 @@ class DifferentiableStairTask:
         )
         if cfg.contact_stiffness is not None:
             set_contact_stiffness(self.sim, cfg.contact_stiffness)
+        if cfg.friction_scale != 1.0:
+            mu = self.sim.model.shape_material_mu
+            mu.assign(mu.numpy() * cfg.friction_scale)
+        # An offset keeps its robots apart from the MuJoCo task's of the same seed: the same distribution.
+        # The wheels keep their nominal mass and inertia: lighter ones break SemiImplicit (tasks/randomization.py).
+        wheels = self.sim.index.wheel_body.numpy().ravel()
+        self.randomizer = DomainRandomization(self.sim, t.randomization, t.seed + 1, self.terrain.friction, wheels)
+        self.episode_starts = wp.zeros(1, dtype=int, device=self.sim.device)  # restarts so far: the stream's index
         sim, n, dev = self.sim, t.world_count, self.sim.device
         self.world_count, self.device = n, dev
         self.torch_device = to_torch(sim.command).device
@@ -300,6 +325,8 @@ class DifferentiableStairTask:
         quat = np.zeros((n, 4), np.float32)
         quat[:, 2], quat[:, 3] = np.sin(0.5 * yaw), np.cos(0.5 * yaw)
         mask_wp = wp.array(mask, dtype=bool, device=dev)
+        self.randomizer.apply(mask_wp, self.episode_starts)
+        self.episode_starts.assign(self.episode_starts.numpy() + 1)
         sim.reset_worlds(
             mask_wp, wp.array(pos, dtype=wp.vec3, device=dev), wp.array(quat, dtype=wp.quat, device=dev)
         )  # fmt: skip

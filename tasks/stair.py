@@ -17,17 +17,17 @@ import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import newton
 import numpy as np
 import torch
 import warp as wp
 from dbee.kernels.actuation import action_to_command
 from dbee.kernels.contact import propeller_strike, wheel_contact
-from dbee.kernels.episode import advance_counter, randomize_world, sample_episode
+from dbee.kernels.episode import advance_counter, sample_episode
 from dbee.kernels.goal import goal_command
 from dbee.kernels.observation import assemble_observation
 from dbee.kernels.reward import TARGET_LEVEL, TARGET_PROGRESS, TERM_COUNT, task_reward
 from dbee.kernels.statistics import TOTALS_HEAD, accumulate_episodes, store_action
+from dbee.tasks.randomization import DomainRandomization
 
 from dbee import terrain as terrains
 from dbee.actuation import ActionMapping
@@ -262,7 +262,7 @@ class StairTask:
         rng = np.random.default_rng(cfg.seed)
         top = min(cfg.initial_max_level, self.level_count - 1) if cfg.terrain_curriculum else self.level_count - 1
         self.level = wp.array(rng.integers(0, top + 1, n).astype(np.int32), dtype=int, device=dev)
-        self._init_randomization()
+        self.randomizer = DomainRandomization(sim, cfg.randomization, cfg.seed, self.terrain.friction)
         r = sim.robot
         self.wheel_radius = wp.array(np.asarray(r.wheel_radius, np.float32), dtype=float, device=dev)
         self.propeller_radius = wp.array(np.asarray(r.propeller_radius, np.float32), dtype=float, device=dev)
@@ -295,27 +295,6 @@ class StairTask:
     # ------------------------------------------------------------------------------------------------
     # set-up
 
-    def _init_randomization(self) -> None:
-        sim, model, n = self.sim, self.sim.model, self.world_count
-        body_world = model.body_world.numpy()
-        shape_world = model.shape_world.numpy()
-        bodies = np.stack([np.flatnonzero(body_world == w) for w in range(n)])
-        shapes = np.stack([np.flatnonzero(shape_world == w) for w in range(n)])
-        self.world_bodies = wp.array(bodies.astype(np.int32), dtype=int, device=self.device)
-        self.world_shapes = wp.array(shapes.astype(np.int32), dtype=int, device=self.device)
-        self.nominal_mass = wp.clone(model.body_mass)
-        self.nominal_inertia = wp.clone(model.body_inertia)
-        if self.cfg.randomization > 0.0 and self.cfg.solver == "mujoco":
-            # MuJoCo takes the larger friction of a pair: the terrain goes to the bottom of the randomised
-            # range so that each world's robot friction is the pair's (nominal 0.8 -> 0.64 .. 0.96).
-            mu = model.shape_material_mu.numpy()
-            mu[shape_world == -1] = self.terrain.friction * (1.0 - self.cfg.randomization)
-            model.shape_material_mu.assign(mu)
-        self.nominal_friction = wp.clone(model.shape_material_mu)
-        self.nominal_servo_speed = wp.array(
-            np.asarray(sim.robot.servo_speed_limit, np.float32), dtype=float, device=self.device
-        )
-
     # ------------------------------------------------------------------------------------------------
     # the step, in launch order
 
@@ -337,26 +316,7 @@ class StairTask:
             ],
             device=dev,
         )  # fmt: skip
-        if cfg.randomization > 0.0:
-            model, params = sim.model, sim.params
-            wp.launch(
-                randomize_world,
-                dim=self.world_count,
-                inputs=[
-                    mask, self.counter, self.world_bodies, self.world_shapes, self.nominal_mass,
-                    self.nominal_inertia, self.nominal_friction, self.nominal_servo_speed, cfg.seed,
-                    cfg.randomization,
-                ],
-                outputs=[
-                    model.body_mass, model.body_inv_mass, model.body_inertia, model.body_inv_inertia,
-                    model.shape_material_mu, params.thrust_scale, params.servo_speed_limit,
-                ],
-                device=dev,
-            )  # fmt: skip
-            if cfg.solver == "mujoco":  # the other solvers read the model arrays directly
-                sim.solver.notify_model_changed(
-                    newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
-                )
+        self.randomizer.apply(mask, self.counter)
         sim.reset_worlds(mask, self.spawn_position, self.spawn_orientation)
         wp.copy(self.energy_before, sim.state.actuators.energy)
 

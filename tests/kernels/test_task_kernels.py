@@ -369,6 +369,13 @@ def test_randomization_stays_in_range(device):
         ratio = got[key][1:] / nominal
         assert ratio.min() >= 0.8 - 1e-6 and ratio.max() <= 1.2 + 1e-6
         assert np.all(got[key][0] == 0.0)
+    # Every factor is its own draw: the bodies of one world differ, and across worlds the base's mass factor
+    # says nothing of the friction's or of either rotor's (63 worlds: |r| < 0.4 holds far beyond chance here).
+    assert np.all(np.ptp(f, axis=1) > 1e-4)
+    thrust = got["thrust_scale"][1:]
+    assert np.all(np.abs(thrust[:, 0] - thrust[:, 1]) > 1e-6)
+    for other in (mu_w[1:, 0] / 0.8, thrust[:, 0], thrust[:, 1], got["servo_speed_limit"][1:, 0] / 6.0):
+        assert abs(np.corrcoef(f[:, 0], other)[0, 1]) < 0.4
 
 
 def _observe(device, q, v, w, wheel_speed, limits=(600.0, 10.0, 34.9)) -> np.ndarray:

@@ -18,6 +18,7 @@ import compare  # noqa: E402
 import inspect_policy  # noqa: E402
 import pick_checkpoint  # noqa: E402
 import plot_rollout  # noqa: E402
+import replay_gap  # noqa: E402
 import reward_terms  # noqa: E402
 import train  # noqa: E402
 
@@ -136,6 +137,24 @@ def test_reward_study_flags(tmp_path):
     assert (diff.task.target_term, diff.task.progress_speed) == ("progress", 1.0)
     surrogate = diff.surrogate(0.02)
     assert surrogate.target_form == TARGET_PROGRESS and surrogate.progress_step == pytest.approx(0.02)
+
+
+def test_randomization_and_differentiable_task_flags(tmp_path):
+    """``--randomization`` reaches both tasks; the differentiable task's spawn, yaw and friction flags reach its
+    config and are refused for PPO, which has no use for them."""
+    task, _ = train.config(train.parse(["--randomization", "0.1", "--out", str(tmp_path)]))
+    assert task.randomization == 0.1
+    diff, _ = train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--randomization", "0",
+                                             "--spawn-jitter", "0.05", "--yaw-jitter", "0.1", "--friction-scale", "2",
+                                             "--out", str(tmp_path)]))  # fmt: skip
+    assert (diff.task.randomization, diff.spawn_jitter, diff.yaw_jitter, diff.friction_scale) == (0.0, 0.05, 0.1, 2.0)
+    default, _ = train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--out", str(tmp_path)]))
+    assert (default.task.randomization, default.spawn_jitter, default.friction_scale) == (0.2, 0.0, 1.0)
+    with pytest.raises(ValueError, match="--friction-scale: settings of the differentiable task"):
+        train.config(train.parse(["--friction-scale", "2", "--out", str(tmp_path)]))
+    with pytest.raises(ValueError, match="friction_scale"):
+        train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--friction-scale", "0",
+                                       "--out", str(tmp_path)]))  # fmt: skip
 
 
 def test_warm_start_from_another_actuation(tmp_path):
@@ -321,3 +340,17 @@ def test_train_observation_limits_flag_reaches_the_task_config():
     off, _ = train.config(train.parse(["--device", "cpu", "--worlds", "2", "--no-observation-limits"]))
     assert on.saturate_observation and not off.saturate_observation
     assert off.to_dict()["saturate_observation"] is False  # recorded with the run
+
+
+def test_replay_gap_tiny(tmp_path):
+    """Three control steps of a constant action on MuJoCo, replayed on SemiImplicit at two friction scales: the
+    report holds every row, and in the first step (the spawn drop, before any contact) the models agree."""
+    out = tmp_path / "replay"
+    argv = ["constant:0.3,0.3,0.2,0.2,0,0", "--steps", "3", "--friction-scales", "1", "2", "--out", str(out)]
+    assert replay_gap.main(replay_gap.parse(argv)) == 0
+    report = json.loads((out / "replay_gap.json").read_text())
+    assert len(report["mujoco"]) == 3 and sorted(report["semi_implicit"]) == ["1.0", "2.0"]
+    first = report["mujoco"][0], report["semi_implicit"]["1.0"][0]
+    assert abs(first[0]["z_m"] - first[1]["z_m"]) < 1e-3 and abs(first[0]["pitch_deg"] - first[1]["pitch_deg"]) < 1
+    assert first[0]["rotor_speed_rad_s"] == pytest.approx(first[1]["rotor_speed_rad_s"], rel=1e-3)
+    assert replay_gap.main(replay_gap.parse(["--friction-scales", "0", "--out", str(out)])) == 2

@@ -11,8 +11,11 @@ from dbee.tasks.stair import RewardWeights, StairTaskConfig
 @pytest.fixture(scope="module")
 def task():
     cfg = DifferentiableTaskConfig(
-        task=StairTaskConfig(terrain="single_stair", world_count=2, device="cpu", micro_geometry=False),
-        spawn_jitter=0.0, yaw_jitter=0.0, episode_length_s=0.06,
+        # nominal robots: the finite differences below reset the task between evaluations
+        task=StairTaskConfig(
+            terrain="single_stair", world_count=2, device="cpu", micro_geometry=False, randomization=0.0
+        ),
+        episode_length_s=0.06,
     )  # fmt: skip
     return DifferentiableStairTask(cfg)
 
@@ -166,7 +169,7 @@ def test_progress_surrogate_sums_to_the_distance_covered():
     only_target = RewardWeights(align=0.0, target=1.0, energy=0.0, heading=0.0, tilt=0.0, speed=0.0, terminal=0.0)
     cfg = DifferentiableTaskConfig(
         task=StairTaskConfig(terrain="flat", world_count=2, device="cpu", target_term="progress", weights=only_target),
-        spawn_jitter=0.0, yaw_jitter=0.0, episode_length_s=1.0, clearance_width=None,
+        episode_length_s=1.0, clearance_width=None,
     )  # fmt: skip
     task = DifferentiableStairTask(cfg)
     base = task.sim.index.base_body.numpy()
@@ -208,3 +211,4 @@ def test_evaluate_differentiable_takes_each_worlds_first_episode(task):
     import evaluate_differentiable
 
     assert evaluate_differentiable.main(evaluate_differentiable.parse(["--terrain", "pyramid"])) == 2
+    assert evaluate_differentiable.main(evaluate_differentiable.parse(["--friction-scale", "0"])) == 2

@@ -116,10 +116,17 @@ def test_a_non_finite_world_is_reset_and_counted(task):
 
 def test_randomization_is_written_into_the_model(task):
     task.reset()
-    factor = task.sim.model.body_mass.numpy() / task.nominal_mass.numpy()
+    factor = task.sim.model.body_mass.numpy() / task.randomizer.nominal_mass.numpy()
     assert factor.min() >= 0.8 - 1e-6 and factor.max() <= 1.2 + 1e-6 and factor.std() > 0.01
     thrust = task.sim.params.thrust_scale.numpy()
     assert thrust.min() >= 0.8 - 1e-6 and thrust.max() <= 1.2 + 1e-6 and thrust.std() > 0.01
+    # Each factor its own draw (before 2026-12-22 one draw served a whole world): the bodies of a world differ.
+    body_world = task.sim.model.body_world.numpy()
+    for w in range(task.world_count):
+        assert np.ptp(factor[body_world == w]) > 1e-4
+    # MuJoCo takes the larger coefficient of a pair: the terrain sits at the bottom of the range
+    model = task.sim.model
+    np.testing.assert_allclose(model.shape_material_mu.numpy()[model.shape_world.numpy() == -1], 0.8 * 0.8, rtol=1e-6)
 
 
 def test_bad_actions_are_refused(task):

@@ -1,0 +1,91 @@
+"""Domain randomisation of a simulator's worlds, shared by the MuJoCo task and the differentiable task so that
+refinement's gradient model samples the robots the judging task samples.
+
+Per world, at each episode start (``dbee.kernels.episode.randomize_world``): every body's mass and inertia by
+one factor, the robot's contact friction by one factor, each rotor's thrust scale and each servo's speed limit
+by their own, all uniform in [1 - spread, 1 + spread].
+
+The friction factor must act on the pair robot/terrain, and the two solvers combine a pair differently:
+MuJoCo takes the larger of the two coefficients, so the terrain goes to the bottom of the randomised range and
+each world's robot coefficient is the pair's; SemiImplicit averages them, so the terrain goes to 0 and the
+robot's nominal becomes the sum of both, which makes each world's pair ``factor * (robot + terrain) / 2``:
+the nominal pair times the factor, as under MuJoCo.
+
+``fixed_bodies`` keep their nominal mass and inertia. The differentiable task fixes the wheels: SemiImplicit at
+5e-5 s with the joint attachment of ``SimConfig`` (ke 1e3, kd 10) blows up within the first control steps once
+a wheel's factor is 0.87 or less (measured 2026-12-22: 16 worlds at spread 0.2, the four with a wheel at
+0.84-0.87 blew up, none with both wheels at 0.90 or more), so the nominal wheel sits only 10-15 % above its
+stability limit there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import newton
+import numpy as np
+import warp as wp
+from dbee.kernels.episode import randomize_world
+
+from dbee.sim import Simulator
+
+
+class DomainRandomization:
+    """Randomises the worlds of ``sim`` by ``spread`` [-] (0: off, the model stays as built); ``seed`` picks
+    the stream, ``terrain_friction`` [-] is the terrain's own coefficient (``dbee.terrain.Terrain.friction``);
+    ``fixed_bodies``: model body indices that keep their nominal mass and inertia."""
+
+    def __init__(
+        self, sim: Simulator, spread: float, seed: int, terrain_friction: float, fixed_bodies: Sequence[int] = ()
+    ) -> None:
+        if not 0.0 <= spread < 1.0:
+            raise ValueError(f"randomization = {spread}: must lie in [0, 1)")
+        self.sim, self.spread, self.seed = sim, float(spread), int(seed)
+        model, n, dev = sim.model, sim.config.world_count, sim.device
+        body_world = model.body_world.numpy()
+        shape_world = model.shape_world.numpy()
+        free = ~np.isin(np.arange(body_world.size), np.asarray(fixed_bodies, dtype=np.int64))
+        bodies = np.stack([np.flatnonzero((body_world == w) & free) for w in range(n)])
+        shapes = np.stack([np.flatnonzero(shape_world == w) for w in range(n)])
+        self.world_bodies = wp.array(bodies.astype(np.int32), dtype=int, device=dev)
+        self.world_shapes = wp.array(shapes.astype(np.int32), dtype=int, device=dev)
+        self.nominal_mass = wp.clone(model.body_mass)
+        self.nominal_inertia = wp.clone(model.body_inertia)
+        self.mujoco = sim.config.solver == "mujoco"
+        if self.spread > 0.0:
+            mu = model.shape_material_mu.numpy()
+            ground = shape_world == -1
+            if self.mujoco:
+                mu[ground] = terrain_friction * (1.0 - self.spread)
+            else:
+                mu[~ground] += terrain_friction
+                mu[ground] = 0.0
+            model.shape_material_mu.assign(mu)
+        self.nominal_friction = wp.clone(model.shape_material_mu)
+        self.nominal_servo_speed = wp.array(
+            np.asarray(sim.robot.servo_speed_limit, np.float32), dtype=float, device=dev
+        )
+
+    def apply(self, mask: wp.array, counter: wp.array) -> None:
+        """New robots in the worlds of ``mask`` (N,) bool; ``counter`` (1,) int: the episode-start count that
+        advances the random stream (``sample_episode`` shares it in the MuJoCo task). No-op at spread 0."""
+        if self.spread == 0.0:
+            return
+        model, params = self.sim.model, self.sim.params
+        wp.launch(
+            randomize_world,
+            dim=self.sim.config.world_count,
+            inputs=[
+                mask, counter, self.world_bodies, self.world_shapes, self.nominal_mass, self.nominal_inertia,
+                self.nominal_friction, self.nominal_servo_speed, self.seed, self.spread,
+            ],
+            outputs=[
+                model.body_mass, model.body_inv_mass, model.body_inertia, model.body_inv_inertia,
+                model.shape_material_mu, params.thrust_scale, params.servo_speed_limit,
+            ],
+            device=self.sim.device,
+        )  # fmt: skip
+        if self.mujoco:  # the other solvers read the model arrays directly
+            self.sim.solver.notify_model_changed(
+                newton.ModelFlags.BODY_INERTIAL_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
+            )

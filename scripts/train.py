@@ -49,7 +49,7 @@ from dbee.tasks.stair import StairTaskConfig
 from dbee.actuation import ACTION_GROUPS, newly_enabled_actions
 from dbee.learning import distributed
 from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
-from dbee.learning.shac import ShacConfig, ShacTrainConfig, train_shac
+from dbee.learning.shac import REFINE_PARAMETERS, ShacConfig, ShacTrainConfig, train_shac
 
 ALGOS = ("ppo", "shac", "refine")
 
@@ -87,6 +87,7 @@ class Args:
     gradient_actions: tuple[str, ...] | None = None
     action_bound_weight: float = ShacConfig().action_bound_weight  # shac/refine: pull of the means into [-1, 1]
     randomization: float = StairTaskConfig().randomization  # [-] domain-randomisation half-width (any algo)
+    refine_parameters: str = ShacConfig().refine_parameters  # refine: "policy" (every weight) or "gains"
     # shac/refine: the differentiable task's spawn jitter [m], yaw jitter [rad] and friction calibration [-]
     # (DifferentiableTaskConfig's defaults; a field the differentiable task has no use for is refused for ppo)
     spawn_jitter: float | None = None
@@ -205,6 +206,7 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
                       actor_learning_rate=pick(args.actor_learning_rate, 1.0e-3, 1.0e-4),
                       init_std=pick(args.init_std, 0.3, 0.05),
                       gradient_actions=gradient_action_indices(args.gradient_actions),
+                      refine_parameters=args.refine_parameters,
                       action_bound_weight=args.action_bound_weight)  # fmt: skip
     neutral = () if init is None else init_neutral_actions(init, args.actuation)
     return diff, ShacTrainConfig(shac=shac, seed=args.seed, iterations=args.iterations,
@@ -333,6 +335,9 @@ def parse(argv: list[str] | None = None) -> Args:
         default=d.gradient_actions,
         help="shac/refine: action groups the analytic gradient trains (all, wheels, servos, rotors; default all)",
     )
+    p.add_argument("--refine-parameters", default=d.refine_parameters, choices=list(REFINE_PARAMETERS),
+                   help="refine: policy = every weight; gains = the policy frozen, per-action output gains with a "
+                   "wheel on the ground and with both off it (dbee.learning.gains)")  # fmt: skip
     p.add_argument("--randomization", type=float, default=d.randomization,
                    help="[-] randomisation half-width: mass, inertia, friction, thrust, servo speed")  # fmt: skip
     p.add_argument("--spawn-jitter", type=float, default=d.spawn_jitter, help="shac/refine: [m] spawn offset")

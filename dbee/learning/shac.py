@@ -35,6 +35,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from dbee.learning.gains import ContactGains
 from dbee.learning.ppo import (
     TrainingDivergedError,
     _atomic_torch_save,
@@ -44,6 +45,8 @@ from dbee.learning.ppo import (
     zero_outputs,
 )
 from dbee.provenance import record
+
+REFINE_PARAMETERS = ("policy", "gains")
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,9 @@ class ShacConfig:
     # others still act but are detached from the return, so they move only through shared layers, where the
     # anchor holds them: one actuator group (e.g. the wheel references) refined, the rest held (docs/results.md)
     gradient_actions: tuple[int, ...] | None = None
+    # refinement: "policy" trains every weight of the initial policy; "gains" freezes it and trains per-action
+    # output gains, one set with a wheel on the ground and one with both off it (dbee.learning.gains)
+    refine_parameters: str = "policy"
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -79,6 +85,9 @@ class ShacConfig:
             raise ValueError("ShacConfig.gamma must lie in (0, 1] and lam in [0, 1]")
         if self.action_bound_weight < 0.0 or self.anchor_weight < 0.0:
             raise ValueError("ShacConfig.action_bound_weight and anchor_weight must be >= 0")
+        if self.refine_parameters not in REFINE_PARAMETERS:
+            raise ValueError(f"ShacConfig.refine_parameters = {self.refine_parameters!r}: choose one of "
+                             f"{', '.join(REFINE_PARAMETERS)}")  # fmt: skip
         if self.gradient_actions is not None and (
             not self.gradient_actions or any(not 0 <= i < 6 for i in self.gradient_actions)
         ):
@@ -228,7 +237,7 @@ class ShacLearner:
     """Actor, critic, target critic and optimisers; :meth:`iteration` runs one window (see the module doc)."""
 
     def __init__(self, cfg: ShacConfig, obs_size: int, action_size: int, device: torch.device, init: Path | None,
-                 neutral_actions: tuple[int, ...] = ()):  # fmt: skip
+                 neutral_actions: tuple[int, ...] = (), contact: tuple[int, int] | None = None):  # fmt: skip
         self.cfg, self.device = cfg, device
         if init is not None:
             init = Path(init)
@@ -245,20 +254,27 @@ class ShacLearner:
             for policy in (self.actor, self.anchor):  # export_jit's layout: obs_normalizer, then mlp
                 zero_outputs(getattr(policy, "mlp", policy), neutral_actions)
             self.update_actor_normalizer = False  # the policy's own statistics stay as trained
+            if cfg.refine_parameters == "gains":
+                if contact is None:
+                    raise ValueError("refine_parameters='gains' needs the observation's wheel-contact slice")
+                self.actor = ContactGains(self.actor, action_size, contact).to(device)
+        elif cfg.refine_parameters != "policy":
+            raise ValueError(f"refine_parameters={cfg.refine_parameters!r} is for refinement: give init too")
         elif neutral_actions:
             raise ValueError("neutral_actions is for refinement: give init (a TorchScript policy.pt) too")
         else:
             self.actor = MlpActor(obs_size, action_size, cfg.actor_hidden).to(device)
             self.anchor = None
             self.update_actor_normalizer = True
-        for p in self.actor.parameters():
+        trained = [self.actor.gains] if isinstance(self.actor, ContactGains) else list(self.actor.parameters())
+        for p in trained:
             p.requires_grad_(True)
         self.log_std = nn.Parameter(torch.full((action_size,), math.log(cfg.init_std), device=device))
         self.critic = Critic(obs_size, cfg.critic_hidden).to(device)
         self.target_critic = copy.deepcopy(self.critic)
         for p in self.target_critic.parameters():
             p.requires_grad_(False)
-        self.actor_params = [*self.actor.parameters(), self.log_std]
+        self.actor_params = [*trained, self.log_std]
         self.actor_optim = torch.optim.Adam(self.actor_params, lr=cfg.actor_learning_rate)
         self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_learning_rate)
         self.iterations_done = 0
@@ -341,6 +357,9 @@ class ShacLearner:
         else:
             del loss
         row["grad/skipped_total"] = self.skipped
+        if isinstance(self.actor, ContactGains):  # the refined quantities themselves, per phase and action
+            for phase, values in zip(("contact", "airborne"), self.actor.gains.detach().cpu().tolist(), strict=True):
+                row.update({f"gains/{phase}_{i}": round(v, 5) for i, v in enumerate(values)})
         self._fit_critic(observations, r.detach(), alive_t, bootstrap)
         seen = torch.stack(observations).reshape(-1, observations[0].shape[-1])
         seen = seen[torch.isfinite(seen).all(dim=1)]
@@ -405,7 +424,9 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     device = env.torch_device
-    learner = ShacLearner(cfg.shac, env.observation_size, 6, device, cfg.init, cfg.init_neutral_actions)
+    contact = env.layout.slices()["wheel_contact"] if hasattr(env, "layout") else None
+    learner = ShacLearner(cfg.shac, env.observation_size, 6, device, cfg.init, cfg.init_neutral_actions,
+                          None if contact is None else (contact.start, contact.stop))  # fmt: skip
     checkpoint = out / "checkpoint.pt"
     env_steps, wall_before = 0, 0.0
     if cfg.resume:

@@ -189,3 +189,41 @@ def test_refinement_starts_untrained_actions_at_their_neutral(tmp_path):
         ShacTrainConfig(init_neutral_actions=(2,))
     with pytest.raises(ValueError, match=r"init_neutral_actions \[7\]"):
         ShacTrainConfig(init=path, init_neutral_actions=(7,))
+
+
+def test_gain_refinement_trains_twelve_gains_only(tmp_path):
+    """refine_parameters="gains": the policy frozen, its outputs times one gain per action and phase (row 0 with
+    a wheel on the ground, row 1 airborne: all contact flags below 0.5). On the toy, whose reward depends on
+    action 0 alone, an iteration moves only the action-0 gains; the export reproduces the wrapped policy."""
+    from dbee.learning.gains import ContactGains
+
+    torch.manual_seed(0)
+    policy = torch.jit.script(_ExportedPolicy())
+    path = tmp_path / "policy.pt"
+    policy.save(str(path))
+    wrapped = ContactGains(torch.jit.load(str(path)), 6, (0, 1))  # the toy's x as the "contact flag"
+    with torch.no_grad():
+        wrapped.gains.copy_(torch.tensor([[2.0] * 6, [0.5] * 6]))
+    obs = torch.tensor([[0.2, 0.8, 1.0], [0.8, 0.2, 1.0]])  # airborne (0.2 < 0.5), then in contact
+    expected = policy(obs) * torch.tensor([[0.5], [2.0]])
+    torch.testing.assert_close(wrapped(obs), expected)
+
+    cfg = ShacConfig(horizon=4, critic_hidden=(8,), refine_parameters="gains", action_bound_weight=0.0,
+                     critic_warmup=0, actor_learning_rate=1e-2)  # fmt: skip
+    env = PointMass()
+    learner = ShacLearner(cfg, env.observation_size, 6, env.torch_device, init=path, contact=(0, 1))
+    frozen = [p.detach().clone() for p in learner.actor.policy.parameters()]
+    assert len(learner.actor_params) == 2  # the gains and log_std
+    env.reset()
+    row = learner.iteration(env)
+    gains = learner.actor.gains.detach()
+    assert gains[:, 0].sub(1.0).abs().max() > 1e-4  # action 0 drives the toy: its gains moved
+    assert torch.equal(gains[:, 1:], torch.ones(2, 5))  # the others have no gradient
+    assert all(torch.equal(a, b) for a, b in zip(frozen, learner.actor.policy.parameters(), strict=True))
+    assert row["gains/airborne_0"] == pytest.approx(float(gains[1, 0]), abs=1e-5)
+    learner.export(tmp_path / "refined.pt")
+    torch.testing.assert_close(torch.jit.load(str(tmp_path / "refined.pt"))(obs), learner.actor(obs).detach())
+    with pytest.raises(ValueError, match="for refinement"):
+        ShacLearner(cfg, 3, 6, torch.device("cpu"), init=None)
+    with pytest.raises(ValueError, match="refine_parameters"):
+        ShacConfig(refine_parameters="layers")

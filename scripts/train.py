@@ -87,7 +87,7 @@ class Args:
     gradient_actions: tuple[str, ...] | None = None
     action_bound_weight: float = ShacConfig().action_bound_weight  # shac/refine: pull of the means into [-1, 1]
     randomization: float = StairTaskConfig().randomization  # [-] domain-randomisation half-width (any algo)
-    refine_parameters: str = ShacConfig().refine_parameters  # refine: "policy" (every weight) or "gains"
+    refine_parameters: str = ShacConfig().refine_parameters  # refine: "policy" (every weight), "gains", "paired_gains"
     # shac/refine: the differentiable task's spawn jitter [m], yaw jitter [rad] and friction calibration [-]
     # (DifferentiableTaskConfig's defaults; a field the differentiable task has no use for is refused for ppo)
     spawn_jitter: float | None = None
@@ -337,7 +337,8 @@ def parse(argv: list[str] | None = None) -> Args:
     )
     p.add_argument("--refine-parameters", default=d.refine_parameters, choices=list(REFINE_PARAMETERS),
                    help="refine: policy = every weight; gains = the policy frozen, per-action output gains with a "
-                   "wheel on the ground and with both off it (dbee.learning.gains)")  # fmt: skip
+                   "wheel on the ground and with both off it (dbee.learning.gains); paired_gains = left and right "
+                   "share them")  # fmt: skip
     p.add_argument("--randomization", type=float, default=d.randomization,
                    help="[-] randomisation half-width: mass, inertia, friction, thrust, servo speed")  # fmt: skip
     p.add_argument("--spawn-jitter", type=float, default=d.spawn_jitter, help="shac/refine: [m] spawn offset")

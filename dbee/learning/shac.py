@@ -35,7 +35,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from dbee.learning.gains import ContactGains
+from dbee.learning.gains import PAIRED, ContactGains
 from dbee.learning.ppo import (
     TrainingDivergedError,
     _atomic_torch_save,
@@ -46,7 +46,7 @@ from dbee.learning.ppo import (
 )
 from dbee.provenance import record
 
-REFINE_PARAMETERS = ("policy", "gains")
+REFINE_PARAMETERS = ("policy", "gains", "paired_gains")
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,8 @@ class ShacConfig:
     # anchor holds them: one actuator group (e.g. the wheel references) refined, the rest held (docs/results.md)
     gradient_actions: tuple[int, ...] | None = None
     # refinement: "policy" trains every weight of the initial policy; "gains" freezes it and trains per-action
-    # output gains, one set with a wheel on the ground and one with both off it (dbee.learning.gains)
+    # output gains, one set with a wheel on the ground and one with both off it (dbee.learning.gains);
+    # "paired_gains" the same with left and right sharing a gain (six)
     refine_parameters: str = "policy"
 
     def __post_init__(self) -> None:
@@ -254,10 +255,12 @@ class ShacLearner:
             for policy in (self.actor, self.anchor):  # export_jit's layout: obs_normalizer, then mlp
                 zero_outputs(getattr(policy, "mlp", policy), neutral_actions)
             self.update_actor_normalizer = False  # the policy's own statistics stay as trained
-            if cfg.refine_parameters == "gains":
+            if cfg.refine_parameters != "policy":
                 if contact is None:
-                    raise ValueError("refine_parameters='gains' needs the observation's wheel-contact slice")
-                self.actor = ContactGains(self.actor, action_size, contact).to(device)
+                    raise ValueError(f"refine_parameters={cfg.refine_parameters!r} needs the observation's "
+                                     "wheel-contact slice")  # fmt: skip
+                tie = PAIRED if cfg.refine_parameters == "paired_gains" else None
+                self.actor = ContactGains(self.actor, action_size, contact, tie).to(device)
         elif cfg.refine_parameters != "policy":
             raise ValueError(f"refine_parameters={cfg.refine_parameters!r} is for refinement: give init too")
         elif neutral_actions:
@@ -358,7 +361,8 @@ class ShacLearner:
             del loss
         row["grad/skipped_total"] = self.skipped
         if isinstance(self.actor, ContactGains):  # the refined quantities themselves, per phase and action
-            for phase, values in zip(("contact", "airborne"), self.actor.gains.detach().cpu().tolist(), strict=True):
+            per_action = self.actor.gains.detach()[:, self.actor.tie].cpu().tolist()
+            for phase, values in zip(("contact", "airborne"), per_action, strict=True):
                 row.update({f"gains/{phase}_{i}": round(v, 5) for i, v in enumerate(values)})
         self._fit_critic(observations, r.detach(), alive_t, bootstrap)
         seen = torch.stack(observations).reshape(-1, observations[0].shape[-1])

@@ -227,3 +227,9 @@ def test_gain_refinement_trains_twelve_gains_only(tmp_path):
         ShacLearner(cfg, 3, 6, torch.device("cpu"), init=None)
     with pytest.raises(ValueError, match="refine_parameters"):
         ShacConfig(refine_parameters="layers")
+    # paired_gains: left and right share a gain, so the toy's action-0 gradient moves action 1's gain too
+    paired = ShacLearner(replace(cfg, refine_parameters="paired_gains"), 3, 6, env.torch_device, path, contact=(0, 1))
+    assert paired.actor.gains.shape == (2, 3)
+    env.reset()
+    row = paired.iteration(env)
+    assert row["gains/airborne_0"] == row["gains/airborne_1"] != 1.0 and row["gains/airborne_2"] == 1.0

@@ -161,7 +161,8 @@ class DifferentiableStairTask:
         # An offset keeps its robots apart from the MuJoCo task's of the same seed: the same distribution.
         # The wheels keep their nominal mass and inertia: lighter ones break SemiImplicit (tasks/randomization.py).
         wheels = self.sim.index.wheel_body.numpy().ravel()
-        self.randomizer = DomainRandomization(self.sim, t.randomization, t.seed + 1, self.terrain.friction, wheels)
+        terrain_friction = self.terrain.friction * cfg.friction_scale  # as scaled above: the pair's nominal
+        self.randomizer = DomainRandomization(self.sim, t.randomization, t.seed + 1, terrain_friction, wheels)
         self.episode_starts = wp.zeros(1, dtype=int, device=self.sim.device)  # restarts so far: the stream's index
         sim, n, dev = self.sim, t.world_count, self.sim.device
         self.world_count, self.device = n, dev

@@ -13,8 +13,8 @@ the nominal pair times the factor, as under MuJoCo.
 
 ``fixed_bodies`` keep their nominal mass and inertia. The differentiable task fixes the wheels: SemiImplicit at
 5e-5 s with the joint attachment of ``SimConfig`` (ke 1e3, kd 10) blows up within the first control steps once
-a wheel's factor is 0.87 or less (measured 2026-12-22: 16 worlds at spread 0.2, the four with a wheel at
-0.84-0.87 blew up, none with both wheels at 0.90 or more), so the nominal wheel sits only 10-15 % above its
+a wheel's factor is 0.87 or less (a local probe of 2026-12-22: 16 worlds at spread 0.2, the four with a wheel
+at 0.84-0.87 blew up, none with both wheels at 0.90 or more), so the nominal wheel sits only 10-15 % above its
 stability limit there.
 """
 

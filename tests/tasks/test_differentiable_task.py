@@ -212,3 +212,20 @@ def test_evaluate_differentiable_takes_each_worlds_first_episode(task):
 
     assert evaluate_differentiable.main(evaluate_differentiable.parse(["--terrain", "pyramid"])) == 2
     assert evaluate_differentiable.main(evaluate_differentiable.parse(["--friction-scale", "0"])) == 2
+
+
+def test_friction_scale_and_randomisation_compose():
+    """friction_scale multiplies the pair's nominal friction and randomisation scales that: each world's
+    SemiImplicit pair (the average of robot and terrain) lies in 2 x 0.8 x [0.8, 1.2]; the wheels stay nominal."""
+    cfg = DifferentiableTaskConfig(
+        task=StairTaskConfig(terrain="flat", world_count=4, device="cpu", randomization=0.2), friction_scale=2.0
+    )
+    task = DifferentiableStairTask(cfg)
+    task.reset()
+    model = task.sim.model
+    mu, shape_world = model.shape_material_mu.numpy(), model.shape_world.numpy()
+    assert np.all(mu[shape_world == -1] == 0.0)
+    pairs = [0.5 * mu[shape_world == w][0] for w in range(4)]
+    assert min(pairs) >= 2 * 0.64 - 1e-5 and max(pairs) <= 2 * 0.96 + 1e-5 and np.ptp(pairs) > 1e-3
+    wheels = task.sim.index.wheel_body.numpy().ravel()
+    np.testing.assert_array_equal(model.body_mass.numpy()[wheels], task.randomizer.nominal_mass.numpy()[wheels])

@@ -4,7 +4,10 @@
 # JOB (settings in capitals are environment variables):
 #   a, b: the 2026-12-15 plan (a: hybrid and propellers-only trainings; b: wheels-only, the evaluations, the
 #     16384-world benchmark); train: the three actuation modes at once (BUDGET, EVAL=1); eval; benchall; bench
-#   refine (RB, RW, EXTRA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1); diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
+#   refine (RB, RW, EXTRA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1),
+#     e.g. issue 5(b)'s paired-gain refinement at 1024 worlds (docs/results.md, 2026-12-22; START carried in):
+#     START=/tmp/p200.pt RB=300 RW=2.0 CONFIGS="paired:--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains"
+#   diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json
 #     are reused, so ALGOS=ppo, then shac, then refine can fill one comparison over three calls on a warm machine

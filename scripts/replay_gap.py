@@ -14,8 +14,6 @@ Refinement's gradients come from the second model and MuJoCo judges the result (
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,7 +25,7 @@ from dbee.tasks.differentiable import LINK_FIELDS, DifferentiableStairTask, Diff
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
 from dbee.deploy.frames import quat_to_matrix
-from dbee.evaluation import PolicyLoadError, make_controller
+from dbee.evaluation import PolicyLoadError, make_controller, write_json_atomic
 from dbee.provenance import record
 from dbee.viewing.rollout import pitch_from_quaternion
 
@@ -125,9 +123,7 @@ def main(args: Args) -> int:
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
     report = {**record("cpu"), "args": config, "columns": COLUMNS, "mujoco": reference,
               "semi_implicit": replays, "actions": actions[:, 0].round(4).tolist()}  # fmt: skip
-    tmp = args.out / "replay_gap.json.tmp"
-    tmp.write_text(json.dumps(report, indent=1))
-    os.replace(tmp, args.out / "replay_gap.json")
+    write_json_atomic(args.out / "replay_gap.json", report)
     return 0
 
 

@@ -354,3 +354,28 @@ def test_replay_gap_tiny(tmp_path):
     assert abs(first[0]["z_m"] - first[1]["z_m"]) < 1e-3 and abs(first[0]["pitch_deg"] - first[1]["pitch_deg"]) < 1
     assert first[0]["rotor_speed_rad_s"] == pytest.approx(first[1]["rotor_speed_rad_s"], rel=1e-3)
     assert replay_gap.main(replay_gap.parse(["--friction-scales", "0", "--out", str(out)])) == 2
+
+
+def test_paired_change_hand_example(tmp_path, capsys):
+    """Two evaluations of the same three episodes: the refined one succeeds in two of them with 10 % and 30 %
+    less energy; the pair it failed is left out, so the change is -20 %, lowered in both pairs."""
+    import paired_change
+
+    def write(name, rows):
+        folder = tmp_path / name
+        folder.mkdir()
+        records = [{"world": w, "reason": r, "energy_j": e} for w, r, e in rows]
+        (folder / "summary.json").write_text(json.dumps({"episode_records": records, "success_rate": 1.0,
+                                                         "success_energy_j_mean": 1.0}))  # fmt: skip
+        return folder
+
+    base = write("base", [(0, "goal", 100.0), (1, "goal", 100.0), (2, "goal", 100.0)])
+    other = write("other", [(0, "goal", 90.0), (1, "goal", 70.0), (2, "collision", 5.0)])
+    _, a = paired_change.episodes(base)
+    _, b = paired_change.episodes(other)
+    result = paired_change.paired_change(a, b)
+    assert result["pairs"] == 2 and result["lower"] == 2 and result["change"] == pytest.approx(-0.2)
+    assert -0.3 - 1e-9 <= result["ci95"][0] <= result["ci95"][1] <= -0.1 + 1e-9
+    assert paired_change.main([str(base), str(other)]) == 0
+    assert "-20.0 %" in capsys.readouterr().out
+    assert paired_change.main([str(base), str(tmp_path / "missing")]) == 2

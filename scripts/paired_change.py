@@ -1,0 +1,73 @@
+"""Paired change of energy per successful episode between evaluations of the same episodes, with a bootstrap
+interval: how docs/results.md compares a refined policy with its start.
+
+    python scripts/paired_change.py runs/eval/start runs/eval/refined [runs/eval/other ...]
+
+Each argument is an ``evaluate.py --out`` folder (its summary.json). Evaluations with the same --seed,
+--worlds and --episodes draw the same robots and starts, so episodes pair by (world, k-th episode of that
+world). Over the pairs where both succeeded: the mean of (E_other - E_base) / mean(E_base) [%], its 95 %
+bootstrap interval (4000 resamples, seed 0), and how many pairs the other lowered. Writes nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def episodes(folder: Path) -> tuple[dict, dict]:
+    """The summary and its episodes keyed by (world, k-th episode of that world)."""
+    path = Path(folder) / "summary.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder}: no summary.json (give an evaluate.py --out folder)")
+    summary = json.loads(path.read_text())
+    keyed, seen = {}, {}
+    for r in summary["episode_records"]:
+        k = seen.get(r["world"], 0)
+        seen[r["world"]] = k + 1
+        keyed[(r["world"], k)] = r
+    return summary, keyed
+
+
+def paired_change(base: dict, other: dict, resamples: int = 4000) -> dict:
+    """Paired relative change [-] of energy over episodes both succeeded in, its 95 % interval and counts."""
+    keys = [k for k in base if k in other and base[k]["reason"] == "goal" and other[k]["reason"] == "goal"]
+    if not keys:
+        raise ValueError("no episode succeeded in both evaluations: were they run with the same seed and counts?")
+    e0 = np.array([base[k]["energy_j"] for k in keys])
+    d = (np.array([other[k]["energy_j"] for k in keys]) - e0) / e0.mean()
+    rng = np.random.default_rng(0)
+    means = [rng.choice(d, d.size).mean() for _ in range(resamples)]
+    low, high = np.percentile(means, [2.5, 97.5])
+    return {"pairs": len(keys), "change": float(d.mean()), "ci95": (float(low), float(high)),
+            "lower": int((d < 0).sum())}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("base", type=Path, help="the start's evaluation folder")
+    p.add_argument("others", type=Path, nargs="+", help="evaluation folders of the same episodes")
+    args = p.parse_args(argv)
+    try:
+        base_summary, base = episodes(args.base)
+        print(f"{args.base}: success {base_summary['success_rate']:.3f}, energy per success "
+              f"{base_summary['success_energy_j_mean']:.1f} J")  # fmt: skip
+        for folder in args.others:
+            summary, other = episodes(folder)
+            c = paired_change(base, other)
+            print(f"{folder}: success {summary['success_rate']:.3f}, energy per success "
+                  f"{summary['success_energy_j_mean']:.1f} J, paired change {100 * c['change']:.1f} % "
+                  f"[{100 * c['ci95'][0]:.1f}, {100 * c['ci95'][1]:.1f}] over {c['pairs']} pairs, "
+                  f"lower in {c['lower']}")  # fmt: skip
+    except (FileNotFoundError, ValueError, KeyError) as error:
+        print(f"paired_change.py: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -7,6 +7,7 @@
 #   refine (RB, RW, EXTRA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1),
 #     e.g. issue 5(b)'s paired-gain refinement at 1024 worlds (docs/results.md, 2026-12-22; START carried in):
 #     START=/tmp/p200.pt RB=300 RW=2.0 CONFIGS="paired:--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains"
+#   gainstart, then gainrefine on the warm machine: issue 5(b) from a fresh PPO policy (BUDGET; GSEEDS, RB, RW, ES)
 #   diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json
@@ -124,10 +125,15 @@ refine_run() {  # POLICY OUT [--resume]: RB s of refinement of POLICY at RW ener
     mkdir -p "$OUT/$(basename "$2")"; cp "$2"/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/$(basename "$2")/"
     tail -4 "$OUT/refine_$(basename "$2").log"
 }
-eval_stair() {  # POLICY NAME: the refinement's evaluation, 256 first episodes on the single stair, seed 7
-    timeout ${ET:-60} python scripts/evaluate.py --controller "$1" --terrain single_stair --worlds 256 --episodes 256 \
-        --device cuda --seed 7 --quiet --out "$OUT/eval_refine/$2" > "$OUT/eval_refine_$2.log" 2>&1
-    tail -1 "$OUT/eval_refine_$2.log"
+eval_stair() {  # POLICY NAME: the refinement's evaluation, 256 first episodes on the single stair for each seed
+    # of ES (default 7; a seed other than 7 adds _sSEED to NAME: ES="7 11" adds the held-out set)
+    local s n
+    for s in ${ES:-7}; do
+        n=$2; [ "$s" = 7 ] || n=${2}_s$s
+        timeout ${ET:-60} python scripts/evaluate.py --controller "$1" --terrain single_stair --worlds 256 --episodes 256 \
+            --device cuda --seed "$s" --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
+        tail -1 "$OUT/eval_refine_$n.log"
+    done
 }
 refine_and_evaluate() {  # [POLICY] refinement of POLICY (default runs/ppo_hybrid/policy.pt; RB, RW, RH, EXTRA as in
     # refine_run) into runs/refine_hybrid, then both evaluated. RESUME=1: continue runs/refine_hybrid (its checkpoint:
@@ -242,6 +248,26 @@ refines)  # issue 5(b): the start (START, default runs/ppo_hybrid/policy.pt) eva
     for c in ${CONFIGS:-a0.1:--anchor-weight,0.1 a0.01:--anchor-weight,0.01}; do
         EXTRA="${c#*:}" refine_run "$start" "runs/refine_${c%%:*}" $resume
         eval_stair "runs/refine_${c%%:*}/policy.pt" "refine_${c%%:*}"
+    done
+    ;;
+gainstart)  # issue 5(b) on the GPU, first call: PPO hybrid from scratch for BUDGET s (the randomisation as fixed
+    # in 5b1e3c8), the kept policy with the best training-time success as runs/start.pt, evaluated on the single
+    # stair (ES seeds, default 7 and 11) and on the pyramid (seed 1, as the ablation)
+    train_mode hybrid ${BUDGET:-200}
+    best=$(python scripts/pick_checkpoint.py runs/ppo_hybrid --json "$OUT/pick.json") || exit 1
+    cp "$best" runs/start.pt && cp "$best" "$OUT/ppo_hybrid/"
+    ES=${ES:-7 11} eval_stair runs/start.pt start
+    timeout ${ET:-60} python scripts/evaluate.py --controller runs/start.pt --terrain pyramid --worlds 256 --episodes 256 \
+        --device cuda --seed 1 --quiet --out "$OUT/eval/start_pyramid" > "$OUT/eval_start_pyramid.log" 2>&1
+    tail -1 "$OUT/eval_start_pyramid.log"
+    ;;
+gainrefine)  # issue 5(b), next call on the warm machine: for each seed of GSEEDS (default 0), RB s of the six
+    # paired output gains' refinement of runs/start.pt at RW (docs/results.md, 2026-12-22: progress target, no
+    # anchor, learning rate 1e-2), into runs/refine_paired_sSEED, evaluated as the start (ES seeds)
+    for s in ${GSEEDS:-0}; do
+        EXTRA="--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains,--seed,$s" \
+            refine_run runs/start.pt "runs/refine_paired_s$s"
+        ES=${ES:-7 11} eval_stair "runs/refine_paired_s$s/policy.pt" "refine_paired_s$s"
     done
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds

@@ -7,7 +7,8 @@
 #   refine (RB, RW, EXTRA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1),
 #     e.g. issue 5(b)'s paired-gain refinement at 1024 worlds (docs/results.md, 2026-12-22; START carried in):
 #     START=/tmp/p200.pt RB=300 RW=2.0 CONFIGS="paired:--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains"
-#   gainstart, then gainrefine on the warm machine: issue 5(b) from a fresh PPO policy (BUDGET; GSEEDS, RB, RW, ES)
+#   gainstart, then gainrefine on the warm machine: issue 5(b) from a fresh PPO policy (BUDGET; GSEEDS, RB, RW, ES,
+#     EVAL=0: no evaluations)
 #   diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json
@@ -256,6 +257,7 @@ gainstart)  # issue 5(b) on the GPU, first call: PPO hybrid from scratch for BUD
     train_mode hybrid ${BUDGET:-200}
     best=$(python scripts/pick_checkpoint.py runs/ppo_hybrid --json "$OUT/pick.json") || exit 1
     cp "$best" runs/start.pt && cp "$best" "$OUT/ppo_hybrid/"
+    [ "${EVAL:-1}" = 1 ] || exit 0  # EVAL=0: no evaluations here (the policies come back; the CPU can evaluate them)
     ES=${ES:-7 11} eval_stair runs/start.pt start
     timeout ${ET:-60} python scripts/evaluate.py --controller runs/start.pt --terrain pyramid --worlds 256 --episodes 256 \
         --device cuda --seed 1 --quiet --out "$OUT/eval/start_pyramid" > "$OUT/eval_start_pyramid.log" 2>&1
@@ -267,7 +269,7 @@ gainrefine)  # issue 5(b), next call on the warm machine: for each seed of GSEED
     for s in ${GSEEDS:-0}; do
         EXTRA="--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains,--seed,$s" \
             refine_run runs/start.pt "runs/refine_paired_s$s"
-        ES=${ES:-7 11} eval_stair "runs/refine_paired_s$s/policy.pt" "refine_paired_s$s"
+        if [ "${EVAL:-1}" = 1 ]; then ES=${ES:-7 11} eval_stair "runs/refine_paired_s$s/policy.pt" "refine_paired_s$s"; fi
     done
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds

@@ -4,11 +4,10 @@
 # JOB (settings in capitals are environment variables):
 #   a, b: the 2026-12-15 plan (a: hybrid and propellers-only trainings; b: wheels-only, the evaluations, the
 #     16384-world benchmark); train: the three actuation modes at once (BUDGET, EVAL=1); eval; benchall; bench
-#   refine (RB, RW, EXTRA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1),
-#     e.g. issue 5(b)'s paired-gain refinement at 1024 worlds (docs/results.md, 2026-12-22; START carried in):
-#     START=/tmp/p200.pt RB=300 RW=2.0 CONFIGS="paired:--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains"
-#   gainstart, then gainrefine on the warm machine: issue 5(b) from a fresh PPO policy (BUDGET; GSEEDS, RB, RW, ES,
-#     EVAL=0: no evaluations)
+#   refine (RB, RW, EXTRA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1)
+#   gainstart, then gainrefine on the warm machine: issue 5(b) from a fresh PPO policy (BUDGET; START, GSEEDS, RB,
+#     RW, ES, EVAL=0: no evaluations). Next planned (docs/results.md, 2026-12-23), one call after the bundle:
+#     START=docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt RB=360 RW=2.0 EVAL=0 GSEEDS=1 bash scripts/gpu_jobs.sh gainrefine
 #   diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json
@@ -124,6 +123,8 @@ refine_run() {  # POLICY OUT [--resume]: RB s of refinement of POLICY at RW ener
         --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
         "${extra[@]}" --out "$2" > "$OUT/refine_$(basename "$2").log" 2>&1
     mkdir -p "$OUT/$(basename "$2")"; cp "$2"/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/$(basename "$2")/"
+    # the kept policies too (~0.25 MB each): a refinement can peak on its own model mid-run (2026-12-23)
+    cp -r "$2"/checkpoints "$OUT/$(basename "$2")/" 2>/dev/null
     tail -4 "$OUT/refine_$(basename "$2").log"
 }
 eval_stair() {  # POLICY NAME: the refinement's evaluation, 256 first episodes on the single stair for each seed
@@ -264,12 +265,22 @@ gainstart)  # issue 5(b) on the GPU, first call: PPO hybrid from scratch for BUD
     tail -1 "$OUT/eval_start_pyramid.log"
     ;;
 gainrefine)  # issue 5(b), next call on the warm machine: for each seed of GSEEDS (default 0), RB s of the six
-    # paired output gains' refinement of runs/start.pt at RW (docs/results.md, 2026-12-22: progress target, no
-    # anchor, learning rate 1e-2), into runs/refine_paired_sSEED, evaluated as the start (ES seeds)
+    # paired output gains' refinement of START (default runs/start.pt; or the committed start of 2026-12-23,
+    # docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt, with no gainstart call) at RW (docs/results.md,
+    # 2026-12-22: progress target, no anchor, learning rate 1e-2), into runs/refine_paired_sSEED, evaluated as the
+    # start (ES seeds)
+    start=${START:-runs/start.pt}
     for s in ${GSEEDS:-0}; do
         EXTRA="--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains,--seed,$s" \
-            refine_run runs/start.pt "runs/refine_paired_s$s"
-        if [ "${EVAL:-1}" = 1 ]; then ES=${ES:-7 11} eval_stair "runs/refine_paired_s$s/policy.pt" "refine_paired_s$s"; fi
+            refine_run "$start" "runs/refine_paired_s$s"
+        # and the kept policy at the peak of its own model's window return (25 iterations before each; chosen
+        # before any MuJoCo evaluation of it: docs/results.md, 2026-12-23)
+        pick=$(python scripts/pick_checkpoint.py "runs/refine_paired_s$s" --metric window_return --window 25 \
+            --json "$OUT/pick_refine_paired_s$s.json")
+        if [ "${EVAL:-1}" = 1 ]; then
+            ES=${ES:-7 11} eval_stair "runs/refine_paired_s$s/policy.pt" "refine_paired_s$s"
+            [ -n "$pick" ] && ES=${ES:-7 11} eval_stair "$pick" "refine_paired_s${s}_pick"
+        fi
     done
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds

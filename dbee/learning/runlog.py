@@ -75,3 +75,26 @@ def best_checkpoint(
     if best is None:
         raise ValueError(f"none of the {len(kept)} kept policies has {metric!r} in the {window} rows before it")
     return best
+
+
+def success_drop(rows: list[dict], window: int = 25, drop: float = 0.2) -> str | None:
+    """A warning when the last ``window`` rows' mean ``episode/success_rate`` lies more than ``drop`` below the
+    best mean of any ``window`` consecutive rows before them, else None. Rows without a finite success (no
+    episode ended) are left out. A refinement can peak on its own model and then collapse past it
+    (docs/results.md, 2026-12-23); the policy it writes is the last one."""
+    if window < 1 or not 0.0 < drop < 1.0:
+        raise ValueError(f"window {window}, drop {drop}: give window >= 1 and 0 < drop < 1")
+    found = [(r.get("iteration", i), r["episode/success_rate"]) for i, r in enumerate(rows)
+             if math.isfinite(r.get("episode/success_rate", math.nan))]  # fmt: skip
+    if len(found) < 2 * window:
+        return None
+    means = [sum(s for _, s in found[i : i + window]) / window for i in range(len(found) - window + 1)]
+    last = means[-1]
+    best_at = max(range(len(means) - window), key=means.__getitem__, default=None)
+    if best_at is None or means[best_at] - last <= drop:
+        return None
+    first, final = found[best_at][0], found[best_at + window - 1][0]
+    return (
+        f"training-time success fell from {means[best_at]:.2f} (iterations {first}-{final}) to {last:.2f} over "
+        f"the last {window}; the written policy is the last: pick a kept one with scripts/pick_checkpoint.py"
+    )

@@ -44,6 +44,7 @@ from dbee.learning.ppo import (
     keep_policy,
     zero_outputs,
 )
+from dbee.learning.runlog import read_log, success_drop
 from dbee.provenance import record
 
 REFINE_PARAMETERS = ("policy", "gains", "paired_gains")
@@ -488,6 +489,10 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
             break
     summary = {**head, "status": status, "iterations_done": learner.iterations_done, "env_steps": env_steps,
                "wall_s": wall_before + time.perf_counter() - started, "last": last}  # fmt: skip
+    drop = success_drop(read_log(out)) if log_path.is_file() else None
+    if drop is not None:
+        summary["warnings"] = [drop]
+        print(f"{algo}: warning: {drop}", flush=True)
     _atomic_write(out / "summary.json", json.dumps(summary, indent=2))
     if status == "diverged":
         raise TrainingDivergedError(f"{algo} diverged at iteration {learner.iterations_done}; see {log_path}")

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from dbee.learning.runlog import best_checkpoint, per_step_terms, read_log
+from dbee.learning.runlog import best_checkpoint, per_step_terms, read_log, success_drop
 
 ROWS = [
     {"iteration": 0},  # no episode finished in this iteration: skipped
@@ -58,3 +58,17 @@ def test_best_checkpoint_is_the_peak_before_a_collapse(tmp_path):
         best_checkpoint(tmp_path, rows, window=0)
     with pytest.raises(FileNotFoundError, match="no kept policies"):
         best_checkpoint(tmp_path / "none", rows)
+
+
+def test_success_drop_compares_the_last_window_with_the_best_earlier_one():
+    # success 1.0 in iterations 0-3, then 0.5 in 4-7; a row without episodes (NaN) in between is left out
+    rows = [{"iteration": i, "episode/success_rate": 1.0 if i < 4 else 0.5} for i in range(8)]
+    rows.insert(4, {"iteration": 99, "episode/success_rate": float("nan")})
+    warning = success_drop(rows, window=4, drop=0.2)
+    assert warning is not None and "from 1.00 (iterations 0-3) to 0.50 over the last 4" in warning
+    assert success_drop(rows, window=4, drop=0.6) is None  # a fall of 0.5 is within 0.6
+    assert success_drop(rows[:6], window=4) is None  # fewer than two windows of finished episodes
+    rising = [{"iteration": i, "episode/success_rate": i / 10} for i in range(10)]
+    assert success_drop(rising, window=3) is None
+    with pytest.raises(ValueError, match="window"):
+        success_drop(rows, window=0)

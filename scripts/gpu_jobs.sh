@@ -7,7 +7,9 @@
 #   refine (RB, RW, EXTRA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1)
 #   gainstart, then gainrefine on the warm machine: issue 5(b) from a fresh PPO policy (BUDGET; START, GSEEDS, RB,
 #     RW, ES, EVAL=0: no evaluations). Next planned (docs/results.md, 2026-12-23), one call after the bundle:
-#     START=docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt RB=360 RW=2.0 EVAL=0 GSEEDS=1 bash scripts/gpu_jobs.sh gainrefine
+#     START=docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt RB=170 RW=2.0 EVAL=0 GSEEDS="1 2" bash scripts/gpu_jobs.sh gainrefine
+#     (kept policies every 25 iterations; the 2026-12-23 run peaked on its own model at iterations 100-199)
+#   props: PPO propellers-only (BUDGET), then it and the hybrid policy HYB on the pyramid (issue 4's ratio)
 #   diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json
@@ -271,7 +273,7 @@ gainrefine)  # issue 5(b), next call on the warm machine: for each seed of GSEED
     # start (ES seeds)
     start=${START:-runs/start.pt}
     for s in ${GSEEDS:-0}; do
-        EXTRA="--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains,--seed,$s" \
+        EXTRA="--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains,--seed,$s,--checkpoint-every,25" \
             refine_run "$start" "runs/refine_paired_s$s"
         # and the kept policy at the peak of its own model's window return (25 iterations before each; chosen
         # before any MuJoCo evaluation of it: docs/results.md, 2026-12-23)
@@ -281,6 +283,19 @@ gainrefine)  # issue 5(b), next call on the warm machine: for each seed of GSEED
             ES=${ES:-7 11} eval_stair "runs/refine_paired_s$s/policy.pt" "refine_paired_s$s"
             [ -n "$pick" ] && ES=${ES:-7 11} eval_stair "$pick" "refine_paired_s${s}_pick"
         fi
+    done
+    ;;
+props)  # issue 4's ratio under today's randomisation: PPO propellers-only for BUDGET s, then it and the hybrid
+    # policy HYB (default the committed start of 2026-12-23) on the pyramid, 256 first episodes each, seed 1
+    # (the propellers-only policy picked as the hybrid one was: the kept policy with the best training-time success)
+    train_mode propellers_only "${BUDGET:-200}"
+    best=$(python scripts/pick_checkpoint.py runs/ppo_propellers_only --json "$OUT/pick_propellers_only.json") || exit 1
+    cp "$best" "$OUT/ppo_propellers_only/"
+    for m in propellers_only hybrid; do
+        c=$best; [ $m = hybrid ] && c=${HYB:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
+        timeout ${ET:-120} python scripts/evaluate.py --controller "$c" --actuation $m --terrain pyramid --worlds 256 \
+            --episodes 256 --device cuda --seed 1 --quiet --out "$OUT/eval/${m}_pyramid" > "$OUT/eval_${m}_pyramid.log" 2>&1
+        tail -1 "$OUT/eval_${m}_pyramid.log"
     done
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds

@@ -6,9 +6,10 @@
 #     16384-world benchmark); train: the three actuation modes at once (BUDGET, EVAL=1); eval; benchall; bench
 #   refine (RB, RW, EXTRA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1)
 #   gainstart, then gainrefine on the warm machine: issue 5(b) from a fresh PPO policy (BUDGET; START, GSEEDS, RB,
-#     RW, ES, EVAL=0: no evaluations). Next planned (docs/results.md, 2026-12-23), one call after the bundle:
+#     RW, ES, EVAL=0: no evaluations). Run on 2026-12-24 (docs/results.md, "three refinement seeds"), one call
+#     after the bundle, then GSEEDS=0 on the warm machine:
 #     START=docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt RB=170 RW=2.0 EVAL=0 GSEEDS="1 2" bash scripts/gpu_jobs.sh gainrefine
-#     (kept policies every 25 iterations; the 2026-12-23 run peaked on its own model at iterations 100-199)
+#     (kept policies every 25 iterations; scripts/eval_checkpoints.py then judges each on MuJoCo)
 #   props: PPO propellers-only (BUDGET), then it and the hybrid policy HYB on the pyramid (issue 4's ratio)
 #   diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only

@@ -12,39 +12,10 @@ bootstrap interval (4000 resamples, seed 0), and how many pairs the other lowere
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
-
-def episodes(folder: Path) -> tuple[dict, dict]:
-    """The summary and its episodes keyed by (world, k-th episode of that world)."""
-    path = Path(folder) / "summary.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{folder}: no summary.json (give an evaluate.py --out folder)")
-    summary = json.loads(path.read_text())
-    keyed, seen = {}, {}
-    for r in summary["episode_records"]:
-        k = seen.get(r["world"], 0)
-        seen[r["world"]] = k + 1
-        keyed[(r["world"], k)] = r
-    return summary, keyed
-
-
-def paired_change(base: dict, other: dict, resamples: int = 4000) -> dict:
-    """Paired relative change [-] of energy over episodes both succeeded in, its 95 % interval and counts."""
-    keys = [k for k in base if k in other and base[k]["reason"] == "goal" and other[k]["reason"] == "goal"]
-    if not keys:
-        raise ValueError("no episode succeeded in both evaluations: were they run with the same seed and counts?")
-    e0 = np.array([base[k]["energy_j"] for k in keys])
-    d = (np.array([other[k]["energy_j"] for k in keys]) - e0) / e0.mean()
-    rng = np.random.default_rng(0)
-    means = [rng.choice(d, d.size).mean() for _ in range(resamples)]
-    low, high = np.percentile(means, [2.5, 97.5])
-    return {"pairs": len(keys), "change": float(d.mean()), "ci95": (float(low), float(high)),
-            "lower": int((d < 0).sum())}  # fmt: skip
+from dbee.paired import episodes, paired_change
 
 
 def main(argv: list[str] | None = None) -> int:

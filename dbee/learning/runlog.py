@@ -48,6 +48,15 @@ def per_step_terms(rows: list[dict], control_dt: float, last: int = 50) -> dict[
     return out
 
 
+def kept_policies(run: Path) -> dict[int, Path]:
+    """A run's kept policies ``run/checkpoints/policy_N.pt`` by iteration N, in order; a clear error for none."""
+    folder = Path(run) / "checkpoints"
+    kept = {int(m.group(1)): p for p in folder.glob("policy_*.pt") if (m := re.fullmatch(r"policy_(\d+)\.pt", p.name))}
+    if not kept:
+        raise FileNotFoundError(f"{folder}: no kept policies (policy_N.pt); runs of dbee since 2026-12-21 keep them")
+    return dict(sorted(kept.items()))
+
+
 def best_checkpoint(
     run: Path, rows: list[dict], metric: str = "episode/success_rate", window: int = 10
 ) -> tuple[Path, int, float]:
@@ -57,10 +66,7 @@ def best_checkpoint(
     checkpoint (more training at the same score)."""
     if window < 1:
         raise ValueError(f"window {window}: give at least 1 iteration")
-    folder = Path(run) / "checkpoints"
-    kept = {int(m.group(1)): p for p in folder.glob("policy_*.pt") if (m := re.fullmatch(r"policy_(\d+)\.pt", p.name))}
-    if not kept:
-        raise FileNotFoundError(f"{folder}: no kept policies (policy_N.pt); runs of dbee since 2026-12-21 keep them")
+    kept = kept_policies(run)
     by_iteration = {
         r["iteration"]: r[metric] for r in rows if "iteration" in r and math.isfinite(r.get(metric, math.nan))
     }

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from dbee.learning.runlog import best_checkpoint, per_step_terms, read_log, success_drop
+from dbee.learning.runlog import best_checkpoint, kept_policies, per_step_terms, read_log, success_drop
 
 ROWS = [
     {"iteration": 0},  # no episode finished in this iteration: skipped
@@ -72,3 +72,14 @@ def test_success_drop_compares_the_last_window_with_the_best_earlier_one():
     assert success_drop(rising, window=3) is None
     with pytest.raises(ValueError, match="window"):
         success_drop(rows, window=0)
+
+
+def test_kept_policies_are_in_iteration_order_and_skip_other_files(tmp_path):
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    for name in ("policy_00100.pt", "policy_00025.pt", "policy_latest.pt", "critic_00025.pt", "policy_00200.pt"):
+        (folder / name).write_bytes(b"")
+    kept = kept_policies(tmp_path)
+    assert list(kept) == [25, 100, 200] and kept[100].name == "policy_00100.pt"
+    with pytest.raises(FileNotFoundError, match="no kept policies"):
+        kept_policies(tmp_path / "elsewhere")

@@ -11,6 +11,7 @@
 #     START=docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt RB=170 RW=2.0 EVAL=0 GSEEDS="1 2" bash scripts/gpu_jobs.sh gainrefine
 #     (kept policies every 25 iterations; scripts/eval_checkpoints.py then judges each on MuJoCo)
 #   props: PPO propellers-only (BUDGET), then it and the hybrid policy HYB on the pyramid (issue 4's ratio)
+#   tallrefine: the paired-gain refinement on a taller single stair (SH, default 0.129 m), with its evaluations
 #   diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json
@@ -56,6 +57,9 @@ pack() {  # everything under $OUT into one archive; keep the top-level logs read
         && mv /tmp/results.tgz "$OUT/results.tgz"
 }
 trap pack EXIT
+# the paired-gain refinement recipe of 2026-12-22 (docs/results.md): progress target, no anchor, learning rate 1e-2,
+# six paired output gains, a kept policy every 25 iterations (train.py flags, commas for spaces)
+PAIRED_RECIPE="--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains,--checkpoint-every,25"
 train_mode() {  # MODE BUDGET: one PPO run at 4096 worlds; its files to $OUT at once (a later step may time out)
     python scripts/train.py --device cuda --worlds 4096 --iterations 3000 --time-budget "$2" --checkpoint-every 25 \
         --actuation "$1" --seed 0 --out "runs/ppo_$1" > "$OUT/train_$1.log" 2>&1
@@ -274,8 +278,7 @@ gainrefine)  # issue 5(b), next call on the warm machine: for each seed of GSEED
     # start (ES seeds)
     start=${START:-runs/start.pt}
     for s in ${GSEEDS:-0}; do
-        EXTRA="--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains,--seed,$s,--checkpoint-every,25" \
-            refine_run "$start" "runs/refine_paired_s$s"
+        EXTRA="$PAIRED_RECIPE,--seed,$s" refine_run "$start" "runs/refine_paired_s$s"
         # and the kept policy at the peak of its own model's window return (25 iterations before each; chosen
         # before any MuJoCo evaluation of it: docs/results.md, 2026-12-23)
         pick=$(python scripts/pick_checkpoint.py "runs/refine_paired_s$s" --metric window_return --window 25 \
@@ -284,6 +287,24 @@ gainrefine)  # issue 5(b), next call on the warm machine: for each seed of GSEED
             ES=${ES:-7 11} eval_stair "runs/refine_paired_s$s/policy.pt" "refine_paired_s$s"
             [ -n "$pick" ] && ES=${ES:-7 11} eval_stair "$pick" "refine_paired_s${s}_pick"
         fi
+    done
+    ;;
+tallrefine)  # the paired-gain refinement of START (default the committed start of 2026-12-23) on a single stair
+    # of SH m (default 0.129, the pyramid's top level: refined on the 0.10 m stair, policies lost pyramid episodes,
+    # docs/results.md 2026-12-24), seed GSEEDS (one), RB s; then the start, the last and the picked policy on the
+    # 0.10 m stair (seeds 11 and 7) and on the pyramid (seed 1), 256 first episodes each
+    start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt} s=${GSEEDS:-0}
+    EXTRA="$PAIRED_RECIPE,--seed,$s,--stair-height,${SH:-0.129}" refine_run "$start" "runs/refine_tall_s$s"
+    pick=$(python scripts/pick_checkpoint.py "runs/refine_tall_s$s" --metric window_return --window 25 \
+        --json "$OUT/pick_refine_tall_s$s.json")
+    cp "$pick" "$OUT/refine_tall_s$s/" 2>/dev/null
+    for c in "start:$start" "tall_s$s:runs/refine_tall_s$s/policy.pt" "tall_s${s}_pick:$pick"; do
+        [ -n "${c#*:}" ] || continue  # no pick (pick_checkpoint.py said why)
+        [ "${c#*:}" = "$pick" ] && cmp -s "$pick" "runs/refine_tall_s$s/policy.pt" && continue  # the pick is the last
+        ES="11 7" ET=${ET:-60} eval_stair "${c#*:}" "${c%%:*}"
+        timeout ${ET:-60} python scripts/evaluate.py --controller "${c#*:}" --terrain pyramid --worlds 256 --episodes 256 \
+            --device cuda --seed 1 --quiet --out "$OUT/eval_refine/${c%%:*}_pyramid" > "$OUT/eval_refine_${c%%:*}_pyramid.log" 2>&1
+        tail -1 "$OUT/eval_refine_${c%%:*}_pyramid.log"
     done
     ;;
 props)  # issue 4's ratio under today's randomisation: PPO propellers-only for BUDGET s, then it and the hybrid

@@ -63,6 +63,9 @@ class Args:
     time_budget: float = math.inf  # [s]
     actuation: str = "hybrid"
     terrain: str | None = None  # None: pyramid for ppo, single_stair for shac/refine
+    # [m] the single stair's step (any algo; 0.129 is the pyramid's top level, where refinement on the 0.10 m
+    # stair lost episodes: docs/results.md, 2026-12-24)
+    stair_height: float = StairTaskConfig().stair_height
     observation: str = "scan6x6"
     # clamp the measured observation terms to the sensor ranges; --no-observation-limits: the ablation
     saturate_observation: bool = True
@@ -135,10 +138,14 @@ def init_neutral_actions(init: Path, actuation: str) -> tuple[int, ...]:
 
 
 def check_progress_speed(args: Args) -> None:
-    """``--progress-speed`` only acts on the progress target term: refuse it where it would be ignored."""
+    """``--progress-speed`` only acts on the progress target term, ``--stair-height`` only on the single stair:
+    refuse them where they would be ignored."""
     if args.target_term != "progress" and args.progress_speed != StairTaskConfig().progress_speed:
         raise ValueError(f"--progress-speed {args.progress_speed} sets the progress target term's pace: add "
                          "--target-term progress, or leave --progress-speed out")  # fmt: skip
+    if args.stair_height != StairTaskConfig().stair_height and terrain_of(args) != "single_stair":
+        raise ValueError(f"--stair-height {args.stair_height} sets the single stair's step: add --terrain "
+                         f"single_stair, or leave --stair-height out (the terrain is {terrain_of(args)})")  # fmt: skip
 
 
 def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
@@ -155,7 +162,8 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
                            terrain=terrain_of(args), observation=args.observation, target_term=args.target_term,
                            saturate_observation=args.saturate_observation,
                            progress_speed=args.progress_speed, terrain_dir=args.out / "terrain",
-                           asset=args.asset, randomization=args.randomization)  # fmt: skip
+                           asset=args.asset, randomization=args.randomization,
+                           stair_height=args.stair_height)  # fmt: skip
     if args.asset is not None and not Path(args.asset).is_file():
         raise FileNotFoundError(f"--asset {args.asset}: no such USD file (omit it for the shipped asset)")
     if args.energy_weight is not None:  # a stated departure from SPEC's 0.05, recorded in config.json
@@ -189,7 +197,7 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
                            terrain=terrain_of(args), observation=args.observation, seed=args.seed,
                            target_term=args.target_term, progress_speed=args.progress_speed,
                            terrain_dir=args.out / "terrain", randomization=args.randomization,
-                           saturate_observation=args.saturate_observation)  # fmt: skip
+                           saturate_observation=args.saturate_observation, stair_height=args.stair_height)  # fmt: skip
     if args.gamma is not None:
         raise ValueError("--gamma is a PPO setting; shac/refine take their discount from ShacConfig")
     if args.asset is not None:
@@ -292,6 +300,7 @@ def parse(argv: list[str] | None = None) -> Args:
         choices=["pyramid", "single_stair", "gap8", "flat"],
         help="default: pyramid for ppo, single_stair for shac/refine (fixed-goal tiles only)",
     )
+    p.add_argument("--stair-height", type=float, default=d.stair_height, help="[m] the single stair's step")
     p.add_argument("--observation", default=d.observation, choices=["scan6x6", "paper23"])
     p.add_argument("--no-observation-limits", dest="saturate_observation", action="store_false",
                    help="observe without clamping to the sensor ranges (an ablation; docs/results.md)")  # fmt: skip

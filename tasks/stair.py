@@ -138,6 +138,9 @@ class StairTaskConfig:
             raise ValueError(f"StairTaskConfig.target_term = {self.target_term!r}: choose one of {TARGET_TERMS}")
         if not (math.isfinite(self.progress_speed) and self.progress_speed > 0.0):
             raise ValueError(f"StairTaskConfig.progress_speed = {self.progress_speed}: must be a positive speed in m/s")
+        if not (math.isfinite(self.stair_height) and self.stair_height > 0.0):
+            raise ValueError(f"StairTaskConfig.stair_height = {self.stair_height}: must be a positive height in m "
+                             "(the default stair is 0.10 m, the pyramid's top level 0.129 m)")  # fmt: skip
         if not 0.0 <= self.randomization < 1.0:
             raise ValueError(f"StairTaskConfig.randomization = {self.randomization}: must lie in [0, 1)")
         v = self.supply_voltage

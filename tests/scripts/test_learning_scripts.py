@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 from dbee.kernels.reward import TARGET_PROGRESS
+from dbee.tasks.stair import build_terrain
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "scripts"))
@@ -154,6 +155,26 @@ def test_randomization_and_differentiable_task_flags(tmp_path):
         train.config(train.parse(["--friction-scale", "2", "--out", str(tmp_path)]))
     with pytest.raises(ValueError, match="friction_scale"):
         train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--friction-scale", "0",
+                                       "--out", str(tmp_path)]))  # fmt: skip
+
+
+def test_stair_height_flag(tmp_path):
+    """``--stair-height`` reaches both tasks on the single stair and the terrain the differentiable task builds;
+    it is refused where it would be ignored (the pyramid) and for a height that is not positive."""
+    task, _ = train.config(
+        train.parse(["--terrain", "single_stair", "--stair-height", "0.129", "--out", str(tmp_path)])
+    )
+    assert task.stair_height == 0.129
+    diff, _ = train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--stair-height", "0.129",
+                                             "--out", str(tmp_path)]))  # fmt: skip
+    assert diff.task.stair_height == 0.129
+    terrain, _, heights = build_terrain(diff.task)
+    tops = terrain.centers[:, 2] + terrain.half_extents[:, 2]  # [m] the boxes' top faces
+    assert heights == pytest.approx([0.129]) and tops.max() >= 0.129 - 1e-6
+    with pytest.raises(ValueError, match="add --terrain single_stair"):
+        train.config(train.parse(["--stair-height", "0.129", "--out", str(tmp_path)]))  # ppo's default: the pyramid
+    with pytest.raises(ValueError, match="stair_height"):
+        train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--stair-height", "0",
                                        "--out", str(tmp_path)]))  # fmt: skip
 
 

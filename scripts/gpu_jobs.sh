@@ -11,7 +11,9 @@
 #     START=docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt RB=170 RW=2.0 EVAL=0 GSEEDS="1 2" bash scripts/gpu_jobs.sh gainrefine
 #     (kept policies every 25 iterations; scripts/eval_checkpoints.py then judges each on MuJoCo)
 #   props: PPO propellers-only (BUDGET), then it and the hybrid policy HYB on the pyramid (issue 4's ratio)
-#   tallrefine: the paired-gain refinement on a taller single stair (SH, default 0.129 m), with its evaluations
+#   tallrefine: the paired-gain refinement on a taller single stair (SH, default 0.129 m), with its evaluations.
+#     Next planned (its start failed on 2026-12-24; a CPU-scale run is in docs/results.md), after the bundle:
+#     RB=170 RW=2.0 GSEEDS=0 bash scripts/gpu_jobs.sh tallrefine
 #   diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
 #     diffbench: the benchmark only
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json

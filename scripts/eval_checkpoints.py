@@ -25,7 +25,7 @@ from pathlib import Path
 from evaluate import EvaluateArgs
 from evaluate import main as evaluate_main
 
-from dbee.evaluation import write_json_atomic
+from dbee.evaluation import file_sha256, write_json_atomic
 from dbee.learning.runlog import kept_policies, read_log
 from dbee.paired import episodes, paired_change
 
@@ -44,7 +44,7 @@ class Args:
     out: Path = Path("runs/eval_checkpoints")
 
 
-SAME = ("controller", "terrain", "worlds", "episodes", "seed")  # what must match for a folder to be reused
+SAME = ("controller", "terrain", "worlds", "episodes", "seed", "device")  # what must match for reuse
 
 
 def evaluated(policy: Path, out: Path, args: Args) -> dict | None:
@@ -53,8 +53,9 @@ def evaluated(policy: Path, out: Path, args: Args) -> dict | None:
                              device=args.device, seed=args.seed, out=out, quiet=True)  # fmt: skip
     done = out / "summary.json"
     if done.is_file():
-        old = json.loads(done.read_text()).get("config", {}).get("arguments", {})
-        if all(str(old.get(k)) == str(getattr(eval_args, k)) for k in SAME):
+        old = json.loads(done.read_text()).get("config", {})
+        same = all(str(old.get("arguments", {}).get(k)) == str(getattr(eval_args, k)) for k in SAME)
+        if same and old.get("controller", {}).get("sha256") == file_sha256(Path(policy)):  # the same file, too
             print(f"eval_checkpoints.py: {out}: reused")
             return episodes(out)
     if evaluate_main(eval_args) != 0:
@@ -115,6 +116,8 @@ def main(args: Args) -> int:
     if base is None:
         return 2
     table = [row("base", None, base, base[1], [], args.window)]
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(args).items()}
+    config["runs"] = [str(r) for r in args.runs]
     total, done = sum(len(c) for _, _, c in plans), 0
     for run, rows, chosen in plans:
         for iteration, policy in chosen:
@@ -124,8 +127,6 @@ def main(args: Args) -> int:
             if result is None:
                 return 2
             table.append(row(run.name, iteration, result, base[1], rows, args.window))
-            config = {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(args).items()}
-            config["runs"] = [str(r) for r in args.runs]
             write_json_atomic(args.out / "checkpoints.json", {"arguments": config, "rows": table})
     print(f"| run | iteration | training success ({args.window} it.) | training energy [J] | success | "
           "energy / success [J] | of it wheels [J] | paired change [95 % CI] |")  # fmt: skip

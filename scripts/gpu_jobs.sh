@@ -299,7 +299,6 @@ tallrefine)  # the paired-gain refinement of START (default the committed start 
     EXTRA="$PAIRED_RECIPE,--seed,$s,--stair-height,${SH:-0.129}" refine_run "$start" "runs/refine_tall_s$s"
     pick=$(python scripts/pick_checkpoint.py "runs/refine_tall_s$s" --metric window_return --window 25 \
         --json "$OUT/pick_refine_tall_s$s.json")
-    cp "$pick" "$OUT/refine_tall_s$s/" 2>/dev/null
     for c in "start:$start" "tall_s$s:runs/refine_tall_s$s/policy.pt" "tall_s${s}_pick:$pick"; do
         [ -n "${c#*:}" ] || continue  # no pick (pick_checkpoint.py said why)
         [ "${c#*:}" = "$pick" ] && cmp -s "$pick" "runs/refine_tall_s$s/policy.pt" && continue  # the pick is the last

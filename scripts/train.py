@@ -137,7 +137,7 @@ def init_neutral_actions(init: Path, actuation: str) -> tuple[int, ...]:
     return neutral
 
 
-def check_progress_speed(args: Args) -> None:
+def check_ignored_flags(args: Args) -> None:
     """``--progress-speed`` only acts on the progress target term, ``--stair-height`` only on the single stair:
     refuse them where they would be ignored."""
     if args.target_term != "progress" and args.progress_speed != StairTaskConfig().progress_speed:
@@ -150,7 +150,7 @@ def check_progress_speed(args: Args) -> None:
 
 def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     """The stair task's and the PPO run's configuration from the flags (``--init``: a warm start)."""
-    check_progress_speed(args)
+    check_ignored_flags(args)
     init = None if args.init is None else policy_file(args.init)
     if args.resume and init is not None:
         raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
@@ -184,7 +184,7 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
     """The differentiable task's and the SHAC/refinement run's configuration from the flags."""
     from dbee.tasks.differentiable import DifferentiableTaskConfig
 
-    check_progress_speed(args)
+    check_ignored_flags(args)
     refine = args.algo == "refine"
     init = args.init
     if refine:

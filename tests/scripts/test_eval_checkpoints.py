@@ -1,6 +1,6 @@
 """scripts/eval_checkpoints.py: a run's kept policies evaluated on the base policy's episodes. The same policy
 as the base pairs to a change of exactly zero; the training log's window means match a hand computation; a
-second sweep reuses the evaluations it finds."""
+second sweep reuses the evaluations it finds, unless the policy file changed."""
 
 from __future__ import annotations
 
@@ -57,6 +57,12 @@ def test_sweep_pairs_against_the_base_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert eval_checkpoints.main(eval_checkpoints.parse(argv)) == 0
     assert capsys.readouterr().out.count(": reused") == 3
+    # a kept policy replaced by another file under the same name is evaluated again, not reused
+    shutil.copy(KEPT / "refine_paired_s0.pt", run / "checkpoints" / "policy_00010.pt")
+    assert eval_checkpoints.main(eval_checkpoints.parse(argv)) == 0
+    assert capsys.readouterr().out.count(": reused") == 2
+    rows = json.loads((tmp_path / "sweep" / "checkpoints.json").read_text())["rows"]
+    assert rows[1]["success_energy_j"] == pytest.approx(rows[2]["success_energy_j"])  # now the refined policy twice
 
 
 def test_bad_arguments_fail_with_a_message(tmp_path, capsys):

@@ -24,15 +24,22 @@ def episodes(folder: Path) -> tuple[dict, dict]:
     return summary, keyed
 
 
-def paired_change(base: dict, other: dict, resamples: int = 4000) -> dict:
-    """Paired relative change [-] of energy over episodes both succeeded in, its 95 % interval and counts."""
+def paired_change(base: dict, other: dict, resamples: int = 4000, tail: int = 5) -> dict:
+    """Paired relative change [-] of energy over episodes both succeeded in, its 95 % interval and counts.
+
+    ``change`` is the mean of (E_other - E_base) / mean(E_base), the change of the mean energy per success. Also
+    ``median``, the median of the per-pair changes (E_other - E_base) / E_base, and ``tail_share``, what the
+    ``tail`` pairs with the largest increase add to ``change``. A mean carried by a few slow episodes shows as a
+    median below the mean and a large tail share (docs/results.md, 2026-12-24)."""
     keys = [k for k in base if k in other and base[k]["reason"] == "goal" and other[k]["reason"] == "goal"]
     if not keys:
         raise ValueError("no episode succeeded in both evaluations: were they run with the same seed and counts?")
     e0 = np.array([base[k]["energy_j"] for k in keys])
-    d = (np.array([other[k]["energy_j"] for k in keys]) - e0) / e0.mean()
+    e1 = np.array([other[k]["energy_j"] for k in keys])
+    d = (e1 - e0) / e0.mean()
     rng = np.random.default_rng(0)
     means = [rng.choice(d, d.size).mean() for _ in range(resamples)]
     low, high = np.percentile(means, [2.5, 97.5])
     return {"pairs": len(keys), "change": float(d.mean()), "ci95": (float(low), float(high)),
-            "lower": int((d < 0).sum())}  # fmt: skip
+            "lower": int((d < 0).sum()), "median": float(np.median((e1 - e0) / e0)),
+            "tail_share": float(np.sort(d)[-tail:].sum() / d.size)}  # fmt: skip

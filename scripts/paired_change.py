@@ -33,7 +33,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{folder}: success {summary['success_rate']:.3f}, energy per success "
                   f"{summary['success_energy_j_mean']:.1f} J, paired change {100 * c['change']:.1f} % "
                   f"[{100 * c['ci95'][0]:.1f}, {100 * c['ci95'][1]:.1f}] over {c['pairs']} pairs, "
-                  f"lower in {c['lower']}")  # fmt: skip
+                  f"lower in {c['lower']}; median pair {100 * c['median']:.1f} %, the 5 costliest pairs "
+                  f"{100 * c['tail_share']:+.1f} points of the change")  # fmt: skip
     except (FileNotFoundError, ValueError, KeyError) as error:
         print(f"paired_change.py: error: {error}", file=sys.stderr)
         return 2

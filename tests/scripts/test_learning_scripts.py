@@ -396,6 +396,9 @@ def test_paired_change_hand_example(tmp_path, capsys):
     _, b = paired_change.episodes(other)
     result = paired_change.paired_change(a, b)
     assert result["pairs"] == 2 and result["lower"] == 2 and result["change"] == pytest.approx(-0.2)
+    # per-pair changes -10 % and -30 %: their median; with two pairs the "5 costliest" are both, the whole change
+    assert result["median"] == pytest.approx(-0.2) and result["tail_share"] == pytest.approx(-0.2)
+    assert paired_change.paired_change(a, b, tail=1)["tail_share"] == pytest.approx(-0.1 / 2)
     assert -0.3 - 1e-9 <= result["ci95"][0] <= result["ci95"][1] <= -0.1 + 1e-9
     assert paired_change.main([str(base), str(other)]) == 0
     assert "-20.0 %" in capsys.readouterr().out

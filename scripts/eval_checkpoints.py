@@ -26,7 +26,7 @@ from evaluate import EvaluateArgs
 from evaluate import main as evaluate_main
 
 from dbee.evaluation import file_sha256, write_json_atomic
-from dbee.learning.runlog import kept_policies, read_log
+from dbee.learning.runlog import kept_policies, read_log, window_mean
 from dbee.paired import episodes, paired_change
 
 
@@ -61,14 +61,6 @@ def evaluated(policy: Path, out: Path, args: Args) -> dict | None:
     if evaluate_main(eval_args) != 0:
         return None
     return episodes(out)
-
-
-def window_mean(rows: list[dict], key: str, iteration: int, window: int) -> float:
-    """Mean of ``key`` over the log rows of iterations ``iteration - window`` to ``iteration - 1`` with a finite
-    value (the iterations that trained the policy kept at ``iteration``); NaN where none has one."""
-    values = [r[key] for r in rows if iteration - window <= r.get("iteration", -1) < iteration
-              and isinstance(r.get(key), (int, float)) and math.isfinite(r[key])]  # fmt: skip
-    return sum(values) / len(values) if values else math.nan
 
 
 def row(run: str, iteration: int | None, evaluation: tuple[dict, dict], base: dict, rows: list[dict], window: int):

@@ -57,6 +57,14 @@ def kept_policies(run: Path) -> dict[int, Path]:
     return dict(sorted(kept.items()))
 
 
+def window_mean(rows: list[dict], key: str, iteration: int, window: int) -> float:
+    """Mean of ``key`` over the log rows of iterations ``iteration - window`` to ``iteration - 1`` with a finite
+    value: the iterations that trained the policy kept at ``iteration``. NaN where none has one."""
+    values = [r[key] for r in rows if iteration - window <= r.get("iteration", -1) < iteration
+              and isinstance(r.get(key), (int, float)) and math.isfinite(r[key])]  # fmt: skip
+    return sum(values) / len(values) if values else math.nan
+
+
 def best_checkpoint(
     run: Path, rows: list[dict], metric: str = "episode/success_rate", window: int = 10
 ) -> tuple[Path, int, float]:
@@ -67,17 +75,14 @@ def best_checkpoint(
     if window < 1:
         raise ValueError(f"window {window}: give at least 1 iteration")
     kept = kept_policies(run)
-    by_iteration = {
-        r["iteration"]: r[metric] for r in rows if "iteration" in r and math.isfinite(r.get(metric, math.nan))
-    }
-    if not by_iteration:
+    if not any(isinstance(r.get(metric), (int, float)) and math.isfinite(r[metric]) for r in rows):
         names = sorted({k for r in rows for k in r})
         raise ValueError(f"no row of the log has {metric!r}; choose one of {names}")
     best = None
-    for n, path in sorted(kept.items()):
-        values = [by_iteration[i] for i in range(n - window, n) if i in by_iteration]
-        if values and (best is None or sum(values) / len(values) >= best[2]):
-            best = (path, n, sum(values) / len(values))
+    for n, path in kept.items():
+        score = window_mean(rows, metric, n, window)
+        if math.isfinite(score) and (best is None or score >= best[2]):
+            best = (path, n, score)
     if best is None:
         raise ValueError(f"none of the {len(kept)} kept policies has {metric!r} in the {window} rows before it")
     return best

@@ -17,6 +17,8 @@ sys.path.insert(0, str(REPO / "scripts"))
 
 import eval_checkpoints  # noqa: E402
 
+from dbee.learning.runlog import window_mean  # noqa: E402
+
 KEPT = REPO / "docs" / "policies" / "h100_2026-12-23"
 
 
@@ -35,8 +37,8 @@ def make_run(root: Path) -> Path:
 
 def test_window_mean_is_the_rows_before_the_policy():
     rows = [{"iteration": i, "x": float(i)} for i in range(10)] + [{"iteration": 10, "x": math.nan}]
-    assert eval_checkpoints.window_mean(rows, "x", 10, 4) == pytest.approx((6 + 7 + 8 + 9) / 4)
-    assert eval_checkpoints.window_mean(rows, "x", 11, 1) != eval_checkpoints.window_mean(rows, "x", 11, 1)  # NaN
+    assert window_mean(rows, "x", 10, 4) == pytest.approx((6 + 7 + 8 + 9) / 4)
+    assert window_mean(rows, "x", 11, 1) != window_mean(rows, "x", 11, 1)  # NaN
 
 
 def test_sweep_pairs_against_the_base_and_resumes(tmp_path, capsys):

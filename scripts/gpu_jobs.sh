@@ -10,6 +10,9 @@
 #     after the bundle, then GSEEDS=0 on the warm machine:
 #     START=docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt RB=170 RW=2.0 EVAL=0 GSEEDS="1 2" bash scripts/gpu_jobs.sh gainrefine
 #     (kept policies every 25 iterations; scripts/eval_checkpoints.py then judges each on MuJoCo)
+#   wide: the paired-gain refinement at 4096 worlds (RWORLDS) for the seeds GSEEDS, with evaluations (EVP, EVSTART).
+#     Planned 2026-12-24 (second session), after the bundle: EVSTART=1 RB=170 RW=2.0 GSEEDS=0 bash scripts/gpu_jobs.sh wide,
+#     then GSEEDS="1 2" on the warm machine
 #   props: PPO propellers-only (BUDGET), then it and the hybrid policy HYB on the pyramid (issue 4's ratio)
 #   tallrefine: the paired-gain refinement on a taller single stair (SH, default 0.129 m), with its evaluations.
 #     Next planned (its start failed on 2026-12-24; a CPU-scale run is in docs/results.md), after the bundle:
@@ -125,11 +128,12 @@ cuda_tests() {  # TIMEOUT: the CUDA-parametrised tests (~108), from outside the 
         grep -E "^(FAILED|ERROR)" "$OUT/pytest_cuda_$i.log" | head -10; tail -1 "$OUT/pytest_cuda_$i.log"
     done
 }
-refine_run() {  # POLICY OUT [--resume]: RB s of refinement of POLICY at RW energy weight, RH horizon, and the extra
+refine_run() {  # POLICY OUT [--resume]: RB s of refinement of POLICY at RW energy weight, RH horizon, RWORLDS worlds
+    # (default 1024), and the extra
     # train.py flags in EXTRA (commas for spaces: "--anchor-weight,0.1"), into OUT; its files to $OUT/$(basename OUT)
     local extra=(); IFS=, read -r -a extra <<< "${EXTRA:-}"
     timeout $(( ${RB:-150} + 60 )) python scripts/train.py --algo refine --init "$1" ${3:-} --device cuda \
-        --worlds 1024 --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
+        --worlds ${RWORLDS:-1024} --horizon ${RH:-4} --iterations 100000 --time-budget ${RB:-150} --energy-weight ${RW:-0.5} \
         "${extra[@]}" --out "$2" > "$OUT/refine_$(basename "$2").log" 2>&1
     mkdir -p "$OUT/$(basename "$2")"; cp "$2"/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/$(basename "$2")/"
     # the kept policies too (~0.25 MB each): a refinement can peak on its own model mid-run (2026-12-23)
@@ -306,6 +310,29 @@ tallrefine)  # the paired-gain refinement of START (default the committed start 
         timeout ${ET:-60} python scripts/evaluate.py --controller "${c#*:}" --terrain pyramid --worlds 256 --episodes 256 \
             --device cuda --seed 1 --quiet --out "$OUT/eval_refine/${c%%:*}_pyramid" > "$OUT/eval_refine_${c%%:*}_pyramid.log" 2>&1
         tail -1 "$OUT/eval_refine_${c%%:*}_pyramid.log"
+    done
+    ;;
+wide)  # issue 5(b) with four times the worlds per gradient: the paired-gain refinement of START (default the
+    # committed start of 2026-12-23) at RWORLDS worlds (default 4096; the 2026-12-24 runs had 1024 and their seeds
+    # ended 6-34 % apart), for each seed of GSEEDS, RB s each, into runs/refine_wide_sSEED; then its last policy
+    # (EVP=1: and its window-return pick) on the held-out stair seed 11, stair seed 7 and the pyramid seed 1, 256
+    # first episodes each; EVSTART=1: the start too, on the same sets and card (the pairs' baseline)
+    start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
+    eval_three() {  # POLICY NAME
+        ES="11 7" ET=${ET:-60} eval_stair "$1" "$2"
+        timeout ${ET:-60} python scripts/evaluate.py --controller "$1" --terrain pyramid --worlds 256 --episodes 256 \
+            --device cuda --seed 1 --quiet --out "$OUT/eval_refine/$2_pyramid" > "$OUT/eval_refine_$2_pyramid.log" 2>&1
+        tail -1 "$OUT/eval_refine_$2_pyramid.log"
+    }
+    [ "${EVSTART:-0}" = 1 ] && eval_three "$start" start
+    for s in ${GSEEDS:-0}; do
+        RWORLDS=${RWORLDS:-4096} EXTRA="$PAIRED_RECIPE,--seed,$s" refine_run "$start" "runs/refine_wide_s$s"
+        pick=$(python scripts/pick_checkpoint.py "runs/refine_wide_s$s" --metric window_return --window 25 \
+            --json "$OUT/pick_refine_wide_s$s.json")
+        eval_three "runs/refine_wide_s$s/policy.pt" "wide_s$s"
+        if [ "${EVP:-0}" = 1 ] && [ -n "$pick" ] && ! cmp -s "$pick" "runs/refine_wide_s$s/policy.pt"; then
+            eval_three "$pick" "wide_s${s}_pick"
+        fi
     done
     ;;
 props)  # issue 4's ratio under today's randomisation: PPO propellers-only for BUDGET s, then it and the hybrid

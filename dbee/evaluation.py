@@ -15,7 +15,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
@@ -214,6 +214,9 @@ class EpisodeRecord:
     # [J] the part of energy_j the wheels drew, P_rpm(|reference|) summed over the episode's control steps (the
     # reference, and so its power, holds for a whole control step); NaN where it was not recorded
     wheel_energy_j: float = math.nan
+    # the world's robot in this episode (DomainRandomization.world_factors: mass_factor, friction_factor [-],
+    # thrust_scale and servo_speed_factor [-] per side); empty where it was not recorded
+    robot: dict = field(default_factory=dict)
 
     @property
     def power_w(self) -> float:
@@ -240,6 +243,7 @@ def evaluate(
     contact = task.layout.slices()["wheel_contact"]
     controller.reset(None)
     obs, _ = task.reset()
+    robots = task.randomizer.world_factors()  # the running episodes' robots, refreshed after each auto-reset
     records: list[EpisodeRecord] = []
     quota = np.full(n, episodes // n) + (np.arange(n) < episodes % n)  # episodes each world contributes
     counted = np.zeros(n, dtype=np.int64)
@@ -279,8 +283,10 @@ def evaluate(
                         length,
                         length * task.control_dt,
                         float(wheel[w]),
+                        {key: value[w].tolist() for key, value in robots.items()},
                     )
                 )
+            robots = task.randomizer.world_factors()
             wheel_energy[done_t.to(wheel_energy.device)] = 0.0
             controller.reset(done_t)
         now = time.monotonic()
@@ -392,6 +398,7 @@ def summarize(records: Sequence[EpisodeRecord], level_step_height: Sequence[floa
                 "energy_j": r.energy_j,
                 "wheel_energy_j": r.wheel_energy_j,
                 "duration_s": r.duration_s,
+                "robot": r.robot,
             }
             for r in records
         ],

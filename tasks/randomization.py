@@ -66,6 +66,25 @@ class DomainRandomization:
             np.asarray(sim.robot.servo_speed_limit, np.float32), dtype=float, device=dev
         )
 
+    def world_factors(self) -> dict[str, np.ndarray]:
+        """Each world's robot as drawn now: ``mass_factor`` (N,) [-], its randomised bodies' total mass over
+        their nominal total (each body draws its own factor); ``friction_factor`` (N,) [-]; ``thrust_scale``
+        (N, 2) [-] per rotor; ``servo_speed_factor`` (N, 2) [-] per servo. All ones at spread 0. Copies to the
+        host: for records, not for a training loop."""
+        n = self.sim.config.world_count
+        bodies = self.world_bodies.numpy()
+        shapes = self.world_shapes.numpy()[:, 0]
+        mass = self.sim.model.body_mass.numpy()[bodies].sum(axis=1)
+        nominal = self.nominal_mass.numpy()[bodies].sum(axis=1)
+        friction = self.sim.model.shape_material_mu.numpy()[shapes] / self.nominal_friction.numpy()[shapes]
+        servo = self.sim.params.servo_speed_limit.numpy().reshape(n, -1) / self.nominal_servo_speed.numpy()
+        return {
+            "mass_factor": mass / nominal,
+            "friction_factor": friction,
+            "thrust_scale": self.sim.params.thrust_scale.numpy().reshape(n, -1).copy(),
+            "servo_speed_factor": servo,
+        }
+
     def apply(self, mask: wp.array, counter: wp.array) -> None:
         """New robots in the worlds of ``mask`` (N,) bool; ``counter`` (1,) int: the episode-start count that
         advances the random stream (``sample_episode`` shares it in the MuJoCo task). No-op at spread 0."""

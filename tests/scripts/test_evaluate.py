@@ -271,6 +271,9 @@ class _ClockworkTask:
         self.steps = 0
         # wheels: world 0 draws 2 W, world 1 draws 4 W, every step
         self.sim = SimpleNamespace(views=SimpleNamespace(wheel_power=torch.tensor([[1.0, 1.0], [2.0, 2.0]])))
+        # each world's k-th episode gets a robot of mass factor 1 + k/100, drawn when it starts (auto-reset)
+        self.started = np.zeros(2)
+        self.randomizer = SimpleNamespace(world_factors=lambda: {"mass_factor": 1.0 + 0.01 * self.started})
 
     def reset(self):
         return torch.zeros(2, self.layout.size), {}
@@ -278,6 +281,7 @@ class _ClockworkTask:
     def step(self, action):
         self.steps += 1
         done = torch.tensor([True, self.steps % 5 == 0])
+        self.started += done.numpy()
         return torch.zeros(2, self.layout.size), None, done, torch.zeros(2, dtype=torch.bool), {}
 
 
@@ -306,3 +310,6 @@ def test_evaluate_takes_each_worlds_first_episodes():
     # each episode's wheel energy counts its own steps only: 1 step at 2 W, 5 steps at 4 W (0.02 s each)
     wheel = sorted((r["world"], round(r["wheel_energy_j"], 9)) for r in summary["episode_records"])
     assert wheel == [(0, 0.04), (0, 0.04), (1, 0.4), (1, 0.4)]
+    # each record carries the robot its episode ran with, not the one drawn at its end for the next episode
+    robots = sorted((r["world"], r["robot"]["mass_factor"]) for r in summary["episode_records"])
+    assert robots == [(0, 1.0), (0, 1.01), (1, 1.0), (1, 1.01)]

@@ -19,6 +19,7 @@ def test_pair_friction_and_fixed_bodies(sim):
     model = sim.model
     mu0 = model.shape_material_mu.numpy().copy()
     mass0 = model.body_mass.numpy().copy()
+    thrust0, servo0 = sim.params.thrust_scale.numpy().copy(), sim.params.servo_speed_limit.numpy().copy()
     shape_world, body_world = model.shape_world.numpy(), model.body_world.numpy()
     wheels = sim.index.wheel_body.numpy().ravel()
     try:
@@ -35,9 +36,21 @@ def test_pair_friction_and_fixed_bodies(sim):
         others = np.setdiff1d(np.arange(body_world.size), wheels)
         assert factor[others].min() >= 0.8 - 1e-6 and factor[others].max() <= 1.2 + 1e-6
         assert factor[others].std() > 0.02
+        # the per-episode record of each world's robot reads the same draws back
+        drawn = randomizer.world_factors()
+        for w in range(8):
+            mine = others[body_world[others] == w]
+            total = mass0[mine] @ factor[mine] / mass0[mine].sum()
+            np.testing.assert_allclose(drawn["mass_factor"][w], total, rtol=1e-6)
+            np.testing.assert_allclose(drawn["friction_factor"][w], 0.5 * mu[shape_world == w][0] / 0.8, rtol=1e-5)
+        np.testing.assert_allclose(drawn["thrust_scale"], sim.params.thrust_scale.numpy())
+        assert drawn["servo_speed_factor"].shape == (8, 2)
+        assert drawn["servo_speed_factor"].min() >= 0.8 - 1e-6 and drawn["servo_speed_factor"].max() <= 1.2 + 1e-6
     finally:
         model.shape_material_mu.assign(mu0)
         model.body_mass.assign(mass0)
+        sim.params.thrust_scale.assign(thrust0)
+        sim.params.servo_speed_limit.assign(servo0)
 
 
 def test_spread_zero_changes_nothing(sim):
@@ -47,5 +60,7 @@ def test_spread_zero_changes_nothing(sim):
     )
     np.testing.assert_array_equal(sim.model.shape_material_mu.numpy(), mu0)
     np.testing.assert_array_equal(sim.model.body_mass.numpy(), mass0)
+    for name, value in DomainRandomization(sim, 0.0, seed=3, terrain_friction=0.8).world_factors().items():
+        np.testing.assert_allclose(value, 1.0, err_msg=name)
     with pytest.raises(ValueError, match="randomization"):
         DomainRandomization(sim, 1.0, seed=3, terrain_friction=0.8)

@@ -29,8 +29,9 @@ def paired_change(base: dict, other: dict, resamples: int = 4000, tail: int = 5)
 
     ``change`` is the mean of (E_other - E_base) / mean(E_base), the change of the mean energy per success. Also
     ``median``, the median of the per-pair changes (E_other - E_base) / E_base, and ``tail_share``, what the
-    ``tail`` pairs with the largest increase add to ``change``. A mean carried by a few slow episodes shows as a
-    median below the mean and a large tail share (docs/results.md, 2026-12-24)."""
+    ``tail`` pairs with the largest increase add to ``change``, and ``tail_keys``, those pairs, costliest
+    first. A mean carried by a few slow episodes shows as a median below the mean and a large tail share
+    (docs/results.md, 2026-12-24)."""
     keys = [k for k in base if k in other and base[k]["reason"] == "goal" and other[k]["reason"] == "goal"]
     if not keys:
         raise ValueError("no episode succeeded in both evaluations: were they run with the same seed and counts?")
@@ -40,6 +41,17 @@ def paired_change(base: dict, other: dict, resamples: int = 4000, tail: int = 5)
     rng = np.random.default_rng(0)
     means = [rng.choice(d, d.size).mean() for _ in range(resamples)]
     low, high = np.percentile(means, [2.5, 97.5])
+    costliest = np.argsort(d)[::-1][:tail]
     return {"pairs": len(keys), "change": float(d.mean()), "ci95": (float(low), float(high)),
             "lower": int((d < 0).sum()), "median": float(np.median((e1 - e0) / e0)),
-            "tail_share": float(np.sort(d)[-tail:].sum() / d.size)}  # fmt: skip
+            "tail_share": float(d[costliest].sum() / d.size),
+            "tail_keys": [keys[i] for i in costliest]}  # fmt: skip
+
+
+def thrust_to_weight(record: dict) -> float:
+    """The episode's robot's mean rotor thrust scale over its mass factor [-] (1: the nominal robot), from the
+    ``robot`` an evaluation records per episode; NaN where it was not recorded."""
+    robot = record.get("robot") or {}
+    if "thrust_scale" not in robot or "mass_factor" not in robot:
+        return float("nan")
+    return float(np.mean(robot["thrust_scale"]) / robot["mass_factor"])

@@ -6,7 +6,9 @@ interval: how docs/results.md compares a refined policy with its start.
 Each argument is an ``evaluate.py --out`` folder (its summary.json). Evaluations with the same --seed,
 --worlds and --episodes draw the same robots and starts, so episodes pair by (world, k-th episode of that
 world). Over the pairs where both succeeded: the mean of (E_other - E_base) / mean(E_base) [%], its 95 %
-bootstrap interval (4000 resamples, seed 0), and how many pairs the other lowered. Writes nothing.
+bootstrap interval (4000 resamples, seed 0), how many pairs the other lowered, the median pair, and the 5
+costliest pairs with their robot's thrust-to-weight factor (evaluations from 2026-12-24 on record each
+episode's randomised robot). Writes nothing.
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from dbee.paired import episodes, paired_change
+import numpy as np
+
+from dbee.paired import episodes, paired_change, thrust_to_weight
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,6 +39,18 @@ def main(argv: list[str] | None = None) -> int:
                   f"[{100 * c['ci95'][0]:.1f}, {100 * c['ci95'][1]:.1f}] over {c['pairs']} pairs, "
                   f"lower in {c['lower']}; median pair {100 * c['median']:.1f} %, the 5 costliest pairs "
                   f"{100 * c['tail_share']:+.1f} points of the change")  # fmt: skip
+            for key in c["tail_keys"]:
+                b, o = base[key], other[key]
+                line = f"    world {key[0]} episode {key[1]}: {b['energy_j']:.1f} -> {o['energy_j']:.1f} J"
+                if "duration_s" in b and "duration_s" in o:
+                    line += f", {b['duration_s']:.2f} -> {o['duration_s']:.2f} s"
+                if np.isfinite(thrust_to_weight(o)):
+                    line += f"; its robot's thrust/weight {thrust_to_weight(o):.3f} of nominal"
+                print(line)
+            ratio = np.array([thrust_to_weight(base[k]) for k in base])
+            if np.isfinite(ratio).all():
+                print(f"    (the episodes' thrust/weight: {ratio.min():.3f} to {ratio.max():.3f}, median "
+                      f"{np.median(ratio):.3f})")  # fmt: skip
     except (FileNotFoundError, ValueError, KeyError) as error:
         print(f"paired_change.py: error: {error}", file=sys.stderr)
         return 2

@@ -380,12 +380,19 @@ def test_replay_gap_tiny(tmp_path):
 def test_paired_change_hand_example(tmp_path, capsys):
     """Two evaluations of the same three episodes: the refined one succeeds in two of them with 10 % and 30 %
     less energy; the pair it failed is left out, so the change is -20 %, lowered in both pairs."""
+    import math
+
     import paired_change
 
     def write(name, rows):
         folder = tmp_path / name
         folder.mkdir()
-        records = [{"world": w, "reason": r, "energy_j": e} for w, r, e in rows]
+        # each episode's robot as evaluate.py records it: world 1's is heavy (mass 1.2, thrust 0.9 and 0.9)
+        robot = {
+            0: {"mass_factor": 1.0, "thrust_scale": [1.1, 0.9]},
+            1: {"mass_factor": 1.2, "thrust_scale": [0.9, 0.9]},
+        }
+        records = [{"world": w, "reason": r, "energy_j": e, "robot": robot.get(w, {})} for w, r, e in rows]
         (folder / "summary.json").write_text(json.dumps({"episode_records": records, "success_rate": 1.0,
                                                          "success_energy_j_mean": 1.0}))  # fmt: skip
         return folder
@@ -400,6 +407,10 @@ def test_paired_change_hand_example(tmp_path, capsys):
     assert result["median"] == pytest.approx(-0.2) and result["tail_share"] == pytest.approx(-0.2)
     assert paired_change.paired_change(a, b, tail=1)["tail_share"] == pytest.approx(-0.1 / 2)
     assert -0.3 - 1e-9 <= result["ci95"][0] <= result["ci95"][1] <= -0.1 + 1e-9
+    assert result["tail_keys"] == [(0, 0), (1, 0)]  # -10 % costs more than -30 %
+    assert paired_change.thrust_to_weight(a[(1, 0)]) == pytest.approx(0.75)
+    assert math.isnan(paired_change.thrust_to_weight(a[(2, 0)]))  # not recorded
     assert paired_change.main([str(base), str(other)]) == 0
-    assert "-20.0 %" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "-20.0 %" in out and "world 1 episode 0: 100.0 -> 70.0 J; its robot's thrust/weight 0.750" in out
     assert paired_change.main([str(base), str(tmp_path / "missing")]) == 2

@@ -55,3 +55,26 @@ def thrust_to_weight(record: dict) -> float:
     if "thrust_scale" not in robot or "mass_factor" not in robot:
         return float("nan")
     return float(np.mean(robot["thrust_scale"]) / robot["mass_factor"])
+
+
+def change_by_quartile(base: dict, other: dict) -> list[dict]:
+    """The paired change split by the quartiles of the robot's thrust-to-weight factor (:func:`thrust_to_weight`)
+    over the pairs both succeeded in: per quartile its range [-], pair count, ``change`` [-] of the summed energy
+    and ``median`` per-pair change [-]. Empty where the evaluations did not record the robots."""
+    keys = [k for k in base if k in other and base[k]["reason"] == "goal" and other[k]["reason"] == "goal"]
+    ratio = np.array([thrust_to_weight(base[k]) for k in keys])
+    if not keys or not np.isfinite(ratio).all():
+        return []
+    e0 = np.array([base[k]["energy_j"] for k in keys])
+    e1 = np.array([other[k]["energy_j"] for k in keys])
+    edges = np.quantile(ratio, [0.0, 0.25, 0.5, 0.75, 1.0])
+    which = np.clip(np.searchsorted(edges, ratio, side="right") - 1, 0, 3)
+    rows = []
+    for q in range(4):
+        mine = which == q
+        if not mine.any():
+            continue
+        rows.append({"low": float(edges[q]), "high": float(edges[q + 1]), "pairs": int(mine.sum()),
+                     "change": float(e1[mine].sum() / e0[mine].sum() - 1.0),
+                     "median": float(np.median(e1[mine] / e0[mine] - 1.0))})  # fmt: skip
+    return rows

@@ -7,8 +7,8 @@ Each argument is an ``evaluate.py --out`` folder (its summary.json). Evaluations
 --worlds and --episodes draw the same robots and starts, so episodes pair by (world, k-th episode of that
 world). Over the pairs where both succeeded: the mean of (E_other - E_base) / mean(E_base) [%], its 95 %
 bootstrap interval (4000 resamples, seed 0), how many pairs the other lowered, the median pair, and the 5
-costliest pairs with their robot's thrust-to-weight factor (evaluations from 2026-12-24 on record each
-episode's randomised robot). Writes nothing.
+costliest pairs with their robot's thrust-to-weight factor, and the change within each quartile of that
+factor (evaluations from 2026-12-24 on record each episode's randomised robot). Writes nothing.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dbee.paired import episodes, paired_change, thrust_to_weight
+from dbee.paired import change_by_quartile, episodes, paired_change, thrust_to_weight
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,10 +47,9 @@ def main(argv: list[str] | None = None) -> int:
                 if np.isfinite(thrust_to_weight(o)):
                     line += f"; its robot's thrust/weight {thrust_to_weight(o):.3f} of nominal"
                 print(line)
-            ratio = np.array([thrust_to_weight(base[k]) for k in base])
-            if np.isfinite(ratio).all():
-                print(f"    (the episodes' thrust/weight: {ratio.min():.3f} to {ratio.max():.3f}, median "
-                      f"{np.median(ratio):.3f})")  # fmt: skip
+            for row in change_by_quartile(base, other):
+                print(f"    robots of thrust/weight {row['low']:.3f}-{row['high']:.3f}: {row['pairs']} pairs, change "
+                      f"{100 * row['change']:+.1f} %, median pair {100 * row['median']:+.1f} %")  # fmt: skip
     except (FileNotFoundError, ValueError, KeyError) as error:
         print(f"paired_change.py: error: {error}", file=sys.stderr)
         return 2

@@ -414,3 +414,22 @@ def test_paired_change_hand_example(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "-20.0 %" in out and "world 1 episode 0: 100.0 -> 70.0 J; its robot's thrust/weight 0.750" in out
     assert paired_change.main([str(base), str(tmp_path / "missing")]) == 2
+
+
+def test_paired_change_by_thrust_to_weight_quartile():
+    """Eight pairs with robots of thrust/weight 0.8 ... 1.5: the weakest two cost 50 % more, the rest 20 % less,
+    so the first quartile shows +50 % and the other three -20 %, two pairs each; no robots recorded: no rows."""
+    from dbee.paired import change_by_quartile
+
+    def rec(ratio, energy):
+        return {"reason": "goal", "energy_j": energy, "robot": {"mass_factor": 1.0, "thrust_scale": [ratio, ratio]}}
+
+    ratios = [0.8 + 0.1 * i for i in range(8)]
+    base = {(i, 0): rec(r, 100.0) for i, r in enumerate(ratios)}
+    other = {(i, 0): rec(r, 150.0 if i < 2 else 80.0) for i, r in enumerate(ratios)}
+    rows = change_by_quartile(base, other)
+    assert [row["pairs"] for row in rows] == [2, 2, 2, 2]
+    assert [round(row["change"], 9) for row in rows] == [0.5, -0.2, -0.2, -0.2]
+    assert rows[0]["low"] == pytest.approx(0.8) and rows[-1]["high"] == pytest.approx(1.5)
+    bare = {k: {"reason": "goal", "energy_j": 1.0} for k in base}
+    assert change_by_quartile(bare, bare) == []

@@ -316,7 +316,9 @@ wide)  # issue 5(b) with four times the worlds per gradient: the paired-gain ref
     # committed start of 2026-12-23) at RWORLDS worlds (default 4096; the 2026-12-24 runs had 1024 and their seeds
     # ended 6-34 % apart), for each seed of GSEEDS, RB s each, into runs/refine_wide_sSEED; then its last policy
     # (EVP=1: and its window-return pick) on the held-out stair seed 11, stair seed 7 and the pyramid seed 1, 256
-    # first episodes each; EVSTART=1: the start too, on the same sets and card (the pairs' baseline)
+    # first episodes each; EVSTART=1: the start too, on the same sets and card (the pairs' baseline). XFLAGS: more
+    # train.py flags, commas for spaces (e.g. --gradient-actions,wheels,servos: the rotor gains left at 1), and
+    # NAME (default wide) names the runs runs/refine_NAME_sSEED
     start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
     eval_three() {  # POLICY NAME
         ES="11 7" ET=${ET:-60} eval_stair "$1" "$2"
@@ -325,13 +327,14 @@ wide)  # issue 5(b) with four times the worlds per gradient: the paired-gain ref
         tail -1 "$OUT/eval_refine_$2_pyramid.log"
     }
     [ "${EVSTART:-0}" = 1 ] && eval_three "$start" start
+    name=${NAME:-wide}
     for s in ${GSEEDS:-0}; do
-        RWORLDS=${RWORLDS:-4096} EXTRA="$PAIRED_RECIPE,--seed,$s" refine_run "$start" "runs/refine_wide_s$s"
-        pick=$(python scripts/pick_checkpoint.py "runs/refine_wide_s$s" --metric window_return --window 25 \
-            --json "$OUT/pick_refine_wide_s$s.json")
-        eval_three "runs/refine_wide_s$s/policy.pt" "wide_s$s"
-        if [ "${EVP:-0}" = 1 ] && [ -n "$pick" ] && ! cmp -s "$pick" "runs/refine_wide_s$s/policy.pt"; then
-            eval_three "$pick" "wide_s${s}_pick"
+        RWORLDS=${RWORLDS:-4096} EXTRA="$PAIRED_RECIPE,--seed,$s${XFLAGS:+,$XFLAGS}" refine_run "$start" "runs/refine_${name}_s$s"
+        pick=$(python scripts/pick_checkpoint.py "runs/refine_${name}_s$s" --metric window_return --window 25 \
+            --json "$OUT/pick_refine_${name}_s$s.json")
+        eval_three "runs/refine_${name}_s$s/policy.pt" "${name}_s$s"
+        if [ "${EVP:-0}" = 1 ] && [ -n "$pick" ] && ! cmp -s "$pick" "runs/refine_${name}_s$s/policy.pt"; then
+            eval_three "$pick" "${name}_s${s}_pick"
         fi
     done
     ;;

@@ -317,7 +317,8 @@ wide)  # issue 5(b) with four times the worlds per gradient: the paired-gain ref
     # ended 6-34 % apart), for each seed of GSEEDS, RB s each, into runs/refine_wide_sSEED; then its last policy
     # (EVP=1: and its window-return pick) on the held-out stair seed 11, stair seed 7 and the pyramid seed 1, 256
     # first episodes each; EVSTART=1: the start too, on the same sets and card (the pairs' baseline). XFLAGS: more
-    # train.py flags, commas for spaces (e.g. --gradient-actions,wheels,servos: the rotor gains left at 1), and
+    # train.py flags, commas for spaces (--gradient-actions,wheels,servos,--action-bound-weight,0 leaves the rotor
+    # gains at 1: the bound alone moves them, docs/results.md 2026-12-24), and
     # NAME (default wide) names the runs runs/refine_NAME_sSEED
     start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
     eval_three() {  # POLICY NAME

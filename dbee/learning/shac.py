@@ -69,7 +69,10 @@ class ShacConfig:
     actor_hidden: tuple[int, ...] = (256, 128, 64)
     critic_hidden: tuple[int, ...] = (256, 128, 64)
     anchor_weight: float = 0.0  # refinement: weight of |clip(mean) - clip(initial mean)|^2 (anchor_penalty)
-    action_bound_weight: float = 0.01  # pulls means into [-1, 1], where the (clipped) dynamics have a gradient
+    # pulls means into [-1, 1], where the (clipped) dynamics have a gradient. Under Adam its size hardly matters
+    # where it is a parameter's only gradient: it alone moved refined rotor gains from 1 to 0.46 in 125
+    # iterations (docs/results.md, 2026-12-24)
+    action_bound_weight: float = 0.01
     critic_warmup: int = 0  # [iterations] critic-only iterations before the actor moves
     # action indices (dbee.actuation.ACTION_GROUPS) whose analytic gradient reaches the actor; None: all. The
     # others still act but are detached from the return, so they move only through shared layers, where the

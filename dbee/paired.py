@@ -24,6 +24,11 @@ def episodes(folder: Path) -> tuple[dict, dict]:
     return summary, keyed
 
 
+def both_succeeded(base: dict, other: dict) -> list:
+    """The episode keys (world, k) that reached the goal in both evaluations."""
+    return [k for k in base if k in other and base[k]["reason"] == "goal" and other[k]["reason"] == "goal"]
+
+
 def paired_change(base: dict, other: dict, resamples: int = 4000, tail: int = 5) -> dict:
     """Paired relative change [-] of energy over episodes both succeeded in, its 95 % interval and counts.
 
@@ -32,7 +37,7 @@ def paired_change(base: dict, other: dict, resamples: int = 4000, tail: int = 5)
     ``tail`` pairs with the largest increase add to ``change``, and ``tail_keys``, those pairs, costliest
     first. A mean carried by a few slow episodes shows as a median below the mean and a large tail share
     (docs/results.md, 2026-12-24)."""
-    keys = [k for k in base if k in other and base[k]["reason"] == "goal" and other[k]["reason"] == "goal"]
+    keys = both_succeeded(base, other)
     if not keys:
         raise ValueError("no episode succeeded in both evaluations: were they run with the same seed and counts?")
     e0 = np.array([base[k]["energy_j"] for k in keys])
@@ -61,7 +66,7 @@ def change_by_quartile(base: dict, other: dict) -> list[dict]:
     """The paired change split by the quartiles of the robot's thrust-to-weight factor (:func:`thrust_to_weight`)
     over the pairs both succeeded in: per quartile its range [-], pair count, ``change`` [-] of the summed energy
     and ``median`` per-pair change [-]. Empty where the evaluations did not record the robots."""
-    keys = [k for k in base if k in other and base[k]["reason"] == "goal" and other[k]["reason"] == "goal"]
+    keys = both_succeeded(base, other)
     ratio = np.array([thrust_to_weight(base[k]) for k in keys])
     if not keys or not np.isfinite(ratio).all():
         return []

@@ -65,21 +65,23 @@ class DomainRandomization:
         self.nominal_servo_speed = wp.array(
             np.asarray(sim.robot.servo_speed_limit, np.float32), dtype=float, device=dev
         )
+        # host copies for world_factors, which an evaluation calls after every step that ends an episode
+        self._bodies, self._first_shapes = bodies, shapes[:, 0]
+        self._nominal_total_mass = model.body_mass.numpy()[bodies].sum(axis=1)
+        self._nominal_friction = self.nominal_friction.numpy()[shapes[:, 0]]
+        self._nominal_servo = np.asarray(sim.robot.servo_speed_limit, np.float32)
 
     def world_factors(self) -> dict[str, np.ndarray]:
         """Each world's robot as drawn now: ``mass_factor`` (N,) [-], its randomised bodies' total mass over
         their nominal total (each body draws its own factor); ``friction_factor`` (N,) [-]; ``thrust_scale``
         (N, 2) [-] per rotor; ``servo_speed_factor`` (N, 2) [-] per servo. All ones at spread 0. Copies to the
         host: for records, not for a training loop."""
-        n = self.sim.config.world_count
-        bodies = self.world_bodies.numpy()
-        shapes = self.world_shapes.numpy()[:, 0]
-        mass = self.sim.model.body_mass.numpy()[bodies].sum(axis=1)
-        nominal = self.nominal_mass.numpy()[bodies].sum(axis=1)
-        friction = self.sim.model.shape_material_mu.numpy()[shapes] / self.nominal_friction.numpy()[shapes]
-        servo = self.sim.params.servo_speed_limit.numpy().reshape(n, -1) / self.nominal_servo_speed.numpy()
+        n, model = self.sim.config.world_count, self.sim.model
+        mass = model.body_mass.numpy()[self._bodies].sum(axis=1)
+        friction = model.shape_material_mu.numpy()[self._first_shapes] / self._nominal_friction
+        servo = self.sim.params.servo_speed_limit.numpy().reshape(n, -1) / self._nominal_servo
         return {
-            "mass_factor": mass / nominal,
+            "mass_factor": mass / self._nominal_total_mass,
             "friction_factor": friction,
             "thrust_scale": self.sim.params.thrust_scale.numpy().reshape(n, -1).copy(),
             "servo_speed_factor": servo,

@@ -140,15 +140,22 @@ refine_run() {  # POLICY OUT [--resume]: RB s of refinement of POLICY at RW ener
     cp -r "$2"/checkpoints "$OUT/$(basename "$2")/" 2>/dev/null
     tail -4 "$OUT/refine_$(basename "$2").log"
 }
-eval_stair() {  # POLICY NAME: the refinement's evaluation, 256 first episodes on the single stair for each seed
-    # of ES (default 7; a seed other than 7 adds _sSEED to NAME: ES="7 11" adds the held-out set)
+eval_stair() {  # POLICY NAME: the refinement's evaluation, EPS first episodes (default 256) on the single stair for
+    # each seed of ES (default 7; a seed other than 7 adds _sSEED to NAME: ES="7 11" adds the held-out set)
     local s n
     for s in ${ES:-7}; do
         n=$2; [ "$s" = 7 ] || n=${2}_s$s
-        timeout ${ET:-60} python scripts/evaluate.py --controller "$1" --terrain single_stair --worlds 256 --episodes 256 \
-            --device cuda --seed "$s" --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
+        timeout ${ET:-60} python scripts/evaluate.py --controller "$1" --terrain single_stair --worlds 256 \
+            --episodes ${EPS:-256} --device cuda --seed "$s" --quiet --out "$OUT/eval_refine/$n" > "$OUT/eval_refine_$n.log" 2>&1
         tail -1 "$OUT/eval_refine_$n.log"
     done
+}
+eval_three() {  # POLICY NAME: eval_stair on the held-out seed 11 and on seed 7, then the pyramid (seed 1), EPS first
+    # episodes each (default 256; a mean set by a few slow episodes wants >= 512, docs/results.md 2026-12-24)
+    ES="11 7" ET=${ET:-60} eval_stair "$1" "$2"
+    timeout ${ET:-60} python scripts/evaluate.py --controller "$1" --terrain pyramid --worlds 256 --episodes ${EPS:-256} \
+        --device cuda --seed 1 --quiet --out "$OUT/eval_refine/$2_pyramid" > "$OUT/eval_refine_$2_pyramid.log" 2>&1
+    tail -1 "$OUT/eval_refine_$2_pyramid.log"
 }
 refine_and_evaluate() {  # [POLICY] refinement of POLICY (default runs/ppo_hybrid/policy.pt; RB, RW, RH, EXTRA as in
     # refine_run) into runs/refine_hybrid, then both evaluated. RESUME=1: continue runs/refine_hybrid (its checkpoint:
@@ -306,27 +313,19 @@ tallrefine)  # the paired-gain refinement of START (default the committed start 
     for c in "start:$start" "tall_s$s:runs/refine_tall_s$s/policy.pt" "tall_s${s}_pick:$pick"; do
         [ -n "${c#*:}" ] || continue  # no pick (pick_checkpoint.py said why)
         [ "${c#*:}" = "$pick" ] && cmp -s "$pick" "runs/refine_tall_s$s/policy.pt" && continue  # the pick is the last
-        ES="11 7" ET=${ET:-60} eval_stair "${c#*:}" "${c%%:*}"
-        timeout ${ET:-60} python scripts/evaluate.py --controller "${c#*:}" --terrain pyramid --worlds 256 --episodes 256 \
-            --device cuda --seed 1 --quiet --out "$OUT/eval_refine/${c%%:*}_pyramid" > "$OUT/eval_refine_${c%%:*}_pyramid.log" 2>&1
-        tail -1 "$OUT/eval_refine_${c%%:*}_pyramid.log"
+        eval_three "${c#*:}" "${c%%:*}"
     done
     ;;
 wide)  # issue 5(b) with four times the worlds per gradient: the paired-gain refinement of START (default the
     # committed start of 2026-12-23) at RWORLDS worlds (default 4096; the 2026-12-24 runs had 1024 and their seeds
     # ended 6-34 % apart), for each seed of GSEEDS, RB s each, into runs/refine_wide_sSEED; then its last policy
-    # (EVP=1: and its window-return pick) on the held-out stair seed 11, stair seed 7 and the pyramid seed 1, 256
-    # first episodes each; EVSTART=1: the start too, on the same sets and card (the pairs' baseline). XFLAGS: more
+    # (EVP=1: and its window-return pick) on the held-out stair seed 11, stair seed 7 and the pyramid seed 1, EPS
+    # first episodes each (default 512 here); EVSTART=1: the start too, on the same sets and card (the pairs' baseline). XFLAGS: more
     # train.py flags, commas for spaces (--gradient-actions,wheels,servos,--action-bound-weight,0 leaves the rotor
     # gains at 1: the bound alone moves them, docs/results.md 2026-12-24), and
     # NAME (default wide) names the runs runs/refine_NAME_sSEED
     start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
-    eval_three() {  # POLICY NAME
-        ES="11 7" ET=${ET:-60} eval_stair "$1" "$2"
-        timeout ${ET:-60} python scripts/evaluate.py --controller "$1" --terrain pyramid --worlds 256 --episodes 256 \
-            --device cuda --seed 1 --quiet --out "$OUT/eval_refine/$2_pyramid" > "$OUT/eval_refine_$2_pyramid.log" 2>&1
-        tail -1 "$OUT/eval_refine_$2_pyramid.log"
-    }
+    export EPS=${EPS:-512}
     [ "${EVSTART:-0}" = 1 ] && eval_three "$start" start
     name=${NAME:-wide}
     for s in ${GSEEDS:-0}; do

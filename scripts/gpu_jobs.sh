@@ -153,6 +153,9 @@ eval_stair() {  # POLICY NAME: the refinement's evaluation, EPS first episodes (
 eval_three() {  # POLICY NAME: eval_stair on the held-out seed 11 and on seed 7, then the pyramid (seed 1), EPS first
     # episodes each (default 256; a mean set by a few slow episodes wants >= 512, docs/results.md 2026-12-24)
     ES="11 7" ET=${ET:-60} eval_stair "$1" "$2"
+    eval_pyramid "$1" "$2"
+}
+eval_pyramid() {  # POLICY NAME: the pyramid set (seed 1, EPS first episodes) of eval_three
     timeout ${ET:-60} python scripts/evaluate.py --controller "$1" --terrain pyramid --worlds 256 --episodes ${EPS:-256} \
         --device cuda --seed 1 --quiet --out "$OUT/eval_refine/$2_pyramid" > "$OUT/eval_refine_$2_pyramid.log" 2>&1
     tail -1 "$OUT/eval_refine_$2_pyramid.log"
@@ -323,10 +326,12 @@ wide)  # issue 5(b) with four times the worlds per gradient: the paired-gain ref
     # first episodes each (default 512 here); EVSTART=1: the start too, on the same sets and card (the pairs' baseline). XFLAGS: more
     # train.py flags, commas for spaces (--gradient-actions,wheels,servos,--action-bound-weight,0 leaves the rotor
     # gains at 1: the bound alone moves them, docs/results.md 2026-12-24), and
-    # NAME (default wide) names the runs runs/refine_NAME_sSEED
+    # NAME (default wide) names the runs runs/refine_NAME_sSEED. EVPYR="POLICY:NAME ...": those policies first, on the
+    # pyramid set only (the committed refinements' pyramid verdicts were on 256 episodes)
     start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
     export EPS=${EPS:-512}
     [ "${EVSTART:-0}" = 1 ] && eval_three "$start" start
+    for pn in ${EVPYR:-}; do eval_pyramid "${pn%%:*}" "${pn##*:}"; done
     name=${NAME:-wide}
     for s in ${GSEEDS:-0}; do
         RWORLDS=${RWORLDS:-4096} EXTRA="$PAIRED_RECIPE,--seed,$s${XFLAGS:+,$XFLAGS}" refine_run "$start" "runs/refine_${name}_s$s"

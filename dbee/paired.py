@@ -83,3 +83,42 @@ def change_by_quartile(base: dict, other: dict) -> list[dict]:
                      "change": float(e1[mine].sum() / e0[mine].sum() - 1.0),
                      "median": float(np.median(e1[mine] / e0[mine] - 1.0))})  # fmt: skip
     return rows
+
+
+def failures(row: dict) -> int:
+    """Episodes that did not reach the goal in one row of ``scripts/eval_checkpoints.py``'s table."""
+    return round((1.0 - row["success_rate"]) * row["episodes"])
+
+
+def select_validated(sweeps: list[list[dict]], slack: int = 0) -> tuple[dict | None, list[dict]]:
+    """The kept policy a validation picks, from ``eval_checkpoints.py`` tables of the same runs on different
+    episode sets (``sweeps``, each a list of rows with its ``base`` row): among the policies with at most the base's
+    failures plus ``slack`` on every set, the lowest mean paired change of energy per success over the sets; a tie
+    goes to the later iteration. Returns ``(choice or None, candidates)``, each candidate with its ``policy``,
+    ``run``, ``iteration``, per-set ``changes`` and ``failures``, ``eligible`` and ``score`` (the mean change).
+
+    A rule fixed before the held-out sets are seen, so that their verdict is not a selection on the test set
+    (docs/results.md, 2026-12-24: a pick by the refinement's own return did not carry over)."""
+    if not sweeps:
+        raise ValueError("no validation table given")
+    tables = []
+    for rows in sweeps:
+        base = [r for r in rows if r["run"] == "base"]
+        if len(base) != 1:
+            raise ValueError("a validation table without its one base row: give eval_checkpoints.py's checkpoints.json")
+        missing = [r for r in rows if r["run"] != "base" and ("policy" not in r or "episodes" not in r)]
+        if missing:
+            raise ValueError("a validation row without policy/episodes: rerun eval_checkpoints.py (since 2026-12-24)")
+        tables.append((failures(base[0]), {(r["run"], r["iteration"]): r for r in rows if r["run"] != "base"}))
+    keys = [k for k in tables[0][1] if all(k in t for _, t in tables[1:])]
+    candidates = []
+    for run, iteration in keys:
+        rows = [t[(run, iteration)] for _, t in tables]
+        fails = [failures(r) for r in rows]
+        changes = [r["change"] for r in rows]
+        ok = all(f <= bf + slack for f, (bf, _) in zip(fails, tables, strict=True)) and all(np.isfinite(changes))
+        candidates.append({"policy": rows[0]["policy"], "run": run, "iteration": iteration, "changes": changes,
+                           "failures": fails, "eligible": bool(ok), "score": float(np.mean(changes))})  # fmt: skip
+    eligible = [c for c in candidates if c["eligible"]]
+    choice = min(eligible, key=lambda c: (c["score"], -c["iteration"])) if eligible else None
+    return choice, candidates

@@ -7,9 +7,10 @@ training run), the MuJoCo task's energy and success go, beside the run's own tra
 Every policy is evaluated by ``scripts/evaluate.py`` (its ``main``, in this process) into ``OUT/base`` and
 ``OUT/<run name>/policy_N``. A folder whose summary.json already holds the same evaluation is reused, so a
 stopped sweep resumes where it stopped. ``OUT/checkpoints.json`` holds the table and the arguments. Each row
-has: the iteration, the success rate, energy per successful episode [J] and its wheel share [J], and the
-paired change of energy against the base with its 95 % interval (``dbee.paired``). It also has the run's
-training-time success and episode energy over the ``--window`` iterations before the policy (from log.jsonl).
+has: the iteration, the policy's path, the episode count, the success rate, energy per successful episode [J]
+and its wheel share [J], and the paired change of energy against the base with its 95 % interval
+(``dbee.paired``). It also has the run's training-time success and episode energy over the ``--window``
+iterations before the policy (from log.jsonl). ``scripts/select_validated.py`` picks from such tables.
 """
 
 from __future__ import annotations
@@ -63,10 +64,19 @@ def evaluated(policy: Path, out: Path, args: Args) -> dict | None:
     return episodes(out)
 
 
-def row(run: str, iteration: int | None, evaluation: tuple[dict, dict], base: dict, rows: list[dict], window: int):
+def row(
+    run: str,
+    iteration: int | None,
+    evaluation: tuple[dict, dict],
+    base: dict,
+    rows: list[dict],
+    window: int,
+    policy: Path,
+) -> dict:
     """One line of the table (see the module docstring)."""
     summary, keyed = evaluation
-    out = {"run": run, "iteration": iteration, "success_rate": summary["success_rate"],
+    out = {"run": run, "iteration": iteration, "policy": str(policy), "episodes": summary["episodes"],
+           "success_rate": summary["success_rate"],
            "success_energy_j": summary["success_energy_j_mean"],
            "success_wheel_energy_j": summary["success_wheel_energy_j_mean"]}  # fmt: skip
     try:
@@ -107,7 +117,7 @@ def main(args: Args) -> int:
     base = evaluated(args.base, args.out / "base", args)
     if base is None:
         return 2
-    table = [row("base", None, base, base[1], [], args.window)]
+    table = [row("base", None, base, base[1], [], args.window, args.base)]
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(args).items()}
     config["runs"] = [str(r) for r in args.runs]
     total, done = sum(len(c) for _, _, c in plans), 0
@@ -118,7 +128,7 @@ def main(args: Args) -> int:
             result = evaluated(policy, args.out / run.name / policy.stem, args)
             if result is None:
                 return 2
-            table.append(row(run.name, iteration, result, base[1], rows, args.window))
+            table.append(row(run.name, iteration, result, base[1], rows, args.window, policy))
             write_json_atomic(args.out / "checkpoints.json", {"arguments": config, "rows": table})
     print(f"| run | iteration | training success ({args.window} it.) | training energy [J] | success | "
           "energy / success [J] | of it wheels [J] | paired change [95 % CI] |")  # fmt: skip

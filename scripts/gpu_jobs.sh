@@ -13,6 +13,9 @@
 #   wide: the paired-gain refinement at 4096 worlds (RWORLDS) for the seeds GSEEDS, with evaluations (EVP, EVSTART).
 #     Planned 2026-12-24 (second session), after the bundle: EVSTART=1 RB=170 RW=2.0 GSEEDS=0 bash scripts/gpu_jobs.sh wide,
 #     then GSEEDS="1 2" on the warm machine
+#   validate: a pick among kept policies on validation sets (RUNS, VEPS, SLACK), then it and the start on held-out
+#     sets (EPS, HS). Planned 2026-12-24 (third session) for the 2048-world run of that day, carried to the machine:
+#     RUNS=runs/gpu1224c/7/refine_wide_s0 bash scripts/gpu_jobs.sh validate
 #   props: PPO propellers-only (BUDGET), then it and the hybrid policy HYB on the pyramid (issue 4's ratio)
 #   tallrefine: the paired-gain refinement on a taller single stair (SH, default 0.129 m), with its evaluations.
 #     Next planned (its start failed on 2026-12-24; a CPU-scale run is in docs/results.md), after the bundle:
@@ -342,6 +345,31 @@ wide)  # issue 5(b) with four times the worlds per gradient: the paired-gain ref
             eval_three "$pick" "${name}_s${s}_pick"
         fi
     done
+    ;;
+validate)  # issue 5(b) with a pick made before the held-out sets: every kept policy of the runs RUNS (run folders
+    # carried to the machine) swept on the validation sets, single stair seed 7 and pyramid seed 1 (VEPS first
+    # episodes each, default 256); scripts/select_validated.py takes the lowest mean energy change among those with
+    # no more failures than the start on both (SLACK, default 0); then the start and that pick on the held-out
+    # sets, single stair seed 11 and pyramid seed HS (default 3), EPS first episodes each (default 512), paired
+    start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
+    for tv in single_stair:7 pyramid:1; do
+        timeout ${VT:-300} python scripts/eval_checkpoints.py "$start" ${RUNS:?give RUNS, the run folders} \
+            --terrain "${tv%%:*}" --seed "${tv##*:}" --worlds 256 --episodes "${VEPS:-256}" --device cuda \
+            --out "$OUT/val_${tv%%:*}" > "$OUT/val_${tv%%:*}.log" 2>&1
+        tail -12 "$OUT/val_${tv%%:*}.log"
+    done
+    pick=$(python scripts/select_validated.py "$OUT/val_single_stair" "$OUT/val_pyramid" --slack "${SLACK:-0}" \
+        --json "$OUT/select.json" 2> "$OUT/select.log"); cat "$OUT/select.log"
+    [ -n "$pick" ] || exit 0
+    for c in "start:$start" "pick:$pick"; do
+        for tv in single_stair:11 pyramid:${HS:-3}; do
+            timeout ${ET:-90} python scripts/evaluate.py --controller "${c#*:}" --terrain "${tv%%:*}" --worlds 256 \
+                --episodes "${EPS:-512}" --device cuda --seed "${tv##*:}" --quiet \
+                --out "$OUT/held/${c%%:*}_${tv%%:*}" > "$OUT/held_${c%%:*}_${tv%%:*}.log" 2>&1
+            tail -1 "$OUT/held_${c%%:*}_${tv%%:*}.log"
+        done
+    done
+    for t in single_stair pyramid; do python scripts/paired_change.py "$OUT/held/start_$t" "$OUT/held/pick_$t"; done
     ;;
 props)  # issue 4's ratio under today's randomisation: PPO propellers-only for BUDGET s, then it and the hybrid
     # policy HYB (default the committed start of 2026-12-23) on the pyramid, 256 first episodes each, seed 1

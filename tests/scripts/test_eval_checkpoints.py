@@ -49,6 +49,7 @@ def test_sweep_pairs_against_the_base_and_resumes(tmp_path, capsys):
     table = json.loads((tmp_path / "sweep" / "checkpoints.json").read_text())
     base, same, refined = table["rows"]
     assert base["run"] == "base" and same["iteration"] == 10 and refined["iteration"] == 20
+    assert refined["policy"] == str(run / "checkpoints" / "policy_00020.pt") and base["episodes"] == 2
     # the start evaluated again on the same episodes: the same energies, a change of exactly zero
     assert same["success_energy_j"] == pytest.approx(base["success_energy_j"])
     assert same["pairs"] == 2, "the start reaches the goal in both episodes (1.00 on this stair, docs/results.md)"

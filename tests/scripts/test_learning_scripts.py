@@ -416,6 +416,54 @@ def test_paired_change_hand_example(tmp_path, capsys):
     assert paired_change.main([str(base), str(tmp_path / "missing")]) == 2
 
 
+def _sweep(base_success: float, rows: list[tuple[int, float, float]], episodes: int = 4) -> list[dict]:
+    """An eval_checkpoints.py table: its base row, then (iteration, success rate, change) of run "r"."""
+    table = [{"run": "base", "iteration": None, "policy": "start.pt", "episodes": episodes,
+              "success_rate": base_success, "change": 0.0}]  # fmt: skip
+    table += [{"run": "r", "iteration": i, "policy": f"r/policy_{i:05d}.pt", "episodes": episodes,
+               "success_rate": s, "change": c} for i, s, c in rows]  # fmt: skip
+    return table
+
+
+def test_select_validated_hand_example(tmp_path, capsys):
+    """Two validation sets of 4 episodes. Set A: the start fails none; set B: it fails one. Iteration 10 keeps
+    the start's success on both (mean change -7.5 %); 20 fails one more on A (mean -35 %), 30 one more on B
+    (mean -25 %). Without slack only 10 is eligible; with one episode of slack 20 wins; a tie goes to the later
+    iteration; a NaN change is not eligible."""
+    import math
+
+    import select_validated
+
+    from dbee.paired import select_validated as select
+
+    a = _sweep(1.0, [(10, 1.0, -0.10), (20, 0.75, -0.30), (30, 1.0, -0.20)])
+    b = _sweep(0.75, [(10, 1.0, -0.05), (20, 0.75, -0.40), (30, 0.5, -0.30)])
+    choice, candidates = select([a, b])
+    assert choice["iteration"] == 10 and choice["score"] == pytest.approx(-0.075)
+    assert [c["failures"] for c in candidates] == [[0, 0], [1, 1], [0, 2]]
+    assert [c["eligible"] for c in candidates] == [True, False, False]
+    assert select([a, b], slack=1)[0]["policy"] == "r/policy_00020.pt"
+    tie = _sweep(1.0, [(10, 1.0, -0.2), (20, 1.0, -0.2), (30, 1.0, math.nan)])
+    assert select([tie])[0]["iteration"] == 20
+    assert select([_sweep(1.0, [(10, 0.5, -0.5)])])[0] is None
+    with pytest.raises(ValueError, match="base row"):
+        select([a[1:]])
+    for name, table in (("a", a), ("b", b)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "checkpoints.json").write_text(json.dumps({"rows": table}))
+    argv = [str(tmp_path / "a"), str(tmp_path / "b"), "--json", str(tmp_path / "pick.json")]
+    assert select_validated.main(select_validated.parse(argv)) == 0
+    out = capsys.readouterr()
+    assert out.out.strip() == "r/policy_00010.pt" and "failures [1, 1]" in out.err
+    assert json.loads((tmp_path / "pick.json").read_text())["choice"]["iteration"] == 10
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "checkpoints.json").write_text(json.dumps({"rows": _sweep(1.0, [(10, 0.5, -0.5)])}))
+    assert select_validated.main(select_validated.parse([str(tmp_path / "c")])) == 1
+    assert capsys.readouterr().out == ""
+    assert select_validated.main(select_validated.parse([str(tmp_path / "missing")])) == 2
+    assert select_validated.main(select_validated.parse([str(tmp_path / "a"), "--slack", "-1"])) == 2
+
+
 def test_paired_change_by_thrust_to_weight_quartile():
     """Eight pairs with robots of thrust/weight 0.8 ... 1.5: the weakest two cost 50 % more, the rest 20 % less,
     so the first quartile shows +50 % and the other three -20 %, two pairs each; no robots recorded: no rows."""

@@ -350,7 +350,8 @@ validate)  # issue 5(b) with a pick made before the held-out sets: every kept po
     # carried to the machine) swept on the validation sets, single stair seed 7 and pyramid seed 1 (VEPS first
     # episodes each, default 256); scripts/select_validated.py takes the lowest mean energy change among those with
     # no more failures than the start on both (SLACK, default 0); then the start and that pick on the held-out
-    # sets, single stair seed 11 and pyramid seed HS (default 3), EPS first episodes each (default 512), paired
+    # sets, single stair seeds 11 and 13 and pyramid seed HS (default 3), EPS first episodes each (default 512),
+    # paired
     start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
     for tv in single_stair:7 pyramid:1; do
         timeout ${VT:-300} python scripts/eval_checkpoints.py "$start" ${RUNS:?give RUNS, the run folders} \
@@ -362,14 +363,17 @@ validate)  # issue 5(b) with a pick made before the held-out sets: every kept po
         --json "$OUT/select.json" 2> "$OUT/select.log"); cat "$OUT/select.log"
     [ -n "$pick" ] || exit 0
     for c in "start:$start" "pick:$pick"; do
-        for tv in single_stair:11 pyramid:${HS:-3}; do
+        for tv in single_stair:11 single_stair:13 pyramid:${HS:-3}; do
+            n=${tv%%:*}_s${tv##*:}
             timeout ${ET:-90} python scripts/evaluate.py --controller "${c#*:}" --terrain "${tv%%:*}" --worlds 256 \
                 --episodes "${EPS:-512}" --device cuda --seed "${tv##*:}" --quiet \
-                --out "$OUT/held/${c%%:*}_${tv%%:*}" > "$OUT/held_${c%%:*}_${tv%%:*}.log" 2>&1
-            tail -1 "$OUT/held_${c%%:*}_${tv%%:*}.log"
+                --out "$OUT/held/${c%%:*}_$n" > "$OUT/held_${c%%:*}_$n.log" 2>&1
+            tail -1 "$OUT/held_${c%%:*}_$n.log"
         done
     done
-    for t in single_stair pyramid; do python scripts/paired_change.py "$OUT/held/start_$t" "$OUT/held/pick_$t"; done
+    for n in single_stair_s11 single_stair_s13 pyramid_s${HS:-3}; do
+        python scripts/paired_change.py "$OUT/held/start_$n" "$OUT/held/pick_$n"
+    done
     ;;
 props)  # issue 4's ratio under today's randomisation: PPO propellers-only for BUDGET s, then it and the hybrid
     # policy HYB (default the committed start of 2026-12-23) on the pyramid, 256 first episodes each, seed 1

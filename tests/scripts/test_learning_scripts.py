@@ -464,6 +464,38 @@ def test_select_validated_hand_example(tmp_path, capsys):
     assert select_validated.main(select_validated.parse([str(tmp_path / "a"), "--slack", "-1"])) == 2
 
 
+def test_set_gains_writes_an_ablated_copy(tmp_path, capsys):
+    """The committed paired-gain policy with its airborne tilt and rotor gains set to 1: the copy's airborne row is
+    (kept wheel gain, 1, 1), its contact row untouched, and on an airborne observation its tilt and rotor actions
+    are the refined ones divided by their refined gains; bad input names the flag or the file."""
+    import set_gains
+    import torch
+
+    from dbee.observation import ObservationLayout
+
+    source = REPO / "docs" / "policies" / "h100_2026-12-23" / "refine_paired_s0.pt"
+    out = tmp_path / "air.pt"
+    argv = [str(source), "--airborne", "keep", "1", "1", "--out", str(out)]
+    assert set_gains.main(set_gains.parse(argv)) == 0
+    before, after = torch.jit.load(str(source)), torch.jit.load(str(out))
+    g0, g1 = before.gains.detach(), after.gains.detach()
+    assert torch.equal(g1[0], g0[0]) and g1[1, 0] == g0[1, 0] and torch.equal(g1[1, 1:], torch.ones(2))
+    layout = ObservationLayout("scan6x6")
+    obs = torch.randn(8, layout.size)
+    obs[:, layout.slices()["wheel_contact"]] = 0.0  # both wheels off the ground: the airborne row applies
+    with torch.no_grad():
+        a0, a1 = before(obs), after(obs)
+    assert torch.allclose(a1[:, :2], a0[:, :2])  # the wheels' kept gain
+    assert torch.allclose(a1[:, 2:4], a0[:, 2:4] / g0[1, 1], atol=1e-6)
+    assert torch.allclose(a1[:, 4:], a0[:, 4:] / g0[1, 2], atol=1e-6)
+    assert "wrote" in capsys.readouterr().out
+    assert set_gains.main(set_gains.parse([str(source), "--contact", "1", "--out", str(out)])) == 2
+    assert "--contact: give 3 values" in capsys.readouterr().err
+    plain = REPO / "docs" / "policies" / "h100_2026-12-23" / "ppo_hybrid_00200.pt"
+    assert set_gains.main(set_gains.parse([str(plain), "--airborne", "1", "1", "1", "--out", str(out)])) == 2
+    assert "no (2, columns) 'gains'" in capsys.readouterr().err
+
+
 def test_paired_change_by_thrust_to_weight_quartile():
     """Eight pairs with robots of thrust/weight 0.8 ... 1.5: the weakest two cost 50 % more, the rest 20 % less,
     so the first quartile shows +50 % and the other three -20 %, two pairs each; no robots recorded: no rows."""

@@ -338,6 +338,7 @@ wide)  # issue 5(b) with four times the worlds per gradient: the paired-gain ref
     name=${NAME:-wide}
     for s in ${GSEEDS:-0}; do
         RWORLDS=${RWORLDS:-4096} EXTRA="$PAIRED_RECIPE,--seed,$s${XFLAGS:+,$XFLAGS}" refine_run "$start" "runs/refine_${name}_s$s"
+        [ "${EVAL:-1}" = 0 ] && continue  # EVAL=0: the run's files only (evaluated elsewhere, e.g. on the CPU)
         pick=$(python scripts/pick_checkpoint.py "runs/refine_${name}_s$s" --metric window_return --window 25 \
             --json "$OUT/pick_refine_${name}_s$s.json")
         eval_three "runs/refine_${name}_s$s/policy.pt" "${name}_s$s"

@@ -62,6 +62,30 @@ class Rollout:
             out[name] = {"wheel_steps": int(s.size), "quantiles_rad_s": quantiles, "fraction_above_limit": fraction}
         return {"limit_rad_s": limit, **out}
 
+    def slowest_episodes(self, count: int = 5, last_s: float = 1.0) -> list[dict]:
+        """The ``count`` worlds whose first episode ran longest, longest first: its duration [s], end reason,
+        final goal distance [m], the fraction of its steps with both wheels off the ground, and over its last
+        ``last_s`` seconds the base height [m] (mean), the goal distance [m] (min, max) and the spread of the
+        servo tilt [deg] (standard deviation over both servos): where a slow episode spent its time."""
+        steps = self.active.sum(axis=0)
+        dt = float(self.time[1] - self.time[0]) if self.time.size > 1 else 0.0
+        window = max(int(round(last_s / dt)), 1) if dt > 0 else 1
+        final = self.final_goal_distance()
+        out = []
+        for w in np.argsort(-steps, kind="stable")[:count]:
+            n = int(steps[w])
+            if n == 0:
+                continue
+            last = slice(max(n - window, 0), n)
+            out.append({"world": int(w), "duration_s": round(n * dt, 3), "end_reason": self.end_reason[w],
+                        "final_goal_distance_m": round(float(final[w]), 3),
+                        "airborne_fraction": round(float((~self.wheel_contact[:n, w]).all(axis=1).mean()), 3),
+                        "height_m_last_s": round(float(self.height[last, w].mean()), 3),
+                        "goal_distance_m_last_s": [round(float(self.goal_distance[last, w].min()), 3),
+                                                   round(float(self.goal_distance[last, w].max()), 3)],
+                        "tilt_deg_std_last_s": round(float(np.degrees(self.tilt[last, w]).std()), 1)})  # fmt: skip
+        return out
+
     def thrust_over_weight_fraction(self) -> float:
         """Fraction of active steps with total thrust above the robot's weight."""
         over = (self.thrust > self.weight) & self.active

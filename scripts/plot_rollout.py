@@ -1,7 +1,8 @@
 """Plot a controller's stair traversal (the paper's Fig. sim_run): body-frame v_x and v_z, pitch, thrust
 against body weight, servo tilt, electrical power and distance to the goal over time; report how often
-thrust exceeds the robot's weight, how the episodes ended, how far from the goal each stopped, and how fast the
-wheels spun (encoder speed, off the ground and in contact, against the largest speed reference).
+thrust exceeds the robot's weight, how the episodes ended, how far from the goal each stopped, where the
+slowest episodes spent their time, and how fast the wheels spun (encoder speed, off the ground and in contact,
+against the largest speed reference).
 
     python scripts/plot_rollout.py runs/ppo_hybrid/policy.pt --terrain single_stair --worlds 4 --out runs/rollout
     python scripts/plot_rollout.py decoupled --terrain single_stair --stair-height 0.01 --out runs/rollout_dec
@@ -118,6 +119,7 @@ def main(args: Args) -> int:
         "wheel_power_w_mean": float(rollout.wheel_power[active].mean()),
         "forward_speed_mps_mean": float(rollout.forward_velocity[active].mean()),
         "final_goal_distance_m": [round(float(d), 3) for d in rollout.final_goal_distance()],
+        "slowest_episodes": rollout.slowest_episodes(),  # where the longest episodes spent their time
         # above the largest reference an action can ask for: overshoot of the wheel loop (docs/results.md)
         "wheel_speed": rollout.wheel_speed_statistics(ActionMapping(mode=args.actuation).wheel_scale),
         "weight_n": rollout.weight,

@@ -26,3 +26,24 @@ def test_wheel_speed_statistics_split_by_contact_and_skip_finished_steps():
     assert stats["all"]["quantiles_rad_s"][-1] == 700.0 and stats["all"]["quantiles_rad_s"][0] == 400.0
     assert stats["off_ground"] == {"wheel_steps": 1, "quantiles_rad_s": [700.0] * 4, "fraction_above_limit": 1.0}
     assert stats["in_contact"] == {"wheel_steps": 1, "quantiles_rad_s": [100.0] * 4, "fraction_above_limit": 0.0}
+
+
+def test_slowest_episodes_describe_the_longest_first_episodes():
+    """World 1 runs all 4 steps (0.08 s), airborne in the last 2 of them at 0.5 m, 0.3-0.4 m from the goal;
+    world 0 ends after 1 step, world 2 never starts (no row)."""
+    active = np.array([[True, True, False], [False, True, False], [False, True, False], [False, True, False]])
+    contact = np.ones((4, 3, 2), bool)
+    contact[2:, 1] = False
+    r = make(np.zeros((4, 3, 2)), contact, active)
+    r.height, r.goal_distance = np.zeros((4, 3)), np.zeros((4, 3))  # make() shares one zeros array
+    r.height[:, 1] = [0.1, 0.1, 0.5, 0.5]
+    r.goal_distance[:, 1] = [1.0, 0.6, 0.4, 0.3]
+    r.tilt[2:, 1] = np.radians([[10.0, -10.0], [10.0, -10.0]])
+    r.end_reason[1] = "timeout"
+    slow = r.slowest_episodes(count=5, last_s=0.04)
+    assert [e["world"] for e in slow] == [1, 0]
+    first = slow[0]
+    assert first["duration_s"] == pytest.approx(0.08) and first["end_reason"] == "timeout"
+    assert first["airborne_fraction"] == pytest.approx(0.5) and first["height_m_last_s"] == pytest.approx(0.5)
+    assert first["goal_distance_m_last_s"] == [0.3, 0.4] and first["final_goal_distance_m"] == pytest.approx(0.3)
+    assert first["tilt_deg_std_last_s"] == pytest.approx(10.0)

@@ -39,9 +39,14 @@ def main(args: Args) -> int:
             if len(values) != gains.shape[1]:
                 raise ValueError(f"{flag}: give {gains.shape[1]} values (number or keep), got {len(values)}")
             for column, value in enumerate(values):
-                if value != "keep":
-                    with torch.no_grad():
-                        gains[row, column] = float(value)
+                if value == "keep":
+                    continue
+                try:
+                    number = float(value)
+                except ValueError:
+                    raise ValueError(f"{flag}: {value!r} is neither a number nor keep") from None
+                with torch.no_grad():
+                    gains[row, column] = number
     except (RuntimeError, ValueError, OSError) as error:
         print(f"set_gains.py: error: {error}", file=sys.stderr)
         return 2

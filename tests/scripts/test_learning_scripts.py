@@ -491,6 +491,8 @@ def test_set_gains_writes_an_ablated_copy(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     assert set_gains.main(set_gains.parse([str(source), "--contact", "1", "--out", str(out)])) == 2
     assert "--contact: give 3 values" in capsys.readouterr().err
+    assert set_gains.main(set_gains.parse([str(source), "--airborne", "1", "x", "1", "--out", str(out)])) == 2
+    assert "--airborne: 'x' is neither a number nor keep" in capsys.readouterr().err
     plain = REPO / "docs" / "policies" / "h100_2026-12-23" / "ppo_hybrid_00200.pt"
     assert set_gains.main(set_gains.parse([str(plain), "--airborne", "1", "1", "1", "--out", str(out)])) == 2
     assert "no (2, columns) 'gains'" in capsys.readouterr().err

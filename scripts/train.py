@@ -91,11 +91,12 @@ class Args:
     action_bound_weight: float = ShacConfig().action_bound_weight  # shac/refine: pull of the means into [-1, 1]
     randomization: float = StairTaskConfig().randomization  # [-] domain-randomisation half-width (any algo)
     refine_parameters: str = ShacConfig().refine_parameters  # refine: "policy" (every weight), "gains", "paired_gains"
-    # shac/refine: the differentiable task's spawn jitter [m], yaw jitter [rad] and friction calibration [-]
-    # (DifferentiableTaskConfig's defaults; a field the differentiable task has no use for is refused for ppo)
+    # shac/refine: the differentiable task's spawn jitter [m], yaw jitter [rad], friction calibration [-] and
+    # episode timeout [s] (DifferentiableTaskConfig's defaults; fields PPO has no use for are refused for ppo)
     spawn_jitter: float | None = None
     yaw_jitter: float | None = None
     friction_scale: float | None = None
+    episode_length_s: float | None = None
     # (0.4: the action std the converged 4096-world hybrid PPO run ended with, runs/ppo_hybrid/log.jsonl)
 
 
@@ -148,15 +149,24 @@ def check_ignored_flags(args: Args) -> None:
                          f"single_stair, or leave --stair-height out (the terrain is {terrain_of(args)})")  # fmt: skip
 
 
+DIFFERENTIABLE_FIELDS = {
+    "spawn_jitter": "--spawn-jitter",
+    "yaw_jitter": "--yaw-jitter",
+    "friction_scale": "--friction-scale",
+    "episode_length_s": "--episode-length",
+}
+"""Args fields that only the differentiable task (shac/refine) reads, with their flags."""
+
+
 def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     """The stair task's and the PPO run's configuration from the flags (``--init``: a warm start)."""
     check_ignored_flags(args)
     init = None if args.init is None else policy_file(args.init)
     if args.resume and init is not None:
         raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
-    given = [f for f in ("spawn_jitter", "yaw_jitter", "friction_scale") if getattr(args, f) is not None]
+    given = [f for f in DIFFERENTIABLE_FIELDS if getattr(args, f) is not None]
     if given:
-        flags = " ".join("--" + f.replace("_", "-") for f in given)
+        flags = " ".join(DIFFERENTIABLE_FIELDS[f] for f in given)
         raise ValueError(f"{flags}: settings of the differentiable task (--algo shac or refine), not of PPO's")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, target_term=args.target_term,
@@ -202,7 +212,7 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
         raise ValueError("--gamma is a PPO setting; shac/refine take their discount from ShacConfig")
     if args.asset is not None:
         raise ValueError("--asset is a PPO setting; the differentiable task (shac/refine) simulates the shipped asset")
-    chosen = {f: getattr(args, f) for f in ("spawn_jitter", "yaw_jitter", "friction_scale")}
+    chosen = {f: getattr(args, f) for f in DIFFERENTIABLE_FIELDS}
     diff = DifferentiableTaskConfig(task=task, energy_weight=args.energy_weight,
                                     **{f: v for f, v in chosen.items() if v is not None})  # fmt: skip
 
@@ -354,6 +364,13 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--yaw-jitter", type=float, default=d.yaw_jitter, help="shac/refine: [rad] spawn yaw")
     p.add_argument("--friction-scale", type=float, default=d.friction_scale,
                    help="shac/refine: SemiImplicit's contact friction x this (default 1)")  # fmt: skip
+    p.add_argument(
+        "--episode-length",
+        dest="episode_length_s",
+        type=float,
+        default=d.episode_length_s,
+        help="shac/refine: [s] the differentiable task's episode timeout (default 4; MuJoCo's is 20)",
+    )
     a = vars(p.parse_args(argv))
     return Args(**a)
 

@@ -147,12 +147,16 @@ def test_randomization_and_differentiable_task_flags(tmp_path):
     assert task.randomization == 0.1
     diff, _ = train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--randomization", "0",
                                              "--spawn-jitter", "0.05", "--yaw-jitter", "0.1", "--friction-scale", "2",
-                                             "--out", str(tmp_path)]))  # fmt: skip
+                                             "--episode-length", "20", "--out", str(tmp_path)]))  # fmt: skip
     assert (diff.task.randomization, diff.spawn_jitter, diff.yaw_jitter, diff.friction_scale) == (0.0, 0.05, 0.1, 2.0)
+    assert diff.episode_length_s == 20.0
     default, _ = train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--out", str(tmp_path)]))
     assert (default.task.randomization, default.spawn_jitter, default.friction_scale) == (0.2, 0.0, 1.0)
+    assert default.episode_length_s == 4.0
     with pytest.raises(ValueError, match="--friction-scale: settings of the differentiable task"):
         train.config(train.parse(["--friction-scale", "2", "--out", str(tmp_path)]))
+    with pytest.raises(ValueError, match="--episode-length: settings of the differentiable task"):
+        train.config(train.parse(["--episode-length", "20", "--out", str(tmp_path)]))
     with pytest.raises(ValueError, match="friction_scale"):
         train.shac_config(train.parse(["--algo", "refine", "--init", str(tmp_path), "--friction-scale", "0",
                                        "--out", str(tmp_path)]))  # fmt: skip

@@ -349,14 +349,15 @@ wide)  # issue 5(b) with four times the worlds per gradient: the paired-gain ref
     ;;
 validate)  # issue 5(b) with a pick made before the held-out sets: every kept policy of the runs RUNS (run folders
     # carried to the machine) swept on the validation sets, single stair seed 7 and pyramid seed 1 (VEPS first
-    # episodes each, default 256); scripts/select_validated.py takes the lowest mean energy change among those with
+    # episodes each, default 512: a CPU pick on 256 lost held-out episodes, docs/results.md 2026-12-24, third
+    # session); scripts/select_validated.py takes the lowest mean energy change among those with
     # no more failures than the start on both (SLACK, default 0); then the start and that pick on the held-out
     # sets, single stair seeds 11 and 13 and pyramid seed HS (default 3), EPS first episodes each (default 512),
     # paired
     start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
     for tv in single_stair:7 pyramid:1; do
         timeout ${VT:-300} python scripts/eval_checkpoints.py "$start" ${RUNS:?give RUNS, the run folders} \
-            --terrain "${tv%%:*}" --seed "${tv##*:}" --worlds 256 --episodes "${VEPS:-256}" --device cuda \
+            --terrain "${tv%%:*}" --seed "${tv##*:}" --worlds 256 --episodes "${VEPS:-512}" --device cuda \
             --out "$OUT/val_${tv%%:*}" > "$OUT/val_${tv%%:*}.log" 2>&1
         tail -12 "$OUT/val_${tv%%:*}.log"
     done

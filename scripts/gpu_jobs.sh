@@ -11,11 +11,13 @@
 #     START=docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt RB=170 RW=2.0 EVAL=0 GSEEDS="1 2" bash scripts/gpu_jobs.sh gainrefine
 #     (kept policies every 25 iterations; scripts/eval_checkpoints.py then judges each on MuJoCo)
 #   wide: the paired-gain refinement at 4096 worlds (RWORLDS) for the seeds GSEEDS, with evaluations (EVP, EVSTART).
-#     Planned 2026-12-24 (second session), after the bundle: EVSTART=1 RB=170 RW=2.0 GSEEDS=0 bash scripts/gpu_jobs.sh wide,
-#     then GSEEDS="1 2" on the warm machine
+#     Run 2026-12-24 (third session) at RWORLDS=2048: 4096 do not fit an H200 (docs/results.md). Next planned, on any
+#     card: EVAL=0 RWORLDS=1024 RB=170 RW=2.0 GSEEDS=0 XFLAGS=--gradient-actions,wheels,--action-bound-weight,0 \
+#       NAME=wheelgains bash scripts/gpu_jobs.sh wide     (the wheel gains alone), then validate on the same machine
 #   validate: a pick among kept policies on validation sets (RUNS, VEPS, SLACK), then it and the start on held-out
-#     sets (EPS, HS). Planned 2026-12-24 (third session) for the 2048-world run of that day, carried to the machine:
-#     RUNS=runs/gpu1224c/7/refine_wide_s0 bash scripts/gpu_jobs.sh validate
+#     sets (EPS, HS). Run on the CPU on 2026-12-24 (third session), never on a GPU. RUNS are run folders on the
+#     machine: runs/refine_NAME_sS from a job of the same machine (relative to /tmp/head), or a local run carried with
+#     the call (carry ["runs/..."]) and given by absolute path (R=$PWD before `cd /tmp/head`, then RUNS=$R/runs/...)
 #   props: PPO propellers-only (BUDGET), then it and the hybrid policy HYB on the pyramid (issue 4's ratio)
 #   tallrefine: the paired-gain refinement on a taller single stair (SH, default 0.129 m), with its evaluations.
 #     Next planned (its start failed on 2026-12-24; a CPU-scale run is in docs/results.md), after the bundle:

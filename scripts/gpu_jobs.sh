@@ -67,6 +67,12 @@ pack() {  # everything under $OUT into one archive; keep the top-level logs read
         && mv /tmp/results.tgz "$OUT/results.tgz"
 }
 trap pack EXIT
+# MEMLOG=1: the card's memory in use [MiB], sampled every 20 s into $OUT/mem.log while the job runs (how the
+# 2048-world refinement's 125 GB of 2026-12-24 was read, then by the same loop typed into the call)
+if [ "${MEMLOG:-0}" = 1 ]; then
+    (while sleep 20; do nvidia-smi --query-gpu=memory.used --format=csv,noheader >> "$OUT/mem.log"; done) &
+    memlog=$!; trap 'kill $memlog 2>/dev/null; pack' EXIT
+fi
 # the paired-gain refinement recipe of 2026-12-22 (docs/results.md): progress target, no anchor, learning rate 1e-2,
 # six paired output gains, a kept policy every 25 iterations (train.py flags, commas for spaces)
 PAIRED_RECIPE="--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains,--checkpoint-every,25"

@@ -17,7 +17,8 @@
 #   validate: a pick among kept policies on validation sets (RUNS, VEPS, SLACK), then it and the start on held-out
 #     sets (EPS, HS). Run on the CPU on 2026-12-24 (third session), never on a GPU. RUNS are run folders on the
 #     machine: runs/refine_NAME_sS from a job of the same machine (relative to /tmp/head), or a local run carried with
-#     the call (carry ["runs/..."]) and given by absolute path (R=$PWD before `cd /tmp/head`, then RUNS=$R/runs/...)
+#     the call (carry ["runs/..."]) and given by absolute path (R=$PWD before `cd /tmp/head`, then RUNS=$R/runs/...).
+#     HELD=0 stops at the pick; `held` (PICK) then runs the held-out part in the next call on the warm machine
 #   props: PPO propellers-only (BUDGET), then it and the hybrid policy HYB on the pyramid (issue 4's ratio)
 #   tallrefine: the paired-gain refinement on a taller single stair (SH, default 0.129 m), with its evaluations.
 #     Next planned (its start failed on 2026-12-24; a CPU-scale run is in docs/results.md), after the bundle:
@@ -181,6 +182,22 @@ refine_and_evaluate() {  # [POLICY] refinement of POLICY (default runs/ppo_hybri
     for c in $start runs/refine_hybrid/policy.pt; do
         n=$(basename "$(dirname "$c")"); [ "$n" = checkpoints ] && n=$(basename "$c" .pt)
         eval_stair "$c" "$n"
+    done
+}
+held_out() {  # START PICK: both on the held-out sets, single stair seeds 11 and 13 and pyramid seed HS (default 3), EPS
+    # first episodes each (default 512), then the paired changes
+    local c tv n
+    for c in "start:$1" "pick:$2"; do
+        for tv in single_stair:11 single_stair:13 pyramid:${HS:-3}; do
+            n=${tv%%:*}_s${tv##*:}
+            timeout ${ET:-90} python scripts/evaluate.py --controller "${c#*:}" --terrain "${tv%%:*}" --worlds 256 \
+                --episodes "${EPS:-512}" --device cuda --seed "${tv##*:}" --quiet \
+                --out "$OUT/held/${c%%:*}_$n" > "$OUT/held_${c%%:*}_$n.log" 2>&1
+            tail -1 "$OUT/held_${c%%:*}_$n.log"
+        done
+    done
+    for n in single_stair_s11 single_stair_s13 pyramid_s${HS:-3}; do
+        python scripts/paired_change.py "$OUT/held/start_$n" "$OUT/held/pick_$n"
     done
 }
 case "$job" in
@@ -359,31 +376,27 @@ validate)  # issue 5(b) with a pick made before the held-out sets: every kept po
     # carried to the machine) swept on the validation sets, single stair seed 7 and pyramid seed 1 (VEPS first
     # episodes each, default 512: a CPU pick on 256 lost held-out episodes, docs/results.md 2026-12-24, third
     # session); scripts/select_validated.py takes the lowest mean energy change among those with
-    # no more failures than the start on both (SLACK, default 0); then the start and that pick on the held-out
+    # no more failures than the start on both (SLACK, default 0; VEVERY=k: every k-th kept policy, and each run's
+    # last); then the start and that pick on the held-out
     # sets, single stair seeds 11 and 13 and pyramid seed HS (default 3), EPS first episodes each (default 512),
     # paired
     start=${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}
     for tv in single_stair:7 pyramid:1; do
         timeout ${VT:-300} python scripts/eval_checkpoints.py "$start" ${RUNS:?give RUNS, the run folders} \
-            --terrain "${tv%%:*}" --seed "${tv##*:}" --worlds 256 --episodes "${VEPS:-512}" --device cuda \
-            --out "$OUT/val_${tv%%:*}" > "$OUT/val_${tv%%:*}.log" 2>&1
+            --terrain "${tv%%:*}" --seed "${tv##*:}" --worlds 256 --episodes "${VEPS:-512}" --every "${VEVERY:-1}" \
+            --device cuda             --out "$OUT/val_${tv%%:*}" > "$OUT/val_${tv%%:*}.log" 2>&1
         tail -12 "$OUT/val_${tv%%:*}.log"
     done
     pick=$(python scripts/select_validated.py "$OUT/val_single_stair" "$OUT/val_pyramid" --slack "${SLACK:-0}" \
         --json "$OUT/select.json" 2> "$OUT/select.log"); cat "$OUT/select.log"
     [ -n "$pick" ] || exit 0
-    for c in "start:$start" "pick:$pick"; do
-        for tv in single_stair:11 single_stair:13 pyramid:${HS:-3}; do
-            n=${tv%%:*}_s${tv##*:}
-            timeout ${ET:-90} python scripts/evaluate.py --controller "${c#*:}" --terrain "${tv%%:*}" --worlds 256 \
-                --episodes "${EPS:-512}" --device cuda --seed "${tv##*:}" --quiet \
-                --out "$OUT/held/${c%%:*}_$n" > "$OUT/held_${c%%:*}_$n.log" 2>&1
-            tail -1 "$OUT/held_${c%%:*}_$n.log"
-        done
-    done
-    for n in single_stair_s11 single_stair_s13 pyramid_s${HS:-3}; do
-        python scripts/paired_change.py "$OUT/held/start_$n" "$OUT/held/pick_$n"
-    done
+    # HELD=0: stop at the pick (a sweep of ~10 policies on 512 episodes fills most of a call); then, on the warm
+    # machine, PICK=<the printed path> bash scripts/gpu_jobs.sh held
+    [ "${HELD:-1}" = 0 ] && { echo "validate: pick $pick"; exit 0; }
+    held_out "$start" "$pick"
+    ;;
+held)  # validate's held-out part for a pick made in an earlier call (PICK, a path on the machine; START as there)
+    held_out "${START:-docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt}" "${PICK:?give PICK, the policy validate picked}"
     ;;
 props)  # issue 4's ratio under today's randomisation: PPO propellers-only for BUDGET s, then it and the hybrid
     # policy HYB (default the committed start of 2026-12-23) on the pyramid, 256 first episodes each, seed 1

@@ -91,6 +91,7 @@ class Args:
     action_bound_weight: float = ShacConfig().action_bound_weight  # shac/refine: pull of the means into [-1, 1]
     randomization: float = StairTaskConfig().randomization  # [-] domain-randomisation half-width (any algo)
     refine_parameters: str = ShacConfig().refine_parameters  # refine: "policy" (every weight), "gains", "paired_gains"
+    gain_bounds: tuple[float, float] | None = ShacConfig().gain_bounds  # refine, gains: [-] the box they stay in
     # shac/refine: the differentiable task's spawn jitter [m], yaw jitter [rad], friction calibration [-] and
     # episode timeout [s] (DifferentiableTaskConfig's defaults; fields PPO has no use for are refused for ppo)
     spawn_jitter: float | None = None
@@ -168,6 +169,8 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     if given:
         flags = " ".join(DIFFERENTIABLE_FIELDS[f] for f in given)
         raise ValueError(f"{flags}: settings of the differentiable task (--algo shac or refine), not of PPO's")
+    if args.gain_bounds is not None:
+        raise ValueError("--gain-bounds bounds a gain refinement's gains (--algo refine), not a PPO run's")
     task = StairTaskConfig(world_count=args.worlds, device=args.device, actuation=args.actuation,
                            terrain=terrain_of(args), observation=args.observation, target_term=args.target_term,
                            saturate_observation=args.saturate_observation,
@@ -225,6 +228,7 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
                       init_std=pick(args.init_std, 0.3, 0.05),
                       gradient_actions=gradient_action_indices(args.gradient_actions),
                       refine_parameters=args.refine_parameters,
+                      gain_bounds=None if args.gain_bounds is None else tuple(args.gain_bounds),
                       action_bound_weight=args.action_bound_weight)  # fmt: skip
     neutral = () if init is None else init_neutral_actions(init, args.actuation)
     return diff, ShacTrainConfig(shac=shac, seed=args.seed, iterations=args.iterations,
@@ -358,6 +362,9 @@ def parse(argv: list[str] | None = None) -> Args:
                    help="refine: policy = every weight; gains = the policy frozen, per-action output gains with a "
                    "wheel on the ground and with both off it (dbee.learning.gains); paired_gains = left and right "
                    "share them")  # fmt: skip
+    p.add_argument("--gain-bounds", nargs=2, type=float, default=d.gain_bounds, metavar=("LOW", "HIGH"),
+                   help="refine with --refine-parameters gains or paired_gains: [-] keep every gain in [LOW, HIGH] "
+                   "(projected after each step; default unbounded)")  # fmt: skip
     p.add_argument("--randomization", type=float, default=d.randomization,
                    help="[-] randomisation half-width: mass, inertia, friction, thrust, servo speed")  # fmt: skip
     p.add_argument("--spawn-jitter", type=float, default=d.spawn_jitter, help="shac/refine: [m] spawn offset")

@@ -82,6 +82,11 @@ class ShacConfig:
     # output gains, one set with a wheel on the ground and one with both off it (dbee.learning.gains);
     # "paired_gains" the same with left and right sharing a gain (six)
     refine_parameters: str = "policy"
+    # (low, high) [-]: gain refinement projected into this box after every step, a trust region around the trained
+    # policy (gain 1) for a model that agrees with the judging one only near it; None: unbounded. The gradient
+    # took the airborne wheel gain to 0.24 where MuJoCo's robots lose episodes, and a hand factor of 0.5 kept them
+    # (docs/results.md, 2026-12-24, third session): (0.5, 2.0) is a factor of two either way
+    gain_bounds: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -93,6 +98,14 @@ class ShacConfig:
         if self.refine_parameters not in REFINE_PARAMETERS:
             raise ValueError(f"ShacConfig.refine_parameters = {self.refine_parameters!r}: choose one of "
                              f"{', '.join(REFINE_PARAMETERS)}")  # fmt: skip
+        if self.gain_bounds is not None:
+            if self.refine_parameters == "policy":
+                raise ValueError("ShacConfig.gain_bounds bound output gains: give refine_parameters gains or "
+                                 "paired_gains too")  # fmt: skip
+            low, high = self.gain_bounds
+            if not (math.isfinite(low) and math.isfinite(high) and 0.0 <= low <= 1.0 <= high):
+                raise ValueError(f"ShacConfig.gain_bounds = {self.gain_bounds}: give 0 <= low <= 1 <= high (the "
+                                 "gains start at 1)")  # fmt: skip
         if self.gradient_actions is not None and (
             not self.gradient_actions or any(not 0 <= i < 6 for i in self.gradient_actions)
         ):
@@ -358,6 +371,9 @@ class ShacLearner:
                                                         if p.grad is not None]))
                 )  # fmt: skip
                 self.actor_optim.step()
+                if cfg.gain_bounds is not None:  # projected gradient: the step, then back into the box
+                    with torch.no_grad():
+                        self.actor.gains.clamp_(*cfg.gain_bounds)
             else:
                 self.skipped += 1
                 row["grad/norm_after_clip"] = 0.0

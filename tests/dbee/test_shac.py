@@ -233,3 +233,31 @@ def test_gain_refinement_trains_twelve_gains_only(tmp_path):
     env.reset()
     row = paired.iteration(env)
     assert row["gains/airborne_0"] == row["gains/airborne_1"] != 1.0 and row["gains/airborne_2"] == 1.0
+
+
+def test_gain_bounds_project_the_gains(tmp_path):
+    """gain_bounds: after each step the gains are clamped into the box. A learning rate of 10 moves the toy's
+    action-0 gains far past it in one step (Adam's first step is lr * sign(gradient)); the bounded run ends on the
+    box's edge, the unbounded one outside it. Bounds that exclude the start (1) or bound a full-policy
+    refinement are refused."""
+    torch.manual_seed(0)
+    path = tmp_path / "policy.pt"
+    torch.jit.script(_ExportedPolicy()).save(str(path))
+    cfg = ShacConfig(horizon=4, critic_hidden=(8,), refine_parameters="gains", action_bound_weight=0.0,
+                     critic_warmup=0, actor_learning_rate=10.0)  # fmt: skip
+    env = PointMass()
+    moved = {}
+    for bounds in (None, (0.5, 2.0)):
+        torch.manual_seed(1)
+        learner = ShacLearner(replace(cfg, gain_bounds=bounds), 3, 6, env.torch_device, path, contact=(0, 1))
+        env.reset()
+        learner.iteration(env)
+        moved[bounds] = learner.actor.gains.detach()[:, 0]
+    assert bool(((moved[None] < 0.5) | (moved[None] > 2.0)).any())  # the step leaves the box unbounded
+    assert bool(((moved[(0.5, 2.0)] == 0.5) | (moved[(0.5, 2.0)] == 2.0)).any())  # and ends on its edge bounded
+    assert bool(((moved[(0.5, 2.0)] >= 0.5) & (moved[(0.5, 2.0)] <= 2.0)).all())
+    for bad in ((1.2, 2.0), (0.5, 0.9), (math.nan, 2.0)):
+        with pytest.raises(ValueError, match="gain_bounds"):
+            ShacConfig(refine_parameters="gains", gain_bounds=bad)
+    with pytest.raises(ValueError, match="gain_bounds"):
+        ShacConfig(gain_bounds=(0.5, 2.0))

@@ -237,6 +237,16 @@ def test_gradient_actions_flag(tmp_path):
         train.shac_config(train.parse(["--algo", "shac", "--gradient-actions", "propellers", "--out", str(tmp_path)]))
 
 
+def test_gain_bounds_flag(tmp_path):
+    """``--gain-bounds LOW HIGH`` reaches ShacConfig as a tuple; PPO refuses it (it has no gains to bound)."""
+    start = str(REPO / "docs" / "policies" / "h100_2026-12-23" / "ppo_hybrid_00200.pt")
+    flags = ["--algo", "refine", "--init", start, "--refine-parameters", "paired_gains", "--gain-bounds", "0.5", "2"]
+    _, cfg = train.shac_config(train.parse([*flags, "--out", str(tmp_path)]))
+    assert cfg.shac.gain_bounds == (0.5, 2.0)
+    with pytest.raises(ValueError, match="--gain-bounds"):
+        train.config(train.parse(["--algo", "ppo", "--gain-bounds", "0.5", "2", "--out", str(tmp_path)]))
+
+
 def test_shac_refine_and_compare(tmp_path):
     """train.py --algo shac, then refine from its policy and resume it, then compare.py over both (the shac run
     reused from its summary, refine trained in a subprocess, every policy evaluated on the MuJoCo task)."""

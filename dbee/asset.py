@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade
 
+from dbee.atomic import write_text_atomic
 from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE, RotorChoice, WheelPowerModel
 from dbee.description import RobotDescription
 
@@ -675,9 +676,7 @@ def write_override(base_path: str | Path, edits: dict[str, str], out_path: str |
     written.TransferContent(layer)  # a copy no stage composes, so the relative path is not resolved here
     written.subLayerPaths[0] = os.path.relpath(base_path, out_path.parent)
     text = written.ExportToString()
-    tmp = out_path.with_suffix(out_path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(out_path)
+    write_text_atomic(out_path, text)
     return open_stage(out_path)
 
 

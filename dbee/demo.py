@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from dbee.actuation import rotor_speed_for_pwm
+from dbee.atomic import replaced_atomically, write_text_atomic
 from dbee.sim import SimConfig, Simulator, read_base
 
 SCENARIOS = ("drive", "turn", "tilt", "hover")
@@ -103,14 +103,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         "worlds": last,
         "wall_time_s": round(time.time() - started, 2),
     }
-    _write_atomic(cfg.out / "demo.json", json.dumps(report, indent=2))
+    write_text_atomic(cfg.out / "demo.json", json.dumps(report, indent=2))
     return report
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def plot_demo(data: dict, path: Path) -> None:
@@ -140,7 +134,6 @@ def plot_demo(data: dict, path: Path) -> None:
     axes[0, 0].legend(loc="upper left")
     fig.suptitle("DoubleBee in four Newton worlds: drive, turn, servo sweep, take-off and hover")
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with replaced_atomically(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -22,6 +21,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 import torch
 
+from dbee.atomic import replaced_atomically, write_text_atomic
 from dbee.baseline import PRESETS, DecoupledController
 from dbee.kernels.reward import END_REASONS
 from dbee.observation import ObservationLayout
@@ -425,10 +425,7 @@ def _json_safe(value):
 
 def write_json_atomic(path: Path, data: dict) -> None:
     """``data`` as indented JSON at ``path`` via a temporary file and ``os.replace`` (NaN/inf become null)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(data), indent=2) + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(_json_safe(data), indent=2) + "\n")
 
 
 def plot_summary(summary: dict, path: Path, title: str = "") -> None:
@@ -462,7 +459,5 @@ def plot_summary(summary: dict, path: Path, title: str = "") -> None:
         + f"success {100.0 * (summary['success_rate'] or 0.0):.0f} %, mean per episode: energy "
         + f"{summary['energy_j_mean'] or 0.0:.0f} J, power {summary['power_w_mean'] or 0.0:.1f} W"
     )
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    figure.savefig(tmp, format="png", dpi=100)
-    os.replace(tmp, path)
+    with replaced_atomically(path) as tmp:
+        figure.savefig(tmp, format="png", dpi=100)

@@ -25,13 +25,13 @@ import numpy as np
 import torch
 
 from dbee.actuation import ActionMapping
+from dbee.atomic import replaced_atomically, save_torchscript_atomic, write_text_atomic
 from dbee.deploy.contract import (
     ONNX_INPUT,
     ONNX_OPSET,
     ONNX_OUTPUT,
     PolicyContract,
     SensingConfig,
-    atomic_write_text,
     config_hash,
     file_sha256,
     to_jsonable,
@@ -96,28 +96,25 @@ def export_onnx(actor, path: Path) -> None:
     import onnx
 
     module = actor.as_onnx(verbose=False).to("cpu").eval()
-    tmp = path.with_name(path.stem + ".tmp.onnx")
     quiet = logging.getLogger("torch.onnx")
     level = quiet.level
     quiet.setLevel(logging.ERROR)  # the exporter logs every torchvision op it cannot find
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)  # torch's own deprecations inside torch.export
-            torch.onnx.export(module, module.get_dummy_inputs(), str(tmp), input_names=[ONNX_INPUT],
-                              output_names=[ONNX_OUTPUT], opset_version=ONNX_OPSET, dynamo=True,
-                              external_data=False, dynamic_shapes=({0: torch.export.Dim("batch")},),
-                              verbose=False)  # fmt: skip
-    finally:
-        quiet.setLevel(level)
-    onnx.checker.check_model(onnx.load(str(tmp)))
-    os.replace(tmp, path)
+    with replaced_atomically(path) as tmp:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", FutureWarning)  # torch's own deprecations inside torch.export
+                torch.onnx.export(module, module.get_dummy_inputs(), str(tmp), input_names=[ONNX_INPUT],
+                                  output_names=[ONNX_OUTPUT], opset_version=ONNX_OPSET, dynamo=True,
+                                  external_data=False, dynamic_shapes=({0: torch.export.Dim("batch")},),
+                                  verbose=False)  # fmt: skip
+        finally:
+            quiet.setLevel(level)
+        onnx.checker.check_model(onnx.load(str(tmp)))
 
 
 def export_torchscript(actor, path: Path) -> None:
     scripted = torch.jit.script(actor.as_jit().to("cpu").eval())
-    tmp = path.with_name(path.stem + ".tmp.pt")
-    scripted.save(str(tmp))
-    os.replace(tmp, path)
+    save_torchscript_atomic(scripted, path)
 
 
 def random_observations(actor, count: int, seed: int) -> np.ndarray:
@@ -248,7 +245,7 @@ def export_policy(checkpoint: str | Path, out: str | Path, cfg: ExportConfig = E
         )  # fmt: skip
         for name in ("policy.onnx", "policy.pt"):
             os.replace(work / name, out / name)
-        atomic_write_text(out / "policy.json", _dumps(contract.to_dict()))
+        write_text_atomic(out / "policy.json", _dumps(contract.to_dict()))
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return contract.to_dict()

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 import warp as wp
 
 from dbee.actuation import rotor_speed_for_pwm
+from dbee.atomic import write_text_atomic
 from dbee.provenance import git_commit, gpu_memory_mib
 from dbee.sim import SOLVERS, SimConfig, Simulator
 
@@ -204,9 +204,7 @@ def main(args: Args) -> dict:
     def save() -> None:
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
-            tmp = args.json.with_name(args.json.name + ".tmp")
-            tmp.write_text(json.dumps(result, indent=2))
-            os.replace(tmp, args.json)
+            write_text_atomic(args.json, json.dumps(result, indent=2))
 
     graphs = args.graph if device.is_cuda else (False,)
     for solver in args.solvers:

@@ -25,7 +25,6 @@ import functools
 import gc
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ import torch
 import warp as wp
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
+from dbee.atomic import write_text_atomic
 from dbee.provenance import gpu_memory_mib, record
 from dbee.sim import SimConfig, Simulator
 
@@ -179,10 +179,8 @@ def main(args: Args) -> list[dict]:
               f"{r['world_control_steps_per_s']:.4g} | {vs} | {mem} |")  # fmt: skip
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_suffix(".tmp")
         config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
-        tmp.write_text(json.dumps({**head, "config": config, "rows": rows}, indent=2))
-        os.replace(tmp, args.json)
+        write_text_atomic(args.json, json.dumps({**head, "config": config, "rows": rows}, indent=2))
     return rows
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dbee.asset import author_asset, load_robot_params
+from dbee.atomic import replaced_atomically
 from dbee.calibration import data_dir, select_rotor, wheel_power_model
 from dbee.description import RobotDescription
 
@@ -30,9 +31,8 @@ def main(args: Args) -> dict:
     w = description.wheel
     wheel_power = wheel_power_model(w.idle_power.value, w.no_load_power.value, w.no_load_rpm.value)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.stem + ".tmp.usda")
-    author_asset(tmp, description, choice, wheel_power)
-    tmp.replace(args.out)
+    with replaced_atomically(args.out) as tmp:
+        author_asset(tmp, description, choice, wheel_power)
     from dbee.asset import open_stage
 
     params = load_robot_params(open_stage(args.out))

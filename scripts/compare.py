@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dbee.atomic import replaced_atomically, write_text_atomic
+
 ALGOS = ("ppo", "shac", "refine")
 SCRIPTS = Path(__file__).resolve().parent
 
@@ -180,10 +182,9 @@ def plot(runs: dict[str, list[list[dict]]], path: Path) -> None:
             ax.legend()
     fig.suptitle("PPO vs SHAC vs refinement (one line per seed)")
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with replaced_atomically(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(path)
 
 
 def main(args: Args) -> int:
@@ -223,9 +224,7 @@ def main(args: Args) -> int:
             print(f"{algo} seed {seed}: {row.get('training')} -> {row.get('evaluation')}", flush=True)
     result = {"args": {**asdict(args), "out": str(out), "init": None if args.init is None else str(args.init)},
               "init_evaluation": init_eval, "runs": rows, "summary": aggregate(rows)}  # fmt: skip
-    tmp = out / "compare.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2, default=str))
-    tmp.replace(out / "compare.json")
+    write_text_atomic(out / "compare.json", json.dumps(result, indent=2, default=str))
     try:
         plot(curves, out / "compare.png")
     except ImportError as error:  # a bare GPU machine may lack matplotlib: plot later with --algos reused

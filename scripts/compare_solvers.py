@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 import warp as wp
 
 from dbee.actuation import rotor_speed_for_pwm
+from dbee.atomic import write_text_atomic
 from dbee.sim import SimConfig, Simulator, read_base
 
 FORWARD = (
@@ -143,9 +143,7 @@ def main(args: Args) -> dict:
             results["gradient"].append(row)
             print(json.dumps(row), flush=True)
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.json.with_name(args.json.name + ".tmp")
-    tmp.write_text(json.dumps(results, indent=2))
-    os.replace(tmp, args.json)
+    write_text_atomic(args.json, json.dumps(results, indent=2))
     return results
 
 

@@ -22,7 +22,8 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from dbee.deploy.contract import PolicyContract, atomic_write_text, to_jsonable
+from dbee.atomic import write_text_atomic
+from dbee.deploy.contract import PolicyContract, to_jsonable
 from dbee.deploy.link import MonotonicClock
 from dbee.deploy.policy import load_controller
 from dbee.deploy.runtime import Runtime, RuntimeConfig
@@ -79,7 +80,7 @@ def main(args: Args) -> int:
         print(f"failsafe: {summary.failsafe} at cycle {summary.failsafe_cycle} (t = {summary.failsafe_t_s:.3f} s)")
     print(f"messages: {summary.counts}")
     args.log_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(args.log_dir / "summary.json", json.dumps(to_jsonable(asdict(summary)), indent=2) + "\n")
+    write_text_atomic(args.log_dir / "summary.json", json.dumps(to_jsonable(asdict(summary)), indent=2) + "\n")
     return 0
 
 

@@ -21,8 +21,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from dbee.atomic import write_text_atomic
 from dbee.deploy import metrics
-from dbee.deploy.contract import PolicyContract, atomic_write_text, to_jsonable
+from dbee.deploy.contract import PolicyContract, to_jsonable
 from dbee.deploy.hil import TrialConfig, run_trial
 from dbee.deploy.policy import DecoupledPolicy, OnnxPolicy
 from dbee.deploy.terrain_map import TerrainSpec
@@ -89,7 +90,7 @@ def main(args: Args) -> int:
         summary["power_reduction_vs_decouple_1_pct"] = 100.0 * (
             1 - ok["rl"]["power_w_mean"] / ok["decouple_1"]["power_w_mean"]
         )
-    atomic_write_text(args.out / "summary.json", json.dumps(to_jsonable(summary), indent=2) + "\n")
+    write_text_atomic(args.out / "summary.json", json.dumps(to_jsonable(summary), indent=2) + "\n")
     print(f"wrote {args.out / 'summary.json'} and {args.out / 'comparison.png'}")
     return 0
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,8 @@ from pathlib import Path
 import evaluate
 import train
 import warp as wp
+
+from dbee.atomic import replaced_atomically, write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -57,10 +58,9 @@ def plot_training(log_path: Path, path: Path) -> None:
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with replaced_atomically(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def main(args: Args) -> int:
@@ -113,9 +113,7 @@ def main(args: Args) -> int:
         "`python scripts/main.py --device cuda --worlds 4096 --iterations 400 --eval-worlds 256 "
         "--eval-episodes 1024`.",
     ]
-    tmp = out / "report.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, out / "report.md")
+    write_text_atomic(out / "report.md", "\n".join(lines) + "\n")
     print(f"report: {out / 'report.md'}")
     return 0
 

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dbee.atomic import replaced_atomically, write_text_atomic
+
 COLORS = {"hybrid": "tab:green", "propellers_only": "tab:red", "wheels_only": "tab:blue"}
 
 
@@ -93,16 +95,13 @@ def main(args: Args) -> int:
     fig.tight_layout()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with replaced_atomically(out) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(out)
     table = {"runs": [str(r) for r in args.runs], "tail_iterations": args.tail, "modes": summarize(runs, args.tail),
              "baseline": None if baseline is None else {k: baseline.get(k) for k in
                                                         ("success_rate", "energy_j_mean", "episodes")}}  # fmt: skip
-    tmp_json = out.with_name("ablation.json.tmp")
-    tmp_json.write_text(json.dumps(table, indent=2))
-    tmp_json.replace(out.with_name("ablation.json"))
+    write_text_atomic(out.with_name("ablation.json"), json.dumps(table, indent=2))
     for mode, stats in table["modes"].items():
         ratio = stats["energy_ratio_to_hybrid"]
         print(f"{mode:16s} success {stats['success_rate']} energy {stats['energy_j']} ratio {ratio}")

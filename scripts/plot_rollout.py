@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections import Counter
 from dataclasses import asdict, dataclass
@@ -28,6 +27,7 @@ import warp as wp
 from dbee.tasks.stair import TERRAINS, StairTask, StairTaskConfig
 
 from dbee.actuation import ACTUATION_MODES, ActionMapping
+from dbee.atomic import replaced_atomically, write_text_atomic
 from dbee.evaluation import PolicyLoadError, make_controller
 from dbee.provenance import record as provenance
 from dbee.rollout import Rollout, record
@@ -76,10 +76,9 @@ def plot(rollout: Rollout, path: Path, title: str) -> None:
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with replaced_atomically(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def main(args: Args) -> int:
@@ -129,9 +128,7 @@ def main(args: Args) -> int:
     plot(rollout, out / "rollout.png", title)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
     report = {**provenance(task.device), "args": config, "controller": description, "task": cfg.to_dict(), **stats}
-    tmp = out / "rollout.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2))
-    os.replace(tmp, out / "rollout.json")
+    write_text_atomic(out / "rollout.json", json.dumps(report, indent=2))
     print(json.dumps(stats))
     return 0
 

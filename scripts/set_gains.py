@@ -17,6 +17,8 @@ from pathlib import Path
 
 import torch
 
+from dbee.atomic import save_torchscript_atomic
+
 
 @dataclass(frozen=True)
 class Args:
@@ -51,9 +53,7 @@ def main(args: Args) -> int:
         print(f"set_gains.py: error: {error}", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    policy.save(str(tmp))
-    tmp.replace(args.out)
+    save_torchscript_atomic(policy, args.out)
     print(f"set_gains.py: gains (contact; airborne) {before.tolist()} -> {gains.detach().tolist()}; wrote {args.out}")
     return 0
 

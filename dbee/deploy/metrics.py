@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dbee.atomic import replaced_atomically
 from dbee.deploy import frames
 from dbee.deploy.cyclelog import CYCLE_ARRAY_ID
 from dbee.deploy.link import mavutil
@@ -232,8 +233,7 @@ def plot_comparison(series: dict[str, Series], metrics: dict[str, dict], path: s
     axes[0].legend(loc="best", fontsize=8)
     fig.tight_layout()
     path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=120)
+    with replaced_atomically(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    tmp.replace(path)
     return path

@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -25,6 +23,7 @@ from pathlib import Path
 
 import torch
 
+from dbee.atomic import copy_atomic, save_torchscript_atomic, torch_save_atomic, write_text_atomic
 from dbee.learning import distributed
 from dbee.provenance import record
 
@@ -127,25 +126,10 @@ class TrainingDivergedError(RuntimeError):
     """Losses or parameters went non-finite; the last good checkpoint is kept."""
 
 
-def _atomic_torch_save(obj, path: Path) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def export_jit(alg, path: Path) -> None:
     """The deterministic policy (normaliser + MLP + mean action) as TorchScript, on the CPU."""
     model = alg.get_policy().as_jit().to("cpu").eval()
-    scripted = torch.jit.script(model)
-    tmp = path.with_suffix(".tmp.pt")
-    scripted.save(str(tmp))
-    os.replace(tmp, path)
+    save_torchscript_atomic(torch.jit.script(model), path)
 
 
 def keep_policy(out: Path, iteration: int) -> Path:
@@ -154,9 +138,7 @@ def keep_policy(out: Path, iteration: int) -> Path:
     checkpointed policy stays evaluable with ``scripts/evaluate.py --controller``."""
     kept = out / "checkpoints" / f"policy_{iteration:05d}.pt"
     kept.parent.mkdir(exist_ok=True)
-    tmp = kept.with_suffix(".tmp.pt")
-    shutil.copyfile(out / "policy.pt", tmp)
-    os.replace(tmp, kept)
+    copy_atomic(out / "policy.pt", kept)
     return kept
 
 
@@ -273,7 +255,7 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
                                      "worlds_per_rank": env.num_envs}  # fmt: skip
     head = {**record(world_device), "config": run_config}
     if main:
-        _atomic_write(out / "config.json", json.dumps(head, indent=2))
+        write_text_atomic(out / "config.json", json.dumps(head, indent=2))
     writer = None
     if cfg.tensorboard and main:
         from torch.utils.tensorboard import SummaryWriter
@@ -362,7 +344,7 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         if main and (finished_all or over_budget or (it + 1) % cfg.checkpoint_every == 0):
             # Each rank's task has its own curriculum; only a single process's is carried over a resume.
             curriculum = env.curriculum_state() if hasattr(env, "curriculum_state") and not ctx.is_distributed else None
-            _atomic_torch_save({"alg": alg.save(), "iteration": it + 1, "env_steps": env_steps,
+            torch_save_atomic({"alg": alg.save(), "iteration": it + 1, "env_steps": env_steps,
                                 "wall_s": wall_before + time.perf_counter() - started, "config": run_config,
                                 "curriculum": curriculum}, checkpoint)  # fmt: skip
             export_jit(alg, out / "policy.pt")
@@ -375,7 +357,7 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
     summary = {**head, "status": status, "iterations_done": it + 1 if status != "diverged" else it,
                "env_steps": env_steps, "wall_s": wall_before + time.perf_counter() - started, "last": last}  # fmt: skip
     if main:
-        _atomic_write(out / "summary.json", json.dumps(summary, indent=2))
+        write_text_atomic(out / "summary.json", json.dumps(summary, indent=2))
     if status == "diverged":
         raise TrainingDivergedError(f"training diverged at iteration {it}; see {log_path}")
     return summary

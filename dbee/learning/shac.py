@@ -35,11 +35,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from dbee.atomic import save_torchscript_atomic, torch_save_atomic, write_text_atomic
 from dbee.learning.gains import PAIRED, ContactGains
 from dbee.learning.ppo import (
     TrainingDivergedError,
-    _atomic_torch_save,
-    _atomic_write,
     check_neutral_actions,
     keep_policy,
     zero_outputs,
@@ -436,9 +435,7 @@ class ShacLearner:
             scripted = torch.jit.load(buffer, map_location="cpu").eval()
         else:
             scripted = torch.jit.script(copy.deepcopy(self.actor).to("cpu").eval())
-        tmp = path.with_suffix(".tmp.pt")
-        scripted.save(str(tmp))
-        tmp.replace(path)
+        save_torchscript_atomic(scripted, path)
 
 
 def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = True) -> dict:
@@ -461,7 +458,7 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
         env_steps, wall_before = saved["env_steps"], saved["wall_s"]
     algo = "refine" if cfg.init is not None else "shac"
     head = {**record(getattr(env, "device", None)), "config": {**cfg.to_dict(), "algo": algo, "task": task_config}}
-    _atomic_write(out / "config.json", json.dumps(head, indent=2))
+    write_text_atomic(out / "config.json", json.dumps(head, indent=2))
     log_path = out / "log.jsonl"
     env.reset()
     started = time.perf_counter()
@@ -498,7 +495,7 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
         done = it + 1 >= cfg.iterations
         over = time.perf_counter() - started + it_time > cfg.time_budget_s
         if done or over or (it + 1) % cfg.checkpoint_every == 0:
-            _atomic_torch_save({"learner": learner.state_dict(), "env_steps": env_steps,
+            torch_save_atomic({"learner": learner.state_dict(), "env_steps": env_steps,
                                 "wall_s": wall_before + time.perf_counter() - started, "config": head["config"]},
                                checkpoint)  # fmt: skip
             learner.export(out / "policy.pt")
@@ -512,7 +509,7 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
     if drop is not None:
         summary["warnings"] = [drop]
         print(f"{algo}: warning: {drop}", flush=True)
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=2))
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2))
     if status == "diverged":
         raise TrainingDivergedError(f"{algo} diverged at iteration {learner.iterations_done}; see {log_path}")
     return summary

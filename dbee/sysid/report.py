@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
+from dbee.atomic import replaced_atomically
 from dbee.sysid.bench import PACKS, SCREENED, BenchAnalysis
 from dbee.sysid.identify import Identification
 
@@ -33,15 +33,13 @@ KERNEL_TERM = (
 
 def write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` atomically (temporary file beside it, then os.replace)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    with replaced_atomically(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
 
 
 def write_figure(path: Path, figure: Figure) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    figure.savefig(tmp, format="png", dpi=110)
-    os.replace(tmp, path)
+    with replaced_atomically(path) as tmp:
+        figure.savefig(tmp, format="png", dpi=110)
 
 
 def _outputs(analysis: BenchAnalysis) -> dict:

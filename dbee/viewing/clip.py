@@ -12,13 +12,13 @@ differ only where the robot moved and the file stays small.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import newton
 import numpy as np
 
+from dbee.atomic import replaced_atomically
 from dbee.viewing.rollout import BODIES, Frame, Scene, pitch_from_quaternion, rotate, thrust_arrows
 
 LIGHT = np.array([0.35, -0.45, 0.82]) / np.linalg.norm([0.35, -0.45, 0.82])
@@ -304,7 +304,6 @@ def save_gif(images: list, path: Path, durations_ms: list[float], colors: int = 
         sheet.paste(tuple(round(255 * c) for c in color), (0, top, width, top + strip))
     palette = sheet.quantize(colors=colors, method=Image.Quantize.MEDIANCUT)
     frames = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
     durations = [round(d) for d in durations_ms]
-    frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=durations, loop=0)
-    os.replace(tmp, path)
+    with replaced_atomically(path) as tmp:
+        frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=durations, loop=0)

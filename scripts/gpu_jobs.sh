@@ -11,12 +11,12 @@
 #     START=docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt RB=170 RW=2.0 EVAL=0 GSEEDS="1 2" bash scripts/gpu_jobs.sh gainrefine
 #     (kept policies every 25 iterations; scripts/eval_checkpoints.py then judges each on MuJoCo)
 #   wide: the paired-gain refinement at 4096 worlds (RWORLDS) for the seeds GSEEDS, with evaluations (EVP, EVSTART).
-#     Run 2026-12-24 (third session) at RWORLDS=2048: 4096 do not fit an H200 (docs/results.md). Next planned, on any
-#     card: EVAL=0 RWORLDS=1024 RB=170 RW=2.0 GSEEDS=0 XFLAGS=--gradient-actions,wheels,--action-bound-weight,0 \
-#       NAME=wheelgains bash scripts/gpu_jobs.sh wide     (the wheel gains alone), then validate on the same machine
+#     Run 2026-12-24 (third session) at RWORLDS=2048: 4096 do not fit an H200 (docs/results.md). Fourth session, H200:
+#     EVAL=0 RWORLDS=1024 RB=160 RW=2.0 GSEEDS=0 XFLAGS=--gradient-actions,wheels,--action-bound-weight,0 \
+#       NAME=wheelgains bash scripts/gpu_jobs.sh wide     (the wheel gains alone), then validate (HELD=0) on the same machine
 #   validate: a pick among kept policies on validation sets (RUNS, VEPS, SLACK), then it and the start on held-out
-#     sets (EPS, HS). Run on the CPU on 2026-12-24 (third session), never on a GPU. RUNS are run folders on the
-#     machine: runs/refine_NAME_sS from a job of the same machine (relative to /tmp/head), or a local run carried with
+#     sets (EPS, HS). Run on the CPU on 2026-12-24 (third session); on an H200 in the fourth (HELD=0, then held).
+#     RUNS are run folders on the machine: runs/refine_NAME_sS from a job of the same machine (relative to /tmp/head), or a local run carried with
 #     the call (carry ["runs/..."]) and given by absolute path (R=$PWD before `cd /tmp/head`, then RUNS=$R/runs/...).
 #     HELD=0 stops at the pick; `held` (PICK) then runs the held-out part in the next call on the warm machine
 #   props: PPO propellers-only (BUDGET), then it and the hybrid policy HYB on the pyramid (issue 4's ratio)

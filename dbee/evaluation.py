@@ -168,7 +168,7 @@ def file_sha256(path: Path) -> str:
 
 def is_builtin_controller(name: str) -> bool:
     """Whether ``name`` is one of :func:`make_controller`'s named controllers rather than a file path."""
-    return name in ("decoupled", "random") or name.startswith("constant:")
+    return name in ("decoupled", "random") or name.startswith(("constant:", "drivehop:"))
 
 
 def make_controller(
@@ -179,8 +179,9 @@ def make_controller(
     seed: int = 0,
     decoupled_preset: int = 1,
 ) -> tuple[Controller, dict]:
-    """A controller by name (``decoupled``, ``random``, ``constant:a1,...,a6``) or checkpoint path, and its
-    description for records."""
+    """A controller by name (``decoupled``, ``random``, ``constant:a1,...,a6``, ``drivehop:SCHEDULE.json``, the
+    scripted drive-and-hop controller of :mod:`dbee.manoeuvre`) or checkpoint path, and its description for
+    records."""
     if name == "decoupled":
         if decoupled_preset not in PRESETS:
             raise ValueError(f"decoupled preset {decoupled_preset}: choose one of {sorted(PRESETS)}")
@@ -196,6 +197,12 @@ def make_controller(
             raise ValueError(f"controller {name!r}: write six numbers after 'constant:', e.g. "
                              "constant:0.1,0.1,0,0,0,0") from None  # fmt: skip
         return ConstantController(action, world_count, device), {"name": "constant", "action": list(action)}
+    if name.startswith("drivehop:"):
+        from dbee.manoeuvre import load_drive_hop
+
+        path = Path(name.removeprefix("drivehop:")).resolve()
+        controller, data = load_drive_hop(path, layout, world_count, device)
+        return controller, {"name": "drivehop", "path": str(path), "sha256": file_sha256(path), **data}
     controller = load_controller(name, layout, device)
     path = Path(name).resolve()
     return controller, {"name": "torchscript", "path": str(path), "sha256": file_sha256(path)}

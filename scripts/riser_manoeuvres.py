@@ -1,0 +1,227 @@
+"""What a riser costs a robot that drives and fires one thrust burst: a grid search per riser height.
+
+    python scripts/riser_manoeuvres.py --device cuda --out runs/riser                       # the full grid
+    python scripts/riser_manoeuvres.py --device cpu --quick --heights 0.028 0.062 --out runs/riser_cpu
+    python scripts/evaluate.py --controller drivehop:runs/riser/schedule.json --terrain pyramid --worlds 256 \\
+        --episodes 256 --device cuda --seed 1 --quiet --out runs/eval/drivehop_pyramid
+
+Every point of the grid (dbee.manoeuvre.ManoeuvreGrid: wheel speed, trigger row, delay, burst length, PWM,
+thrust lean) drives one world of the single stair (riser 1 m ahead, goal 2 m, no randomisation) under
+dbee.manoeuvre.DriveHopController; the same wheel speeds on flat ground over 2 m and 4 m give the driving
+energy. Per riser height the report keeps the cheapest successful point, the riser's cost (its episode's
+energy less the 2 m drive at its speed) and the ideal vertical hop's energy (dbee.manoeuvre.nominal_hop_floor).
+It then estimates a 4 m pyramid episode per level (the 4 m drive plus 4 risers of the level's height),
+averaged over the levels, for the wheel speed with the lowest estimate, and writes that speed's cheapest
+bursts as OUT/schedule.json, which ``evaluate.py --controller drivehop:`` runs on the pyramid itself.
+Writes OUT/report.json (atomic). Exit status 0, or 2 on bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+from dbee.tasks.stair import StairTask, StairTaskConfig, build_terrain
+
+from dbee.evaluation import evaluate, write_json_atomic
+from dbee.manoeuvre import (
+    DriveHopController,
+    Manoeuvre,
+    ManoeuvreConfig,
+    ManoeuvreGrid,
+    RiserSchedule,
+    manoeuvre_tensors,
+    nominal_hop_floor,
+    write_schedule,
+)
+from dbee.provenance import git_commit
+
+QUICK_GRID = ManoeuvreGrid(
+    wheel_speed=(30.0, 50.0), trigger_row=(5, 4), burst_delay=(0, 2), burst_steps=(0, 3, 5, 8),
+    burst_pwm=(1800.0, 2000.0), burst_lean=(-0.3, 0.0, 0.3),
+)  # fmt: skip
+"""192 points: a CPU run of a few minutes per height."""
+
+FLAT_EPISODE_S = 12.0
+"""[s] the flat drives' timeout: 4 m at 30 rad/s (0.9 m/s) took 4.8 s on the CPU."""
+
+FULL_GRID = ManoeuvreGrid(
+    wheel_speed=(30.0, 40.0, 50.0), trigger_row=(5, 4, 3), burst_delay=(0, 1, 2, 3),
+    burst_steps=(0, 2, 3, 4, 5, 6, 8, 10, 12, 15), burst_pwm=(1600.0, 1700.0, 1800.0, 1900.0, 2000.0),
+    burst_lean=(-0.4, -0.2, 0.0, 0.2, 0.4),
+)  # fmt: skip
+"""9000 points per height. Slower drives miss the 5 s episode; at 65 rad/s the flat drive ran 9 s per 2 m."""
+
+
+def pyramid_heights() -> tuple[float, ...]:
+    """The default task's pyramid step heights [m], one per level."""
+    _, _, heights = build_terrain(StairTaskConfig(world_count=1, micro_geometry=False))
+    return tuple(round(float(h), 4) for h in heights)
+
+
+@dataclass(frozen=True)
+class Args:
+    """The command line, one field per flag."""
+
+    heights: tuple[float, ...] = field(default=(), metadata={"help": "[m] riser heights; default the pyramid's levels"})
+    device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
+    quick: bool = field(default=False, metadata={"help": "the 192-point grid (CPU) instead of the 9000-point one"})
+    batch: int = field(default=0, metadata={"help": "worlds per task; default 16384 on cuda, 256 on cpu"})
+    episode_length: float = field(default=5.0, metadata={"help": "[s] per episode: a 2 m drive at 0.6 m/s fits"})
+    seed: int = field(default=0, metadata={"help": "terrain micro-geometry seed"})
+    pyramid_reference: float | None = field(
+        default=None, metadata={"help": "[J] a propellers-only policy's pyramid energy, for the ratio line"}
+    )
+    out: Path = field(default=Path("runs/riser"), metadata={"help": "output folder"})
+
+
+def run_points(
+    args: Args, points: list[Manoeuvre], terrain: str, height: float, goal: float, episode_length: float
+) -> list[dict]:
+    """One episode per point; returns (point, reason, energy [J], duration [s]) records in point order."""
+    batch = args.batch or (16384 if args.device.startswith("cuda") else 256)
+    out: list[dict] = []
+    for start in range(0, len(points), batch):
+        chunk = points[start : start + batch]
+        cfg = StairTaskConfig(
+            world_count=len(chunk), device=args.device, seed=args.seed, terrain=terrain, stair_height=height,
+            goal_distance=goal, terrain_curriculum=False, randomization=0.0, episode_length_s=episode_length,
+            terrain_dir=args.out / "terrain",
+        )  # fmt: skip
+        task = StairTask(cfg)
+        controller = DriveHopController(manoeuvre_tensors(chunk, task.obs_t.device), task.layout, scan=cfg.scan)
+        summary = evaluate(task, controller, len(chunk), progress=False)
+        for record in sorted(summary["episode_records"], key=lambda r: r["world"]):
+            out.append({"manoeuvre": dataclasses.asdict(chunk[record["world"]]), "reason": record["reason"],
+                        "energy_j": record["energy_j"], "duration_s": record["duration_s"]})  # fmt: skip
+    return out
+
+
+def cheapest(records: list[dict], wheel_speed: float | None = None) -> dict | None:
+    """The successful record of least energy (at ``wheel_speed`` [rad/s] if given), or None."""
+    goals = [r for r in records if r["reason"] == "goal"]
+    if wheel_speed is not None:
+        goals = [r for r in goals if r["manoeuvre"]["wheel_speed"] == wheel_speed]
+    return min(goals, key=lambda r: r["energy_j"], default=None)
+
+
+def main(args: Args) -> int:
+    wp.config.log_level = wp.LOG_WARNING
+    wp.config.quiet = True
+    if not (args.device == "cpu" or args.device.startswith("cuda")):
+        print(f"riser_manoeuvres.py: error: --device {args.device!r}: choose cpu or cuda", file=sys.stderr)
+        return 2
+    if args.device.startswith("cuda") and not wp.is_cuda_available():
+        print(f"riser_manoeuvres.py: error: --device {args.device}: no CUDA device here; use cpu", file=sys.stderr)
+        return 2
+    heights = args.heights or pyramid_heights()
+    if any(not (math.isfinite(h) and 0.0 < h <= 0.3) for h in heights):
+        print(f"riser_manoeuvres.py: error: --heights {heights}: give riser heights in m within (0, 0.3]",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    grid = QUICK_GRID if args.quick else FULL_GRID
+    points = grid.points()
+    args.out.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    speeds = grid.wheel_speed
+    drives = [Manoeuvre(wheel_speed=s) for s in speeds]
+    drive = {}
+    for goal in (2.0, 4.0):
+        for r in run_points(args, drives, "flat", 0.1, goal, FLAT_EPISODE_S):
+            if r["reason"] != "goal":
+                print(f"[riser] flat drive at {r['manoeuvre']['wheel_speed']} rad/s over {goal} m ended by "
+                      f"{r['reason']}: no driving energy for that speed", flush=True)  # fmt: skip
+            drive[(r["manoeuvre"]["wheel_speed"], goal)] = r["energy_j"] if r["reason"] == "goal" else None
+    print(f"[riser] flat drives done ({time.monotonic() - started:.0f} s): "
+          + ", ".join(f"{s:g} rad/s {drive[(s, 2.0)]} J / 2 m" for s in speeds), flush=True)  # fmt: skip
+    from dbee.baseline import load_default_robot
+
+    robot = load_default_robot()
+    rows = []
+    for i, h in enumerate(heights):
+        records = run_points(args, points, "single_stair", h, 2.0, args.episode_length)
+        best = cheapest(records)
+        reasons = {}
+        for r in records:
+            reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+        per_speed = {}
+        for s in speeds:
+            b = cheapest(records, s)
+            base = drive[(s, 2.0)]
+            per_speed[str(s)] = None if b is None or base is None else {**b, "riser_cost_j": b["energy_j"] - base}
+        rows.append({"height_m": h, "points": len(records), "successes": reasons.get("goal", 0),
+                     "outcomes": reasons, "cheapest": best, "cheapest_per_speed": per_speed,
+                     "ideal_hop": nominal_hop_floor(robot, h)})  # fmt: skip
+        print(f"[riser] {i + 1}/{len(heights)} riser {h * 100:.1f} cm: {reasons.get('goal', 0)}/{len(records)} "
+              f"crossed; cheapest {best['energy_j'] if best else float('nan'):.1f} J "
+              f"({time.monotonic() - started:.0f} s)", flush=True)  # fmt: skip
+    estimates = {}
+    for s in speeds:
+        costs = [row["cheapest_per_speed"][str(s)] for row in rows]
+        if drive[(s, 4.0)] is None or any(c is None for c in costs):
+            estimates[str(s)] = None
+            continue
+        per_level = [drive[(s, 4.0)] + 4.0 * max(c["riser_cost_j"], 0.0) for c in costs]
+        estimates[str(s)] = {"per_level_j": per_level, "mean_j": float(np.mean(per_level))}
+    feasible = {s: e for s, e in estimates.items() if e is not None}
+    report = {
+        "heights_m": list(heights), "grid": dataclasses.asdict(grid), "config": dataclasses.asdict(ManoeuvreConfig()),
+        "flat_drive_j": {f"{s:g} rad/s, {g:g} m": e for (s, g), e in drive.items()}, "risers": rows,
+        "pyramid_estimate": estimates, "arguments": {k: str(v) for k, v in dataclasses.asdict(args).items()},
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "git_commit": git_commit(),
+        "wall_time_s": time.monotonic() - started,
+    }  # fmt: skip
+    if feasible:
+        speed = min(feasible, key=lambda s: feasible[s]["mean_j"])
+        best = [row["cheapest_per_speed"][speed] for row in rows]
+        schedule = RiserSchedule(tuple(heights), tuple(Manoeuvre(**b["manoeuvre"]) for b in best))
+        write_schedule(args.out / "schedule.json", float(speed), schedule, ManoeuvreConfig(),
+                       {"report": str(args.out / "report.json"), "git_commit": report["git_commit"]})  # fmt: skip
+        mean = feasible[speed]["mean_j"]
+        report["chosen_wheel_speed"] = float(speed)
+        line = f"[riser] pyramid estimate at {speed} rad/s: {mean:.1f} J per 4 m episode (mean over levels)"
+        if args.pyramid_reference:
+            report["ratio_to_reference"] = args.pyramid_reference / mean
+            line += f"; {args.pyramid_reference:g} J / it = {args.pyramid_reference / mean:.2f}x"
+        print(line + f"; wrote {args.out / 'schedule.json'}", flush=True)
+    else:
+        print("[riser] no wheel speed crossed every height: no pyramid estimate, no schedule", flush=True)
+    write_json_atomic(args.out / "report.json", report)
+    print(f"[riser] wrote {args.out / 'report.json'} ({report['wall_time_s']:.0f} s)", flush=True)
+    return 0
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    d = Args()
+    parser.add_argument(
+        "--heights",
+        type=float,
+        nargs="+",
+        default=list(d.heights),
+        help=Args.__dataclass_fields__["heights"].metadata["help"],
+    )
+    for f in dataclasses.fields(Args):
+        if f.name == "heights":
+            continue
+        flag = f"--{f.name.replace('_', '-')}"
+        if f.type in (bool, "bool"):
+            parser.add_argument(flag, action="store_true", help=f.metadata["help"])
+            continue
+        kinds = {"int": int, "float": float, "float | None": float, "Path": Path}
+        parser.add_argument(flag, type=kinds.get(str(f.type), str), default=f.default, help=f.metadata["help"])
+    values = vars(parser.parse_args(argv))
+    values["heights"] = tuple(values["heights"])
+    return Args(**values)
+
+
+if __name__ == "__main__":
+    sys.exit(main(parse_args()))

@@ -160,6 +160,9 @@ def main(args: Args) -> int:
         rows.append({"height_m": h, "points": len(records), "successes": reasons.get("goal", 0),
                      "outcomes": reasons, "cheapest": best, "cheapest_per_speed": per_speed,
                      "ideal_hop": nominal_hop_floor(robot, h)})  # fmt: skip
+        # Each height's rows as they come (atomic): a run cut short keeps the heights it finished.
+        write_json_atomic(args.out / "report.json", {"partial": True, "flat_drive_j": {f"{s:g} rad/s, {g:g} m": e
+                          for (s, g), e in drive.items()}, "risers": rows, "git_commit": git_commit()})  # fmt: skip
         print(f"[riser] {i + 1}/{len(heights)} riser {h * 100:.1f} cm: {reasons.get('goal', 0)}/{len(records)} "
               f"crossed; cheapest {best['energy_j'] if best else float('nan'):.1f} J "
               f"({time.monotonic() - started:.0f} s)", flush=True)  # fmt: skip
@@ -173,6 +176,7 @@ def main(args: Args) -> int:
         estimates[str(s)] = {"per_level_j": per_level, "mean_j": float(np.mean(per_level))}
     feasible = {s: e for s, e in estimates.items() if e is not None}
     report = {
+        "partial": False,
         "heights_m": list(heights), "grid": dataclasses.asdict(grid), "config": dataclasses.asdict(ManoeuvreConfig()),
         "flat_drive_j": {f"{s:g} rad/s, {g:g} m": e for (s, g), e in drive.items()}, "risers": rows,
         "pyramid_estimate": estimates, "arguments": {k: str(v) for k, v in dataclasses.asdict(args).items()},

@@ -6,13 +6,14 @@
         --episodes 256 --device cuda --seed 1 --quiet --out runs/eval/drivehop_pyramid
 
 Every point of the grid (dbee.manoeuvre.ManoeuvreGrid: wheel speed, trigger row, delay, burst length, PWM,
-thrust lean) drives one world of the single stair (riser 1 m ahead, goal 2 m, no randomisation) under
-dbee.manoeuvre.DriveHopController; the same wheel speeds on flat ground over 2 m and 4 m give the driving
-energy. Per riser height the report keeps the cheapest successful point, the riser's cost (its episode's
-energy less the 2 m drive at its speed) and the ideal vertical hop's energy (dbee.manoeuvre.nominal_hop_floor).
-It then estimates a 4 m pyramid episode per level (the 4 m drive plus 4 risers of the level's height),
-averaged over the levels, for the wheel speed with the lowest estimate, and writes that speed's cheapest
-bursts as OUT/schedule.json, which ``evaluate.py --controller drivehop:`` runs on the pyramid itself.
+thrust lean) drives ``--repeats`` worlds of the single stair (riser 1 m ahead, goal 2 m, no randomisation)
+under dbee.manoeuvre.DriveHopController; the same wheel speeds over 2 m and 4 m of the single stair with a
+1 mm step give the driving energy. Per riser height the report keeps the cheapest point that crossed in at
+least ``--min-success`` of its worlds, the riser's cost (its mean energy less the 2 m drive at its speed)
+and the ideal vertical hop's energy (dbee.manoeuvre.nominal_hop_floor). It then estimates a 4 m pyramid
+episode per level (the 4 m drive plus 4 risers of the level's height), averaged over the levels, for the
+wheel speed with the lowest estimate, and writes that speed's cheapest bursts as OUT/schedule.json, which
+``evaluate.py --controller drivehop:`` runs on the pyramid itself.
 Writes OUT/report.json (atomic). Exit status 0, or 2 on bad arguments.
 """
 
@@ -45,20 +46,24 @@ from dbee.manoeuvre import (
 from dbee.provenance import git_commit
 
 QUICK_GRID = ManoeuvreGrid(
-    wheel_speed=(30.0, 50.0), trigger_row=(5, 4), burst_delay=(0, 2), burst_steps=(0, 3, 5, 8),
+    wheel_speed=(50.0,), trigger_row=(5, 4), burst_delay=(0, 2), burst_steps=(0, 3, 5, 8),
     burst_pwm=(1800.0, 2000.0), burst_lean=(-0.3, 0.0, 0.3),
 )  # fmt: skip
-"""192 points: a CPU run of a few minutes per height."""
-
-FLAT_EPISODE_S = 12.0
-"""[s] the flat drives' timeout: 4 m at 30 rad/s (0.9 m/s) took 4.8 s on the CPU."""
+"""96 points: with 2 repeats a CPU run of about a minute per height."""
 
 FULL_GRID = ManoeuvreGrid(
-    wheel_speed=(30.0, 40.0, 50.0), trigger_row=(5, 4, 3), burst_delay=(0, 1, 2, 3),
-    burst_steps=(0, 2, 3, 4, 5, 6, 8, 10, 12, 15), burst_pwm=(1600.0, 1700.0, 1800.0, 1900.0, 2000.0),
-    burst_lean=(-0.4, -0.2, 0.0, 0.2, 0.4),
+    wheel_speed=(30.0, 40.0, 50.0), trigger_row=(5, 4, 3), burst_delay=(0, 2),
+    burst_steps=(0, 2, 3, 4, 6, 8, 10, 13), burst_pwm=(1700.0, 1850.0, 2000.0), burst_lean=(-0.3, 0.0, 0.3),
 )  # fmt: skip
-"""9000 points per height. Slower drives miss the 5 s episode; at 65 rad/s the flat drive ran 9 s per 2 m."""
+"""1296 points per height (10 368 worlds at 8 repeats). Slower drives miss the 5 s episode; at 65 rad/s the
+flat drive ran 9 s per 2 m (CPU)."""
+
+FLAT_EPISODE_S = 12.0
+"""[s] the level drives' timeout: 4 m at 30 rad/s (0.9 m/s) took 4.8 s on the CPU."""
+
+LEVEL_STEP_M = 0.001
+"""[m] the driving reference's step: the single stair's spawn and heading (the flat terrain's are random, and
+turning to the goal cost up to 2x the energy of 2 m), with a riser the wheels do not notice."""
 
 
 def pyramid_heights() -> tuple[float, ...]:
@@ -73,10 +78,14 @@ class Args:
 
     heights: tuple[float, ...] = field(default=(), metadata={"help": "[m] riser heights; default the pyramid's levels"})
     device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
-    quick: bool = field(default=False, metadata={"help": "the 192-point grid (CPU) instead of the 9000-point one"})
+    quick: bool = field(default=False, metadata={"help": "the 96-point grid (CPU) instead of the 1296-point one"})
     batch: int = field(default=0, metadata={"help": "worlds per task; default 16384 on cuda, 256 on cpu"})
     episode_length: float = field(default=5.0, metadata={"help": "[s] per episode: a 2 m drive at 0.6 m/s fits"})
     seed: int = field(default=0, metadata={"help": "terrain micro-geometry seed"})
+    repeats: int = field(default=8, metadata={"help": "worlds (episodes) per grid point"})
+    min_success: float = field(
+        default=0.75, metadata={"help": "[-] success fraction a point needs to count as a crossing"}
+    )
     pyramid_reference: float | None = field(
         default=None, metadata={"help": "[J] a propellers-only policy's pyramid energy, for the ratio line"}
     )
@@ -86,11 +95,14 @@ class Args:
 def run_points(
     args: Args, points: list[Manoeuvre], terrain: str, height: float, goal: float, episode_length: float
 ) -> list[dict]:
-    """One episode per point; returns (point, reason, energy [J], duration [s]) records in point order."""
+    """``args.repeats`` episodes per point, each in its own world (the spawn's offset and the micro-geometry
+    under the wheels differ between worlds); per point, in point order: the manoeuvre, the outcomes, the
+    success fraction and the mean energy [J] and duration [s] of its successful episodes (None without one)."""
     batch = args.batch or (16384 if args.device.startswith("cuda") else 256)
-    out: list[dict] = []
-    for start in range(0, len(points), batch):
-        chunk = points[start : start + batch]
+    worlds = [p for p in points for _ in range(args.repeats)]
+    episodes: list[dict] = []
+    for start in range(0, len(worlds), batch):
+        chunk = worlds[start : start + batch]
         cfg = StairTaskConfig(
             world_count=len(chunk), device=args.device, seed=args.seed, terrain=terrain, stair_height=height,
             goal_distance=goal, terrain_curriculum=False, randomization=0.0, episode_length_s=episode_length,
@@ -99,18 +111,29 @@ def run_points(
         task = StairTask(cfg)
         controller = DriveHopController(manoeuvre_tensors(chunk, task.obs_t.device), task.layout, scan=cfg.scan)
         summary = evaluate(task, controller, len(chunk), progress=False)
-        for record in sorted(summary["episode_records"], key=lambda r: r["world"]):
-            out.append({"manoeuvre": dataclasses.asdict(chunk[record["world"]]), "reason": record["reason"],
-                        "energy_j": record["energy_j"], "duration_s": record["duration_s"]})  # fmt: skip
+        episodes += sorted(summary["episode_records"], key=lambda r: r["world"])
+    out = []
+    for i, point in enumerate(points):
+        mine = episodes[i * args.repeats : (i + 1) * args.repeats]
+        goals = [r for r in mine if r["reason"] == "goal"]
+        outcomes: dict[str, int] = {}
+        for r in mine:
+            outcomes[r["reason"]] = outcomes.get(r["reason"], 0) + 1
+        out.append({
+            "manoeuvre": dataclasses.asdict(point), "outcomes": outcomes, "success": len(goals) / len(mine),
+            "energy_j": float(np.mean([r["energy_j"] for r in goals])) if goals else None,
+            "duration_s": float(np.mean([r["duration_s"] for r in goals])) if goals else None,
+        })  # fmt: skip
     return out
 
 
-def cheapest(records: list[dict], wheel_speed: float | None = None) -> dict | None:
-    """The successful record of least energy (at ``wheel_speed`` [rad/s] if given), or None."""
-    goals = [r for r in records if r["reason"] == "goal"]
+def cheapest(records: list[dict], min_success: float, wheel_speed: float | None = None) -> dict | None:
+    """The point of least mean energy among those at least ``min_success`` successful (at ``wheel_speed``
+    [rad/s] if given), or None."""
+    good = [r for r in records if r["success"] >= min_success and r["energy_j"] is not None]
     if wheel_speed is not None:
-        goals = [r for r in goals if r["manoeuvre"]["wheel_speed"] == wheel_speed]
-    return min(goals, key=lambda r: r["energy_j"], default=None)
+        good = [r for r in good if r["manoeuvre"]["wheel_speed"] == wheel_speed]
+    return min(good, key=lambda r: r["energy_j"], default=None)
 
 
 def main(args: Args) -> int:
@@ -127,6 +150,10 @@ def main(args: Args) -> int:
         print(f"riser_manoeuvres.py: error: --heights {heights}: give riser heights in m within (0, 0.3]",
               file=sys.stderr)  # fmt: skip
         return 2
+    if args.repeats < 1 or not 0.0 < args.min_success <= 1.0:
+        print(f"riser_manoeuvres.py: error: --repeats {args.repeats} / --min-success {args.min_success}: need at "
+              "least one repeat and a success fraction in (0, 1]", file=sys.stderr)  # fmt: skip
+        return 2
     grid = QUICK_GRID if args.quick else FULL_GRID
     points = grid.points()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -135,12 +162,12 @@ def main(args: Args) -> int:
     drives = [Manoeuvre(wheel_speed=s) for s in speeds]
     drive = {}
     for goal in (2.0, 4.0):
-        for r in run_points(args, drives, "flat", 0.1, goal, FLAT_EPISODE_S):
-            if r["reason"] != "goal":
-                print(f"[riser] flat drive at {r['manoeuvre']['wheel_speed']} rad/s over {goal} m ended by "
-                      f"{r['reason']}: no driving energy for that speed", flush=True)  # fmt: skip
-            drive[(r["manoeuvre"]["wheel_speed"], goal)] = r["energy_j"] if r["reason"] == "goal" else None
-    print(f"[riser] flat drives done ({time.monotonic() - started:.0f} s): "
+        for r in run_points(args, drives, "single_stair", LEVEL_STEP_M, goal, FLAT_EPISODE_S):
+            if r["success"] < 1.0:
+                print(f"[riser] level drive at {r['manoeuvre']['wheel_speed']} rad/s over {goal} m: outcomes "
+                      f"{r['outcomes']}; its energy is the successful episodes' mean", flush=True)  # fmt: skip
+            drive[(r["manoeuvre"]["wheel_speed"], goal)] = r["energy_j"]
+    print(f"[riser] level drives done ({time.monotonic() - started:.0f} s): "
           + ", ".join(f"{s:g} rad/s {drive[(s, 2.0)]} J / 2 m" for s in speeds), flush=True)  # fmt: skip
     from dbee.baseline import load_default_robot
 
@@ -148,23 +175,23 @@ def main(args: Args) -> int:
     rows = []
     for i, h in enumerate(heights):
         records = run_points(args, points, "single_stair", h, 2.0, args.episode_length)
-        best = cheapest(records)
-        reasons = {}
-        for r in records:
-            reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+        best = cheapest(records, args.min_success)
+        crossed = sum(r["success"] >= args.min_success for r in records)
         per_speed = {}
         for s in speeds:
-            b = cheapest(records, s)
+            b = cheapest(records, args.min_success, s)
             base = drive[(s, 2.0)]
             per_speed[str(s)] = None if b is None or base is None else {**b, "riser_cost_j": b["energy_j"] - base}
-        rows.append({"height_m": h, "points": len(records), "successes": reasons.get("goal", 0),
-                     "outcomes": reasons, "cheapest": best, "cheapest_per_speed": per_speed,
+        rows.append({"height_m": h, "points": len(records), "crossing_points": crossed,
+                     "best_success": max(r["success"] for r in records), "cheapest": best,
+                     "cheapest_per_speed": per_speed,
                      "ideal_hop": nominal_hop_floor(robot, h)})  # fmt: skip
         # Each height's rows as they come (atomic): a run cut short keeps the heights it finished.
-        write_json_atomic(args.out / "report.json", {"partial": True, "flat_drive_j": {f"{s:g} rad/s, {g:g} m": e
+        write_json_atomic(args.out / "report.json", {"partial": True, "level_drive_j": {f"{s:g} rad/s, {g:g} m": e
                           for (s, g), e in drive.items()}, "risers": rows, "git_commit": git_commit()})  # fmt: skip
-        print(f"[riser] {i + 1}/{len(heights)} riser {h * 100:.1f} cm: {reasons.get('goal', 0)}/{len(records)} "
-              f"crossed; cheapest {best['energy_j'] if best else float('nan'):.1f} J "
+        print(f"[riser] {i + 1}/{len(heights)} riser {h * 100:.1f} cm: {crossed}/{len(records)} "
+              f"points crossed in >= {args.min_success:.0%} of {args.repeats}; "
+              f"cheapest {best['energy_j'] if best else float('nan'):.1f} J "
               f"({time.monotonic() - started:.0f} s)", flush=True)  # fmt: skip
     estimates = {}
     for s in speeds:
@@ -178,7 +205,7 @@ def main(args: Args) -> int:
     report = {
         "partial": False,
         "heights_m": list(heights), "grid": dataclasses.asdict(grid), "config": dataclasses.asdict(ManoeuvreConfig()),
-        "flat_drive_j": {f"{s:g} rad/s, {g:g} m": e for (s, g), e in drive.items()}, "risers": rows,
+        "level_drive_j": {f"{s:g} rad/s, {g:g} m": e for (s, g), e in drive.items()}, "risers": rows,
         "pyramid_estimate": estimates, "arguments": {k: str(v) for k, v in dataclasses.asdict(args).items()},
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "git_commit": git_commit(),
         "wall_time_s": time.monotonic() - started,

@@ -118,11 +118,13 @@ def manoeuvre_tensors(points: list[Manoeuvre], device: str | torch.device) -> di
 @dataclass(frozen=True)
 class RiserSchedule:
     """Burst parameters by measured riser height: ``heights`` [m] ascending, one Manoeuvre per height (its
-    wheel speed unused). A rise r takes the entry of the smallest height >= r (the tallest above them all):
-    a burst sized for a taller riser clears a lower one."""
+    wheel speed unused). A rise r takes the entry of the smallest height >= r - ``tolerance`` (the tallest
+    above them all): a burst sized for a taller riser is the better guess for a lower one."""
 
     heights: tuple[float, ...]
     manoeuvres: tuple[Manoeuvre, ...]
+    # [m] the scan's error on a rise: the terrain's micro-geometry bumps reach 9 mm, averaged over four rays
+    tolerance: float = 0.005
 
     def __post_init__(self) -> None:
         if len(self.heights) != len(self.manoeuvres) or not self.heights:
@@ -131,19 +133,24 @@ class RiserSchedule:
             raise ValueError(f"RiserSchedule.heights {self.heights}: must be ascending")
 
     def to_dict(self) -> dict:
-        return {"heights": list(self.heights), "manoeuvres": [asdict(m) for m in self.manoeuvres]}
+        return {"heights": list(self.heights), "manoeuvres": [asdict(m) for m in self.manoeuvres],
+                "tolerance": self.tolerance}  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: dict) -> RiserSchedule:
         try:
-            return cls(tuple(float(h) for h in data["heights"]), tuple(Manoeuvre(**m) for m in data["manoeuvres"]))
+            return cls(
+                tuple(float(h) for h in data["heights"]),
+                tuple(Manoeuvre(**m) for m in data["manoeuvres"]),
+                float(data.get("tolerance", 0.005)),
+            )
         except (KeyError, TypeError) as error:
             raise ValueError(f"RiserSchedule.from_dict: expected 'heights' and 'manoeuvres' ({error})") from None
 
     def lookup(self, rise: torch.Tensor) -> dict[str, torch.Tensor]:
         """The burst fields for each measured rise [m], shape (N,) each."""
         heights = torch.tensor(self.heights, dtype=rise.dtype, device=rise.device)
-        index = torch.searchsorted(heights, rise.contiguous()).clamp(max=len(self.heights) - 1)
+        index = torch.searchsorted(heights, (rise - self.tolerance).contiguous()).clamp(max=len(self.heights) - 1)
         table = manoeuvre_tensors(list(self.manoeuvres), rise.device)
         return {name: table[name][index] for name in BURST_FIELDS}
 

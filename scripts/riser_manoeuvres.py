@@ -1,7 +1,7 @@
 """What a riser costs a robot that drives and fires one thrust burst: a grid search per riser height.
 
     python scripts/riser_manoeuvres.py --device cuda --out runs/riser                       # the full grid
-    python scripts/riser_manoeuvres.py --device cpu --quick --heights 0.028 0.062 --out runs/riser_cpu
+    python scripts/riser_manoeuvres.py --device cpu --grid quick --heights 0.028 0.062 --out runs/riser_cpu
     python scripts/evaluate.py --controller drivehop:runs/riser/schedule.json --terrain pyramid --worlds 256 \\
         --episodes 256 --device cuda --seed 1 --quiet --out runs/eval/drivehop_pyramid
 
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import json
 import math
 import sys
 import time
@@ -58,6 +59,16 @@ FULL_GRID = ManoeuvreGrid(
 """1296 points per height (10 368 worlds at 8 repeats). Slower drives miss the 5 s episode; at 65 rad/s the
 flat drive ran 9 s per 2 m (CPU)."""
 
+PRESS_GRID = ManoeuvreGrid(
+    wheel_speed=(30.0, 50.0), trigger_row=(4, 3), burst_delay=(0, 2, 4), burst_steps=(6, 10, 15, 20, 25),
+    burst_pwm=(1500.0, 1550.0, 1600.0, 1650.0), burst_lean=(0.3, 0.45, 0.6),
+)  # fmt: skip
+"""720 points of long bursts near the thrust that lets the wheels climb the riser's face: pressed onto it by
+the thrust's forward part, friction (0.8 x 0.8 per contact pair) carries the rest of the weight, so
+T (cos lean + 0.64 sin lean) >= m g needs T >= m g / sqrt(1 + 0.64^2) = 3.14 N (1525 µs) at lean 0.57 rad."""
+
+GRIDS = {"quick": QUICK_GRID, "full": FULL_GRID, "press": PRESS_GRID}
+
 FLAT_EPISODE_S = 12.0
 """[s] the level drives' timeout: 4 m at 30 rad/s (0.9 m/s) took 4.8 s on the CPU."""
 
@@ -78,7 +89,10 @@ class Args:
 
     heights: tuple[float, ...] = field(default=(), metadata={"help": "[m] riser heights; default the pyramid's levels"})
     device: str = field(default="cpu", metadata={"help": "cpu or cuda"})
-    quick: bool = field(default=False, metadata={"help": "the 96-point grid (CPU) instead of the 1296-point one"})
+    grid: str = field(
+        default="full", metadata={"help": "full (1296 points), quick (96, for a CPU) or press (720 long bursts)"}
+    )
+    randomization: float = field(default=0.0, metadata={"help": "[-] domain-randomisation half-width of the runs"})
     batch: int = field(default=0, metadata={"help": "worlds per task; default 16384 on cuda, 256 on cpu"})
     episode_length: float = field(default=5.0, metadata={"help": "[s] per episode: a 2 m drive at 0.6 m/s fits"})
     seed: int = field(default=0, metadata={"help": "terrain micro-geometry seed"})
@@ -90,6 +104,9 @@ class Args:
         default=None, metadata={"help": "[J] a propellers-only policy's pyramid energy, for the ratio line"}
     )
     out: Path = field(default=Path("runs/riser"), metadata={"help": "output folder"})
+    from_report: Path | None = field(
+        default=None, metadata={"help": "re-derive the estimate and schedule.json from this report.json, no runs"}
+    )
 
 
 def run_points(
@@ -105,8 +122,8 @@ def run_points(
         chunk = worlds[start : start + batch]
         cfg = StairTaskConfig(
             world_count=len(chunk), device=args.device, seed=args.seed, terrain=terrain, stair_height=height,
-            goal_distance=goal, terrain_curriculum=False, randomization=0.0, episode_length_s=episode_length,
-            terrain_dir=args.out / "terrain",
+            goal_distance=goal, terrain_curriculum=False, randomization=args.randomization,
+            episode_length_s=episode_length, terrain_dir=args.out / "terrain",
         )  # fmt: skip
         task = StairTask(cfg)
         controller = DriveHopController(manoeuvre_tensors(chunk, task.obs_t.device), task.layout, scan=cfg.scan)
@@ -136,6 +153,59 @@ def cheapest(records: list[dict], min_success: float, wheel_speed: float | None 
     return min(good, key=lambda r: r["energy_j"], default=None)
 
 
+def choose_schedule(report: dict, args: Args) -> dict:
+    """The pyramid estimate per wheel speed and the schedule: the speed that crosses the most heights (then the
+    lowest estimate), its cheapest crossing per height it crosses. A rise it has no crossing for takes the next
+    taller height's burst (RiserSchedule.lookup). Writes OUT/schedule.json; returns the report's fields."""
+    rows = report["risers"]
+    drive = {(d["wheel_speed"], d["goal_m"]): d["energy_j"] for d in report["level_drive"]}
+    speeds = sorted({s for s, _ in drive})
+    estimates = {}
+    for s in speeds:
+        costs = [row["cheapest_per_speed"].get(str(s)) for row in rows]
+        level = drive[(s, 4.0)]
+        per_level = [None if c is None or level is None else level + 4.0 * max(c["riser_cost_j"], 0.0)
+                     for c in costs]  # fmt: skip
+        complete = all(e is not None for e in per_level)
+        estimates[str(s)] = {"per_level_j": per_level, "heights_crossed": sum(e is not None for e in per_level),
+                             "mean_j": float(np.mean(per_level)) if complete else None}  # fmt: skip
+    out: dict = {"pyramid_estimate": estimates}
+    usable = [s for s in speeds if estimates[str(s)]["heights_crossed"] > 0]
+    if not usable:
+        print("[riser] no wheel speed crossed any height: no schedule", flush=True)
+        return out
+
+    def rank(s: float) -> tuple:
+        e = estimates[str(s)]
+        return (
+            -e["heights_crossed"],
+            e["mean_j"]
+            if e["mean_j"] is not None
+            else np.nansum([x if x is not None else np.nan for x in e["per_level_j"]]),
+        )
+
+    speed = min(usable, key=rank)
+    kept = [(row["height_m"], row["cheapest_per_speed"][str(speed)]) for row in rows
+            if row["cheapest_per_speed"].get(str(speed)) is not None]  # fmt: skip
+    schedule = RiserSchedule(tuple(h for h, _ in kept), tuple(Manoeuvre(**b["manoeuvre"]) for _, b in kept))
+    write_schedule(args.out / "schedule.json", float(speed), schedule, ManoeuvreConfig(),
+                   {"report": str(args.out / "report.json"), "git_commit": report["git_commit"],
+                    "min_success": args.min_success})  # fmt: skip
+    missing = [row["height_m"] for row in rows if row["cheapest_per_speed"].get(str(speed)) is None]
+    out.update(chosen_wheel_speed=float(speed), schedule_heights_m=[h for h, _ in kept], uncrossed_heights_m=missing)
+    mean = estimates[str(speed)]["mean_j"]
+    line = f"[riser] schedule at {speed:g} rad/s over {len(kept)}/{len(rows)} heights"
+    if mean is not None:
+        line += f"; pyramid estimate {mean:.1f} J per 4 m episode (mean over levels)"
+        if args.pyramid_reference:
+            out["ratio_to_reference"] = args.pyramid_reference / mean
+            line += f"; {args.pyramid_reference:g} J / it = {args.pyramid_reference / mean:.2f}x"
+    else:
+        line += f"; no crossing at {missing} m, so no pyramid estimate"
+    print(line + f"; wrote {args.out / 'schedule.json'}", flush=True)
+    return out
+
+
 def main(args: Args) -> int:
     wp.config.log_level = wp.LOG_WARNING
     wp.config.quiet = True
@@ -145,6 +215,18 @@ def main(args: Args) -> int:
     if args.device.startswith("cuda") and not wp.is_cuda_available():
         print(f"riser_manoeuvres.py: error: --device {args.device}: no CUDA device here; use cpu", file=sys.stderr)
         return 2
+    if args.from_report is not None:
+        try:
+            report = json.loads(Path(args.from_report).read_text())
+            report["risers"], report["level_drive"]  # noqa: B018
+        except (OSError, json.JSONDecodeError, KeyError) as error:
+            print(f"riser_manoeuvres.py: error: --from-report {args.from_report}: not a finished report ({error})",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        args.out.mkdir(parents=True, exist_ok=True)
+        report.update(choose_schedule(report, args), derived_from=str(args.from_report))
+        write_json_atomic(args.out / "report.json", report)
+        return 0
     heights = args.heights or pyramid_heights()
     if any(not (math.isfinite(h) and 0.0 < h <= 0.3) for h in heights):
         print(f"riser_manoeuvres.py: error: --heights {heights}: give riser heights in m within (0, 0.3]",
@@ -154,7 +236,11 @@ def main(args: Args) -> int:
         print(f"riser_manoeuvres.py: error: --repeats {args.repeats} / --min-success {args.min_success}: need at "
               "least one repeat and a success fraction in (0, 1]", file=sys.stderr)  # fmt: skip
         return 2
-    grid = QUICK_GRID if args.quick else FULL_GRID
+    if args.grid not in GRIDS or not 0.0 <= args.randomization < 1.0:
+        print(f"riser_manoeuvres.py: error: --grid {args.grid!r} / --randomization {args.randomization}: choose a "
+              f"grid of {', '.join(GRIDS)} and a half-width in [0, 1)", file=sys.stderr)  # fmt: skip
+        return 2
+    grid = GRIDS[args.grid]
     points = grid.points()
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
@@ -187,44 +273,22 @@ def main(args: Args) -> int:
                      "cheapest_per_speed": per_speed,
                      "ideal_hop": nominal_hop_floor(robot, h)})  # fmt: skip
         # Each height's rows as they come (atomic): a run cut short keeps the heights it finished.
-        write_json_atomic(args.out / "report.json", {"partial": True, "level_drive_j": {f"{s:g} rad/s, {g:g} m": e
-                          for (s, g), e in drive.items()}, "risers": rows, "git_commit": git_commit()})  # fmt: skip
+        write_json_atomic(args.out / "report.json", {"partial": True, "risers": rows, "git_commit": git_commit(),
+                          "level_drive": [{"wheel_speed": s, "goal_m": g, "energy_j": e}
+                                          for (s, g), e in drive.items()]})  # fmt: skip
         print(f"[riser] {i + 1}/{len(heights)} riser {h * 100:.1f} cm: {crossed}/{len(records)} "
               f"points crossed in >= {args.min_success:.0%} of {args.repeats}; "
               f"cheapest {best['energy_j'] if best else float('nan'):.1f} J "
               f"({time.monotonic() - started:.0f} s)", flush=True)  # fmt: skip
-    estimates = {}
-    for s in speeds:
-        costs = [row["cheapest_per_speed"][str(s)] for row in rows]
-        if drive[(s, 4.0)] is None or any(c is None for c in costs):
-            estimates[str(s)] = None
-            continue
-        per_level = [drive[(s, 4.0)] + 4.0 * max(c["riser_cost_j"], 0.0) for c in costs]
-        estimates[str(s)] = {"per_level_j": per_level, "mean_j": float(np.mean(per_level))}
-    feasible = {s: e for s, e in estimates.items() if e is not None}
     report = {
         "partial": False,
         "heights_m": list(heights), "grid": dataclasses.asdict(grid), "config": dataclasses.asdict(ManoeuvreConfig()),
-        "level_drive_j": {f"{s:g} rad/s, {g:g} m": e for (s, g), e in drive.items()}, "risers": rows,
-        "pyramid_estimate": estimates, "arguments": {k: str(v) for k, v in dataclasses.asdict(args).items()},
+        "level_drive": [{"wheel_speed": s, "goal_m": g, "energy_j": e} for (s, g), e in drive.items()],
+        "risers": rows, "arguments": {k: str(v) for k, v in dataclasses.asdict(args).items()},
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "git_commit": git_commit(),
         "wall_time_s": time.monotonic() - started,
     }  # fmt: skip
-    if feasible:
-        speed = min(feasible, key=lambda s: feasible[s]["mean_j"])
-        best = [row["cheapest_per_speed"][speed] for row in rows]
-        schedule = RiserSchedule(tuple(heights), tuple(Manoeuvre(**b["manoeuvre"]) for b in best))
-        write_schedule(args.out / "schedule.json", float(speed), schedule, ManoeuvreConfig(),
-                       {"report": str(args.out / "report.json"), "git_commit": report["git_commit"]})  # fmt: skip
-        mean = feasible[speed]["mean_j"]
-        report["chosen_wheel_speed"] = float(speed)
-        line = f"[riser] pyramid estimate at {speed} rad/s: {mean:.1f} J per 4 m episode (mean over levels)"
-        if args.pyramid_reference:
-            report["ratio_to_reference"] = args.pyramid_reference / mean
-            line += f"; {args.pyramid_reference:g} J / it = {args.pyramid_reference / mean:.2f}x"
-        print(line + f"; wrote {args.out / 'schedule.json'}", flush=True)
-    else:
-        print("[riser] no wheel speed crossed every height: no pyramid estimate, no schedule", flush=True)
+    report.update(choose_schedule(report, args))
     write_json_atomic(args.out / "report.json", report)
     print(f"[riser] wrote {args.out / 'report.json'} ({report['wall_time_s']:.0f} s)", flush=True)
     return 0
@@ -247,7 +311,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
         if f.type in (bool, "bool"):
             parser.add_argument(flag, action="store_true", help=f.metadata["help"])
             continue
-        kinds = {"int": int, "float": float, "float | None": float, "Path": Path}
+        kinds = {"int": int, "float": float, "float | None": float, "Path": Path, "Path | None": Path}
         parser.add_argument(flag, type=kinds.get(str(f.type), str), default=f.default, help=f.metadata["help"])
     values = vars(parser.parse_args(argv))
     values["heights"] = tuple(values["heights"])

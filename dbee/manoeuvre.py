@@ -30,15 +30,12 @@ Hardware: like the baseline, this module imports no simulator and no task; it re
 from __future__ import annotations
 
 import itertools
-import math
 from dataclasses import asdict, dataclass, fields
 
-import numpy as np
 import torch
 
 from dbee.asset import RobotParams
 from dbee.baseline import CommandToAction, load_default_robot, pitch_from_gravity
-from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
 from dbee.observation import ObservationLayout
 from dbee.sensors import HeightScanConfig
 
@@ -292,31 +289,6 @@ class DriveHopController:
         turn = cfg.turn_gain * torch.where(goal[:, 0] >= 0.0, goal[:, 2], behind)
         wheels = torch.stack((forward - turn, forward + turn), dim=1)
         return self.to_action(self.pwm, wheels, tilt)
-
-
-def nominal_hop_floor(robot: RobotParams, rise: float, gravity: float = 9.81, pwm_step: float = 5.0) -> dict:
-    """Energy [J] of the cheapest vertical hop of ``rise`` [m] by both rotors at one PWM, ideal: thrust at
-    its value at once (no lag), vertical, then ballistic to the apex; the PWM that minimises it, the burst
-    time [s] and the power [W]. Not a bound on every crossing (the wheels can also push up a riser's face
-    with thrust pressing them onto it), a reference for the measured bursts."""
-    if not rise > 0.0:
-        raise ValueError(f"nominal_hop_floor: rise = {rise} m must be positive")
-    lo, hi = (float(p) for p in robot.pwm_limits)
-    pwm = np.arange(lo, hi + 0.5 * pwm_step, pwm_step)
-    x = (pwm - PWM_CENTER) / PWM_HALF_RANGE
-    thrust = sum(np.maximum(np.polyval(robot.thrust_polynomial[side], x), 0.0) for side in (0, 1))  # [N] both
-    power = sum(np.polyval(robot.power_polynomial[side], x) for side in (0, 1))  # [W] both rotors
-    mass = robot.total_mass
-    accel = thrust / mass - gravity
-    best = {"energy_j": math.inf}
-    for p, a, w in zip(pwm, accel, power, strict=True):
-        if a <= 0.0:
-            continue
-        # Rise of a burst of length t then coasting to the apex: a t^2 / 2 + (a t)^2 / (2 g).
-        t = math.sqrt(2.0 * rise / (a * (1.0 + a / gravity)))
-        if w * t < best["energy_j"]:
-            best = {"energy_j": float(w * t), "pwm_us": float(p), "burst_s": t, "power_w": float(w)}
-    return best
 
 
 def write_schedule(path, wheel_speed: float, schedule: RiserSchedule, config: ManoeuvreConfig, source: dict) -> None:

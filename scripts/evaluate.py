@@ -6,8 +6,9 @@
         --episodes 4096 --device cuda --out runs/eval/ppo_pyramid
 
 --controller is ``decoupled`` (the paper's baseline, --decoupled-preset 1 or 2), ``random`` (uniform
-actions), ``constant:a1,...,a6`` (one open-loop action, e.g. standing still) or the path of a TorchScript
-policy. --asset evaluates on another robot model (e.g. the override
+actions), ``constant:a1,...,a6`` (one open-loop action, e.g. standing still), ``drivehop:SCHEDULE.json`` (the
+scripted drive-and-hop controller with the bursts scripts/riser_manoeuvres.py chose) or the path of a
+TorchScript policy. --asset evaluates on another robot model (e.g. the override
 layer scripts/sysid.py writes, which adds the identified supply-voltage effect) and --supply-voltage sets
 the battery voltage [V] of every world; the summary records both and the rotor voltage parameters used.
 Exit status 0 after a completed evaluation, 2 on bad arguments (the message says which).
@@ -48,7 +49,8 @@ class EvaluateArgs:
     """The command line, one field per flag (``--episode-length`` for ``episode_length``)."""
 
     controller: str = field(
-        default="decoupled", metadata={"help": "decoupled, random, constant:a1,...,a6 or a TorchScript policy path"}
+        default="decoupled",
+        metadata={"help": "decoupled, random, constant:a1,...,a6, drivehop:SCHEDULE.json or a TorchScript policy path"},
     )
     terrain: str = field(default="single_stair", metadata={"help": f"one of {', '.join(TERRAINS)}"})
     worlds: int = field(default=4, metadata={"help": "parallel worlds"})
@@ -135,7 +137,10 @@ def check(args: EvaluateArgs) -> str | None:
     if args.device.startswith("cuda") and not wp.is_cuda_available():
         return f"--device {args.device}: no CUDA device is available here; use --device cpu"
     if not is_builtin_controller(args.controller) and not Path(args.controller).is_file():
-        return f"--controller {args.controller}: no such checkpoint file (or give decoupled / random / constant:...)"
+        return (
+            f"--controller {args.controller}: no such checkpoint file "
+            "(or give decoupled / random / constant:... / drivehop:...)"
+        )
     if args.asset is not None and not Path(args.asset).is_file():
         return f"--asset {args.asset}: no such USD file (omit it for the shipped asset)"
     if args.asset is not None:

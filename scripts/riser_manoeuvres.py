@@ -33,6 +33,10 @@ import numpy as np
 import warp as wp
 from dbee.tasks.stair import StairTask, StairTaskConfig, build_terrain
 
+from dbee.asset import open_stage
+from dbee.baseline import DEFAULT_ASSET, load_default_robot
+from dbee.crossing import base_box, box_clear_rise, face_climb_floor, nominal_hop_floor
+from dbee.description import RobotDescription
 from dbee.evaluation import evaluate, write_json_atomic
 from dbee.manoeuvre import (
     DriveHopController,
@@ -41,10 +45,10 @@ from dbee.manoeuvre import (
     ManoeuvreGrid,
     RiserSchedule,
     manoeuvre_tensors,
-    nominal_hop_floor,
     write_schedule,
 )
 from dbee.provenance import git_commit
+from dbee.terrain import TerrainConfig
 
 QUICK_GRID = ManoeuvreGrid(
     wheel_speed=(50.0,), trigger_row=(5, 4), burst_delay=(0, 2), burst_steps=(0, 3, 5, 8),
@@ -153,6 +157,46 @@ def cheapest(records: list[dict], min_success: float, wheel_speed: float | None 
     return min(good, key=lambda r: r["energy_j"], default=None)
 
 
+WHEEL_FACE_FRICTION = TerrainConfig().friction * RobotDescription().friction.value
+"""[-] 0.8 x 0.8: the task multiplies the terrain's and the robot's friction across a contact pair (SPEC §2)."""
+
+
+def ideal_pyramid(report: dict, args: Args) -> dict:
+    """The idealised floor of a 4 m pyramid episode per level: the measured 4 m drive at the cheapest speed plus
+    the cheapest of 4 ideal hops, one ideal hop over all four risers (4 h), and (where the wheels meet the riser
+    before the base box does) 4 ideal face climbs at that speed; the mean over the levels and the ratio a
+    reference energy allows. Beside it, the same with face climbs at every level: a base that let the wheels
+    meet every riser."""
+    robot = load_default_robot()
+    center, half = base_box(open_stage(DEFAULT_ASSET))
+    wheel_radius = float(robot.wheel_radius[0])
+    clear = box_clear_rise(center, half, wheel_radius)
+    drives = {d["wheel_speed"]: d["energy_j"] for d in report["level_drive"] if d["goal_m"] == 4.0 and d["energy_j"]}
+    if not drives:
+        return {"box": clear, "note": "no finished 4 m drive"}
+    speed = min(drives, key=drives.get)
+    per_level = []
+    for row in report["risers"]:
+        h = row["height_m"]
+        hop = nominal_hop_floor(robot, h)["energy_j"]
+        # One hop over all four risers: the vertical part only (the 1.2 m of treads in the air cost nothing here).
+        hop_all = nominal_hop_floor(robot, 4.0 * h)["energy_j"]
+        climb = face_climb_floor(robot, h, speed * wheel_radius, WHEEL_FACE_FRICTION)["energy_j"]
+        options = [4.0 * hop, hop_all] + ([4.0 * climb] if h < clear["front_edge_height_m"] else [])
+        per_level.append({"height_m": h, "hop_j": hop, "one_hop_over_four_j": hop_all, "face_climb_j": climb,
+                          "episode_floor_j": drives[speed] + min(options),
+                          "episode_floor_face_climb_everywhere_j": drives[speed] + 4.0 * climb})  # fmt: skip
+    mean = float(np.mean([p["episode_floor_j"] for p in per_level]))
+    everywhere = float(np.mean([p["episode_floor_face_climb_everywhere_j"] for p in per_level]))
+    out = {"box": clear, "wheel_speed": speed, "drive_4m_j": drives[speed], "friction": WHEEL_FACE_FRICTION,
+           "per_level": per_level, "mean_j": mean, "mean_face_climb_everywhere_j": everywhere}  # fmt: skip
+    if args.pyramid_reference:
+        out["ratio_ceiling"] = args.pyramid_reference / mean
+        out["ratio_ceiling_face_climb_everywhere"] = args.pyramid_reference / everywhere
+        out["budget_per_riser_j"] = (args.pyramid_reference / 4.0 - drives[speed]) / 4.0
+    return out
+
+
 def choose_schedule(report: dict, args: Args) -> dict:
     """The pyramid estimate per wheel speed and the schedule: the speed that crosses the most heights (then the
     lowest estimate), its cheapest crossing per height it crosses. A rise it has no crossing for takes the next
@@ -169,7 +213,7 @@ def choose_schedule(report: dict, args: Args) -> dict:
         complete = all(e is not None for e in per_level)
         estimates[str(s)] = {"per_level_j": per_level, "heights_crossed": sum(e is not None for e in per_level),
                              "mean_j": float(np.mean(per_level)) if complete else None}  # fmt: skip
-    out: dict = {"pyramid_estimate": estimates}
+    out: dict = {"pyramid_estimate": estimates, "ideal": ideal_pyramid(report, args)}
     usable = [s for s in speeds if estimates[str(s)]["heights_crossed"] > 0]
     if not usable:
         print("[riser] no wheel speed crossed any height: no schedule", flush=True)
@@ -203,6 +247,12 @@ def choose_schedule(report: dict, args: Args) -> dict:
     else:
         line += f"; no crossing at {missing} m, so no pyramid estimate"
     print(line + f"; wrote {args.out / 'schedule.json'}", flush=True)
+    ideal = out["ideal"]
+    if "mean_j" in ideal:
+        text = f"[riser] ideal floor (hops, one hop over four risers, face climbs): {ideal['mean_j']:.1f} J per episode"
+        if "ratio_ceiling" in ideal:
+            text += f", at most {ideal['ratio_ceiling']:.2f}x of {args.pyramid_reference:g} J"
+        print(text, flush=True)
     return out
 
 
@@ -255,8 +305,6 @@ def main(args: Args) -> int:
             drive[(r["manoeuvre"]["wheel_speed"], goal)] = r["energy_j"]
     print(f"[riser] level drives done ({time.monotonic() - started:.0f} s): "
           + ", ".join(f"{s:g} rad/s {drive[(s, 2.0)]} J / 2 m" for s in speeds), flush=True)  # fmt: skip
-    from dbee.baseline import load_default_robot
-
     robot = load_default_robot()
     rows = []
     for i, h in enumerate(heights):

@@ -70,6 +70,7 @@ NO_MUJOCO_MODULES = (
     "dbee/test_actuation.py",
     "dbee/test_calibration.py",
     "dbee/test_manoeuvre.py",
+    "dbee/test_crossing.py",
     "dbee/sysid/test_identify.py",
     "dbee/sysid/test_logs.py",
 )

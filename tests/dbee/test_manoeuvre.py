@@ -1,17 +1,15 @@
 """The scripted drive-and-hop controller (dbee.manoeuvre): its burst timing on hand-made observations, the
-schedule's lookup, the ideal hop's closed form, and its refusals. No simulator: the end-to-end run on the
+schedule's lookup and files, and its refusals. No simulator: the end-to-end run on the
 stair is tests/scripts/test_riser_manoeuvres.py."""
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 import torch
 
 from dbee.baseline import CommandToAction, load_default_robot
-from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
 from dbee.manoeuvre import (
     COOLING,
     FIRING,
@@ -25,7 +23,6 @@ from dbee.manoeuvre import (
     RiserSchedule,
     load_drive_hop,
     manoeuvre_tensors,
-    nominal_hop_floor,
     write_schedule,
 )
 from dbee.observation import ObservationLayout
@@ -172,21 +169,3 @@ def test_the_grid_is_the_full_product():
     assert len(points) == 12 and len(set(points)) == 12
     tensors = manoeuvre_tensors(points, "cpu")
     assert tensors["trigger_row"].dtype == torch.int64 and tensors["burst_pwm"].dtype == torch.float32
-
-
-def test_the_ideal_hop_has_its_closed_form(robot):
-    """At one PWM a burst of length t rises a t^2 (1 + a/g) / 2 to the apex: t, and so the energy, grows with
-    the square root of the rise. With momentum theory's P ~ T^1.5 the cheapest thrust is twice the weight, which
-    these rotors do not reach (8.1 N against 2 x 3.73 N), so the floor sits at full throttle."""
-    floor = nominal_hop_floor(robot, 0.05)
-    assert floor["pwm_us"] == 2000.0
-    x = (2000.0 - PWM_CENTER) / PWM_HALF_RANGE
-    thrust = sum(np.polyval(robot.thrust_polynomial[side], x) for side in (0, 1))
-    power = sum(np.polyval(robot.power_polynomial[side], x) for side in (0, 1))
-    a = thrust / robot.total_mass - 9.81
-    t = math.sqrt(2 * 0.05 / (a * (1 + a / 9.81)))
-    assert floor["burst_s"] == pytest.approx(t)
-    assert floor["energy_j"] == pytest.approx(power * t)
-    assert nominal_hop_floor(robot, 0.2)["energy_j"] == pytest.approx(2.0 * floor["energy_j"])
-    with pytest.raises(ValueError, match="rise"):
-        nominal_hop_floor(robot, 0.0)

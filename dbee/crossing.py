@@ -1,0 +1,108 @@
+"""Idealised energy floors of crossing one riser, from the asset's calibrated rotors and its base geometry.
+
+Issue 4's 4x target needs a hybrid traversal of the pyramid cheaper than a quarter of the propellers-only
+policy's energy. What a riser must cost at least depends on how it is crossed; two idealisations bracket the
+ways the robot can do it (``scripts/riser_manoeuvres.py`` sets the measured crossings beside them):
+
+* **A vertical hop.** Both rotors at one PWM, their thrust at its value at once (no spin-up lag), vertical,
+  then ballistic to the apex: a burst of length t at net acceleration a rises a t^2 (1 + a/g) / 2. The PWM
+  that minimises P(pwm) t is the floor. With momentum theory's P ~ T^1.5 it would be the thrust 2 m g (7.5 N);
+  on these rotors' fitted curves the energy falls all the way to full throttle (8.1 N).
+* **A face climb.** The wheels roll up the riser's vertical face, pressed onto it by the thrust's forward
+  part, friction carrying what the thrust's vertical part does not: T (cos lean + mu sin lean) >= m g, least
+  at tan(lean) = mu, where T = m g / sqrt(1 + mu^2). Quasi-statically at climbing speed v it costs
+  P(T) h / v. It needs the wheel to meet the face first: :func:`box_clear_rise` gives the tallest riser whose
+  top passes under the base box's front edge at the deepest lean back the box allows.
+
+Neither counts the drive, the approach or any margin: they are floors of the riser's extra cost.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pxr import Usd, UsdGeom
+
+from dbee.asset import ROOT, RobotParams
+from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
+
+GRAVITY = 9.81  # [m/s^2]
+
+
+def rotor_curves(robot: RobotParams, pwm_step: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """PWM [µs] over the ESC range, both rotors' static thrust [N] and electrical power [W] there, shape (n,)."""
+    lo, hi = (float(p) for p in robot.pwm_limits)
+    pwm = np.arange(lo, hi + 0.5 * pwm_step, pwm_step)
+    x = (pwm - PWM_CENTER) / PWM_HALF_RANGE
+    thrust = sum(np.maximum(np.polyval(robot.thrust_polynomial[side], x), 0.0) for side in (0, 1))
+    power = sum(np.polyval(robot.power_polynomial[side], x) for side in (0, 1))
+    return pwm, thrust, power
+
+
+def nominal_hop_floor(robot: RobotParams, rise: float, gravity: float = GRAVITY) -> dict:
+    """The cheapest ideal vertical hop of ``rise`` [m]: its energy [J], PWM [µs], burst time [s], power [W]."""
+    if not rise > 0.0:
+        raise ValueError(f"nominal_hop_floor: rise = {rise} m must be positive")
+    pwm, thrust, power = rotor_curves(robot)
+    accel = thrust / robot.total_mass - gravity
+    up = accel > 0.0
+    if not up.any():
+        raise ValueError("nominal_hop_floor: the rotors cannot lift the robot at any PWM")
+    t = np.sqrt(2.0 * rise / (accel[up] * (1.0 + accel[up] / gravity)))
+    energy = power[up] * t
+    i = int(np.argmin(energy))
+    return {
+        "energy_j": float(energy[i]),
+        "pwm_us": float(pwm[up][i]),
+        "burst_s": float(t[i]),
+        "power_w": float(power[up][i]),
+    }
+
+
+def face_climb_floor(robot: RobotParams, rise: float, speed: float, friction: float, gravity: float = GRAVITY) -> dict:
+    """The ideal quasi-static climb of a riser face of ``rise`` [m] at ``speed`` [m/s] with wheel-face friction
+    ``friction`` [-]: its energy [J], the least thrust [N], its PWM [µs] and power [W], the thrust lean [rad]."""
+    if not (rise > 0.0 and speed > 0.0 and friction >= 0.0):
+        raise ValueError(f"face_climb_floor: rise {rise} m, speed {speed} m/s, friction {friction}: need rise, "
+                         "speed > 0 and friction >= 0")  # fmt: skip
+    need = robot.total_mass * gravity / math.sqrt(1.0 + friction**2)
+    pwm, thrust, power = rotor_curves(robot)
+    if thrust.max() < need:
+        raise ValueError(f"face_climb_floor: the rotors give at most {thrust.max():.2f} N, below {need:.2f} N")
+    i = int(np.argmax(thrust >= need))
+    return {"energy_j": float(power[i] * rise / speed), "thrust_n": need, "pwm_us": float(pwm[i]),
+            "power_w": float(power[i]), "lean_rad": math.atan(friction)}  # fmt: skip
+
+
+def base_box(stage: Usd.Stage) -> tuple[np.ndarray, np.ndarray]:
+    """The base collider's centre and half extents [m] in the base frame (its origin on the axle), each (3,)."""
+    prim = stage.GetPrimAtPath(f"{ROOT}/base/collision")
+    if not prim or not prim.IsA(UsdGeom.Cube):
+        raise ValueError(f"{ROOT}/base/collision: the base collider must be a Cube prim (as scripts/build_asset.py "
+                         "authors it) to read its geometry")  # fmt: skip
+    size = float(UsdGeom.Cube(prim).GetSizeAttr().Get())
+    matrix = np.array(UsdGeom.Xformable(prim).GetLocalTransformation(), dtype=np.float64)  # row-vector convention
+    center = matrix[3, :3]
+    half = 0.5 * size * np.linalg.norm(matrix[:3, :3], axis=1)
+    return center, half
+
+
+def box_clear_rise(center: np.ndarray, half: np.ndarray, wheel_radius: float) -> dict:
+    """The deepest lean back [rad] before the box's rear bottom edge touches flat ground (the axle at the wheel
+    radius), and the height [m] of its front bottom edge above the ground there: the tallest riser whose top
+    passes under the box, so that the wheels meet it first."""
+    cx, cz = float(center[0]), float(center[2])
+    hx, hz = float(half[0]), float(half[2])
+
+    def height(x: float, z: float, lean: float) -> float:  # above the ground, leaning back (nose up) by lean
+        return wheel_radius + x * math.sin(lean) + z * math.cos(lean)
+
+    lo, hi = 0.0, 0.5 * math.pi
+    if height(cx - hx, cz - hz, lo) <= 0.0:
+        raise ValueError("box_clear_rise: the box reaches the ground when upright")
+    for _ in range(60):  # bisection on the rear edge's height
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if height(cx - hx, cz - hz, mid) > 0.0 else (lo, mid)
+    return {"lean_rad": lo, "front_edge_height_m": height(cx + hx, cz - hz, lo),
+            "upright_floor_height_m": height(cx, cz - hz, 0.0)}  # fmt: skip

@@ -1,0 +1,71 @@
+"""The idealised riser-crossing floors (dbee.crossing): closed forms of the hop and the face climb on the shipped
+asset's calibrated rotors, and the base box's geometry read back from the asset."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dbee.asset import open_stage
+from dbee.baseline import DEFAULT_ASSET, load_default_robot
+from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
+from dbee.crossing import base_box, box_clear_rise, face_climb_floor, nominal_hop_floor, rotor_curves
+from dbee.description import RobotDescription
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_default_robot()
+
+
+def test_the_ideal_hop_has_its_closed_form(robot):
+    """At one PWM a burst of length t rises a t^2 (1 + a/g) / 2 to the apex, so t and the energy grow with the
+    square root of the rise. On these rotors' fitted curves the energy falls all the way to full throttle (8.1 N,
+    above momentum theory's optimum of twice the 3.73 N weight: their power rises less than T^1.5 up there)."""
+    floor = nominal_hop_floor(robot, 0.05)
+    assert floor["pwm_us"] == 2000.0
+    x = (2000.0 - PWM_CENTER) / PWM_HALF_RANGE
+    thrust = sum(np.polyval(robot.thrust_polynomial[side], x) for side in (0, 1))
+    power = sum(np.polyval(robot.power_polynomial[side], x) for side in (0, 1))
+    assert thrust > 2 * robot.total_mass * 9.81
+    a = thrust / robot.total_mass - 9.81
+    t = math.sqrt(2 * 0.05 / (a * (1 + a / 9.81)))
+    assert floor["burst_s"] == pytest.approx(t)
+    assert floor["energy_j"] == pytest.approx(power * t)
+    assert nominal_hop_floor(robot, 0.2)["energy_j"] == pytest.approx(2.0 * floor["energy_j"])
+    with pytest.raises(ValueError, match="rise"):
+        nominal_hop_floor(robot, 0.0)
+
+
+def test_the_face_climb_needs_the_weight_over_sqrt_one_plus_mu_squared(robot):
+    weight = robot.total_mass * 9.81
+    climb = face_climb_floor(robot, 0.10, 1.0, 0.64)
+    assert climb["thrust_n"] == pytest.approx(weight / math.sqrt(1 + 0.64**2))
+    assert climb["lean_rad"] == pytest.approx(math.atan(0.64))
+    pwm, thrust, power = rotor_curves(robot)
+    i = int(np.argmax(thrust >= climb["thrust_n"]))
+    assert climb["pwm_us"] == pwm[i] and climb["energy_j"] == pytest.approx(power[i] * 0.10 / 1.0)
+    # Linear in the rise, inverse in the speed; without friction the thrust carries the whole weight (hover).
+    assert face_climb_floor(robot, 0.05, 2.0, 0.64)["energy_j"] == pytest.approx(climb["energy_j"] / 4)
+    assert face_climb_floor(robot, 0.1, 1.0, 0.0)["pwm_us"] == pytest.approx(robot.hover_pwm(), abs=1.0)
+    with pytest.raises(ValueError, match="speed"):
+        face_climb_floor(robot, 0.1, 0.0, 0.64)
+
+
+def test_the_base_box_reads_back_from_the_asset_and_clears_four_centimetres():
+    center, half = base_box(open_stage(DEFAULT_ASSET))
+    d = RobotDescription()
+    np.testing.assert_allclose(center, d.base.box_center.value, atol=1e-6)
+    np.testing.assert_allclose(half, d.base.box_half_extents.value, atol=1e-6)
+    r = d.wheel.radius.value
+    clear = box_clear_rise(center, half, r)
+    lean = clear["lean_rad"]
+    # The rear bottom edge (x = -6 cm, z = -1 cm from the axle) is on the ground: 6 sin + cos = 3 (cm).
+    assert 0.06 * math.sin(lean) + 0.01 * math.cos(lean) == pytest.approx(r, abs=1e-6)  # float32 USD
+    assert math.degrees(lean) == pytest.approx(20.1, abs=0.1)
+    assert clear["front_edge_height_m"] == pytest.approx(r + 0.06 * math.sin(lean) - 0.01 * math.cos(lean))
+    assert 0.040 < clear["front_edge_height_m"] < 0.042 and clear["upright_floor_height_m"] == pytest.approx(0.02)
+    with pytest.raises(ValueError, match="upright"):
+        box_clear_rise(np.zeros(3), np.array([0.06, 0.06, 0.05]), r)

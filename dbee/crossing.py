@@ -106,3 +106,18 @@ def box_clear_rise(center: np.ndarray, half: np.ndarray, wheel_radius: float) ->
         lo, hi = (mid, hi) if height(cx - hx, cz - hz, mid) > 0.0 else (lo, mid)
     return {"lean_rad": lo, "front_edge_height_m": height(cx + hx, cz - hz, lo),
             "upright_floor_height_m": height(cx, cz - hz, 0.0)}  # fmt: skip
+
+
+def drive_floor(robot: RobotParams, distance: float, top_speed: float) -> dict:
+    """The cheapest steady drive over ``distance`` [m] at a speed up to ``top_speed`` [m/s]: rotors idle at the
+    ESC minimum, both wheels charged SPEC's P_rpm at the matching reference, no acceleration, no turning. Its
+    energy [J] and speed [m/s]."""
+    if not (distance > 0.0 and top_speed > 0.0):
+        raise ValueError(f"drive_floor: distance {distance} m and top speed {top_speed} m/s must be positive")
+    _, _, power = rotor_curves(robot)
+    speed = np.linspace(top_speed / 200.0, top_speed, 200)
+    rpm = speed / float(robot.wheel_radius[0]) * 60.0 / (2.0 * math.pi)
+    wheels = sum(np.polyval(robot.wheel_power_polynomial[side], rpm) for side in (0, 1))
+    energy = (power[0] + wheels) * distance / speed
+    i = int(np.argmin(energy))
+    return {"energy_j": float(energy[i]), "speed_m_s": float(speed[i])}

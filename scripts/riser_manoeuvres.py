@@ -35,7 +35,7 @@ from dbee.tasks.stair import StairTask, StairTaskConfig, build_terrain
 
 from dbee.asset import open_stage
 from dbee.baseline import DEFAULT_ASSET, load_default_robot
-from dbee.crossing import base_box, box_clear_rise, face_climb_floor, nominal_hop_floor
+from dbee.crossing import base_box, box_clear_rise, drive_floor, face_climb_floor, nominal_hop_floor
 from dbee.description import RobotDescription
 from dbee.evaluation import evaluate, write_json_atomic
 from dbee.manoeuvre import (
@@ -157,43 +157,50 @@ def cheapest(records: list[dict], min_success: float, wheel_speed: float | None 
     return min(good, key=lambda r: r["energy_j"], default=None)
 
 
+WHEEL_TOP_RPM = RobotDescription().wheel.no_load_rpm.value
+"""[1/min] the assumed wheel motor's top speed (the description the shipped asset is built from)."""
+
 WHEEL_FACE_FRICTION = TerrainConfig().friction * RobotDescription().friction.value
 """[-] 0.8 x 0.8: the task multiplies the terrain's and the robot's friction across a contact pair (SPEC §2)."""
 
 
 def ideal_pyramid(report: dict, args: Args) -> dict:
-    """The idealised floor of a 4 m pyramid episode per level: the measured 4 m drive at the cheapest speed plus
-    the cheapest of 4 ideal hops, one ideal hop over all four risers (4 h), and (where the wheels meet the riser
-    before the base box does) 4 ideal face climbs at that speed; the mean over the levels and the ratio a
-    reference energy allows. Beside it, the same with face climbs at every level: a base that let the wheels
-    meet every riser."""
+    """The idealised floor of a 4 m pyramid episode per level: the ideal steady drive (dbee.crossing.drive_floor,
+    up to the wheel motor's top speed) plus the cheapest of 4 ideal hops, one ideal hop over all four risers
+    (4 h), and (where the wheels meet the riser before the base box does) 4 ideal face climbs at the top speed;
+    the mean over the levels and the ratio a reference energy allows. Beside it: the same with the measured
+    drive, and with face climbs at every level (a base that let the wheels meet every riser)."""
     robot = load_default_robot()
     center, half = base_box(open_stage(DEFAULT_ASSET))
     wheel_radius = float(robot.wheel_radius[0])
     clear = box_clear_rise(center, half, wheel_radius)
-    drives = {d["wheel_speed"]: d["energy_j"] for d in report["level_drive"] if d["goal_m"] == 4.0 and d["energy_j"]}
-    if not drives:
-        return {"box": clear, "note": "no finished 4 m drive"}
-    speed = min(drives, key=drives.get)
+    top_speed = WHEEL_TOP_RPM * 2.0 * math.pi / 60.0 * wheel_radius  # [m/s]
+    drive = drive_floor(robot, 4.0, top_speed)
+    measured = [d["energy_j"] for d in report["level_drive"] if d["goal_m"] == 4.0 and d["energy_j"] is not None]
     per_level = []
     for row in report["risers"]:
         h = row["height_m"]
         hop = nominal_hop_floor(robot, h)["energy_j"]
         # One hop over all four risers: the vertical part only (the 1.2 m of treads in the air cost nothing here).
         hop_all = nominal_hop_floor(robot, 4.0 * h)["energy_j"]
-        climb = face_climb_floor(robot, h, speed * wheel_radius, WHEEL_FACE_FRICTION)["energy_j"]
-        options = [4.0 * hop, hop_all] + ([4.0 * climb] if h < clear["front_edge_height_m"] else [])
+        climb = face_climb_floor(robot, h, top_speed, WHEEL_FACE_FRICTION)["energy_j"]
+        risers = min([4.0 * hop, hop_all] + ([4.0 * climb] if h < clear["front_edge_height_m"] else []))
         per_level.append({"height_m": h, "hop_j": hop, "one_hop_over_four_j": hop_all, "face_climb_j": climb,
-                          "episode_floor_j": drives[speed] + min(options),
-                          "episode_floor_face_climb_everywhere_j": drives[speed] + 4.0 * climb})  # fmt: skip
-    mean = float(np.mean([p["episode_floor_j"] for p in per_level]))
-    everywhere = float(np.mean([p["episode_floor_face_climb_everywhere_j"] for p in per_level]))
-    out = {"box": clear, "wheel_speed": speed, "drive_4m_j": drives[speed], "friction": WHEEL_FACE_FRICTION,
-           "per_level": per_level, "mean_j": mean, "mean_face_climb_everywhere_j": everywhere}  # fmt: skip
+                          "risers_floor_j": risers, "episode_floor_j": drive["energy_j"] + risers})  # fmt: skip
+    risers = float(np.mean([p["risers_floor_j"] for p in per_level]))
+    everywhere = float(np.mean([4.0 * p["face_climb_j"] for p in per_level]))
+    out = {"box": clear, "friction": WHEEL_FACE_FRICTION, "wheel_top_speed_m_s": top_speed, "drive_4m": drive,
+           "per_level": per_level, "mean_j": drive["energy_j"] + risers,
+           "mean_face_climb_everywhere_j": drive["energy_j"] + everywhere}  # fmt: skip
+    if measured:
+        out["measured_drive_4m_j"] = min(measured)
+        out["mean_with_measured_drive_j"] = min(measured) + risers
     if args.pyramid_reference:
-        out["ratio_ceiling"] = args.pyramid_reference / mean
-        out["ratio_ceiling_face_climb_everywhere"] = args.pyramid_reference / everywhere
-        out["budget_per_riser_j"] = (args.pyramid_reference / 4.0 - drives[speed]) / 4.0
+        ref = args.pyramid_reference
+        out["ratio_ceiling"] = ref / out["mean_j"]
+        out["ratio_ceiling_face_climb_everywhere"] = ref / out["mean_face_climb_everywhere_j"]
+        if measured:
+            out["ratio_ceiling_with_measured_drive"] = ref / out["mean_with_measured_drive_j"]
     return out
 
 
@@ -213,6 +220,20 @@ def choose_schedule(report: dict, args: Args) -> dict:
         complete = all(e is not None for e in per_level)
         estimates[str(s)] = {"per_level_j": per_level, "heights_crossed": sum(e is not None for e in per_level),
                              "mean_j": float(np.mean(per_level)) if complete else None}  # fmt: skip
+    # Each level at its own cheapest crossing, whatever its speed: what the measured crossings allow at best.
+    any_speed = []
+    for row in rows:
+        totals = [
+            drive[(float(s), 4.0)] + 4.0 * max(c["riser_cost_j"], 0.0)
+            for s, c in row["cheapest_per_speed"].items()
+            if c is not None and drive[(float(s), 4.0)] is not None
+        ]
+        any_speed.append(min(totals) if totals else None)  # fmt: skip
+    complete = all(e is not None for e in any_speed)
+    estimates["any_speed"] = {"per_level_j": any_speed, "heights_crossed": sum(e is not None for e in any_speed),
+                              "mean_j": float(np.mean(any_speed)) if complete else None}  # fmt: skip
+    if complete and args.pyramid_reference:
+        estimates["any_speed"]["ratio_to_reference"] = args.pyramid_reference / estimates["any_speed"]["mean_j"]
     out: dict = {"pyramid_estimate": estimates, "ideal": ideal_pyramid(report, args)}
     usable = [s for s in speeds if estimates[str(s)]["heights_crossed"] > 0]
     if not usable:

@@ -11,7 +11,7 @@ import pytest
 from dbee.asset import open_stage
 from dbee.baseline import DEFAULT_ASSET, load_default_robot
 from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
-from dbee.crossing import base_box, box_clear_rise, face_climb_floor, nominal_hop_floor, rotor_curves
+from dbee.crossing import base_box, box_clear_rise, drive_floor, face_climb_floor, nominal_hop_floor, rotor_curves
 from dbee.description import RobotDescription
 
 
@@ -69,3 +69,20 @@ def test_the_base_box_reads_back_from_the_asset_and_clears_four_centimetres():
     assert 0.040 < clear["front_edge_height_m"] < 0.042 and clear["upright_floor_height_m"] == pytest.approx(0.02)
     with pytest.raises(ValueError, match="upright"):
         box_clear_rise(np.zeros(3), np.array([0.06, 0.06, 0.05]), r)
+
+
+def test_the_steady_drive_floor_sits_where_idle_and_wheel_power_balance(robot):
+    """E(v) = d (P_idle + 2 P_rpm(k v)) / v with P_rpm = a n^2 + b n + c and k = 60 / (2 pi r): its minimum lies
+    at v* = sqrt((P_idle + 2 c) / (2 a k^2)), 2.64 m/s for the shipped asset, below the 3.14 m/s top speed."""
+    _, _, power = rotor_curves(robot)
+    a, b, c = robot.wheel_power_polynomial[0]
+    k = 60.0 / (2.0 * math.pi * robot.wheel_radius[0])
+    best = math.sqrt((power[0] + 2 * c) / (2 * a * k**2))
+    floor = drive_floor(robot, 4.0, 3.14)
+    assert floor["speed_m_s"] == pytest.approx(best, abs=3.14 / 200)
+    energy = (power[0] + 2 * (a * (k * best) ** 2 + b * k * best + c)) * 4.0 / best
+    assert floor["energy_j"] == pytest.approx(energy, rel=1e-4)
+    # Capped below v*, the floor sits at the cap.
+    assert drive_floor(robot, 4.0, 1.0)["speed_m_s"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="distance"):
+        drive_floor(robot, 0.0, 1.0)

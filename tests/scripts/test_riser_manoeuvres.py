@@ -51,7 +51,16 @@ def test_the_report_prices_the_drive_and_the_riser(riser_run):
     estimate = report["pyramid_estimate"]["50.0"]
     assert estimate["mean_j"] == pytest.approx(drive[4.0] + 4 * max(cheapest["energy_j"] - drive[2.0], 0.0))
     assert report["ratio_to_reference"] == pytest.approx(170.0 / estimate["mean_j"])
+    assert report["pyramid_estimate"]["any_speed"]["mean_j"] == pytest.approx(estimate["mean_j"])  # one speed
     assert row["ideal_hop"]["pwm_us"] == 2000.0
+    ideal = report["ideal"]
+    assert ideal["measured_drive_4m_j"] == drive[4.0]
+    assert ideal["drive_4m"]["energy_j"] <= drive[4.0]  # the ideal steady drive is a floor of the measured one
+    # A 1.2 cm riser passes under the base box, so the face climb (far below a hop) sets the floor.
+    (level,) = ideal["per_level"]
+    assert level["face_climb_j"] < level["hop_j"]
+    assert level["episode_floor_j"] == pytest.approx(ideal["drive_4m"]["energy_j"] + 4 * level["face_climb_j"])
+    assert ideal["ratio_ceiling"] == pytest.approx(170.0 / ideal["mean_j"])
 
 
 def test_the_schedule_runs_in_evaluate_and_re_derives_from_the_report(riser_run, tmp_path):

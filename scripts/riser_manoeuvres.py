@@ -33,8 +33,8 @@ import numpy as np
 import warp as wp
 from dbee.tasks.stair import StairTask, StairTaskConfig, build_terrain
 
-from dbee.asset import open_stage
-from dbee.baseline import DEFAULT_ASSET, load_default_robot
+from dbee.asset import load_robot_params, open_stage
+from dbee.baseline import DEFAULT_ASSET
 from dbee.crossing import base_box, box_clear_rise, drive_floor, face_climb_floor, nominal_hop_floor
 from dbee.description import RobotDescription
 from dbee.evaluation import evaluate, write_json_atomic
@@ -97,6 +97,9 @@ class Args:
         default="full", metadata={"help": "full (1296 points), quick (96, for a CPU) or press (720 long bursts)"}
     )
     randomization: float = field(default=0.0, metadata={"help": "[-] domain-randomisation half-width of the runs"})
+    asset: Path | None = field(
+        default=None, metadata={"help": "robot USD or override layer (scripts/edit_asset.py); default the shipped one"}
+    )
     batch: int = field(default=0, metadata={"help": "worlds per task; default 16384 on cuda, 256 on cpu"})
     episode_length: float = field(default=5.0, metadata={"help": "[s] per episode: a 2 m drive at 0.6 m/s fits"})
     seed: int = field(default=0, metadata={"help": "terrain micro-geometry seed"})
@@ -127,10 +130,11 @@ def run_points(
         cfg = StairTaskConfig(
             world_count=len(chunk), device=args.device, seed=args.seed, terrain=terrain, stair_height=height,
             goal_distance=goal, terrain_curriculum=False, randomization=args.randomization,
-            episode_length_s=episode_length, terrain_dir=args.out / "terrain",
+            episode_length_s=episode_length, terrain_dir=args.out / "terrain", asset=args.asset,
         )  # fmt: skip
         task = StairTask(cfg)
-        controller = DriveHopController(manoeuvre_tensors(chunk, task.obs_t.device), task.layout, scan=cfg.scan)
+        points_t = manoeuvre_tensors(chunk, task.obs_t.device)
+        controller = DriveHopController(points_t, task.layout, scan=cfg.scan, robot=task.sim.robot)
         summary = evaluate(task, controller, len(chunk), progress=False)
         episodes += sorted(summary["episode_records"], key=lambda r: r["world"])
     out = []
@@ -170,8 +174,9 @@ def ideal_pyramid(report: dict, args: Args) -> dict:
     (4 h), and (where the wheels meet the riser before the base box does) 4 ideal face climbs at the top speed;
     the mean over the levels and the ratio a reference energy allows. Beside it: the same with the measured
     drive, and with face climbs at every level (a base that let the wheels meet every riser)."""
-    robot = load_default_robot()
-    center, half = base_box(open_stage(DEFAULT_ASSET))
+    stage = open_stage(args.asset if args.asset is not None else DEFAULT_ASSET)
+    robot = load_robot_params(stage)
+    center, half = base_box(stage)
     wheel_radius = float(robot.wheel_radius[0])
     clear = box_clear_rise(center, half, wheel_radius)
     top_speed = WHEEL_TOP_RPM * 2.0 * math.pi / 60.0 * wheel_radius  # [m/s]
@@ -307,6 +312,9 @@ def main(args: Args) -> int:
         print(f"riser_manoeuvres.py: error: --repeats {args.repeats} / --min-success {args.min_success}: need at "
               "least one repeat and a success fraction in (0, 1]", file=sys.stderr)  # fmt: skip
         return 2
+    if args.asset is not None and not Path(args.asset).is_file():
+        print(f"riser_manoeuvres.py: error: --asset {args.asset}: no such USD file", file=sys.stderr)
+        return 2
     if args.grid not in GRIDS or not 0.0 <= args.randomization < 1.0:
         print(f"riser_manoeuvres.py: error: --grid {args.grid!r} / --randomization {args.randomization}: choose a "
               f"grid of {', '.join(GRIDS)} and a half-width in [0, 1)", file=sys.stderr)  # fmt: skip
@@ -326,7 +334,7 @@ def main(args: Args) -> int:
             drive[(r["manoeuvre"]["wheel_speed"], goal)] = r["energy_j"]
     print(f"[riser] level drives done ({time.monotonic() - started:.0f} s): "
           + ", ".join(f"{s:g} rad/s {drive[(s, 2.0)]} J / 2 m" for s in speeds), flush=True)  # fmt: skip
-    robot = load_default_robot()
+    robot = load_robot_params(open_stage(args.asset if args.asset is not None else DEFAULT_ASSET))
     rows = []
     for i, h in enumerate(heights):
         records = run_points(args, points, "single_stair", h, 2.0, args.episode_length)

@@ -85,6 +85,7 @@ def test_the_schedule_runs_in_evaluate_and_re_derives_from_the_report(riser_run,
         (["--min-success", "1.5"], "--min-success"),
         (["--device", "tpu"], "--device"),
         (["--grid", "coarse"], "--grid"),
+        (["--asset", "no/such.usda"], "--asset"),
     ],
 )
 def test_bad_arguments_fail_with_a_message(tmp_path, capsys, flags, message):

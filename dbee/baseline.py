@@ -137,6 +137,28 @@ def pitch_from_gravity(projected_gravity: torch.Tensor) -> torch.Tensor:
     return torch.atan2(projected_gravity[:, 0], -projected_gravity[:, 2])
 
 
+def checked_observation(
+    observation: torch.Tensor, world_count: int, layout: ObservationLayout, device: torch.device
+) -> torch.Tensor:
+    """``observation`` as float32 on ``device``; a clear error unless its shape is (world_count, layout.size)."""
+    obs = torch.as_tensor(observation, device=device, dtype=torch.float32)
+    if obs.shape != (world_count, layout.size):
+        raise ValueError(
+            f"observation has shape {tuple(obs.shape)}; expected ({world_count}, {layout.size}) "
+            f"for the {layout.variant} layout"
+        )
+    return obs
+
+
+def steered_wheel_references(goal: torch.Tensor, forward: torch.Tensor, turn_gain: float) -> torch.Tensor:
+    """Left and right wheel speed references [rad/s], shape (N, 2): ``forward`` (N,) [rad/s] less and more
+    ``turn_gain`` [rad/s] times sin(alpha) of the goal command ``goal`` (N, 3) = (d_x^B, d_y^B, sin(alpha))."""
+    # sin(alpha) vanishes with the goal straight behind: turn at the full rate towards its side there.
+    behind = torch.where(goal[:, 1] >= 0.0, 1.0, -1.0)
+    turn = turn_gain * torch.where(goal[:, 0] >= 0.0, goal[:, 2], behind)
+    return torch.stack((forward - turn, forward + turn), dim=1)  # left slower turns left
+
+
 class CommandToAction:
     """Inverse of :class:`dbee.actuation.ActionMapping` (hybrid mode): actuator references -> action.
 
@@ -230,12 +252,7 @@ class DecoupledController:
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
         """Action in [-1, 1], shape (world_count, 6), from the observation (world_count, layout.size)."""
         cfg = self.cfg
-        obs = torch.as_tensor(observation, device=self.device, dtype=torch.float32)
-        if obs.shape != (self.world_count, self.layout.size):
-            raise ValueError(
-                f"observation has shape {tuple(obs.shape)}; expected ({self.world_count}, {self.layout.size}) "
-                f"for the {self.layout.variant} layout"
-            )
+        obs = checked_observation(observation, self.world_count, self.layout, self.device)
         theta = pitch_from_gravity(obs[:, self._gravity])
         measured_rate = obs[:, self._omega][:, 1]
         # A world's first sample after a reset initialises the filter (no derivative kick from zero).
@@ -262,8 +279,5 @@ class DecoupledController:
         target = cfg.forward_speed * goal[:, 0].clamp(0.0, 1.0)
         step = cfg.forward_acceleration * cfg.control_dt
         self.forward += (target - self.forward).clamp(-step, step)
-        # sin(alpha) vanishes with the goal straight behind: turn at the full rate towards its side there.
-        behind = torch.where(goal[:, 1] >= 0.0, 1.0, -1.0)
-        turn = cfg.turn_gain * torch.where(goal[:, 0] >= 0.0, goal[:, 2], behind)
-        wheels = torch.stack((self.forward - turn, self.forward + turn), dim=1)  # left slower turns left
+        wheels = steered_wheel_references(goal, self.forward, cfg.turn_gain)
         return self.to_action(self.pwm, wheels, tilt)

@@ -35,7 +35,13 @@ from dataclasses import asdict, dataclass, fields
 import torch
 
 from dbee.asset import RobotParams
-from dbee.baseline import CommandToAction, load_default_robot, pitch_from_gravity
+from dbee.baseline import (
+    CommandToAction,
+    checked_observation,
+    load_default_robot,
+    pitch_from_gravity,
+    steered_wheel_references,
+)
 from dbee.observation import ObservationLayout
 from dbee.sensors import HeightScanConfig
 
@@ -236,11 +242,7 @@ class DriveHopController:
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
         """Action in [-1, 1], shape (world_count, 6), from the observation (world_count, layout.size)."""
         cfg = self.config
-        obs = torch.as_tensor(observation, device=self.device, dtype=torch.float32)
-        if obs.shape != (self.world_count, self.layout.size):
-            raise ValueError(
-                f"observation has shape {tuple(obs.shape)}; expected ({self.world_count}, {self.layout.size})"
-            )
+        obs = checked_observation(observation, self.world_count, self.layout, self.device)
         rise = self.rise(obs)
         front = rise[:, -1]
         # The front row sees a riser first: latch the burst (by the rise it measured, with a schedule).
@@ -285,9 +287,7 @@ class DriveHopController:
         else:
             self.forward = target
         forward = self.forward
-        behind = torch.where(goal[:, 1] >= 0.0, 1.0, -1.0)
-        turn = cfg.turn_gain * torch.where(goal[:, 0] >= 0.0, goal[:, 2], behind)
-        wheels = torch.stack((forward - turn, forward + turn), dim=1)
+        wheels = steered_wheel_references(goal, forward, cfg.turn_gain)
         return self.to_action(self.pwm, wheels, tilt)
 
 

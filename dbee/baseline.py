@@ -137,6 +137,16 @@ def pitch_from_gravity(projected_gravity: torch.Tensor) -> torch.Tensor:
     return torch.atan2(projected_gravity[:, 0], -projected_gravity[:, 2])
 
 
+def reset_mask(mask: torch.Tensor | None, world_count: int, device: torch.device) -> torch.Tensor:
+    """A controller reset's world mask as bool (world_count,) on ``device``; every world when None."""
+    if mask is None:
+        return torch.ones(world_count, dtype=torch.bool, device=device)
+    mask = torch.as_tensor(mask, device=device).to(torch.bool)
+    if mask.shape != (world_count,):
+        raise ValueError(f"reset mask has shape {tuple(mask.shape)}; expected ({world_count},)")
+    return mask
+
+
 def checked_observation(
     observation: torch.Tensor, world_count: int, layout: ObservationLayout, device: torch.device
 ) -> torch.Tensor:
@@ -239,11 +249,7 @@ class DecoupledController:
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Clear the state of the worlds in ``mask`` (bool (N,)); all worlds when None."""
-        if mask is None:
-            mask = torch.ones(self.world_count, dtype=torch.bool, device=self.device)
-        mask = torch.as_tensor(mask, device=self.device).to(torch.bool)
-        if mask.shape != (self.world_count,):
-            raise ValueError(f"reset mask has shape {tuple(mask.shape)}; expected ({self.world_count},)")
+        mask = reset_mask(mask, self.world_count, self.device)
         for state in (self.integral, self.rate, self.forward):
             state.masked_fill_(mask, 0.0)
         self._fresh |= mask

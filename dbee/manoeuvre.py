@@ -40,6 +40,7 @@ from dbee.baseline import (
     checked_observation,
     load_default_robot,
     pitch_from_gravity,
+    reset_mask,
     steered_wheel_references,
 )
 from dbee.observation import ObservationLayout
@@ -222,11 +223,7 @@ class DriveHopController:
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Clear the burst state of the worlds in ``mask`` (bool (N,)); all worlds when None."""
-        if mask is None:
-            mask = torch.ones(self.world_count, dtype=torch.bool, device=self.device)
-        mask = torch.as_tensor(mask, device=self.device).to(torch.bool)
-        if mask.shape != (self.world_count,):
-            raise ValueError(f"reset mask has shape {tuple(mask.shape)}; expected ({self.world_count},)")
+        mask = reset_mask(mask, self.world_count, self.device)
         self.stage.masked_fill_(mask, IDLE)
         self.timer.masked_fill_(mask, 0)
         self.bursts.masked_fill_(mask, 0)

@@ -24,10 +24,24 @@ import math
 import numpy as np
 from pxr import Usd, UsdGeom
 
-from dbee.asset import ROOT, RobotParams
+from dbee.asset import ROOT, RobotParams, load_robot_params
 from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
+from dbee.description import RobotDescription
+from dbee.terrain import TerrainConfig
 
 GRAVITY = 9.81  # [m/s^2]
+
+WHEEL_TOP_RPM = RobotDescription().wheel.no_load_rpm.value
+"""[1/min] the assumed wheel motor's top speed (the description the shipped asset is built from; the asset holds
+only its power curve)."""
+
+WHEEL_FACE_FRICTION = TerrainConfig().friction * RobotDescription().friction.value
+"""[-] 0.8 x 0.8: the task multiplies the terrain's and the robot's friction across a contact pair (SPEC §2)."""
+
+PYRAMID_RISERS = 4
+"""Risers between the pyramid's platform and its border, the 4 m evaluation goal (dbee.terrain's 10 m tile)."""
+
+PYRAMID_GOAL_M = 4.0
 
 
 def rotor_curves(robot: RobotParams, pwm_step: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -121,3 +135,46 @@ def drive_floor(robot: RobotParams, distance: float, top_speed: float) -> dict:
     energy = (power[0] + wheels) * distance / speed
     i = int(np.argmin(energy))
     return {"energy_j": float(energy[i]), "speed_m_s": float(speed[i])}
+
+
+def pyramid_floor(
+    stage: Usd.Stage, heights: list[float], measured_drive: float | None = None, reference: float | None = None
+) -> dict:
+    """The idealised floor of a 4 m pyramid episode per level (riser height ``heights`` [m]): the ideal steady
+    drive (up to the wheel motor's top speed) plus the cheapest of four ideal hops, one ideal hop over all four
+    risers (4 h; the treads crossed in the air cost nothing), and, where the wheels meet the riser before the
+    base box does, four ideal face climbs at the top speed. Returns the levels, their mean [J] and, with a
+    ``reference`` energy [J], the largest ratio reference / hybrid it allows. Beside it: the same with the
+    ``measured_drive`` [J] over 4 m, and with face climbs at every level (a base that lets the wheels meet every
+    riser)."""
+    robot = load_robot_params(stage)
+    center, half = base_box(stage)
+    wheel_radius = float(robot.wheel_radius[0])
+    clear = box_clear_rise(center, half, wheel_radius)
+    top_speed = WHEEL_TOP_RPM * 2.0 * math.pi / 60.0 * wheel_radius  # [m/s]
+    drive = drive_floor(robot, PYRAMID_GOAL_M, top_speed)
+    n = PYRAMID_RISERS
+    per_level = []
+    for h in heights:
+        hop = nominal_hop_floor(robot, h)["energy_j"]
+        hop_all = nominal_hop_floor(robot, n * h)["energy_j"]
+        climb = face_climb_floor(robot, h, top_speed, WHEEL_FACE_FRICTION)["energy_j"]
+        risers = min([n * hop, hop_all] + ([n * climb] if h < clear["front_edge_height_m"] else []))
+        per_level.append({"height_m": h, "hop_j": hop, "one_hop_over_four_j": hop_all, "face_climb_j": climb,
+                          "risers_floor_j": risers, "episode_floor_j": drive["energy_j"] + risers})  # fmt: skip
+    risers = float(np.mean([p["risers_floor_j"] for p in per_level]))
+    everywhere = float(np.mean([n * p["face_climb_j"] for p in per_level]))
+    out = {"box": clear, "friction": WHEEL_FACE_FRICTION, "wheel_top_speed_m_s": top_speed, "drive_4m": drive,
+           "per_level": per_level, "mean_j": drive["energy_j"] + risers,
+           "mean_face_climb_everywhere_j": drive["energy_j"] + everywhere}  # fmt: skip
+    if measured_drive is not None:
+        out["measured_drive_4m_j"] = measured_drive
+        out["mean_with_measured_drive_j"] = measured_drive + risers
+    if reference:
+        out["ratio_ceiling"] = reference / out["mean_j"]
+        out["ratio_ceiling_face_climb_everywhere"] = reference / out["mean_face_climb_everywhere_j"]
+        if measured_drive is not None:
+            out["ratio_ceiling_with_measured_drive"] = reference / out["mean_with_measured_drive_j"]
+            # [J] what a riser may cost on average for the ratio to reach 4, after the measured drive
+            out["riser_budget_for_4x_j"] = (reference / 4.0 - measured_drive) / n
+    return out

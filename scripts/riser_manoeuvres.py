@@ -35,8 +35,7 @@ from dbee.tasks.stair import StairTask, StairTaskConfig, build_terrain
 
 from dbee.asset import load_robot_params, open_stage
 from dbee.baseline import DEFAULT_ASSET
-from dbee.crossing import base_box, box_clear_rise, drive_floor, face_climb_floor, nominal_hop_floor
-from dbee.description import RobotDescription
+from dbee.crossing import nominal_hop_floor, pyramid_floor
 from dbee.evaluation import evaluate, write_json_atomic
 from dbee.manoeuvre import (
     DriveHopController,
@@ -48,7 +47,6 @@ from dbee.manoeuvre import (
     write_schedule,
 )
 from dbee.provenance import git_commit
-from dbee.terrain import TerrainConfig
 
 QUICK_GRID = ManoeuvreGrid(
     wheel_speed=(50.0,), trigger_row=(5, 4), burst_delay=(0, 2), burst_steps=(0, 3, 5, 8),
@@ -137,6 +135,8 @@ def run_points(
         controller = DriveHopController(points_t, task.layout, scan=cfg.scan, robot=task.sim.robot)
         summary = evaluate(task, controller, len(chunk), progress=False)
         episodes += sorted(summary["episode_records"], key=lambda r: r["world"])
+        if len(worlds) > batch:
+            print(f"[riser]   {terrain} {height * 100:.1f} cm: {len(episodes)}/{len(worlds)} worlds", flush=True)
     out = []
     for i, point in enumerate(points):
         mine = episodes[i * args.repeats : (i + 1) * args.repeats]
@@ -161,52 +161,12 @@ def cheapest(records: list[dict], min_success: float, wheel_speed: float | None 
     return min(good, key=lambda r: r["energy_j"], default=None)
 
 
-WHEEL_TOP_RPM = RobotDescription().wheel.no_load_rpm.value
-"""[1/min] the assumed wheel motor's top speed (the description the shipped asset is built from)."""
-
-WHEEL_FACE_FRICTION = TerrainConfig().friction * RobotDescription().friction.value
-"""[-] 0.8 x 0.8: the task multiplies the terrain's and the robot's friction across a contact pair (SPEC §2)."""
-
-
 def ideal_pyramid(report: dict, args: Args) -> dict:
-    """The idealised floor of a 4 m pyramid episode per level: the ideal steady drive (dbee.crossing.drive_floor,
-    up to the wheel motor's top speed) plus the cheapest of 4 ideal hops, one ideal hop over all four risers
-    (4 h), and (where the wheels meet the riser before the base box does) 4 ideal face climbs at the top speed;
-    the mean over the levels and the ratio a reference energy allows. Beside it: the same with the measured
-    drive, and with face climbs at every level (a base that let the wheels meet every riser)."""
-    stage = open_stage(args.asset if args.asset is not None else DEFAULT_ASSET)
-    robot = load_robot_params(stage)
-    center, half = base_box(stage)
-    wheel_radius = float(robot.wheel_radius[0])
-    clear = box_clear_rise(center, half, wheel_radius)
-    top_speed = WHEEL_TOP_RPM * 2.0 * math.pi / 60.0 * wheel_radius  # [m/s]
-    drive = drive_floor(robot, 4.0, top_speed)
+    """dbee.crossing.pyramid_floor for the report's heights, on the asset the grid ran on."""
     measured = [d["energy_j"] for d in report["level_drive"] if d["goal_m"] == 4.0 and d["energy_j"] is not None]
-    per_level = []
-    for row in report["risers"]:
-        h = row["height_m"]
-        hop = nominal_hop_floor(robot, h)["energy_j"]
-        # One hop over all four risers: the vertical part only (the 1.2 m of treads in the air cost nothing here).
-        hop_all = nominal_hop_floor(robot, 4.0 * h)["energy_j"]
-        climb = face_climb_floor(robot, h, top_speed, WHEEL_FACE_FRICTION)["energy_j"]
-        risers = min([4.0 * hop, hop_all] + ([4.0 * climb] if h < clear["front_edge_height_m"] else []))
-        per_level.append({"height_m": h, "hop_j": hop, "one_hop_over_four_j": hop_all, "face_climb_j": climb,
-                          "risers_floor_j": risers, "episode_floor_j": drive["energy_j"] + risers})  # fmt: skip
-    risers = float(np.mean([p["risers_floor_j"] for p in per_level]))
-    everywhere = float(np.mean([4.0 * p["face_climb_j"] for p in per_level]))
-    out = {"box": clear, "friction": WHEEL_FACE_FRICTION, "wheel_top_speed_m_s": top_speed, "drive_4m": drive,
-           "per_level": per_level, "mean_j": drive["energy_j"] + risers,
-           "mean_face_climb_everywhere_j": drive["energy_j"] + everywhere}  # fmt: skip
-    if measured:
-        out["measured_drive_4m_j"] = min(measured)
-        out["mean_with_measured_drive_j"] = min(measured) + risers
-    if args.pyramid_reference:
-        ref = args.pyramid_reference
-        out["ratio_ceiling"] = ref / out["mean_j"]
-        out["ratio_ceiling_face_climb_everywhere"] = ref / out["mean_face_climb_everywhere_j"]
-        if measured:
-            out["ratio_ceiling_with_measured_drive"] = ref / out["mean_with_measured_drive_j"]
-    return out
+    stage = open_stage(args.asset if args.asset is not None else DEFAULT_ASSET)
+    heights = [row["height_m"] for row in report["risers"]]
+    return pyramid_floor(stage, heights, min(measured) if measured else None, args.pyramid_reference)
 
 
 def choose_schedule(report: dict, args: Args) -> dict:

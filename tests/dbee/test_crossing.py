@@ -11,7 +11,16 @@ import pytest
 from dbee.asset import open_stage
 from dbee.baseline import DEFAULT_ASSET, load_default_robot
 from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
-from dbee.crossing import base_box, box_clear_rise, drive_floor, face_climb_floor, nominal_hop_floor, rotor_curves
+from dbee.crossing import (
+    WHEEL_FACE_FRICTION,
+    base_box,
+    box_clear_rise,
+    drive_floor,
+    face_climb_floor,
+    nominal_hop_floor,
+    pyramid_floor,
+    rotor_curves,
+)
 from dbee.description import RobotDescription
 
 
@@ -86,3 +95,20 @@ def test_the_steady_drive_floor_sits_where_idle_and_wheel_power_balance(robot):
     assert drive_floor(robot, 4.0, 1.0)["speed_m_s"] == pytest.approx(1.0)
     with pytest.raises(ValueError, match="distance"):
         drive_floor(robot, 0.0, 1.0)
+
+
+def test_the_pyramid_floor_takes_the_cheapest_crossing_the_geometry_allows(robot):
+    """Below the box's 4.1 cm clearance four face climbs win; above it one hop over all four risers (4 h, twice
+    one hop's energy) beats four single hops."""
+    floor = pyramid_floor(open_stage(DEFAULT_ASSET), [0.03, 0.129], measured_drive=23.0, reference=170.0)
+    low, high = floor["per_level"]
+    drive = floor["drive_4m"]["energy_j"]
+    top = RobotDescription().wheel.no_load_rpm.value * 2 * math.pi / 60 * robot.wheel_radius[0]
+    assert floor["wheel_top_speed_m_s"] == pytest.approx(top) and WHEEL_FACE_FRICTION == pytest.approx(0.64)
+    assert low["episode_floor_j"] == pytest.approx(drive + 4 * face_climb_floor(robot, 0.03, top, 0.64)["energy_j"])
+    assert high["one_hop_over_four_j"] == pytest.approx(2 * high["hop_j"])
+    assert high["episode_floor_j"] == pytest.approx(drive + high["one_hop_over_four_j"])
+    assert floor["mean_j"] == pytest.approx((low["episode_floor_j"] + high["episode_floor_j"]) / 2)
+    assert floor["ratio_ceiling"] == pytest.approx(170.0 / floor["mean_j"])
+    assert floor["mean_with_measured_drive_j"] == pytest.approx(floor["mean_j"] - drive + 23.0)
+    assert floor["riser_budget_for_4x_j"] == pytest.approx((170.0 / 4 - 23.0) / 4)

@@ -30,6 +30,7 @@ Hardware: like the baseline, this module imports no simulator and no task; it re
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import asdict, dataclass, fields
 
 import torch
@@ -85,6 +86,14 @@ class Manoeuvre:
     burst_steps: int = 0  # [control steps]; 0: drive only
     burst_pwm: float = 1800.0  # [µs]
     burst_lean: float = 0.0  # [rad]
+
+    def __post_init__(self) -> None:
+        for name in ("wheel_speed", "burst_pwm", "burst_lean"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"Manoeuvre.{name} = {getattr(self, name)}: must be finite")
+        for name in ("burst_delay", "burst_steps"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"Manoeuvre.{name} = {getattr(self, name)}: must be >= 0 control steps")
 
 
 @dataclass(frozen=True)
@@ -151,11 +160,19 @@ class RiserSchedule:
         except (KeyError, TypeError) as error:
             raise ValueError(f"RiserSchedule.from_dict: expected 'heights' and 'manoeuvres' ({error})") from None
 
-    def lookup(self, rise: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The burst fields for each measured rise [m], shape (N,) each."""
-        heights = torch.tensor(self.heights, dtype=rise.dtype, device=rise.device)
+    def tensors(self, device: str | torch.device) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The heights [m] (H,) and the manoeuvres' fields (H,) each, on ``device``: :meth:`lookup`'s table."""
+        return torch.tensor(self.heights, dtype=torch.float32, device=device), manoeuvre_tensors(
+            list(self.manoeuvres), device
+        )
+
+    def lookup(
+        self, rise: torch.Tensor, tables: tuple[torch.Tensor, dict[str, torch.Tensor]] | None = None
+    ) -> dict[str, torch.Tensor]:
+        """The burst fields for each measured rise [m], shape (N,) each; ``tables`` from :meth:`tensors` saves
+        building them on every call."""
+        heights, table = tables if tables is not None else self.tensors(rise.device)
         index = torch.searchsorted(heights, (rise - self.tolerance).contiguous()).clamp(max=len(self.heights) - 1)
-        table = manoeuvre_tensors(list(self.manoeuvres), rise.device)
         return {name: table[name][index] for name in BURST_FIELDS}
 
 
@@ -199,6 +216,7 @@ class DriveHopController:
         self.layout = layout
         self.config = config
         self.schedule = schedule
+        self._tables = schedule.tensors(self.device) if schedule is not None else None
         self.scan = scan
         self.to_action = CommandToAction(robot if robot is not None else load_default_robot())
         slices = layout.slices()
@@ -245,7 +263,7 @@ class DriveHopController:
         # The front row sees a riser first: latch the burst (by the rise it measured, with a schedule).
         latch = (self.stage == IDLE) & (front > cfg.rise_threshold)
         if bool(latch.any()):
-            chosen = self.schedule.lookup(front) if self.schedule is not None else self.manoeuvres
+            chosen = self.schedule.lookup(front, self._tables) if self.schedule is not None else self.manoeuvres
             for name in BURST_FIELDS:
                 self.latched[name] = torch.where(latch, chosen[name], self.latched[name])
             self.latched_rise = torch.where(latch, front, self.latched_rise)

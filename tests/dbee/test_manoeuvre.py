@@ -160,6 +160,10 @@ def test_bad_inputs_are_refused_with_the_field(robot):
         RiserSchedule((0.06, 0.03), (Manoeuvre(), Manoeuvre()))
     with pytest.raises(ValueError, match="rise_threshold"):
         ManoeuvreConfig(rise_threshold=0.0)
+    with pytest.raises(ValueError, match="burst_steps"):
+        Manoeuvre(burst_steps=-1)
+    with pytest.raises(ValueError, match="burst_pwm"):
+        Manoeuvre(burst_pwm=float("nan"))
 
 
 def test_the_grid_is_the_full_product():

@@ -36,6 +36,7 @@
 #   clamp: PPO hybrid from scratch for BUDGET s with the observation clamped to the sensor ranges (OFF=1: without,
 #     the ablation, into runs/ppo_hybrid_noclamp), then pyramid and single-stair evaluations (ET s each)
 # CAP=1 (energy, ground): train and evaluate under the wheel-power cap (runs/wheel_cap.usda, written on the machine).
+# BOX=Z (any job that passes the asset): the base collider centred Z m above the axle (runs/box.usda; CAP edits on top).
 # Outputs go to $OUT; runs/ stays on the machine for the next call.
 # Lessons of 2026-12-15: (1) a call returns only a few files (8 came back, the rest were "left out (count)"),
 # and none in folders deeper than two levels, so every job ends by packing $OUT into $OUT/results.tgz and
@@ -77,9 +78,9 @@ fi
 # the paired-gain refinement recipe of 2026-12-22 (docs/results.md): progress target, no anchor, learning rate 1e-2,
 # six paired output gains, a kept policy every 25 iterations (train.py flags, commas for spaces)
 PAIRED_RECIPE="--target-term,progress,--anchor-weight,0,--actor-learning-rate,1e-2,--refine-parameters,paired_gains,--checkpoint-every,25"
-train_mode() {  # MODE BUDGET: one PPO run at 4096 worlds; its files to $OUT at once (a later step may time out)
+train_mode() {  # MODE BUDGET [train.py flags]: one PPO run at 4096 worlds; its files to $OUT at once (a later step may time out)
     python scripts/train.py --device cuda --worlds 4096 --iterations 3000 --time-budget "$2" --checkpoint-every 25 \
-        --actuation "$1" --seed 0 --out "runs/ppo_$1" > "$OUT/train_$1.log" 2>&1
+        --actuation "$1" --seed 0 "${@:3}" --out "runs/ppo_$1" > "$OUT/train_$1.log" 2>&1
     mkdir -p "$OUT/ppo_$1"
     cp runs/ppo_$1/{config.json,summary.json,log.jsonl,policy.pt} "$OUT/ppo_$1/" 2>/dev/null
     tail -2 "$OUT/train_$1.log"
@@ -105,10 +106,19 @@ sim_bench() {  # the bare simulator on the GPU: MuJoCo eager, then SemiImplicit 
         --grad-worlds 1024 --control-steps 5 --time-budget 15 --json "$OUT/bench_sim_si.json" > "$OUT/bench_sim_si.log" 2>&1
     tail -8 "$OUT/bench_sim_si.log"
 }
-asset=()  # CAP=1: the wheel-power cap at the motor's 1000 1/min top speed (dbee:wheel:powerSpeedLimit, docs/design.md)
+asset=()     # the asset of this call's trainings and evaluations: the shipped one unless BOX or CAP edits it
+geometry=()  # the same robot priced by SPEC's power formula (BOX's edit alone, no CAP)
+# BOX=Z: the base's collision box centred Z [m] above the axle (shipped 0.02: its floor 2 cm above flat ground), a
+# robot with more ground clearance for the wheels to meet a riser before the box does (docs/results.md, issue 4)
+if [ -n "${BOX:-}" ]; then
+    python scripts/edit_asset.py assets/doublebee/doublebee.usda --set "/DoubleBee/base/collision.xformOp:translate=(0,0,$BOX)" \
+        --out runs/box.usda > /dev/null && geometry=(--asset runs/box.usda) && asset=(--asset runs/box.usda) || exit 1
+fi
+# CAP=1: the wheel-power cap at the motor's 1000 1/min top speed (dbee:wheel:powerSpeedLimit, docs/design.md)
 if [ "${CAP:-0}" = 1 ]; then
-    python scripts/edit_asset.py assets/doublebee/doublebee.usda --set left_wheel_joint.dbee:wheel:powerSpeedLimit=1000 \
-        --set right_wheel_joint.dbee:wheel:powerSpeedLimit=1000 --out runs/wheel_cap.usda > /dev/null && asset=(--asset runs/wheel_cap.usda)
+    base=assets/doublebee/doublebee.usda; [ -n "${BOX:-}" ] && base=runs/box.usda
+    python scripts/edit_asset.py "$base" --set left_wheel_joint.dbee:wheel:powerSpeedLimit=1000 \
+        --set right_wheel_joint.dbee:wheel:powerSpeedLimit=1000 --out runs/wheel_cap.usda > /dev/null && asset=(--asset runs/wheel_cap.usda) || exit 1
 fi
 remaining() {  # seconds left of this call's LIMIT (default 540 s: the call's 600 s less unpacking and packing)
     echo $(( ${LIMIT:-540} - SECONDS ))
@@ -460,7 +470,7 @@ clamp)  # do PPO's collapses of 2026-12-21 go with the observation clamped (docs
 ground)  # issue 4's ground-first curriculum: wheels-only from scratch for WB s, then hybrid warm-started from it
     # (its rotor and tilt actions start at 0: train.py's --init from another actuation) for BUDGET s under TARGET,
     # EW, PSPEED, GAMMA as in `energy`; both evaluated on the pyramid and the single stair (ET s each)
-    train_mode wheels_only ${WB:-120}
+    train_mode wheels_only ${WB:-120} "${geometry[@]}"
     timeout $(( ${BUDGET:-220} + 60 )) python scripts/train.py --device cuda --worlds 4096 --iterations 3000 \
         --time-budget ${BUDGET:-220} --checkpoint-every 25 --actuation hybrid --energy-weight ${EW:-0.05} --seed 0 \
         --target-term ${TARGET:-level} --progress-speed ${PSPEED:-2.0} --gamma ${GAMMA:-0.99} \
@@ -472,5 +482,10 @@ ground)  # issue 4's ground-first curriculum: wheels-only from scratch for WB s,
             --episodes 256 --device cuda --seed 1 --quiet "${asset[@]}" --out "$OUT/eval/ground_$terrain" > "$OUT/eval_ground_$terrain.log" 2>&1
         tail -1 "$OUT/eval_ground_$terrain.log"
     done
+    if [ "${CAP:-0}" = 1 ]; then  # the same pyramid episodes priced by SPEC's formula (the cap changes the accounting only)
+        timeout ${ET:-50} python scripts/evaluate.py --controller runs/ppo_ground/policy.pt --terrain pyramid --worlds 256 \
+            --episodes 256 --device cuda --seed 1 --quiet "${geometry[@]}" --out "$OUT/eval/ground_pyramid_spec" > "$OUT/eval_ground_pyramid_spec.log" 2>&1
+        tail -1 "$OUT/eval_ground_pyramid_spec.log"
+    fi
     ;;
 esac

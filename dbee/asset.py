@@ -395,6 +395,12 @@ def open_stage(path: str | Path) -> Usd.Stage:
     stage = Usd.Stage.Open(str(path))
     if stage is None:
         raise AssetError(f"{path}: not a readable USD layer")
+    # An override moved away from its base still opens, over nothing: say so before a missing prim does.
+    for layer in stage.GetLayerStack(includeSessionLayers=False):
+        for sub in layer.subLayerPaths:
+            if Sdf.Layer.FindOrOpenRelativeToLayer(layer, sub) is None:
+                raise AssetError(f"{layer.realPath}: sublayer {sub!r} not found (paths resolve relative to this file); "
+                                 "fix the path in subLayers or write the override again next to its base")  # fmt: skip
     return stage
 
 

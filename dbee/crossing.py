@@ -15,6 +15,13 @@ ways the robot can do it (``scripts/riser_manoeuvres.py`` sets the measured cros
   top passes under the base box's front edge at the deepest lean back the box allows.
 
 Neither counts the drive, the approach or any margin: they are floors of the riser's extra cost.
+
+Both also exist with the asset's own rotor lag (:func:`lagged_hop_floor`, :func:`lagged_face_climb_floor`): the
+rotor speed follows its command through the first-order lag the simulator applies (``dbee:rotor:timeConstant``),
+so thrust builds up over tens of milliseconds and decays after the cut, and the electrical power follows the
+speed. The lagged floors charge the power above the rotors' idle draw, from the command until the rotors are back
+at idle; the idle draw itself is the drive floor's. The pure command delay only shifts the burst in time and
+costs nothing, so it is left out.
 """
 
 from __future__ import annotations
@@ -89,6 +96,113 @@ def face_climb_floor(robot: RobotParams, rise: float, speed: float, friction: fl
             "power_w": float(power[i]), "lean_rad": math.atan(friction)}  # fmt: skip
 
 
+LAG_DT = 5.0e-4
+"""[s] time step of the lagged floors' integration: the lag is discretised exactly; the flight's explicit steps
+move the energies by < 0.5 % against 2e-4 s (tests/dbee/test_crossing.py). The rotor lag is 30 ms."""
+
+
+def _both_rotors(robot: RobotParams, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Thrust [N] and power [W] summed over both rotors at their speeds ``speed`` [rad/s], shape (2, ...)."""
+    lo, hi = (float(p) for p in robot.pwm_limits)
+    thrust = np.zeros(speed.shape[1:])
+    power = np.zeros(speed.shape[1:])
+    for side in (0, 1):
+        pwm = np.clip(robot.pwm_offset + robot.pwm_gain * speed[side], lo, hi)
+        x = (pwm - PWM_CENTER) / PWM_HALF_RANGE
+        thrust = thrust + np.maximum(np.polyval(robot.thrust_polynomial[side], x), 0.0)
+        power = power + np.polyval(robot.power_polynomial[side], x)
+    return thrust, power
+
+
+def _lag_factors(robot: RobotParams, dt: float) -> np.ndarray:
+    """Per-side exact discretisation of the first-order rotor lag over ``dt`` [s], shape (2, 1)."""
+    tau = np.asarray(robot.rotor_time_constant, dtype=np.float64)
+    if not (tau > 0.0).all():
+        raise ValueError(f"dbee:rotor:timeConstant = {tuple(tau)} s: the lagged floors need positive time constants")
+    return (1.0 - np.exp(-dt / tau))[:, None]
+
+
+def lagged_hop_floor(
+    robot: RobotParams,
+    rise: float,
+    pwm_step: float = 20.0,
+    burst_step: float = 0.002,
+    max_burst: float = 0.3,
+    gravity: float = GRAVITY,
+    dt: float = LAG_DT,
+) -> dict:
+    """The cheapest vertical hop of ``rise`` [m] from standstill on the ground with the asset's rotor lag: both
+    rotors commanded to one PWM for a burst, then to idle; the thrust, vertical, lifts the robot once it exceeds
+    the weight. Searched over PWM (``pwm_step`` [µs]) and burst length (``burst_step`` up to ``max_burst`` [s]).
+    Returns its energy above idle [J], PWM [µs], burst [s], or raises if no hop in the search reaches ``rise``."""
+    if not rise > 0.0:
+        raise ValueError(f"lagged_hop_floor: rise = {rise} m must be positive")
+    lo, hi = (float(p) for p in robot.pwm_limits)
+    pwms = np.arange(lo + pwm_step, hi + 0.5 * pwm_step, pwm_step)
+    bursts = np.arange(burst_step, max_burst + 0.5 * burst_step, burst_step)
+    pwm, burst = (a.ravel() for a in np.meshgrid(pwms, bursts, indexing="ij"))
+    command = (pwm - robot.pwm_offset) / robot.pwm_gain  # [rad/s]
+    alpha = _lag_factors(robot, dt)
+    idle = _both_rotors(robot, np.zeros((2, 1)))[1][0]
+    tau = max(robot.rotor_time_constant)
+    # Long enough for the longest burst, the rotors' decay and the climb to the apex of a 1 m hop.
+    steps = int(math.ceil((max_burst + 10.0 * tau + math.sqrt(2.0 / gravity)) / dt))
+    speed = np.zeros((2, pwm.size))
+    z = np.zeros(pwm.size)
+    v = np.zeros(pwm.size)
+    apex = np.zeros(pwm.size)
+    energy = np.zeros(pwm.size)
+    for i in range(steps):
+        target = np.where(i * dt < burst, command, 0.0)
+        speed += alpha * (target - speed)
+        thrust, power = _both_rotors(robot, speed)
+        energy += (power - idle) * dt
+        a = thrust / robot.total_mass - gravity
+        grounded = (z <= 0.0) & (v <= 0.0) & (a <= 0.0)  # the ground holds the robot until the thrust lifts it
+        v = np.where(grounded, 0.0, v + a * dt)
+        z = np.maximum(z + v * dt, 0.0)
+        apex = np.maximum(apex, z)
+    reach = apex >= rise
+    if not reach.any():
+        raise ValueError(f"lagged_hop_floor: no burst up to {max_burst} s reaches {rise} m")
+    j = int(np.argmin(np.where(reach, energy, np.inf)))
+    return {"energy_j": float(energy[j]), "pwm_us": float(pwm[j]), "burst_s": float(burst[j])}
+
+
+def lagged_face_climb_floor(robot: RobotParams, rise: float, speed: float, friction: float) -> dict:
+    """The face climb of :func:`face_climb_floor` with the asset's rotor lag: full throttle until the thrust
+    reaches the least that climbs (the fastest spin-up, and so the cheapest: the power rises with the speed),
+    then that thrust held for ``rise`` / ``speed`` [s], then idle; the thrust below it lifts nothing. Returns its
+    energy above idle [J], the spin-up time [s] and the thrust [N]."""
+    ideal = face_climb_floor(robot, rise, speed, friction)
+    need = ideal["thrust_n"]
+    hold = (ideal["pwm_us"] - robot.pwm_offset) / robot.pwm_gain  # [rad/s]
+    full = (float(robot.pwm_limits[1]) - robot.pwm_offset) / robot.pwm_gain
+    alpha = _lag_factors(robot, LAG_DT)
+    idle = _both_rotors(robot, np.zeros((2, 1)))[1][0]
+    state = np.zeros((2, 1))
+    energy, t, spin_up, climbed = 0.0, 0.0, None, 0.0
+    tail = 10.0 * max(robot.rotor_time_constant)
+    while True:
+        if spin_up is None:
+            target = full
+        elif climbed < rise / speed:
+            target = hold
+        else:
+            target = 0.0
+        state += alpha * (target - state)
+        thrust, power = _both_rotors(robot, state)
+        energy += float(power[0] - idle) * LAG_DT
+        t += LAG_DT
+        if spin_up is None and thrust[0] >= need:
+            spin_up = t
+        elif spin_up is not None and climbed < rise / speed:
+            climbed += LAG_DT
+        elif spin_up is not None and t > spin_up + rise / speed + tail:
+            break
+    return {"energy_j": energy, "spin_up_s": spin_up, "thrust_n": need}
+
+
 def base_box(stage: Usd.Stage) -> tuple[np.ndarray, np.ndarray]:
     """The base collider's centre and half extents [m] in the base frame (its origin on the axle), each (3,)."""
     prim = stage.GetPrimAtPath(f"{ROOT}/base/collision")
@@ -138,7 +252,11 @@ def drive_floor(robot: RobotParams, distance: float, top_speed: float) -> dict:
 
 
 def pyramid_floor(
-    stage: Usd.Stage, heights: list[float], measured_drive: float | None = None, reference: float | None = None
+    stage: Usd.Stage,
+    heights: list[float],
+    measured_drive: float | None = None,
+    reference: float | None = None,
+    lag: bool = False,
 ) -> dict:
     """The idealised floor of a 4 m pyramid episode per level (riser height ``heights`` [m]): the ideal steady
     drive (up to the wheel motor's top speed) plus the cheapest of four ideal hops, one ideal hop over all four
@@ -146,7 +264,8 @@ def pyramid_floor(
     base box does, four ideal face climbs at the top speed. Returns the levels, their mean [J] and, with a
     ``reference`` energy [J], the largest ratio reference / hybrid it allows. Beside it: the same with the
     ``measured_drive`` [J] over 4 m, and with face climbs at every level (a base that lets the wheels meet every
-    riser)."""
+    riser). ``lag``: the hops and climbs with the asset's rotor lag (:func:`lagged_hop_floor`,
+    :func:`lagged_face_climb_floor`) instead of lag-free."""
     robot = load_robot_params(stage)
     center, half = base_box(stage)
     wheel_radius = float(robot.wheel_radius[0])
@@ -155,17 +274,19 @@ def pyramid_floor(
     drive = drive_floor(robot, PYRAMID_GOAL_M, top_speed)
     n = PYRAMID_RISERS
     per_level = []
+    hop_floor = lagged_hop_floor if lag else nominal_hop_floor
+    climb_floor = lagged_face_climb_floor if lag else face_climb_floor
     for h in heights:
-        hop = nominal_hop_floor(robot, h)["energy_j"]
-        hop_all = nominal_hop_floor(robot, n * h)["energy_j"]
-        climb = face_climb_floor(robot, h, top_speed, WHEEL_FACE_FRICTION)["energy_j"]
+        hop = hop_floor(robot, h)["energy_j"]
+        hop_all = hop_floor(robot, n * h)["energy_j"]
+        climb = climb_floor(robot, h, top_speed, WHEEL_FACE_FRICTION)["energy_j"]
         risers = min([n * hop, hop_all] + ([n * climb] if h < clear["front_edge_height_m"] else []))
         per_level.append({"height_m": h, "hop_j": hop, "one_hop_over_four_j": hop_all, "face_climb_j": climb,
                           "risers_floor_j": risers, "episode_floor_j": drive["energy_j"] + risers})  # fmt: skip
     risers = float(np.mean([p["risers_floor_j"] for p in per_level]))
     everywhere = float(np.mean([n * p["face_climb_j"] for p in per_level]))
-    out = {"box": clear, "friction": WHEEL_FACE_FRICTION, "wheel_top_speed_m_s": top_speed, "drive_4m": drive,
-           "per_level": per_level, "mean_j": drive["energy_j"] + risers,
+    out = {"rotor_lag": lag, "box": clear, "friction": WHEEL_FACE_FRICTION, "wheel_top_speed_m_s": top_speed,
+           "drive_4m": drive, "per_level": per_level, "mean_j": drive["energy_j"] + risers,
            "mean_face_climb_everywhere_j": drive["energy_j"] + everywhere}  # fmt: skip
     if measured_drive is not None:
         out["measured_drive_4m_j"] = measured_drive

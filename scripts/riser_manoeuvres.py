@@ -10,10 +10,11 @@ thrust lean) drives ``--repeats`` worlds of the single stair (riser 1 m ahead, g
 under dbee.manoeuvre.DriveHopController; the same wheel speeds over 2 m and 4 m of the single stair with a
 1 mm step give the driving energy. Per riser height the report keeps the cheapest point that crossed in at
 least ``--min-success`` of its worlds, the riser's cost (its mean energy less the 2 m drive at its speed)
-and the ideal vertical hop's energy (dbee.manoeuvre.nominal_hop_floor). It then estimates a 4 m pyramid
+and the ideal vertical hop's energy (dbee.crossing.nominal_hop_floor). It then estimates a 4 m pyramid
 episode per level (the 4 m drive plus 4 risers of the level's height), averaged over the levels, for the
 wheel speed with the lowest estimate, and writes that speed's cheapest bursts as OUT/schedule.json, which
-``evaluate.py --controller drivehop:`` runs on the pyramid itself.
+``evaluate.py --controller drivehop:`` runs on the pyramid itself. Beside the estimate: the idealised floor of
+a pyramid episode (dbee.crossing.pyramid_floor), lag-free and with the asset's rotor lag.
 Writes OUT/report.json (atomic). Exit status 0, or 2 on bad arguments.
 """
 
@@ -161,12 +162,13 @@ def cheapest(records: list[dict], min_success: float, wheel_speed: float | None 
     return min(good, key=lambda r: r["energy_j"], default=None)
 
 
-def ideal_pyramid(report: dict, args: Args) -> dict:
-    """dbee.crossing.pyramid_floor for the report's heights, on the asset the grid ran on."""
+def ideal_pyramid(report: dict, args: Args, lag: bool = False) -> dict:
+    """dbee.crossing.pyramid_floor for the report's heights, on the asset the grid ran on (``lag``: with its
+    rotor lag)."""
     measured = [d["energy_j"] for d in report["level_drive"] if d["goal_m"] == 4.0 and d["energy_j"] is not None]
     stage = open_stage(args.asset if args.asset is not None else DEFAULT_ASSET)
     heights = [row["height_m"] for row in report["risers"]]
-    return pyramid_floor(stage, heights, min(measured) if measured else None, args.pyramid_reference)
+    return pyramid_floor(stage, heights, min(measured) if measured else None, args.pyramid_reference, lag=lag)
 
 
 def choose_schedule(report: dict, args: Args) -> dict:
@@ -199,7 +201,15 @@ def choose_schedule(report: dict, args: Args) -> dict:
                               "mean_j": float(np.mean(any_speed)) if complete else None}  # fmt: skip
     if complete and args.pyramid_reference:
         estimates["any_speed"]["ratio_to_reference"] = args.pyramid_reference / estimates["any_speed"]["mean_j"]
-    out: dict = {"pyramid_estimate": estimates, "ideal": ideal_pyramid(report, args)}
+    out: dict = {"pyramid_estimate": estimates, "ideal": ideal_pyramid(report, args),
+                 "ideal_lagged": ideal_pyramid(report, args, lag=True)}  # fmt: skip
+    for key, name in (("ideal", "lag-free"), ("ideal_lagged", "with the rotor lag")):
+        ideal = out[key]
+        text = (f"[riser] ideal floor {name} (hops, one hop over four risers, face climbs): {ideal['mean_j']:.1f} J "
+                "per episode")  # fmt: skip
+        if "ratio_ceiling" in ideal:
+            text += f", at most {ideal['ratio_ceiling']:.2f}x of {args.pyramid_reference:g} J"
+        print(text, flush=True)
     usable = [s for s in speeds if estimates[str(s)]["heights_crossed"] > 0]
     if not usable:
         print("[riser] no wheel speed crossed any height: no schedule", flush=True)
@@ -233,12 +243,6 @@ def choose_schedule(report: dict, args: Args) -> dict:
     else:
         line += f"; no crossing at {missing} m, so no pyramid estimate"
     print(line + f"; wrote {args.out / 'schedule.json'}", flush=True)
-    ideal = out["ideal"]
-    if "mean_j" in ideal:
-        text = f"[riser] ideal floor (hops, one hop over four risers, face climbs): {ideal['mean_j']:.1f} J per episode"
-        if "ratio_ceiling" in ideal:
-            text += f", at most {ideal['ratio_ceiling']:.2f}x of {args.pyramid_reference:g} J"
-        print(text, flush=True)
     return out
 
 

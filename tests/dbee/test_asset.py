@@ -130,6 +130,19 @@ def test_missing_asset_file_raises(tmp_path):
         open_stage(tmp_path / "nope.usda")
 
 
+def test_override_moved_away_from_its_base_names_the_sublayer(base_copy, tmp_path):
+    """Moved elsewhere, an override opens over nothing; its missing sublayer is named, not a missing prim."""
+    override = tmp_path / "edits" / "heavier.usda"
+    override.parent.mkdir()
+    write_override(base_copy, {"base.physics:mass": "0.30"}, override)
+    moved = tmp_path / "elsewhere" / "deeper" / "heavier.usda"
+    moved.parent.mkdir(parents=True)
+    moved.write_bytes(override.read_bytes())
+    with pytest.raises(AssetError, match=r"sublayer '\.\./base/doublebee\.usda' not found"):
+        open_stage(moved)
+    assert open_stage(override).GetPrimAtPath("/DoubleBee/base")  # in place it resolves
+
+
 # ------------------------------------------------------------------------------------------------------
 # override layers
 

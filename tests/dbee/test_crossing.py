@@ -3,6 +3,7 @@ asset's calibrated rotors, and the base box's geometry read back from the asset.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,6 +18,8 @@ from dbee.crossing import (
     box_clear_rise,
     drive_floor,
     face_climb_floor,
+    lagged_face_climb_floor,
+    lagged_hop_floor,
     nominal_hop_floor,
     pyramid_floor,
     rotor_curves,
@@ -61,6 +64,45 @@ def test_the_face_climb_needs_the_weight_over_sqrt_one_plus_mu_squared(robot):
     assert face_climb_floor(robot, 0.1, 1.0, 0.0)["pwm_us"] == pytest.approx(robot.hover_pwm(), abs=1.0)
     with pytest.raises(ValueError, match="speed"):
         face_climb_floor(robot, 0.1, 0.0, 0.64)
+
+
+def test_without_lag_the_lagged_floors_fall_back_to_the_ideal_ones_less_idle(robot):
+    """With a rotor time constant far below the step the rotors follow their command at once: the lagged hop is
+    the ideal one on the search's grid and the lagged climb the quasi-static one, both less the idle draw the
+    drive floor already charges."""
+    instant = dataclasses.replace(robot, rotor_time_constant=(1e-6, 1e-6))
+    _, _, power = rotor_curves(robot)
+    hop = nominal_hop_floor(robot, 0.05)
+    lagged = lagged_hop_floor(instant, 0.05, burst_step=0.0005, dt=1e-4)
+    assert lagged["pwm_us"] == hop["pwm_us"] == 2000.0
+    assert lagged["burst_s"] == pytest.approx(hop["burst_s"], abs=0.001)
+    assert lagged["energy_j"] == pytest.approx(hop["energy_j"] * (1 - power[0] / power[-1]), rel=0.02)
+    climb = face_climb_floor(robot, 1.0, 1.0, 0.64)  # a 1 s climb: the integration's 0.5 ms steps are small
+    excess = climb["energy_j"] * (1 - power[0] / climb["power_w"])
+    assert lagged_face_climb_floor(instant, 1.0, 1.0, 0.64)["energy_j"] == pytest.approx(excess, rel=0.01)
+
+
+def test_the_rotor_lag_adds_the_spin_up_and_the_decay(robot):
+    """Full throttle from idle: the speed rises as s_full (1 - exp(-t / tau)), so the climbing thrust arrives
+    after -tau ln(1 - s_need / s_full). Lag makes every crossing dearer, and more so for the short ones."""
+    climb = face_climb_floor(robot, 0.05, 3.14, 0.64)
+    lagged = lagged_face_climb_floor(robot, 0.05, 3.14, 0.64)
+    s_need = (climb["pwm_us"] - robot.pwm_offset) / robot.pwm_gain
+    s_full = (2000.0 - robot.pwm_offset) / robot.pwm_gain
+    expected = -robot.rotor_time_constant[0] * math.log(1 - s_need / s_full)
+    assert lagged["spin_up_s"] == pytest.approx(expected, abs=1e-3)  # the thrust fit sits between PWM grid points
+    assert lagged["energy_j"] > climb["energy_j"]
+    for rise in (0.03, 0.129):
+        ideal = nominal_hop_floor(robot, rise)
+        hop = lagged_hop_floor(robot, rise)
+        assert hop["energy_j"] > ideal["energy_j"] and hop["burst_s"] > ideal["burst_s"]
+    # The step of the flight's explicit integration barely moves the floor.
+    fine = lagged_hop_floor(robot, 0.129, pwm_step=10.0, dt=2e-4)["energy_j"]
+    assert lagged_hop_floor(robot, 0.129)["energy_j"] == pytest.approx(fine, rel=5e-3)
+    with pytest.raises(ValueError, match="no burst"):
+        lagged_hop_floor(robot, 5.0, max_burst=0.05)
+    with pytest.raises(ValueError, match="timeConstant"):
+        lagged_hop_floor(dataclasses.replace(robot, rotor_time_constant=(0.0, 0.03)), 0.05)
 
 
 def test_the_base_box_reads_back_from_the_asset_and_clears_four_centimetres():
@@ -112,3 +154,9 @@ def test_the_pyramid_floor_takes_the_cheapest_crossing_the_geometry_allows(robot
     assert floor["ratio_ceiling"] == pytest.approx(170.0 / floor["mean_j"])
     assert floor["mean_with_measured_drive_j"] == pytest.approx(floor["mean_j"] - drive + 23.0)
     assert floor["riser_budget_for_4x_j"] == pytest.approx((170.0 / 4 - 23.0) / 4)
+    lagged = pyramid_floor(open_stage(DEFAULT_ASSET), [0.03, 0.129], reference=170.0, lag=True)
+    assert lagged["rotor_lag"] is True and floor["rotor_lag"] is False
+    low, high = lagged["per_level"]
+    assert low["face_climb_j"] == pytest.approx(lagged_face_climb_floor(robot, 0.03, top, 0.64)["energy_j"])
+    assert high["hop_j"] == pytest.approx(lagged_hop_floor(robot, 0.129)["energy_j"])
+    assert lagged["mean_j"] > floor["mean_j"] and lagged["ratio_ceiling"] < floor["ratio_ceiling"]

@@ -61,6 +61,8 @@ def test_the_report_prices_the_drive_and_the_riser(riser_run):
     assert level["face_climb_j"] < level["hop_j"]
     assert level["episode_floor_j"] == pytest.approx(ideal["drive_4m"]["energy_j"] + 4 * level["face_climb_j"])
     assert ideal["ratio_ceiling"] == pytest.approx(170.0 / ideal["mean_j"])
+    lagged = report["ideal_lagged"]  # the same floor with the rotor lag: dearer, so a lower ceiling
+    assert lagged["rotor_lag"] is True and lagged["mean_j"] > ideal["mean_j"]
 
 
 def test_the_schedule_runs_in_evaluate_and_re_derives_from_the_report(riser_run, tmp_path):

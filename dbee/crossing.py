@@ -55,10 +55,16 @@ def rotor_curves(robot: RobotParams, pwm_step: float = 1.0) -> tuple[np.ndarray,
     """PWM [µs] over the ESC range, both rotors' static thrust [N] and electrical power [W] there, shape (n,)."""
     lo, hi = (float(p) for p in robot.pwm_limits)
     pwm = np.arange(lo, hi + 0.5 * pwm_step, pwm_step)
-    x = (pwm - PWM_CENTER) / PWM_HALF_RANGE
-    thrust = sum(np.maximum(np.polyval(robot.thrust_polynomial[side], x), 0.0) for side in (0, 1))
-    power = sum(np.polyval(robot.power_polynomial[side], x) for side in (0, 1))
+    thrust, power = _both_rotors_at(robot, (pwm, pwm))
     return pwm, thrust, power
+
+
+def _both_rotors_at(robot: RobotParams, pwm: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Static thrust [N] and electrical power [W] summed over both rotors at their PWMs [µs] (left, right)."""
+    x = [(p - PWM_CENTER) / PWM_HALF_RANGE for p in pwm]
+    thrust = sum(np.maximum(np.polyval(robot.thrust_polynomial[side], x[side]), 0.0) for side in (0, 1))
+    power = sum(np.polyval(robot.power_polynomial[side], x[side]) for side in (0, 1))
+    return thrust, power
 
 
 def nominal_hop_floor(robot: RobotParams, rise: float, gravity: float = GRAVITY) -> dict:
@@ -104,14 +110,8 @@ move the energies by < 0.5 % against 2e-4 s (tests/dbee/test_crossing.py). The r
 def _both_rotors(robot: RobotParams, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Thrust [N] and power [W] summed over both rotors at their speeds ``speed`` [rad/s], shape (2, ...)."""
     lo, hi = (float(p) for p in robot.pwm_limits)
-    thrust = np.zeros(speed.shape[1:])
-    power = np.zeros(speed.shape[1:])
-    for side in (0, 1):
-        pwm = np.clip(robot.pwm_offset + robot.pwm_gain * speed[side], lo, hi)
-        x = (pwm - PWM_CENTER) / PWM_HALF_RANGE
-        thrust = thrust + np.maximum(np.polyval(robot.thrust_polynomial[side], x), 0.0)
-        power = power + np.polyval(robot.power_polynomial[side], x)
-    return thrust, power
+    return _both_rotors_at(robot, tuple(np.clip(robot.pwm_offset + robot.pwm_gain * speed[side], lo, hi)
+                                        for side in (0, 1)))  # fmt: skip
 
 
 def _lag_factors(robot: RobotParams, dt: float) -> np.ndarray:

@@ -92,10 +92,13 @@ def test_the_rotor_lag_adds_the_spin_up_and_the_decay(robot):
     expected = -robot.rotor_time_constant[0] * math.log(1 - s_need / s_full)
     assert lagged["spin_up_s"] == pytest.approx(expected, abs=1e-3)  # the thrust fit sits between PWM grid points
     assert lagged["energy_j"] > climb["energy_j"]
+    dearer = []
     for rise in (0.03, 0.129):
         ideal = nominal_hop_floor(robot, rise)
         hop = lagged_hop_floor(robot, rise)
         assert hop["energy_j"] > ideal["energy_j"] and hop["burst_s"] > ideal["burst_s"]
+        dearer.append(hop["energy_j"] / ideal["energy_j"])
+    assert dearer[0] > dearer[1]
     # The step of the flight's explicit integration barely moves the floor.
     fine = lagged_hop_floor(robot, 0.129, pwm_step=10.0, dt=2e-4)["energy_j"]
     assert lagged_hop_floor(robot, 0.129)["energy_j"] == pytest.approx(fine, rel=5e-3)

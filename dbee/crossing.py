@@ -196,6 +196,10 @@ def lagged_face_climb_floor(robot: RobotParams, rise: float, speed: float, frict
         t += LAG_DT
         if spin_up is None and thrust[0] >= need:
             spin_up = t
+        elif spin_up is None and t > 100.0 * max(robot.rotor_time_constant):  # full thrust only just reaches it
+            raise ValueError(
+                f"lagged_face_climb_floor: the rotors' thrust does not reach the {need:.2f} N a climb needs"
+            )
         elif spin_up is not None and climbed < rise / speed:
             climbed += LAG_DT
         elif spin_up is not None and t > spin_up + rise / speed + tail:

@@ -104,6 +104,10 @@ def test_the_rotor_lag_adds_the_spin_up_and_the_decay(robot):
     assert lagged_hop_floor(robot, 0.129)["energy_j"] == pytest.approx(fine, rel=5e-3)
     with pytest.raises(ValueError, match="no burst"):
         lagged_hop_floor(robot, 5.0, max_burst=0.05)
+    _, thrust, _ = rotor_curves(robot)
+    at_the_limit = dataclasses.replace(robot, total_mass=thrust.max() / 9.81)  # full thrust only approaches it
+    with pytest.raises(ValueError, match="does not reach"):
+        lagged_face_climb_floor(at_the_limit, 0.05, 1.0, 0.0)
     with pytest.raises(ValueError, match="timeConstant"):
         lagged_hop_floor(dataclasses.replace(robot, rotor_time_constant=(0.0, 0.03)), 0.05)
 

@@ -17,7 +17,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade
 
 from dbee.atomic import write_text_atomic
-from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE, RotorChoice, WheelPowerModel
+from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE, RotorCalibration, WheelPowerModel
 from dbee.description import RobotDescription
 
 ROOT = "/DoubleBee"
@@ -228,10 +228,32 @@ def _set_mass(prim: Usd.Prim, mass: float, com, inertia_diag) -> None:
     api.CreatePrincipalAxesAttr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
 
 
+def parts_mass_properties(parts) -> tuple[float, np.ndarray, np.ndarray]:
+    """Mass [kg], centre of mass [m] (3,) and diagonal inertia about it [kg*m^2] (3,) of solid-box
+    :class:`dbee.description.Part` s laid out symmetric about the x-z and y-z planes (no products of inertia)."""
+    masses = np.array([p.mass.value for p in parts], np.float64)
+    centers = np.array([p.center.value for p in parts], np.float64)
+    mass = float(masses.sum())
+    com = (masses[:, None] * centers).sum(axis=0) / mass
+    inertia = np.zeros(3)
+    for m, c, part in zip(masses, centers, parts, strict=True):
+        d = c - com
+        inertia += _box_inertia(m, part.half_extents.value) + m * (d @ d - d**2)  # parallel axes
+    return mass, com, inertia
+
+
 def author_asset(
-    path: str | Path, description: RobotDescription, rotor: RotorChoice, wheel_power: WheelPowerModel
+    path: str | Path,
+    description: RobotDescription,
+    rotor: RotorCalibration,
+    wheel_power: WheelPowerModel,
+    *,
+    rotor_source: str,
+    wheel_power_speed_limit: float,
 ) -> Usd.Stage:
-    """Write the DoubleBee asset to ``path`` from its description and the bench calibration."""
+    """Write the DoubleBee asset to ``path`` from its description and its calibration: ``rotor`` fitted from
+    ``rotor_source`` (a data path, said in dbee:rotor:calibrationSource), the wheels' ``P_rpm`` held beyond
+    ``wheel_power_speed_limit`` [1/min] (dbee:wheel:powerSpeedLimit, 0: uncapped)."""
     d = description
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
@@ -270,28 +292,21 @@ def author_asset(
 
     axle_height = d.wheel.radius.value
     base = body("base", (0.0, 0.0, axle_height))
-    box_half = d.base.box_half_extents.value
     box = UsdGeom.Cube.Define(stage, f"{ROOT}/base/collision")
     box.CreateSizeAttr(1.0)
     box.AddTranslateOp().Set(Gf.Vec3d(*d.base.box_center.value))
-    box.AddScaleOp().Set(Gf.Vec3f(*(2 * h for h in box_half)))
+    box.AddScaleOp().Set(Gf.Vec3f(*(2 * h for h in d.base.box_half_extents.value)))
     collider(box)
-    # Base inertia: the box plus two thin booms along y out to the servo axes, about the base COM.
-    box_mass, boom_mass = d.base.box_mass.value, d.base.boom_mass.value
-    inertia = _box_inertia(box_mass, box_half)
-    pivot = np.array(d.arm.pivot.value)
-    boom_inner, boom_outer = box_half[1], pivot[1]
-    boom_len, boom_mid = boom_outer - boom_inner, 0.5 * (boom_inner + boom_outer)
-    boom_i = boom_mass * (boom_len**2 / 12.0 + boom_mid**2)
-    inertia = inertia + 2 * np.array([boom_i, 0.0, boom_i])
-    _set_mass(base, box_mass + 2 * boom_mass, d.base.com.value, inertia)
+    base_mass, base_com, base_inertia = parts_mass_properties(d.base.parts)
+    _set_mass(base, base_mass, base_com, base_inertia)
 
     r, w_mass = d.wheel.radius.value, d.wheel.mass.value
     width = d.wheel.width.value
     wheel_inertia = (w_mass * (r**2 / 4 + width**2 / 12), w_mass * r**2 / 2, w_mass * (r**2 / 4 + width**2 / 12))
     arm_mass = d.arm.mass.value
-    arm_inertia = _box_inertia(arm_mass, (0.014, 0.014, 0.02))
+    arm_inertia = _box_inertia(arm_mass, d.arm.inertia_half_extents.value)
     arm_com = np.array(d.arm.com.value)
+    pivot = np.array(d.arm.pivot.value)
     for side, sign in zip(SIDES, (1.0, -1.0), strict=True):
         y = sign * d.wheel.lateral_offset.value
         wheel = body(f"{side}_wheel", (0.0, y, axle_height))
@@ -315,13 +330,13 @@ def author_asset(
         collider(disc)
         _set_mass(arm, arm_mass, arm_com, arm_inertia)
 
-        cal = rotor.calibration
+        cal = rotor
         values = {
             "dbee:rotor:thrustPolynomial": cal.thrust.coefficients,
             "dbee:rotor:powerPolynomial": cal.power.coefficients,
             "dbee:rotor:validPwmRange": cal.thrust.pwm_range,
             "dbee:rotor:calibrationSource": (
-                f"bench/strawson/{cal.run}.csv at {cal.voltage:.2f} V: thrust RMSE {cal.thrust.rmse:.4f} N "
+                f"{rotor_source} at {cal.voltage:.2f} V: thrust RMSE {cal.thrust.rmse:.4f} N "
                 f"(max {cal.thrust.max_error:.4f} N), power RMSE {cal.power.rmse:.3f} W "
                 f"(max {cal.power.max_error:.3f} W), {cal.thrust.samples} points"
             ),
@@ -371,6 +386,8 @@ def author_asset(
                     ("dbee:wheel:powerPolynomialRpm", wheel_power.coefficients),
                 ):
                     _set(prim, _spec(name), value)
+                if wheel_power_speed_limit > 0.0:
+                    _set(prim, _spec("dbee:wheel:powerSpeedLimit"), float(wheel_power_speed_limit))
 
     for name, value in (
         ("dbee:control:rate", d.control_rate.value),
@@ -698,8 +715,8 @@ def validate_stage(stage: Usd.Stage) -> None:
             raise AssetError(f"{prim.GetPath()}: not a rigid body; apply UsdPhysics.RigidBodyAPI")
         mass_api = UsdPhysics.MassAPI(prim)
         mass = mass_api.GetMassAttr().Get() if prim.HasAPI(UsdPhysics.MassAPI) else None
-        if mass is None or not mass > 0.0:
-            raise AssetError(f"{prim.GetPath()}.physics:mass = {mass}: must be a positive mass in kg")
+        if mass is None or not (math.isfinite(mass) and mass > 0.0):
+            raise AssetError(f"{prim.GetPath()}.physics:mass = {mass}: must be a positive, finite mass in kg")
         inertia = mass_api.GetDiagonalInertiaAttr().Get()
         if inertia is None:
             raise AssetError(f"{prim.GetPath()}.physics:diagonalInertia missing: author it in kg*m^2")
@@ -762,6 +779,7 @@ def validate_stage(stage: Usd.Stage) -> None:
                 raise AssetError(f"{path}.{name}: must be a positive time in s")
         if _get(stage, path, "dbee:rotor:spinDirection") not in (-1, 1):
             raise AssetError(f"{path}.dbee:rotor:spinDirection: must be +1 or -1")
+    _validate_geometry_and_pwm(stage)
     rate = _get(stage, ROOT, "dbee:control:rate")
     for role, name in (("arm", "dbee:rotor:commandDelay"), ("tilt_joint", "dbee:servo:commandDelay")):
         for path in _prim_paths(role):
@@ -776,3 +794,30 @@ def validate_stage(stage: Usd.Stage) -> None:
             for name in names:
                 if not _get(stage, path, name) > 0.0:
                     raise AssetError(f"{path}.{name}: must be positive")
+
+
+def _validate_geometry_and_pwm(stage: Usd.Stage) -> None:
+    """Collider sizes, friction and the PWM map: the values a hand edit most often gets wrong."""
+    for side in SIDES:
+        for path, schema in ((f"{ROOT}/{side}_wheel/collision", UsdGeom.Sphere), (f"{ROOT}/{side}_arm/propeller",
+                                                                                   UsdGeom.Cylinder)):  # fmt: skip
+            radius = schema(_prim(stage, path)).GetRadiusAttr().Get()
+            if radius is None or not (math.isfinite(radius) and radius > 0.0):
+                raise AssetError(f"{path}.radius = {radius}: must be a positive, finite length in m")
+    for prim in stage.Traverse():
+        if prim.HasAPI(UsdPhysics.MaterialAPI):
+            api = UsdPhysics.MaterialAPI(prim)
+            for attr in (api.GetStaticFrictionAttr(), api.GetDynamicFrictionAttr()):
+                value = attr.Get()
+                if value is not None and not (math.isfinite(value) and value >= 0.0):
+                    raise AssetError(f"{prim.GetPath()}.{attr.GetName()} = {value}: must be finite and >= 0")
+    offset = _get(stage, ROOT, "dbee:rotor:pwmOffset")
+    gain = _get(stage, ROOT, "dbee:rotor:pwmGain")
+    lo, hi = _get(stage, ROOT, "dbee:rotor:pwmLimits")
+    if not (math.isfinite(gain) and gain > 0.0):
+        raise AssetError(f"{ROOT}.dbee:rotor:pwmGain = {gain}: must be a positive PWM per rad/s (the paper's is 2)")
+    if not (math.isfinite(offset) and math.isfinite(lo) and math.isfinite(hi) and lo <= offset < hi):
+        raise AssetError(
+            f"{ROOT}.dbee:rotor:pwmLimits = ({lo}, {hi}) with dbee:rotor:pwmOffset = {offset}: the cap must lie above "
+            "the offset and the offset within the limits (the paper's map: offset 1000, limits 1000-2000 us)"
+        )

@@ -247,6 +247,54 @@ def select_rotor(
     return best
 
 
+REFERENCE_TABLES = Path("reference") / "doublebee"
+"""The paper's own propulsion and wheel tables, below :func:`data_dir` (their README gives origin and licence)."""
+
+
+def _read_table(path: Path, columns: tuple[str, ...]) -> np.ndarray:
+    """Rows of a small CSV table as floats, shape (n, len(columns)); ``~`` (approximate) marks and words after a
+    number (``0 (stall)``) are dropped; raise naming the file, the line and the column on anything else."""
+    if not path.is_file():
+        raise CalibrationError(f"{path}: table not found (set {DATA_ENV} to the data folder)")
+    with path.open(encoding="utf-8-sig", newline="") as handle:
+        rows = list(csv.reader(handle))
+    if not rows or tuple(c.strip() for c in rows[0]) != columns:
+        raise CalibrationError(f"{path}: header {rows[0] if rows else None} is not {list(columns)}")
+    out = []
+    for line, row in enumerate(rows[1:], start=2):
+        if len(row) != len(columns):
+            raise CalibrationError(f"{path}:{line}: {len(row)} fields, expected {len(columns)}")
+        try:
+            out.append([float(cell.strip().lstrip("~").split(" ")[0]) for cell in row])
+        except ValueError as exc:
+            raise CalibrationError(f"{path}:{line}: non-numeric value ({exc})") from exc
+    if len(out) < 2:
+        raise CalibrationError(f"{path}: needs at least two data rows, got {len(out)}")
+    table = np.asarray(out, dtype=np.float64)
+    return table[np.argsort(table[:, 0])]
+
+
+def fit_propulsion_table(path: str | Path, reference_voltage: float) -> RotorCalibration:
+    """Fit thrust per propeller [N] and electrical power [W] of ``PWM2TE.csv`` (the paper's own table: ESC signal
+    [µs], ``Thrust (N)``, ``Power (W)``) in the degree-4 form of SPEC §1, as :func:`fit_rotor` fits a bench sweep.
+
+    The table records no supply voltage; ``reference_voltage`` [V] is the pack the fit is said to hold at (the
+    voltage effect stays off until the sysid loop identifies it). Every row is kept: the table has no sag column.
+    """
+    path = Path(path)
+    table = _read_table(path, ("PWM", "Thrust (N)", "Power (W)"))
+    pwm, thrust, power = table.T
+    if np.any(np.diff(thrust) <= 0.0) or np.any(np.diff(power) <= 0.0):
+        raise CalibrationError(f"{path}: thrust and power must increase with PWM")
+    return RotorCalibration(
+        run=str(path.name),
+        thrust=fit_polynomial(pwm, thrust, "N"),
+        power=fit_polynomial(pwm, power, "W"),
+        voltage=float(reference_voltage),
+        dropped_points=0,
+    )
+
+
 @dataclass(frozen=True)
 class WheelPowerModel:
     """Wheel electrical power P_rpm(n) = sum_k c_k n^(2-k) [W], n = |wheel speed| in rpm."""
@@ -274,6 +322,18 @@ def wheel_power_model(
     quadratic = quadratic_share * rise / no_load_rpm**2
     linear = (1.0 - quadratic_share) * rise / no_load_rpm
     return WheelPowerModel((quadratic, linear, idle_power))
+
+
+def fit_wheel_power_table(path: str | Path) -> tuple[WheelPowerModel, float, float]:
+    """SPEC §1's ``P_rpm`` fitted to ``RPM2POWER.csv`` (wheel speed [1/min], electrical power [W]) in its quadratic
+    form; returns the model, the fit's largest error [W] and the table's top speed [1/min], where the asset holds
+    the power (``dbee:wheel:powerSpeedLimit``: no extrapolation beyond the data)."""
+    path = Path(path)
+    table = _read_table(path, ("Wheel speed (RPM)", "electrical power (W)"))
+    rpm, power = table.T
+    coefficients = np.polyfit(rpm, power, 2)
+    error = float(np.max(np.abs(np.polyval(coefficients, rpm) - power)))
+    return WheelPowerModel(tuple(float(c) for c in coefficients)), error, float(rpm.max())
 
 
 def rpm_from_rad_per_s(omega: float) -> float:

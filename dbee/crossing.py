@@ -38,7 +38,7 @@ from dbee.terrain import TerrainConfig
 
 GRAVITY = 9.81  # [m/s^2]
 
-WHEEL_TOP_RPM = RobotDescription().wheel.no_load_rpm.value
+WHEEL_TOP_RPM = RobotDescription().wheel.top_speed.value
 """[1/min] the assumed wheel motor's top speed (the description the shipped asset is built from; the asset holds
 only its power curve)."""
 

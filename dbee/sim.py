@@ -35,11 +35,18 @@ from dbee.kernels.power import power_step
 from dbee.kernels.reset import reset_worlds
 from dbee.kernels.rotor import rotor_step
 
-DEFAULT_ASSET = Path(__file__).resolve().parents[1] / "assets" / "doublebee" / "doublebee.usda"
+DEFAULT_ASSET = Path(__file__).resolve().parents[1] / "assets" / "doublebee" / "doublebee.usda"  # the paper's robot
+# The 0.38 kg 5-inch robot of every result before 2026-12-25 (assets/doublebee_5in/README.md): the kept policies'.
+FIVE_INCH_ASSET = Path(__file__).resolve().parents[1] / "assets" / "doublebee_5in" / "doublebee_5in.usda"
 COMMAND_SIZE = 6
 ROTOR, WHEEL, TILT = 0, 2, 4  # offsets of the three channel pairs in the command
 JOINT_AXIS = (0.0, 1.0, 0.0)
-SOLVERS = ("featherstone", "semi_implicit", "mujoco")  # wheels and servos turn about the body's lateral axis
+SOLVERS = ("featherstone", "semi_implicit", "mujoco")
+WHEEL_POWER_SOURCES = (
+    "reference_speed",
+    "measured_speed",
+    "load",
+)  # SimConfig.wheel_power, kernel codes 0, 1, 2  # wheels and servos turn about the body's lateral axis
 # Ground effect (dbee.kernels.rotor.ground_effect_factor), on where ActuatorParams.ground_effect_radius > 0:
 # [-] hub height is clamped at this multiple of R: the Cheeseman-Bennett image-rotor law holds for z >~ R/2 and
 # diverges at z = R/4 (at 0.5 thrust gains at most 4/3; dbee.sysid.effects.GroundEffect uses the same cap).
@@ -83,6 +90,11 @@ class SimConfig:
     semi_implicit_joint_ke: float = 1.0e3  # [N/m, N*m/rad] joint attachment stiffness (1.2 mm sag)
     semi_implicit_joint_kd: float = 1.0e1  # [N*s/m, N*m*s/rad] joint attachment damping
     semi_implicit_angular_damping: float = 0.0  # [1/s] Newton's default 0.05 would drain spin energy
+    # Wheel electrical power (dbee.kernels.power): "reference_speed" P_rpm on the speed reference (the paper's
+    # text, SPEC §1), "measured_speed" P_rpm on the encoder speed (the reference code, SPEC §6), or "load" (a DC
+    # motor's tau*w + c*tau^2 from the applied torque, c = P_rpm(0)/tau_limit^2: the table's stall power at the
+    # stall torque). An accounting only: it changes energy and rewards, never the dynamics.
+    wheel_power: str = "reference_speed"
     ground: bool = True  # a flat ground plane at z = 0, when no terrain is given
     terrain: Path | None = None  # a terrain USD (dbee.terrain.write_usd), static in world -1, replaces the plane
 
@@ -186,6 +198,9 @@ class ActuatorParams:
     wheel_torque_rate_limit: wp.array
     wheel_power_polynomial: wp.array  # (2, 3)
     wheel_power_speed_limit: wp.array  # (2,) [1/min] P_rpm evaluated at min(n, limit); 0: no cap (SPEC)
+    # (2,) [W/(N*m)^2] copper loss c = R/k_t^2 of the load-dependent wheel power: P_rpm(0) / tau_limit^2, so a
+    # wheel held at its stall torque draws the table's stall power (SimConfig.wheel_power = "load")
+    wheel_copper_loss: wp.array
     # (N, 2) [m] Cheeseman-Bennett effective rotor radius per (world, rotor); 0 (the asset's default): no ground
     # effect, thrust bit-identical to the declared model. Per world so a batch can mix it on and off.
     ground_effect_radius: wp.array
@@ -233,11 +248,19 @@ class ActuatorParams:
                 np.asarray(p.wheel_power_polynomial, np.float32), dtype=float, device=device
             ),
             wheel_power_speed_limit=side(p.wheel_power_speed_limit),
+            wheel_copper_loss=side(wheel_copper_loss(p)),
             ground_effect_radius=per_world(p.ground_effect_radius),
             wheel_torque_speed_slope=side(p.wheel_torque_speed_slope),
             wheel_rolling_resistance=side(p.wheel_rolling_resistance),
             wheel_radius=side(p.wheel_radius),
         )
+
+
+def wheel_copper_loss(p: RobotParams) -> tuple[float, float]:
+    """[W/(N*m)^2] per wheel: the load model's c = P_rpm(0) / tau_limit^2 (SimConfig.wheel_power = "load")."""
+    return tuple(
+        max(float(np.polyval(p.wheel_power_polynomial[k], 0.0)), 0.0) / p.wheel_torque_limit[k] ** 2 for k in range(2)
+    )
 
 
 def _terrain_mesh(path: Path, device) -> wp.Mesh | None:
@@ -291,6 +314,8 @@ class Simulator:
             raise ValueError(f"SimConfig.world_count = {config.world_count}: need at least one world")
         if config.solver not in SOLVERS:
             raise ValueError(f"SimConfig.solver = {config.solver!r}: choose one of {SOLVERS}")
+        if config.wheel_power not in WHEEL_POWER_SOURCES:
+            raise ValueError(f"SimConfig.wheel_power = {config.wheel_power!r}: choose one of {WHEEL_POWER_SOURCES}")
         if config.solver == "mujoco" and config.requires_grad:
             raise ValueError("SimConfig.solver = 'mujoco' is not differentiable; use SimConfig.for_gradients()")
 
@@ -661,10 +686,14 @@ class Simulator:
                 p.power_polynomial,
                 p.wheel_power_polynomial,
                 p.wheel_power_speed_limit,
+                act_out.wheel_speed,
+                act_out.wheel_torque,
+                p.wheel_copper_loss,
                 p.supply_voltage,
                 p.reference_voltage,
                 p.power_voltage_exponent,
                 WHEEL,
+                WHEEL_POWER_SOURCES.index(cfg.wheel_power),
                 PWM_CENTER,
                 PWM_HALF_RANGE,
                 dt,

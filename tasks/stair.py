@@ -35,7 +35,7 @@ from dbee.bridge import to_torch
 from dbee.capture import CapturedCall
 from dbee.observation import SENSOR_LIMITS, ObservationLayout
 from dbee.sensors import HeightScanConfig, HeightScanner
-from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
+from dbee.sim import DEFAULT_ASSET, WHEEL_POWER_SOURCES, SimConfig, Simulator
 
 TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
 TARGET_TERMS = ("level", "progress")  # indexed by kernels/reward.py's TARGET_LEVEL, TARGET_PROGRESS
@@ -125,6 +125,9 @@ class StairTaskConfig:
     terrain_dir: Path | None = None  # where the terrain USD is written; None: a temporary folder
     # The robot USD, or an override layer over it (scripts/sysid.py writes one); None: the shipped asset.
     asset: Path | None = None
+    # Wheel electrical power accounting (dbee.sim.SimConfig.wheel_power): "reference_speed" (the paper's text),
+    # "measured_speed" (the reference code) or "load" (a DC motor's draw for the torque applied).
+    wheel_power: str = "reference_speed"
     # [V] battery voltage in every world, read by the rotors' (V/V_ref)^a thrust and (V/V_ref)^b power terms;
     # None: each rotor's reference voltage V_ref, the operating point of the PWM-only model.
     supply_voltage: float | None = None
@@ -141,6 +144,8 @@ class StairTaskConfig:
         if not (math.isfinite(self.stair_height) and self.stair_height > 0.0):
             raise ValueError(f"StairTaskConfig.stair_height = {self.stair_height}: must be a positive height in m "
                              "(the default stair is 0.10 m, the pyramid's top level 0.129 m)")  # fmt: skip
+        if self.wheel_power not in WHEEL_POWER_SOURCES:
+            raise ValueError(f"StairTaskConfig.wheel_power = {self.wheel_power!r}: choose one of {WHEEL_POWER_SOURCES}")
         if not 0.0 <= self.randomization < 1.0:
             raise ValueError(f"StairTaskConfig.randomization = {self.randomization}: must lie in [0, 1)")
         v = self.supply_voltage
@@ -202,6 +207,7 @@ class StairTask:
                 use_cuda_graph=cfg.use_cuda_graph,
                 terrain=self.terrain_path,
                 asset=Path(cfg.asset) if cfg.asset is not None else DEFAULT_ASSET,
+                wheel_power=cfg.wheel_power,
             )
         )
         if cfg.supply_voltage is not None:  # before any step or graph capture: every world, every rotor

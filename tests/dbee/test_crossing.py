@@ -152,7 +152,7 @@ def test_the_pyramid_floor_takes_the_cheapest_crossing_the_geometry_allows(robot
     floor = pyramid_floor(open_stage(DEFAULT_ASSET), [0.03, 0.129], measured_drive=23.0, reference=170.0)
     low, high = floor["per_level"]
     drive = floor["drive_4m"]["energy_j"]
-    top = RobotDescription().wheel.no_load_rpm.value * 2 * math.pi / 60 * robot.wheel_radius[0]
+    top = RobotDescription().wheel.top_speed.value * 2 * math.pi / 60 * robot.wheel_radius[0]
     assert floor["wheel_top_speed_m_s"] == pytest.approx(top) and WHEEL_FACE_FRICTION == pytest.approx(0.64)
     assert low["episode_floor_j"] == pytest.approx(drive + 4 * face_climb_floor(robot, 0.03, top, 0.64)["energy_j"])
     assert high["one_hop_over_four_j"] == pytest.approx(2 * high["hop_j"])

@@ -21,15 +21,34 @@ POWER_POLY = np.array(
 WHEEL_POLY = np.array([[2.75e-6, 2.75e-3, 0.5], [1.0e-6, 1.0e-3, -0.05]])
 
 
-def arrays(device, pwm, command, energy, grad=False, volts=None, exponent=(2.3, 2.3), speed_limit=(0.0, 0.0)):
+# The load model's copper loss c [W/(N*m)^2]: the paper's robot's 72 W stall at 0.51 N*m (dbee.sim.wheel_copper_loss).
+COPPER = (72.0 / 0.51**2, 100.0)
+
+
+def arrays(
+    device,
+    pwm,
+    command,
+    energy,
+    grad=False,
+    volts=None,
+    exponent=(2.3, 2.3),
+    speed_limit=(0.0, 0.0),
+    source=0,
+    wheel_speed=None,
+    wheel_torque=None,
+):
     def arr(a):
         return wp.array(np.asarray(a, np.float32), dtype=float, device=device, requires_grad=grad)
 
     n = len(energy)
     volts = np.full(n, 11.1) if volts is None else volts  # [V] at the reference: the PWM-only model
     voltage = [arr(volts), arr([11.1, 11.1]), arr(exponent)]
-    inputs = [arr(pwm), arr(command), arr(energy), arr(POWER_POLY), arr(WHEEL_POLY), arr(speed_limit), *voltage,
-              WHEEL, PWM_CENTER, PWM_HALF]  # fmt: skip
+    speed = np.zeros((n, 2)) if wheel_speed is None else wheel_speed
+    torque = np.zeros((n, 2)) if wheel_torque is None else wheel_torque
+    wheel = [arr(speed_limit), arr(speed), arr(torque), arr(COPPER)]
+    inputs = [arr(pwm), arr(command), arr(energy), arr(POWER_POLY), arr(WHEEL_POLY), *wheel, *voltage,
+              WHEEL, source, PWM_CENTER, PWM_HALF]  # fmt: skip
     outputs = [arr(np.zeros((n, 2))), arr(np.zeros((n, 2))), arr(np.zeros(n))]
     return inputs, outputs
 
@@ -113,3 +132,50 @@ def test_rotor_power_follows_the_supply_voltage(device):
     rotor = outputs[0].numpy().astype(np.float64)
     assert rotor[1, 0] / rotor[0, 0] == pytest.approx((7.4 / 11.1) ** 2.3, rel=1e-5)
     assert rotor[1, 1] == pytest.approx(rotor[0, 1], rel=1e-6)
+
+
+def test_wheel_power_on_the_measured_speed(device):
+    """Source 1 (the reference code): P_rpm on the encoder speed, not the reference; a wheel commanded to spin
+    but held still is charged P_rpm(0), the stall power."""
+    command = np.array([[0, 0, 30.0, 30.0, 0, 0]])
+    speed = np.array([[0.0, -12.0]])
+    inputs, outputs = arrays(device, np.full((1, 2), 1000.0), command, np.zeros(1), source=1, wheel_speed=speed)
+    wp.launch(power_step, dim=1, inputs=[*inputs, 1e-3], outputs=outputs, device=device)
+    wheel = outputs[1].numpy().astype(np.float64)
+    n = 60.0 / (2.0 * np.pi) * np.abs(speed[0])
+    np.testing.assert_allclose(wheel[0], [np.polyval(WHEEL_POLY[0], 0.0), np.polyval(WHEEL_POLY[1], n[1])], rtol=1e-5)
+
+
+def test_load_dependent_wheel_power(device):
+    """Source 2: tau*w + c*tau^2, clipped at 0 W when braking; independent of the reference. World 0 drives
+    (0.3 N*m at 20 rad/s: 6 W + 24.9 W copper), world 1 brakes hard enough to regenerate (clipped) on wheel 0
+    and idles with no torque on wheel 1 (0 W where P_rpm would charge its 0.5 W at 0 rpm, or 72 W on the robot)."""
+    command = np.array([[0, 0, 99.0, 99.0, 0, 0], [0, 0, 0.0, 0.0, 0, 0]])
+    speed = np.array([[20.0, -5.0], [30.0, 0.0]])
+    torque = np.array([[0.3, -0.2], [-0.05, 0.0]])
+    inputs, outputs = arrays(
+        device, np.full((2, 2), 1000.0), command, np.zeros(2), source=2, wheel_speed=speed, wheel_torque=torque
+    )
+    wp.launch(power_step, dim=2, inputs=[*inputs, 1e-3], outputs=outputs, device=device)
+    wheel = outputs[1].numpy().astype(np.float64)
+    want = np.maximum(torque * speed + np.asarray(COPPER) * torque**2, 0.0)
+    np.testing.assert_allclose(wheel, want, rtol=1e-5, atol=1e-6)
+    assert wheel[1, 0] == 0.0 and wheel[1, 1] == 0.0
+    assert wheel[0, 0] == pytest.approx(0.3 * 20.0 + 72.0 / 0.51**2 * 0.09, rel=1e-5)
+
+
+def test_load_dependent_wheel_power_gradients(device):
+    pwm = np.array([[1450.0, 1700.0]])
+    command = np.zeros((1, 6))
+    inputs, outputs = arrays(
+        device,
+        pwm,
+        command,
+        np.array([3.0]),
+        grad=True,
+        source=2,
+        wheel_speed=np.array([[20.0, 15.0]]),
+        wheel_torque=np.array([[0.3, 0.2]]),
+    )
+    steps = {"wheel_speed": 1e-2, "wheel_torque": 1e-3}
+    assert_adjoints_match(power_step, 1, [*inputs, 0.02], outputs, steps, ("wheel_power",), device, atol=2e-3)

@@ -51,6 +51,12 @@ class Args:
     differentiable_windows: int = 2  # timed windows per case (after the compile and capture windows)
     differentiable_eager: bool = False  # also time the eager (uncaptured) launches, for the speed-up
     task_eager: bool = False  # also time the task stepped eagerly (no CUDA or CPU graph), for the speed-up
+    asset: Path | None = None  # the robot (None: the shipped one, the paper's robot); e.g. assets/doublebee_5in/...
+
+
+def asset_kw(args: Args) -> dict:
+    """SimConfig's asset argument: only where one was given (the default stays SimConfig's)."""
+    return {} if args.asset is None else {"asset": args.asset}
 
 
 def _time(step, steps: int, device, budget: float) -> tuple[float, int, float]:
@@ -75,7 +81,7 @@ def run_case(worlds: int, args: Args) -> list[dict]:
     rows = []
     device = wp.get_device(args.device)
     held = gpu_memory_mib(device)
-    task = StairTask(StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain))
+    task = StairTask(StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain, asset=args.asset, asset=args.asset))
     task_mem = None if held is None else gpu_memory_mib(device) - held
     generator = torch.Generator(device=task.obs_t.device).manual_seed(0)
     actions = torch.rand(worlds, 6, generator=generator, device=task.obs_t.device) * 2 - 1
@@ -90,7 +96,7 @@ def run_case(worlds: int, args: Args) -> list[dict]:
     del task
     gc.collect()
     if args.task_eager:
-        eager = StairTask(StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain,
+        eager = StairTask(StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain, asset=args.asset,
                                           use_cuda_graph=False, use_cpu_graph=False))  # fmt: skip
         seconds, steps, warmup = _time(functools.partial(eager.step, actions), args.control_steps, device,
                                        args.time_budget)  # fmt: skip
@@ -100,7 +106,7 @@ def run_case(worlds: int, args: Args) -> list[dict]:
         del eager
         gc.collect()
     held = gpu_memory_mib(device)
-    sim = Simulator(SimConfig(world_count=worlds, device=args.device, terrain=terrain))
+    sim = Simulator(SimConfig(world_count=worlds, device=args.device, terrain=terrain, **asset_kw(args)))
     seconds, steps, warmup = _time(sim.step, args.control_steps, device, args.time_budget)
     rows.append(dict(case="bare simulator", worlds=worlds, s_per_control_step=seconds,
                      world_control_steps_per_s=worlds / seconds, timed_steps=steps, warmup_s=warmup,
@@ -120,7 +126,7 @@ def run_differentiable(worlds: int, args: Args, capture: bool) -> list[dict]:
 
     device = wp.get_device(args.device)
     task = DifferentiableStairTask(DifferentiableTaskConfig(
-        task=StairTaskConfig(terrain="single_stair", world_count=worlds, device=args.device),
+        task=StairTaskConfig(terrain="single_stair", world_count=worlds, device=args.device, asset=args.asset),
         capture_graphs=capture))  # fmt: skip
     policy = torch.nn.Sequential(torch.nn.Linear(task.observation_size, 64), torch.nn.ELU(),
                                  torch.nn.Linear(64, 6)).to(task.torch_device)  # fmt: skip
@@ -198,10 +204,11 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--differentiable-windows", type=int, default=d.differentiable_windows)
     p.add_argument("--differentiable-eager", action="store_true", help="also time eager launches (no graphs)")
     p.add_argument("--task-eager", action="store_true", help="also time the task stepped eagerly (no graph)")
+    p.add_argument("--asset", type=Path, default=None, help="robot USD (default: the shipped paper's robot)")
     a = p.parse_args(argv)
     return Args(a.device, tuple(a.worlds), a.control_steps, a.terrain, a.time_budget, a.json,
                 a.differentiable_horizon, tuple(a.differentiable_worlds), a.differentiable_windows,
-                a.differentiable_eager, a.task_eager)  # fmt: skip
+                a.differentiable_eager, a.task_eager, a.asset)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -23,8 +23,9 @@ from pathlib import Path
 
 import torch
 
-from dbee.atomic import copy_atomic, save_torchscript_atomic, torch_save_atomic, write_text_atomic
+from dbee.atomic import copy_atomic, save_torchscript_atomic, write_text_atomic
 from dbee.learning import distributed
+from dbee.learning.resume import CheckpointError, check_resumed_config, load_checkpoint, save_checkpoint, truncate_log
 from dbee.provenance import record
 
 
@@ -50,6 +51,10 @@ class PPOConfig:
     activation: str = "elu"
 
     def __post_init__(self) -> None:
+        for name, flag in (("steps_per_env", "--steps-per-env"), ("learning_epochs", None), ("mini_batches", None)):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):  # 0 control steps: an empty rollout, no batch to learn
+                raise ValueError(f"{flag or 'PPOConfig.' + name} {value}: give at least 1 (PPOConfig.{name})")
         if not (0.0 < self.gamma < 1.0 and 0.0 <= self.lam <= 1.0):
             raise ValueError(f"PPOConfig.gamma = {self.gamma}, lam = {self.lam}: need gamma in (0, 1) (e.g. 0.995 "
                              "for a longer horizon) and lam in [0, 1]")  # fmt: skip
@@ -109,6 +114,9 @@ class TrainConfig:
     # ground-first curriculum), whatever it outputs there was never trained; 0 is that neutral (rotors off,
     # tilts level). scripts/train.py derives them from the policy's run (dbee.actuation.newly_enabled_actions).
     init_neutral_actions: tuple[int, ...] = ()
+    # the entry point's arguments as plain data (scripts/train.py's Args), recorded in config.json so that a
+    # resumed run can keep them; not part of the training configuration
+    arguments: dict | None = None
 
     def __post_init__(self) -> None:
         if self.critic_warmup < 0:
@@ -120,6 +128,38 @@ class TrainConfig:
         d["out"] = str(self.out)
         d["init"] = None if self.init is None else str(self.init)
         return d
+
+
+RESUME_CHANGEABLE = ("iterations", "time_budget_s", "checkpoint_every", "resume", "tensorboard", "out", "arguments",
+                     "distributed", "task.device", "task.terrain_dir")  # fmt: skip
+"""The settings of a run's configuration that a resume may change: its budget, bookkeeping and device."""
+
+
+def check_budget(iterations: int, checkpoint_every: int, time_budget_s: float) -> None:
+    """A run's budget: at least one iteration, a checkpoint interval of at least one, a positive time budget [s]."""
+    if not (isinstance(iterations, int) and iterations >= 1):  # 0 would write a summary of a run that did nothing
+        raise ValueError(f"--iterations {iterations}: give at least 1 (the iteration to stop at; with --resume "
+                         "the run's total)")  # fmt: skip
+    if not (isinstance(checkpoint_every, int) and checkpoint_every >= 1):
+        raise ValueError(f"--checkpoint-every {checkpoint_every}: give at least 1 iteration")
+    if not time_budget_s > 0.0:  # NaN too
+        raise ValueError(f"--time-budget {time_budget_s}: give a positive time in s (default: none)")
+
+
+def check_resume_iteration(done: int, iterations: int, source: Path) -> None:
+    """A resumed run must have iterations left: the checkpoint ``source`` is at iteration ``done``."""
+    if done >= iterations:
+        raise ValueError(f"--iterations {iterations}: the run is at iteration {done} already ({source}); give a "
+                         "larger --iterations to continue it")  # fmt: skip
+
+
+def announce_truncation(log_path: Path, iteration: int) -> None:
+    """Cut a resumed run's log back to its checkpoint's ``iteration`` (:func:`truncate_log`): the iterations
+    after it run again, and their rows (or a torn last line) would stand twice. Prints what went."""
+    dropped = truncate_log(log_path, iteration)
+    if dropped:
+        print(f"resume: {log_path} cut back to its checkpoint's iteration {iteration} ({dropped} lines after it "
+              "dropped)", flush=True)  # fmt: skip
 
 
 class TrainingDivergedError(RuntimeError):
@@ -218,6 +258,7 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
     Under torchrun every rank calls this with the same arguments; each returns the summary."""
     from rsl_rl.algorithms import PPO
 
+    check_budget(cfg.iterations, cfg.checkpoint_every, cfg.time_budget_s)  # before anything is built or written
     ctx = distributed.context()
     main = ctx.is_main
     out = Path(cfg.out)
@@ -225,6 +266,14 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         out.mkdir(parents=True, exist_ok=True)
     seed = ctx.seed(cfg.seed)  # cfg.seed + rank: rank 0 (and a single process) keeps cfg.seed
     torch.manual_seed(seed)
+    run_config = {**cfg.to_dict(), "task": task_config}
+    saved = None
+    if cfg.resume:  # before the environment is built: a run that cannot be resumed fails in a second
+        saved, source = load_checkpoint(out, ("alg", "iteration", "env_steps", "wall_s"), announce=main)
+        check_resumed_config(saved.get("config"), run_config, source, RESUME_CHANGEABLE)
+        check_resume_iteration(saved["iteration"], cfg.iterations, source)
+        if main:
+            announce_truncation(out / "log.jsonl", saved["iteration"])
     env = make_env(seed)
     world_device = env.device
     # What OnPolicyRunner(env, cfg, log_dir=None) builds, without its multi-GPU set-up (which reads the
@@ -233,12 +282,13 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
     rsl["multi_gpu"] = ctx.rsl_multi_gpu()
     alg = PPO.construct_algorithm(env.get_observations(), env, rsl, env.device)
     start_iteration, env_steps, wall_before = 0, 0, 0.0
-    checkpoint = out / "checkpoint.pt"
-    if cfg.resume:
-        if not checkpoint.is_file():
-            raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}; start without --resume")
-        saved = torch.load(checkpoint, weights_only=False, map_location=env.device)
-        alg.load(saved["alg"], None, True)
+    log_path = out / "log.jsonl"
+    if saved is not None:
+        try:
+            alg.load(saved["alg"], None, True)
+        except (RuntimeError, KeyError, ValueError) as error:  # a configuration check passed: an older record
+            raise CheckpointError(f"--resume: {source} holds networks that do not fit this run's ({error!s:.200}); "
+                                  "resume with the run's own settings (its config.json)") from error  # fmt: skip
         start_iteration, env_steps, wall_before = saved["iteration"], saved["env_steps"], saved["wall_s"]
         state = saved.get("curriculum")
         if state is not None and hasattr(env, "load_curriculum_state") and not ctx.is_distributed:
@@ -248,7 +298,6 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
                   "ranks); every world restarts at level 0 with episode count 0")  # fmt: skip
     elif cfg.init is not None:
         load_actor(alg, cfg.init, cfg.init_neutral_actions)  # on every rank; broadcast below would copy rank 0's anyway
-    run_config = {**cfg.to_dict(), "task": task_config}
     if ctx.is_distributed:
         alg.broadcast_parameters()  # rank 0's networks and normalisers everywhere (initial draws differ per seed)
         run_config["distributed"] = {"world_size": ctx.world_size, "backend": ctx.backend,
@@ -261,7 +310,6 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(log_dir=str(out / "tensorboard"), purge_step=start_iteration)
-    log_path = out / "log.jsonl"
     n = env.num_envs
     device = env.device
     ret = torch.zeros(n, device=device)
@@ -344,9 +392,9 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         if main and (finished_all or over_budget or (it + 1) % cfg.checkpoint_every == 0):
             # Each rank's task has its own curriculum; only a single process's is carried over a resume.
             curriculum = env.curriculum_state() if hasattr(env, "curriculum_state") and not ctx.is_distributed else None
-            torch_save_atomic({"alg": alg.save(), "iteration": it + 1, "env_steps": env_steps,
-                                "wall_s": wall_before + time.perf_counter() - started, "config": run_config,
-                                "curriculum": curriculum}, checkpoint)  # fmt: skip
+            save_checkpoint({"alg": alg.save(), "iteration": it + 1, "env_steps": env_steps,
+                             "wall_s": wall_before + time.perf_counter() - started, "config": run_config,
+                             "curriculum": curriculum}, out)  # fmt: skip
             export_jit(alg, out / "policy.pt")
             keep_policy(out, it + 1)
         if over_budget and not finished_all:

@@ -5,23 +5,23 @@ earlier one (docs/results.md, "A PPO hybrid run that learned to loiter")."""
 
 from __future__ import annotations
 
-import json
 import math
 import re
+import sys
 from pathlib import Path
+
+from dbee.learning.resume import read_rows
 
 
 def read_log(run: Path) -> list[dict]:
-    """The rows of ``run/log.jsonl`` (one per iteration); a clear error for a missing file or a bad line."""
+    """The rows of ``run/log.jsonl`` (one per iteration); a clear error for a missing file or a damaged line.
+    A torn last line (a run killed mid-write) is left out, with a note on stderr: the rows before it stand."""
     path = Path(run) / "log.jsonl"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no training log; give a run directory that scripts/train.py wrote")
-    rows = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{path}:{number}: not a JSON row ({error.msg}); the log is damaged") from error
+    rows, _, torn = read_rows(path)
+    if torn:
+        print(f"{path}: its last line is torn (the run was interrupted mid-write); read without it", file=sys.stderr)
     return rows
 
 

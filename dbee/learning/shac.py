@@ -35,14 +35,18 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from dbee.atomic import save_torchscript_atomic, torch_save_atomic, write_text_atomic
+from dbee.atomic import save_torchscript_atomic, write_text_atomic
 from dbee.learning.gains import PAIRED, ContactGains
 from dbee.learning.ppo import (
     TrainingDivergedError,
+    announce_truncation,
+    check_budget,
     check_neutral_actions,
+    check_resume_iteration,
     keep_policy,
     zero_outputs,
 )
+from dbee.learning.resume import CheckpointError, check_resumed_config, load_checkpoint, save_checkpoint
 from dbee.learning.runlog import read_log, success_drop
 from dbee.provenance import record
 
@@ -128,6 +132,7 @@ class ShacTrainConfig:
     # hybrid): those outputs were never trained, so they start at 0 (rotors off, tilts level) in both the actor
     # and the anchor it is pulled towards, as in PPO's TrainConfig.init_neutral_actions
     init_neutral_actions: tuple[int, ...] = ()
+    arguments: dict | None = None  # the entry point's arguments, recorded (as TrainConfig.arguments)
 
     def __post_init__(self) -> None:
         check_neutral_actions(self.init_neutral_actions, self.init, "refinement")
@@ -438,26 +443,41 @@ class ShacLearner:
         save_torchscript_atomic(scripted, path)
 
 
+SHAC_RESUME_CHANGEABLE = ("iterations", "time_budget_s", "checkpoint_every", "resume", "out", "arguments",
+                          "task.task.device", "task.task.terrain_dir")  # fmt: skip
+"""The settings of a SHAC/refinement run's configuration that a resume may change (as PPO's RESUME_CHANGEABLE)."""
+
+
 def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = True) -> dict:
     """Run SHAC (or refinement, with ``cfg.init``) on ``env``; writes OUT like PPO's :func:`dbee.learning.ppo.train`
     (config.json, log.jsonl, checkpoint.pt, policy.pt, summary.json) and returns the summary."""
+    check_budget(cfg.iterations, cfg.checkpoint_every, cfg.time_budget_s)  # before anything is written
     torch.manual_seed(cfg.seed)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    algo = "refine" if cfg.init is not None else "shac"
+    head = {**record(getattr(env, "device", None)), "config": {**cfg.to_dict(), "algo": algo, "task": task_config}}
+    saved = None
+    if cfg.resume:
+        saved, source = load_checkpoint(out, ("learner", "env_steps", "wall_s"), announce=progress)
+        check_resumed_config(saved.get("config"), head["config"], source, SHAC_RESUME_CHANGEABLE)
+        done = saved["learner"].get("iterations_done") if isinstance(saved["learner"], dict) else None
+        if not isinstance(done, int):
+            raise CheckpointError(f"--resume: {source} holds no learner state (iterations_done); start a new --out")
+        check_resume_iteration(done, cfg.iterations, source)
+        announce_truncation(out / "log.jsonl", done)
     device = env.torch_device
     contact = env.layout.slices()["wheel_contact"] if hasattr(env, "layout") else None
     learner = ShacLearner(cfg.shac, env.observation_size, 6, device, cfg.init, cfg.init_neutral_actions,
                           None if contact is None else (contact.start, contact.stop))  # fmt: skip
-    checkpoint = out / "checkpoint.pt"
     env_steps, wall_before = 0, 0.0
-    if cfg.resume:
-        if not checkpoint.is_file():
-            raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}; start without --resume")
-        saved = torch.load(checkpoint, weights_only=False, map_location=device)
-        learner.load_state_dict(saved["learner"])
+    if saved is not None:
+        try:
+            learner.load_state_dict(saved["learner"])
+        except (RuntimeError, KeyError, ValueError) as error:  # the configuration check passed: an older record
+            raise CheckpointError(f"--resume: {source} holds networks that do not fit this run's ({error!s:.200}); "
+                                  "resume with the run's own settings (its config.json)") from error  # fmt: skip
         env_steps, wall_before = saved["env_steps"], saved["wall_s"]
-    algo = "refine" if cfg.init is not None else "shac"
-    head = {**record(getattr(env, "device", None)), "config": {**cfg.to_dict(), "algo": algo, "task": task_config}}
     write_text_atomic(out / "config.json", json.dumps(head, indent=2))
     log_path = out / "log.jsonl"
     env.reset()
@@ -495,9 +515,9 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
         done = it + 1 >= cfg.iterations
         over = time.perf_counter() - started + it_time > cfg.time_budget_s
         if done or over or (it + 1) % cfg.checkpoint_every == 0:
-            torch_save_atomic({"learner": learner.state_dict(), "env_steps": env_steps,
-                                "wall_s": wall_before + time.perf_counter() - started, "config": head["config"]},
-                               checkpoint)  # fmt: skip
+            save_checkpoint({"learner": learner.state_dict(), "env_steps": env_steps,
+                             "wall_s": wall_before + time.perf_counter() - started, "config": head["config"]},
+                            out)  # fmt: skip
             learner.export(out / "policy.pt")
             keep_policy(out, learner.iterations_done)
         if over and not done:

@@ -199,3 +199,71 @@ def test_warm_start_refuses_a_policy_of_another_shape(trained, tmp_path):
         train_stair(task, tiny_run(tmp_path / "run", init=tmp_path / "other.pt")[1], progress=False)
     with pytest.raises(FileNotFoundError, match="no such policy"):
         train_stair(task, tiny_run(tmp_path / "run", init=tmp_path / "missing.pt")[1], progress=False)
+
+
+def test_a_budget_that_trains_nothing_is_refused_by_name(tmp_path):
+    """0 iterations wrote a summary of a run that did nothing (exit 0), 0 steps per env failed inside rsl-rl:
+    refused by name before an environment is built or a file written (PPO and SHAC alike)."""
+    from dbee.learning.ppo import train
+    from dbee.learning.shac import ShacTrainConfig, train_shac
+
+    def no_env(seed):
+        raise AssertionError("the environment was built")
+
+    for bad, message in ((dict(iterations=0), "--iterations 0"), (dict(checkpoint_every=0), "--checkpoint-every 0"),
+                         (dict(time_budget_s=0.0), "--time-budget 0.0"),
+                         (dict(time_budget_s=float("nan")), "--time-budget nan")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            train(TrainConfig(out=tmp_path / "ppo", **bad), no_env, {}, progress=False)
+        with pytest.raises(ValueError, match=message):
+            train_shac(ShacTrainConfig(out=tmp_path / "shac", **bad), None, {}, progress=False)
+    assert not list(tmp_path.iterdir())
+    with pytest.raises(ValueError, match="--steps-per-env 0: give at least 1"):
+        PPOConfig(steps_per_env=0)
+    with pytest.raises(ValueError, match="mini_batches 0"):
+        PPOConfig(mini_batches=0)
+
+
+def copied_run(cfg: TrainConfig, tmp_path) -> TrainConfig:
+    """The trained run copied (other tests resume the original); the copy's config differs only in ``out``."""
+    import shutil
+
+    shutil.copytree(cfg.out, tmp_path / "copy")
+    return replace(cfg, out=tmp_path / "copy")
+
+
+def test_an_interrupted_run_resumes_from_the_previous_checkpoint_without_logging_twice(trained, tmp_path):
+    """Killed after logging iterations its checkpoint does not hold, the last line torn, and checkpoint.pt
+    damaged: the resume falls back to checkpoint_previous.pt and cuts the log back to that checkpoint's
+    iteration, so every iteration is logged once."""
+    task, cfg, _ = trained
+    cfg = copied_run(cfg, tmp_path)
+    previous = torch.load(cfg.out / "checkpoint_previous.pt", weights_only=False)["iteration"]
+    log = cfg.out / "log.jsonl"
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == list(range(previous + 1))  # one more than the fallback holds
+    with log.open("a") as f:  # the kill: one replayed row more and half of another
+        f.write(json.dumps({**rows[-1], "iteration": previous + 1}) + "\n" + json.dumps(rows[-1])[:30])
+    damaged = cfg.out / "checkpoint.pt"
+    damaged.write_bytes(damaged.read_bytes()[:1000])
+    summary = train_stair(task, replace(cfg, iterations=previous + 2, resume=True), progress=False)
+    assert summary["iterations_done"] == previous + 2 and summary["env_steps"] == (previous + 2) * 4 * 4
+    assert [json.loads(line)["iteration"] for line in log.read_text().splitlines()] == list(range(previous + 2))
+    assert torch.load(damaged, weights_only=False)["iteration"] == previous + 2  # written anew
+
+
+def test_resume_refuses_another_configuration_by_name(trained, tmp_path):
+    """A changed observation crashed on the networks' shapes, a changed actuation rewrote config.json: both
+    are refused before anything is built, naming the setting; so is a resume with no iterations left."""
+    task, cfg, _ = trained
+    cfg = copied_run(cfg, tmp_path)
+    record = (cfg.out / "config.json").read_text()
+    done = torch.load(cfg.out / "checkpoint.pt", weights_only=False)["iteration"]
+    resume = replace(cfg, iterations=done + 1, resume=True)
+    with pytest.raises(ValueError, match=r"task.observation = 'scan6x6', now 'paper23'"):
+        train_stair(replace(task, observation="paper23"), resume, progress=False)
+    with pytest.raises(ValueError, match=r"task.actuation = 'hybrid', now 'wheels_only'"):
+        train_stair(replace(task, actuation="wheels_only"), resume, progress=False)
+    with pytest.raises(ValueError, match=rf"--iterations {done}: the run is at iteration {done} already"):
+        train_stair(task, replace(resume, iterations=done), progress=False)
+    assert (cfg.out / "config.json").read_text() == record

@@ -32,9 +32,16 @@ def test_per_step_terms_match_the_hand_computation():
 def test_read_log_names_the_problem(tmp_path):
     with pytest.raises(FileNotFoundError, match="no training log"):
         read_log(tmp_path)
-    (tmp_path / "log.jsonl").write_text(json.dumps(ROWS[1]) + "\n{broken\n")
+    (tmp_path / "log.jsonl").write_text(json.dumps(ROWS[1]) + "\n{broken\n" + json.dumps(ROWS[2]) + "\n")
     with pytest.raises(ValueError, match=r"log.jsonl:2: not a JSON row"):
         read_log(tmp_path)
+
+
+def test_read_log_tolerates_a_torn_last_line(tmp_path, capsys):
+    """A run killed mid-write leaves its last row cut off: the rows before it are read, and a note says so."""
+    (tmp_path / "log.jsonl").write_text(json.dumps(ROWS[1]) + "\n" + json.dumps(ROWS[2])[:25])
+    assert read_log(tmp_path) == [ROWS[1]]
+    assert "last line is torn" in capsys.readouterr().err
 
 
 def test_best_checkpoint_is_the_peak_before_a_collapse(tmp_path):

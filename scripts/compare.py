@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from dbee.atomic import replaced_atomically, write_text_atomic
+from dbee.learning.resume import read_rows
 
 ALGOS = ("ppo", "shac", "refine")
 SCRIPTS = Path(__file__).resolve().parent
@@ -129,9 +130,10 @@ def set_aside(run: Path) -> Path | None:
 
 
 def read_log(path: Path) -> list[dict]:
+    """A run's log rows; none where it has no log, a torn last line (an interrupted write) left out."""
     if not path.is_file():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return read_rows(path)[0]
 
 
 def aggregate(rows: list[dict]) -> dict:

@@ -8,9 +8,16 @@
     python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --terrain single_stair --out runs/refine
     torchrun --nproc_per_node=4 scripts/train.py --device cuda --worlds 4096 --out runs/ppo_4gpu  # 4 x 4096 worlds
 
-Writes ``OUT/config.json`` (the full configuration, commit, device), ``OUT/log.jsonl`` (one line per
-iteration), ``OUT/tensorboard/``, ``OUT/checkpoint.pt`` (atomic, resumable), ``OUT/policy.pt``
-(TorchScript: normaliser + network + mean action, for scripts/evaluate.py) and ``OUT/summary.json``.
+Writes ``OUT/config.json`` (the full configuration, commit, device, and these arguments), ``OUT/log.jsonl`` (one
+line per iteration), ``OUT/tensorboard/``, ``OUT/checkpoint.pt`` (atomic, resumable; the one it replaced stays
+as ``OUT/checkpoint_previous.pt``), ``OUT/policy.pt`` (TorchScript: normaliser + network + mean action, for
+scripts/evaluate.py) and ``OUT/summary.json``.
+
+``--resume`` continues the run in OUT from its checkpoint (``checkpoint_previous.pt`` where ``checkpoint.pt`` is
+damaged), cuts ``log.jsonl`` back to the checkpoint's iteration (rows an interrupted run logged after it, and a
+torn last line, would otherwise stand twice), and keeps the run's configuration: every flag but --iterations,
+--time-budget, --checkpoint-every, --no-tensorboard and --device comes from the run's config.json, and one given
+with another value is refused by name. Bad flags exit 2 with one line saying which and what to give.
 
 ``--algo shac`` (short-horizon actor-critic through the differentiable dynamics) and ``--algo refine`` (the
 same, starting from ``--init POLICY.pt`` with a trust-region anchor) train on
@@ -37,6 +44,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import tempfile
 from dataclasses import dataclass, replace
@@ -49,6 +57,7 @@ from dbee.tasks.stair import StairTaskConfig
 from dbee.actuation import ACTION_GROUPS, newly_enabled_actions
 from dbee.learning import distributed
 from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
+from dbee.learning.resume import given_fields, plain_arguments, resumed_arguments
 from dbee.learning.shac import REFINE_PARAMETERS, ShacConfig, ShacTrainConfig, train_shac
 
 ALGOS = ("ppo", "shac", "refine")
@@ -99,6 +108,48 @@ class Args:
     friction_scale: float | None = None
     episode_length_s: float | None = None
     # (0.4: the action std the converged 4096-world hybrid PPO run ended with, runs/ppo_hybrid/log.jsonl)
+    # the fields set on the command line (parse fills it); None: those that differ from their defaults. A resume
+    # takes every other one from the run (resolve_resume)
+    given: tuple[str, ...] | None = None
+
+
+RESUME_CHANGEABLE = ("iterations", "time_budget", "checkpoint_every", "tensorboard", "device", "resume", "out")
+"""The flags a resume may change: the budget, the bookkeeping and the device. The run keeps every other one."""
+FLAGS = {"saturate_observation": "--no-observation-limits", "tensorboard": "--no-tensorboard",
+         "episode_length_s": "--episode-length"}  # fmt: skip
+"""The flags whose names are not their field's."""
+
+
+def flag(name: str) -> str:
+    return FLAGS.get(name, "--" + name.replace("_", "-"))
+
+
+def recorded_arguments(out: Path) -> dict | None:
+    """The arguments the run in ``out`` recorded (``config.json``'s ``config.arguments``); None where it has no
+    config.json or recorded none (runs from before 2026-12-25: the checkpoint's configuration is checked)."""
+    path = Path(out) / "config.json"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text()).get("config", {}).get("arguments")
+    except (json.JSONDecodeError, AttributeError) as error:
+        raise ValueError(f"--resume: {path} is not a run's JSON record ({error}); it holds the configuration "
+                         "a resumed run keeps: restore it, or start a new --out") from None  # fmt: skip
+
+
+def resolve_resume(args: Args) -> Args:
+    """``--resume``: the run's own value (its config.json) for every flag this command leaves out, bar
+    RESUME_CHANGEABLE; a ValueError naming every flag given with a value other than the run's."""
+    if not args.resume:
+        return args
+    resumed, kept, conflicts = resumed_arguments(args, recorded_arguments(args.out), RESUME_CHANGEABLE)
+    if conflicts:
+        listed = ", ".join(f"{flag(name)} {value} (the run's: {theirs})" for name, value, theirs in conflicts)
+        raise ValueError(f"--resume: {listed}; a resumed run keeps its configuration ({args.out / 'config.json'}): "
+                         "leave those flags out, or start a new --out")  # fmt: skip
+    if kept and os.environ.get("RANK", "0") == "0":  # under torchrun every rank resolves; one says so
+        print("resume: the run's own " + ", ".join(f"{flag(name)} {value}" for name, value in kept.items()))
+    return resumed
 
 
 def gradient_action_indices(groups: tuple[str, ...] | None) -> tuple[int, ...] | None:
@@ -163,7 +214,7 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     """The stair task's and the PPO run's configuration from the flags (``--init``: a warm start)."""
     check_ignored_flags(args)
     init = None if args.init is None else policy_file(args.init)
-    if args.resume and init is not None:
+    if args.resume and "init" in given_fields(args):  # an --init the resumed run recorded is its own
         raise ValueError("--resume continues OUT/checkpoint.pt; --init starts a new run: give one of them")
     given = [f for f in DIFFERENTIABLE_FIELDS if getattr(args, f) is not None]
     if given:
@@ -190,7 +241,7 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
     return task, TrainConfig(ppo=ppo, seed=args.seed, iterations=args.iterations, time_budget_s=args.time_budget,
                              out=args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
                              tensorboard=args.tensorboard, init=init, critic_warmup=warmup,
-                             init_neutral_actions=neutral)  # fmt: skip
+                             init_neutral_actions=neutral, arguments=plain_arguments(args))  # fmt: skip
 
 
 def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
@@ -234,7 +285,7 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
     return diff, ShacTrainConfig(shac=shac, seed=args.seed, iterations=args.iterations,
                                  time_budget_s=args.time_budget, checkpoint_every=args.checkpoint_every,
                                  out=args.out, resume=args.resume, init=init,
-                                 init_neutral_actions=neutral)  # fmt: skip
+                                 init_neutral_actions=neutral, arguments=plain_arguments(args))  # fmt: skip
 
 
 def main_shac(args: Args) -> int:
@@ -260,6 +311,13 @@ def main_shac(args: Args) -> int:
 
 
 def main(args: Args) -> int:
+    try:
+        args = resolve_resume(args)
+        if not distributed.launched():  # under torchrun, distributed.init checks each rank's device
+            distributed.check_device(args.device)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     if args.algo not in ALGOS:
         print(f"--algo {args.algo}: choose one of {ALGOS}", file=sys.stderr)
         return 2
@@ -378,8 +436,13 @@ def parse(argv: list[str] | None = None) -> Args:
         default=d.episode_length_s,
         help="shac/refine: [s] the differentiable task's episode timeout (default 4; MuJoCo's is 20)",
     )
-    a = vars(p.parse_args(argv))
-    return Args(**a)
+    # Which flags were given: a namespace whose every field is already set keeps argparse from filling in the
+    # defaults, so what is still UNSET afterwards was left out (a resume takes those from the run).
+    unset = object()
+    namespace = argparse.Namespace(**{name: unset for name in vars(p.parse_args([]))})
+    a = vars(p.parse_args(argv, namespace=namespace))
+    given = tuple(sorted(name for name, value in a.items() if value is not unset))
+    return Args(**{name: value for name, value in a.items() if value is not unset}, given=given)
 
 
 if __name__ == "__main__":

@@ -161,6 +161,26 @@ def _cuda_counts() -> tuple[int, int]:
     return (torch.cuda.device_count() if torch.cuda.is_available() else 0), wp.get_cuda_device_count()
 
 
+def check_device(device: str | None) -> None:
+    """A single process's ``--device``: None (Warp's default), "cpu", or "cuda" / "cuda:N" on a GPU that both
+    torch and Warp see (the simulator runs in Warp, the networks in torch). Raises DistributedSetupError, one
+    line naming the fix, before anything is built; under torchrun :func:`init` checks the rank's device."""
+    if device is None or device == "cpu":
+        return
+    kind, _, index = device.partition(":")
+    if kind != "cuda" or (index and not index.isdigit()):
+        raise DistributedSetupError(f"--device {device}: choose cpu, cuda or cuda:N")
+    if not torch.cuda.is_available():  # before Warp, whose first look for a driver prints a warning of its own
+        raise DistributedSetupError(f"--device {device}: no CUDA GPU here (torch sees none); use --device cpu")
+    torch_gpus, warp_gpus = _cuda_counts()
+    gpus = min(torch_gpus, warp_gpus)
+    if gpus == 0:
+        raise DistributedSetupError(f"--device {device}: no CUDA GPU here (torch sees {torch_gpus}, Warp "
+                                    f"{warp_gpus}); use --device cpu")  # fmt: skip
+    if index and int(index) >= gpus:
+        raise DistributedSetupError(f"--device {device}: this machine has {gpus} GPU(s), cuda:0 to cuda:{gpus - 1}")
+
+
 def init(device: str | None = None) -> DistContext:
     """Join the process group torchrun describes; a single-process context when ``WORLD_SIZE`` <= 1.
 

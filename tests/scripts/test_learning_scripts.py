@@ -107,6 +107,63 @@ def test_bad_arguments_exit_non_zero(tmp_path, capsys):
                                                  "--terrain", "flat"])) == 2  # fmt: skip
 
 
+def test_train_refuses_what_would_train_nothing(tmp_path, capsys):
+    """--iterations 0 exited 0 having done nothing, --steps-per-env 0 and --device cuda without a GPU ended in
+    tracebacks: each is one line naming the flag, exit 2, before anything is built or written."""
+    import torch
+
+    out = tmp_path / "run"
+    base = ["--device", "cpu", "--worlds", "2", "--terrain", "flat", "--no-tensorboard", "--out", str(out)]
+    cases = [(["--iterations", "0"], "--iterations 0: give at least 1"),
+             (["--steps-per-env", "0"], "--steps-per-env 0: give at least 1"),
+             (["--checkpoint-every", "0"], "--checkpoint-every 0"),
+             (["--algo", "shac", "--horizon", "1", "--iterations", "0"], "--iterations 0: give at")]  # fmt: skip
+    if not torch.cuda.is_available():
+        cases.append((["--device", "cuda"], "--device cuda: no CUDA GPU here"))
+    for extra, message in cases:
+        assert train.main(train.parse([*base, *extra])) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+    assert not (out / "summary.json").exists()
+
+
+def test_train_parse_records_the_given_flags():
+    assert train.parse(["--worlds", "4", "--no-tensorboard", "--out", "x"]).given == ("out", "tensorboard", "worlds")
+    assert train.parse([]).given == () and train.parse([]).worlds == train.Args().worlds
+
+
+def test_train_resume_keeps_the_runs_flags_and_refuses_a_change(tmp_path, capsys):
+    """A resume takes every flag it leaves out from the run (it needs only --resume, --out and a budget) and
+    refuses, by name, a flag given with another value: --observation crashed on a tensor size, --actuation
+    rewrote the run's config.json."""
+    out = tmp_path / "run"
+    first = ["--device", "cpu", "--worlds", "2", "--steps-per-env", "2", "--terrain", "flat", "--actuation",
+             "wheels_only", "--no-tensorboard", "--iterations", "1", "--out", str(out)]  # fmt: skip
+    assert train.main(train.parse(first)) == 0
+    record = (out / "config.json").read_text()
+    capsys.readouterr()
+    changed = ["--resume", "--out", str(out), "--iterations", "2", "--actuation", "hybrid", "--observation", "paper23"]
+    assert train.main(train.parse(changed)) == 2
+    err = capsys.readouterr().err
+    assert "--actuation hybrid (the run's: wheels_only)" in err and "--observation paper23 (the run's: scan6x6)" in err
+    assert err.count("\n") == 1 and (out / "config.json").read_text() == record
+    again = ["--resume", "--out", str(out), "--iterations", "2", "--device", "cpu", "--no-tensorboard"]
+    assert train.main(train.parse(again)) == 0
+    assert "the run's own --worlds 2, --actuation wheels_only" in capsys.readouterr().out
+    config = json.loads((out / "config.json").read_text())["config"]
+    assert config["task"]["actuation"] == "wheels_only" and config["task"]["world_count"] == 2
+    assert config["iterations"] == 2 and config["arguments"]["iterations"] == 2
+    assert [json.loads(line)["iteration"] for line in (out / "log.jsonl").read_text().splitlines()] == [0, 1]
+
+
+def test_compare_reads_a_log_with_a_torn_last_line(tmp_path):
+    """A run killed mid-write leaves half a row: compare.py's curves read the rows before it (a crash before)."""
+    log = tmp_path / "log.jsonl"
+    log.write_text('{"iteration": 0}\n{"iteration": 1}\n{"itera')
+    assert compare.read_log(log) == [{"iteration": 0}, {"iteration": 1}]
+    assert compare.read_log(tmp_path / "none.jsonl") == []
+
+
 def test_ppo_warm_start_flags(tmp_path):
     """``--init`` on PPO: a warm start with its own defaults (std 0.4, 10 critic-only iterations), recorded in
     the run's configuration; with ``--resume`` it is refused."""

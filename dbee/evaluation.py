@@ -112,6 +112,11 @@ class PolicyLoadError(ValueError):
     """A checkpoint that cannot serve as a controller; the message names the file and the fix."""
 
 
+class NonFiniteActionError(ValueError):
+    """The controller returned a NaN or infinite action; the message names the world, its episode and step.
+    :func:`evaluate` stops there, before the task is stepped with it: its episodes so far are not a summary."""
+
+
 class TorchScriptController:
     """A stateless TorchScript policy: ``module(observation (N, size)) -> action (N, 6)``."""
 
@@ -258,12 +263,16 @@ def evaluate(
     wheel_energy = torch.zeros(n, dtype=torch.float64, device=wheel_power.device)  # [J] per running episode
     started = last_report = time.monotonic()
     steps = 0
+    episode_of = np.ones(n, dtype=np.int64)  # each world's running episode, 1 for its first
+    step_of = np.zeros(n, dtype=np.int64)  # control steps into it
     while len(records) < episodes:
         level = task.level.numpy().copy()  # the level of the episode that may end in this step
         # The contact flags the task judges a timeout's asymmetry by are the ones in this observation.
         flags = obs[:, contact].detach().cpu().numpy().copy()
         action = controller(obs)
+        check_finite_action(action, obs, episode_of, step_of, level, len(records), episodes)
         obs, _, terminated, truncated, _ = task.step(action)
+        step_of += 1
         steps += 1
         # An auto-reset at the step's end leaves this reading as the step drew it (Simulator.reset_worlds).
         wheel_energy += wheel_power.sum(dim=1).double() * task.control_dt
@@ -294,6 +303,8 @@ def evaluate(
                     )
                 )
             robots = task.randomizer.world_factors()
+            episode_of[done] += 1
+            step_of[done] = 0
             wheel_energy[done_t.to(wheel_energy.device)] = 0.0
             controller.reset(done_t)
         now = time.monotonic()
@@ -303,6 +314,31 @@ def evaluate(
     summary = summarize(records, task.level_step_height, task.control_dt)
     summary.update(steps=steps, wall_time_s=time.monotonic() - started, world_count=n)
     return summary
+
+
+def check_finite_action(
+    action: torch.Tensor,
+    observation: torch.Tensor,
+    episode_of: np.ndarray,
+    step_of: np.ndarray,
+    level: np.ndarray,
+    finished: int,
+    episodes: int,
+) -> None:
+    """Raise :class:`NonFiniteActionError` naming the first world whose ``action`` row holds NaN or inf: its
+    episode (``episode_of``, 1-based), control step into it (``step_of``), level, and whether its observation
+    was finite (a policy fault) or not. One host sync per step, as the done flags already take."""
+    finite = torch.isfinite(action).all(dim=1)
+    if bool(finite.all()):
+        return
+    world = int(torch.nonzero(~finite)[0, 0])
+    row = action[world].detach().cpu().tolist()
+    seen = "a finite observation" if bool(torch.isfinite(observation[world]).all()) else "a non-finite observation"
+    raise NonFiniteActionError(
+        f"the controller returned a non-finite action {[round(v, 3) for v in row]} in world {world}'s episode "
+        f"{int(episode_of[world])} (level {int(level[world])}, after {int(step_of[world])} control steps of it) "
+        f"for {seen}; stopped after {finished} of {episodes} episodes, no summary written"
+    )
 
 
 def evaluate_differentiable(
@@ -428,6 +464,26 @@ def _json_safe(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+def keep_earlier(*paths: Path) -> int | None:
+    """Move earlier files at ``paths`` (an evaluation's ``summary.json`` and ``summary.png``) aside to
+    ``stem.K.suffix``, with one K for all of them, the first number from 1 that none of them uses yet, so that
+    writing them anew loses nothing; returns K (None: none of them was there)."""
+    paths = [Path(p) for p in paths]
+    if not any(p.exists() for p in paths):
+        return None
+
+    def aside(path: Path, k: int) -> Path:
+        return path.with_name(f"{path.stem}.{k}{path.suffix}")
+
+    k = 1
+    while any(aside(p, k).exists() for p in paths):
+        k += 1
+    for path in paths:
+        if path.exists():
+            path.rename(aside(path, k))
+    return k
 
 
 def write_json_atomic(path: Path, data: dict) -> None:

@@ -11,7 +11,10 @@ scripted drive-and-hop controller with the bursts scripts/riser_manoeuvres.py ch
 TorchScript policy. --asset evaluates on another robot model (e.g. the override
 layer scripts/sysid.py writes, which adds the identified supply-voltage effect) and --supply-voltage sets
 the battery voltage [V] of every world; the summary records both and the rotor voltage parameters used.
-Exit status 0 after a completed evaluation, 2 on bad arguments (the message says which).
+Exit status 0 after a completed evaluation, 2 on bad arguments (the message says which), 3 when the
+controller returned a NaN or infinite action (the message names the world, its episode and step; no summary is
+written). An earlier evaluation in --out is kept: its summary.json and summary.png move to summary.K.json and
+summary.K.png (K = 1, 2, ...).
 """
 
 from __future__ import annotations
@@ -33,9 +36,11 @@ from dbee.baseline import PRESETS
 from dbee.evaluation import (
     DEFAULT_GOAL_DISTANCE,
     AirborneWheelScale,
+    NonFiniteActionError,
     PolicyLoadError,
     evaluate,
     is_builtin_controller,
+    keep_earlier,
     make_controller,
     plot_summary,
     write_json_atomic,
@@ -193,7 +198,8 @@ def model_record(task: StairTask) -> dict:
 
 
 def main(args: EvaluateArgs) -> int:
-    """Run the evaluation ``args`` describe; 0 when the summary was written, 2 on bad arguments."""
+    """Run the evaluation ``args`` describe; 0 when the summary was written, 2 on bad arguments, 3 when the
+    controller's action went non-finite."""
     wp.config.log_level = wp.LOG_WARNING  # warp 1.19 reports every module load at LOG_INFO
     wp.config.quiet = args.quiet
     problem = check(args)
@@ -215,7 +221,11 @@ def main(args: EvaluateArgs) -> int:
         described = {**described, "airborne_wheel_scale": args.airborne_wheel_scale}
     args.out.mkdir(parents=True, exist_ok=True)
     task = StairTask(cfg)
-    result = evaluate(task, controller, args.episodes, progress=not args.quiet)
+    try:
+        result = evaluate(task, controller, args.episodes, progress=not args.quiet)
+    except NonFiniteActionError as exc:
+        print(f"evaluate.py: error: {args.controller}: {exc}", file=sys.stderr)
+        return 3
     summary = {
         **result,
         "config": {
@@ -229,6 +239,9 @@ def main(args: EvaluateArgs) -> int:
             "git_commit": git_commit(),
         },
     }
+    kept = keep_earlier(args.out / "summary.json", args.out / "summary.png")  # another evaluation's: not lost
+    if kept is not None:
+        print(f"evaluate.py: {args.out} held an earlier evaluation: kept as summary.{kept}.json (and .png)")
     write_json_atomic(args.out / "summary.json", summary)
     name = described["name"] + (f" {described['preset']}" if "preset" in described else "")
     plot_summary(summary, args.out / "summary.png", title=f"{name} on {args.terrain}")

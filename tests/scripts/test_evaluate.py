@@ -313,3 +313,65 @@ def test_evaluate_takes_each_worlds_first_episodes():
     # each record carries the robot its episode ran with, not the one drawn at its end for the next episode
     robots = sorted((r["world"], r["robot"]["mass_factor"]) for r in summary["episode_records"])
     assert robots == [(0, 1.0), (0, 1.01), (1, 1.0), (1, 1.01)]
+
+
+class _NanAt:
+    """A controller that returns NaN for one world on one call (counted from 0), zeros otherwise."""
+
+    def __init__(self, call: int, world: int):
+        self.call, self.world, self.calls = call, world, 0
+
+    def reset(self, mask=None):
+        pass
+
+    def __call__(self, observation):
+        action = torch.zeros(observation.shape[0], 6)
+        if self.calls == self.call:
+            action[self.world, 4] = float("nan")
+        self.calls += 1
+        return action
+
+
+def test_a_non_finite_action_names_the_world_and_its_episode():
+    """World 1's episodes end every 5 steps: its NaN on the 8th call falls in its 2nd episode, after 2 steps of
+    it; world 0 (one episode a step) has finished 7 by then. The task is never stepped with the NaN."""
+    from dbee.evaluation import NonFiniteActionError, evaluate
+
+    task = _ClockworkTask()
+    with pytest.raises(NonFiniteActionError) as caught:
+        evaluate(task, _NanAt(call=7, world=1), episodes=20, progress=False)
+    message = str(caught.value)
+    assert "world 1's episode 2 (level 0, after 2 control steps of it) for a finite observation" in message
+    assert "stopped after 8 of 20 episodes, no summary written" in message and task.steps == 7
+
+
+def test_a_policy_that_outputs_nan_stops_with_one_line(tmp_path, capsys):
+    """evaluate.py on a NaN policy: exit 3 and one line naming the policy file and the episode (a traceback
+    from the task's step before); no summary is written."""
+
+    class NanPolicy(torch.nn.Module):
+        def forward(self, observation: torch.Tensor) -> torch.Tensor:
+            return torch.full((observation.shape[0], 6), float("nan"))
+
+    path = tmp_path / "nan.pt"
+    torch.jit.script(NanPolicy()).save(str(path))
+    out = tmp_path / "eval"
+    assert evaluate.main(tiny(out, "--controller", str(path))) == 3
+    err = capsys.readouterr().err
+    assert f"evaluate.py: error: {path}: the controller returned a non-finite action" in err
+    assert "world 0's episode 1" in err and err.count("\n") == 1
+    assert not (out / "summary.json").exists()
+
+
+def test_an_earlier_summary_in_out_is_kept(tmp_path, capsys):
+    """A second evaluation into the same --out overwrote the first's summary silently; now the earlier one
+    moves to summary.1.json (and its plot to summary.1.png), a third's to summary.2.json."""
+    out = tmp_path / "eval"
+    for action in ("0,0,0,0,0,0", "0.1,0.1,0,0,0,0", "0.2,0.2,0,0,0,0"):
+        assert evaluate.main(tiny(out, "--controller", f"constant:{action}", "--episodes", "2")) == 0
+    assert "held an earlier evaluation: kept as summary.2.json" in capsys.readouterr().out
+    actions = {name: json.loads((out / name).read_text())["config"]["controller"]["action"]
+               for name in ("summary.1.json", "summary.2.json", "summary.json")}  # fmt: skip
+    assert actions == {"summary.1.json": [0.0] * 6, "summary.2.json": [0.1, 0.1, 0, 0, 0, 0],
+                       "summary.json": [0.2, 0.2, 0, 0, 0, 0]}  # fmt: skip
+    assert (out / "summary.1.png").read_bytes()[:8] == PNG_MAGIC and (out / "summary.2.png").is_file()

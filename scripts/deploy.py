@@ -50,10 +50,37 @@ class Args:
     quiet: bool = False
 
 
+def load_policy(spec: str) -> tuple[PolicyContract, object]:
+    """The contract and controller of ``--policy``; a damaged policy.json or policy.onnx is a ValueError that
+    names the file (json's and onnxruntime's own errors do not)."""
+    if not spec.endswith(".onnx"):
+        contract = PolicyContract.for_asset()
+        return contract, load_controller(spec, contract)
+    sidecar = Path(spec).with_name("policy.json")
+    try:
+        contract = PolicyContract.load(spec)
+    except FileNotFoundError:
+        raise
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{sidecar}: not valid JSON (line {error.lineno}, column {error.colno}: {error.msg}); "
+                         "export the policy again with scripts/export_policy.py") from None  # fmt: skip
+    except (KeyError, TypeError, ValueError, AttributeError) as error:  # a field missing, of the wrong kind
+        detail = f"no field {error}" if isinstance(error, KeyError) else str(error)
+        raise ValueError(f"{sidecar}: not a policy contract this runtime reads ({detail}); export the policy "
+                         "again with scripts/export_policy.py") from None  # fmt: skip
+    try:
+        return contract, load_controller(spec, contract)
+    except Exception as error:
+        if not type(error).__module__.startswith("onnxruntime"):  # ours name the file already
+            raise
+        detail = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ValueError(f"{spec}: onnxruntime cannot load it ({detail}); export the policy again with "
+                         "scripts/export_policy.py") from None  # fmt: skip
+
+
 def main(args: Args) -> int:
     try:
-        contract = PolicyContract.load(args.policy) if args.policy.endswith(".onnx") else PolicyContract.for_asset()
-        controller = load_controller(args.policy, contract)
+        contract, controller = load_policy(args.policy)
         terrain = TerrainSpec(args.terrain, args.stair_distance, args.stair_height).build()
         cfg = RuntimeConfig(connect=args.connect, dry_run=args.dry_run, arm=args.arm, goal=tuple(args.goal),
                             map_origin_ned=tuple(args.map_origin), telemetry_timeout_s=args.telemetry_timeout,

@@ -72,6 +72,34 @@ def test_deploy_reports_missing_policy(tmp_path, capsys):
     assert "policy.json" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "damage, name, says",
+    [("garbage", "policy.onnx", "onnxruntime cannot load it"), ("syntax", "policy.json", "not valid JSON (line"),
+     ("field", "policy.json", "no field 'sensing'")],
+)  # fmt: skip
+def test_deploy_names_a_damaged_policy_file(policy, tmp_path, capsys, damage, name, says):
+    """A garbage policy.onnx ended in onnxruntime's protobuf traceback, a malformed policy.json in an error
+    without the file's name (or a KeyError traceback): one line naming the file, exit 2, before connecting."""
+    onnx, contract = tmp_path / "policy.onnx", tmp_path / "policy.json"
+    onnx.write_bytes(policy.read_bytes())
+    text = policy.with_name("policy.json").read_text()
+    if damage == "garbage":
+        onnx.write_bytes(bytes(range(256)) * 4)
+        text_out = text
+    elif damage == "syntax":
+        text_out = text[:200]  # cut inside an object
+    else:
+        data = json.loads(text)
+        del data["observation"]["sensing"]
+        text_out = json.dumps(data)
+    contract.write_text(text_out)
+    args = deploy.parse(["--policy", str(onnx), "--dry-run", "--log-dir", str(tmp_path / "log"), "--wait", "0",
+                         "--quiet"])  # fmt: skip
+    assert deploy.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {tmp_path / name}: ") and says in err and err.count("\n") == 1, err
+
+
 def test_hil_demo_writes_summary_and_figure(policy, tmp_path):
     args = hil_demo.parse(["--policy", str(policy), "--out", str(tmp_path), "--controllers", "policy,decouple1",
                            "--duration", "1.6", "--stair-distance", "0.4", "--physics-dt", "0.002",

@@ -28,6 +28,15 @@ def replaced_atomically(path: str | Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
+def default_file_mode() -> int:
+    """The mode a new file gets from ``open()`` under this process's umask (0o644 under the usual 0o022).
+    ``tempfile.mkstemp`` creates its files 0o600 whatever the umask: a writer built on it sets this mode, so
+    its output reads like every other."""
+    umask = os.umask(0)  # reading the umask means setting it: put it straight back
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def write_text_atomic(path: str | Path, text: str) -> None:
     """``text`` written to ``path`` atomically."""
     with replaced_atomically(path) as tmp:

@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dbee.atomic import default_file_mode
+
 HEADER = b"\xa3\x95"
 FMT_TYPE = 128
 FMT_LENGTH = 89
@@ -331,6 +333,7 @@ class DataFlashWriter:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         handle, temp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
+        os.fchmod(handle, default_file_mode())  # mkstemp's 0600, not the 0644 of every other output
         self._file = os.fdopen(handle, "wb")
         self._temp = Path(temp)
         self._formats: dict[str, MessageFormat] = {}

@@ -27,3 +27,23 @@ def test_every_writer_replaces_its_target(tmp_path):
     assert torch.equal(torch.load(tmp_path / "c.pt")["x"], torch.arange(3))
     assert torch.jit.load(str(tmp_path / "d.pt"))(torch.zeros(1, 2)).shape == (1, 1)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt", "c.pt", "d.pt"]
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o027, 0o640)])
+def test_dataflash_logs_get_the_mode_of_every_other_output(tmp_path, umask, mode):
+    """DataFlashWriter's mkstemp made its logs 0600 whatever the umask; they now read like every output."""
+    import os
+
+    from dbee.atomic import default_file_mode
+    from dbee.sysid.dataflash import DataFlashWriter
+
+    before = os.umask(umask)
+    try:
+        assert default_file_mode() == mode and os.umask(umask) == umask  # the umask is left as it was
+        write_text_atomic(tmp_path / "summary.json", "{}")
+        with DataFlashWriter(tmp_path / "flight.bin"):
+            pass
+    finally:
+        os.umask(before)
+    assert (tmp_path / "summary.json").stat().st_mode & 0o777 == mode
+    assert (tmp_path / "flight.bin").stat().st_mode & 0o777 == mode

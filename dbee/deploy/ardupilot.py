@@ -129,3 +129,9 @@ def required_parameters(channels: PassthroughMap | None = None, wheel_radius: fl
         Parameter("AHRS_ORIENTATION", 0, "board axes = body FRD, so ATTITUDE is the base attitude"),
     ]  # fmt: skip
     return out
+
+
+def parameter_values(channels: PassthroughMap | None = None) -> dict[str, float]:
+    """The numeric settings of :func:`required_parameters` by name: the configuration a simulated vehicle runs
+    and a simulated log records (the settings to measure, e.g. VISO_POS_X, have no value and are left out)."""
+    return {p.name: float(p.value) for p in required_parameters(channels) if isinstance(p.value, (int, float))}

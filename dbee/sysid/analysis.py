@@ -64,6 +64,28 @@ MIN_SATURATED_ROWS = 10  # [rows] fewer saturated rows (0.2 s) hold no torque-li
 # reach): on a plateau at the free speed the band's torque is ~0, so b_0 is the slope the log's top speed implies,
 # and the probes 0.9 b_0 and 1.1 b_0 bracket it (the speed's noise and its approach from below shift it by ~5 %).
 BACK_EMF_SPREAD = 0.1
+MIN_DATASET_ROWS = 10  # [rows] an output with fewer identification rows (0.2 s at 50 Hz) is not identified
+
+
+def check_length(flight: Flight, config: ReplayConfig) -> None:
+    """Raise :class:`ReplayError` when no segment of ``flight`` is long enough for one multi-step window
+    (``config.horizon_s``) or one output's identification rows: no regime can be analysed on such a log, and
+    every error of its report would be NaN. Needs no simulator, so a short log is refused before one is built."""
+    if len(flight) < 2:
+        raise _too_short(flight, f"{len(flight)} row(s)")
+    period = float(np.median(np.diff(flight.time)))
+    longest = max(int(np.sum(flight.segment == s)) for s in np.unique(flight.segment))
+    window = max(int(round(config.horizon_s / period)), 1) + 1 if period > 0 else len(flight) + 1
+    if longest < max(window, MIN_DATASET_ROWS + 1):
+        raise _too_short(flight, f"its longest segment has {longest} row(s) ({longest * period:.2f} s at "
+                         f"{period * 1e3:.0f} ms); a {config.horizon_s} s multi-step window needs {window} and an "
+                         f"output's identification {MIN_DATASET_ROWS + 1}")  # fmt: skip
+
+
+def _too_short(flight: Flight, why: str) -> ReplayError:
+    span = float(flight.time[-1] - flight.time[0]) if len(flight) else 0.0
+    return ReplayError(f"{flight.source}: too short for any regime ({len(flight)} rows over {span:.2f} s): {why}; "
+                       "replay a longer log")  # fmt: skip
 
 
 def rotor_time_constant(replayer: Replayer, output: str) -> RotorTimeConstant:
@@ -227,7 +249,7 @@ def datasets(flight: Flight, predicted: dict[str, np.ndarray], regimes: np.ndarr
     for output, unit, keep in targets:
         m = measured[output][rows + 1]
         use = rows[keep[rows] & keep[rows + 1] & np.isfinite(m) & np.isfinite(predicted[output][rows])]
-        if len(use) < 10:
+        if len(use) < MIN_DATASET_ROWS:
             continue
         out[output] = Dataset(output, unit, measured[output][use + 1], predicted[output][use],
                               {k: v[use] for k, v in columns.items()}, flight.segment[use],
@@ -295,6 +317,7 @@ def analyse_flight(flight: Flight, replayer: Replayer) -> FlightAnalysis:
     A log that drives on the ground (:func:`drives`) is replayed in drive mode (Replayer.drive): every row and
     window runs from its run's start with the base forced onto the log, so the wheel PI integrals carry the
     run's whole speed-error history, and the wheels are loaded rolling without slip; the other logs as before."""
+    check_length(flight, replayer.config)
     flight = split_segments(flight, replayer.config.segment_s)
     regimes = replayer.regimes(flight)
     replayer.drive = drives(flight, regimes, float(np.mean(replayer.wheel_radius)))
@@ -323,6 +346,10 @@ def _analyse(flight: Flight, replayer: Replayer, regimes: np.ndarray) -> FlightA
                     yaw_inertia=replayer.yaw_inertia, control_dt=replayer.sim.control_dt,
                     thrust_law=rotor_time_constant(replayer, "thrust"),
                     wheel_radius=float(np.mean(replayer.wheel_radius)))  # fmt: skip
+    if not data:
+        counts = ", ".join(f"{int(np.sum(regimes == g))} {g}" for g in REGIMES)
+        raise _too_short(flight, f"no output has {MIN_DATASET_ROWS} identification rows ({counts} rows; thrust "
+                         "needs airborne rows, power rows with a battery sample)")  # fmt: skip
     for output, (*_, column) in SENSITIVITIES.items():
         if output not in data:
             continue
@@ -413,4 +440,5 @@ def analyse_log(
         flight = read_flight(path)
     except LogError as exc:
         raise ReplayError(str(exc)) from exc
+    check_length(flight, replayer.config if replayer is not None else config)
     return analyse_flight(flight, replayer if replayer is not None else Replayer(config))

@@ -30,6 +30,7 @@ from dbee.deploy import frames
 from dbee.deploy.channels import PassthroughMap
 from dbee.sim import WHEEL
 from dbee.sysid.logs import LogSeries, align, read_log
+from dbee.sysid.vehicle import log_vehicle
 
 if TYPE_CHECKING:
     from dbee.sysid.replay import ReplayConfig
@@ -109,22 +110,48 @@ _BIN = {
     **{f"out{i}": f"RCOU.C{i}" for i in range(1, 7)},
     "volt": "BAT.Volt", "curr": "BAT.Curr",
 }  # fmt: skip
-_REFERENCE = {".tlog": "SERVO_OUTPUT_RAW", ".bin": "RCOU"}
-_BATTERY = {".tlog": "BATTERY_STATUS", ".bin": "BAT"}
+FLIGHT_SUFFIXES = (".tlog", ".bin")
+# DataFlash messages the flight may come from, in order of preference: EKF3's XKF1, else EKF2's NKF1 (ArduPilot
+# 3.x-4.0 logs, and later ones that run EKF2).
+_BIN_ALTERNATIVES = {"XKF1": ("XKF1", "NKF1")}
+
+
+def resolve_message(log: LogSeries, name: str) -> str | None:
+    """The message of ``log`` that stands for DataFlash message ``name``: itself, or (a log of several IMUs, EKF
+    cores, batteries) its lowest instance ``name[k]``; for XKF1 also EKF2's NKF1. Only messages with samples
+    count (a log defines XKF1 even when EKF3 is off). None when the log has none of them."""
+    for candidate in _BIN_ALTERNATIVES.get(name, (name,)):
+        if len(log.messages.get(candidate, ())):
+            return candidate
+        instances = [k for k in log.messages if k.startswith(f"{candidate}[") and len(log.messages[k])]
+        if instances:
+            return min(instances, key=lambda k: (len(k), k))  # IMU[0] before IMU[1] before IMU[10]
+    return None
 
 
 def read_flight(path: str | Path, channels: PassthroughMap | None = None, segment_gap_s: float = 0.1) -> Flight:
     """Read a .tlog or .bin flight (as :mod:`dbee.sysid.truth` or an ArduPilot with DoubleBee's outputs writes
     it) into a :class:`Flight` on the RC-output clock. Rows where any state or command column is missing
     (NaN: a gap, a corrupt stretch) are dropped and split the flight into segments, as are clock gaps longer
-    than ``segment_gap_s`` [s]; what was dropped is listed in ``skipped``. Raises :class:`ReplayError` naming
-    the missing messages when the log cannot drive a replay at all."""
+    than ``segment_gap_s`` [s]; what was dropped is listed in ``skipped``. A DataFlash log of several IMUs, EKF
+    cores or batteries (ArduPilot 4.x: ``IMU[0]``, ``XKF1[0]``, ``BAT[0]``) is read from the lowest instance,
+    an EKF2 log from NKF1 (:func:`resolve_message`). Raises :class:`ReplayError` naming the missing messages
+    when the log cannot drive a replay at all, and naming the vehicle when the log's parameters show another
+    vehicle than this robot (:meth:`dbee.sysid.vehicle.LogVehicle.replay_problem`)."""
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix not in _REFERENCE:
+    if suffix not in FLIGHT_SUFFIXES:
         raise ReplayError(f"{path}: replay reads .tlog or .bin flight logs, not {path.suffix!r}")
     log: LogSeries = read_log(path)
+    channels = channels if channels is not None else PassthroughMap()
+    vehicle = log_vehicle(log)
+    problem = vehicle.replay_problem(channels)
+    if problem:
+        raise ReplayError(f"{path}: {problem}")
     spec = _TLOG if suffix == ".tlog" else _BIN
+    notes: list[str] = []
+    if suffix == ".bin":
+        spec, notes = _resolve_bin(log, spec)
     needed = sorted({s.rpartition(".")[0] for k, s in spec.items() if k not in ("volt", "curr")})
     missing = [m for m in needed if m not in log.messages]
     if missing:
@@ -132,10 +159,10 @@ def read_flight(path: str | Path, channels: PassthroughMap | None = None, segmen
             f"{path}: no {missing} in the log (it has {sorted(log)[:20]}); replay needs attitude, position/velocity, "
             "accelerometer and the RC outputs driving the rotors, servos and wheels"
         )
-    reference = _REFERENCE[suffix]
+    reference = spec["out1"].rpartition(".")[0]
     wanted = {k: s for k, s in spec.items() if s.rpartition(".")[0] in log.messages}
     table = align(log, wanted, reference=reference)
-    skipped = list(table.skipped)
+    skipped = notes + list(table.skipped)
     t = table.time - table.time[0]
     c = table.columns
     state_keys = [k for k in spec if k not in ("volt", "curr")]
@@ -145,7 +172,6 @@ def read_flight(path: str | Path, channels: PassthroughMap | None = None, segmen
     if (~ok).sum():
         skipped.append(f"replay: {(~ok).sum()} of {len(ok)} row(s) dropped, a state or command column missing")
     rows = np.flatnonzero(ok)
-    channels = channels if channels is not None else PassthroughMap()
     pwm = np.stack([c[f"out{i}"][rows] for i in range(1, 7)], axis=1)
     command = np.array([channels.to_command(p) for p in pwm])
     quat = np.array([frames.sim_quat_from_ned_euler(a, b, y) for a, b, y in zip(
@@ -155,7 +181,7 @@ def read_flight(path: str | Path, channels: PassthroughMap | None = None, segmen
     frd = np.stack([c[k][rows] for k in ("p", "q", "r")], axis=1)
     acc = np.stack([c[k][rows] for k in ("ax", "ay", "az")], axis=1)
     voltage, power = np.full(len(rows), np.nan), np.full(len(rows), np.nan)
-    battery = _BATTERY[suffix]
+    battery = spec["volt"].rpartition(".")[0]
     if "volt" in wanted and "curr" in wanted:
         sampled = log.messages[battery].time
         near = np.abs(table.time[rows, None] - sampled[None, :]).min(axis=1) < 1e-3 if len(sampled) else None
@@ -172,6 +198,21 @@ def read_flight(path: str | Path, channels: PassthroughMap | None = None, segmen
         angular_velocity=frames.flip(frd), specific_force=frames.flip(acc),
         voltage=voltage, power=power, segment=np.cumsum(breaks) - 1, source=str(path), skipped=skipped, pwm=pwm,
     )  # fmt: skip
+
+
+def _resolve_bin(log: LogSeries, spec: dict[str, str]) -> tuple[dict[str, str], list[str]]:
+    """``spec`` with each DataFlash message replaced by the one :func:`resolve_message` finds (names it lacks
+    stay, so that the missing-message error names them); a note for every message read under another name."""
+    resolved, notes = {}, []
+    for base in dict.fromkeys(s.rpartition(".")[0] for s in spec.values()):
+        found = resolve_message(log, base)
+        resolved[base] = found or base
+        if found and found != base:  # a note where the log has more than the one read, or names it otherwise
+            others = sorted(k for k in log.messages if k.partition("[")[0] == found.partition("[")[0] and k != found)
+            if others or found.partition("[")[0] != base:
+                extra = f" (also in the log, unused: {others})" if others else ""
+                notes.append(f"{base}: read from {found}{extra}")
+    return {k: f"{resolved[m]}.{f}" for k, (m, _, f) in ((k, s.rpartition(".")) for k, s in spec.items())}, notes
 
 
 def split_segments(flight: Flight, segment_s: float) -> Flight:

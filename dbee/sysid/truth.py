@@ -66,11 +66,12 @@ import newton
 import numpy as np
 
 from dbee.deploy import frames
+from dbee.deploy.ardupilot import parameter_values
 from dbee.deploy.channels import PassthroughMap
 from dbee.deploy.link import TlogWriter, mavlink
 from dbee.deploy.vehicle_backend import Battery
 from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
-from dbee.sysid.dataflash import write_flight
+from dbee.sysid.dataflash import DataFlashWriter, write_flight
 from dbee.sysid.flight import GRAVITY, Flight
 from dbee.sysid.replay import MAX_PHYSICS_DT, system_velocity
 
@@ -405,15 +406,20 @@ def _noisy(flight: Flight, noise: SensorNoise, rng: np.random.Generator) -> dict
     }  # fmt: skip
 
 
+def _logged(flight: Flight, config: TruthConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The noisy samples every log of ``flight`` records (the same draw for each format), and the rows that
+    carry a battery sample (at ``config.battery_rate_hz``)."""
+    s = _noisy(flight, config.noise, np.random.default_rng(config.seed + 1))
+    every = max(int(round(1.0 / (config.battery_rate_hz * np.median(np.diff(flight.time))))), 1)
+    return s, (np.arange(len(flight)) % every) == 0
+
+
 def write_logs(flight: Flight, stem: Path, config: TruthConfig = TruthConfig()) -> dict[str, Path]:
     """Write ``flight`` with sensor noise as ``stem``.tlog and ``stem``.bin; returns both paths."""
-    rng = np.random.default_rng(config.seed + 1)
-    s = _noisy(flight, config.noise, rng)
+    s, battery_row = _logged(flight, config)
     pwm = np.asarray(flight.pwm)
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    every = max(int(round(1.0 / (config.battery_rate_hz * np.median(np.diff(flight.time))))), 1)
-    battery_row = (np.arange(len(flight)) % every) == 0
     # tlog: one MAVLink 2 stream from system 1, receive stamps = the sample time on a fixed epoch.
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     tlog = TlogWriter(stem.with_suffix(".tlog"), clock=None)
@@ -465,12 +471,74 @@ def write_logs(flight: Flight, stem: Path, config: TruthConfig = TruthConfig()) 
     return {"tlog": stem.with_suffix(".tlog"), "bin": stem.with_suffix(".bin")}
 
 
-def make_logs(out: Path, cases: dict[str, TruthCase] | None = None, config: TruthConfig = TruthConfig()) -> dict:
+ARDUPILOT_FIRMWARE = "ArduRover V4.6.0 (dbee truth)"
+
+
+def write_ardupilot_log(
+    flight: Flight,
+    path: Path,
+    config: TruthConfig = TruthConfig(),
+    parameters: dict[str, float] | None = None,
+    firmware: str = ARDUPILOT_FIRMWARE,
+) -> Path:
+    """Write ``flight`` as ArduPilot 4.x writes a DataFlash log: the firmware string (MSG) and every parameter
+    (PARM) first, then instanced messages as on a board with two IMUs and two EKF3 cores: IMU (instance column
+    I), XKF1 (core C) and BAT (Inst) marked as instances by their FMTU, so readers see ``IMU[0]``, ``IMU[1]``,
+    ``XKF1[0]``, ``XKF1[1]`` and ``BAT[0]``. Instance 0 holds the samples :func:`write_logs` writes (the same
+    noise draw), instance 1 a second sensor's (its own noise). Units as ArduPilot logs them: attitude in deg,
+    gyro rad/s, acceleration m/s/s, position m, velocity m/s, outputs µs, volts, amps. ``parameters``
+    default: the numeric ones docs/deploy.md asks for (:func:`dbee.deploy.ardupilot.parameter_values`)."""
+    s, battery_row = _logged(flight, config)
+    second = _noisy(flight, config.noise, np.random.default_rng(config.seed + 2))
+    parameters = parameter_values() if parameters is None else parameters
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    time_us = np.round(flight.time * 1e6).astype(np.uint64)
+    pwm = np.asarray(flight.pwm).astype(np.int64)
+    inst = ("s", "instance")
+    deg = np.degrees
+    with DataFlashWriter(path) as log:
+        log.define("MSG", "QZ", ("TimeUS", "Message"), ("s", ""), (1e-6, None))
+        log.define("PARM", "QNf", ("TimeUS", "Name", "Value"), ("s", "", ""), (1e-6, None, None))
+        log.define("ATT", "Qfff", ("TimeUS", "Roll", "Pitch", "Yaw"), ("s", "deg", "deg", "degheading"),
+                   (1e-6, None, None, None))  # fmt: skip
+        imu = ("TimeUS", "I", "GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ")
+        log.define("IMU", "QBffffff", imu, (*inst, *["rad/s"] * 3, *["m/s/s"] * 3), (1e-6, *[None] * 7))
+        ekf = ("TimeUS", "C", "VN", "VE", "VD", "PN", "PE", "PD")
+        log.define("XKF1", "QBffffff", ekf, (*inst, *["m/s"] * 3, *["m"] * 3), (1e-6, *[None] * 7))
+        rcou = ("TimeUS", *[f"C{i}" for i in range(1, 7)])
+        log.define("RCOU", "QHHHHHH", rcou, ("s", *["us"] * 6), (1e-6, *[None] * 6))
+        log.define("BAT", "QBff", ("TimeUS", "Inst", "Volt", "Curr"), (*inst, "V", "A"), (1e-6, None, None, None))
+        log.write("MSG", (0, firmware))
+        for name, value in parameters.items():
+            log.write("PARM", (0, name, float(value)))
+        for k, t in enumerate(time_us.tolist()):
+            log.write("ATT", (t, *deg(s["euler"][k])))
+            for i, x in enumerate((s, second)):
+                frd, acc = frames.flip(x["omega"][k]), frames.flip(x["sf"][k])
+                log.write("IMU", (t, i, *frd, *acc))
+                log.write("XKF1", (t, i, *frames.flip(x["vel"][k]), *frames.flip(x["pos"][k])))
+            log.write("RCOU", (t, *pwm[k]))
+            if battery_row[k]:
+                log.write("BAT", (t, 0, s["volt"][k], s["curr"][k]))
+    return path
+
+
+def make_logs(
+    out: Path,
+    cases: dict[str, TruthCase] | None = None,
+    config: TruthConfig = TruthConfig(),
+    ardupilot: bool = False,
+) -> dict:
     """Simulate ``cases`` (default :data:`CASES`; :data:`EFFECT_CASES` holds the others) and write each as
-    ``out``/<case>.tlog and .bin.
-    Returns {case: {"tlog": path, "bin": path, "truth": TruthCase, "diagnostics": dict}} (diagnostics: of the
-    drive flights, "min_box_clearance" [m] and "max_slip" [m/s], see :class:`Flight`; else empty)."""
+    ``out``/<case>.tlog and .bin (and, with ``ardupilot``, <case>_ardupilot.bin: :func:`write_ardupilot_log`).
+    Returns {case: {"tlog": path, "bin": path, ["ardupilot": path,] "truth": TruthCase, "diagnostics": dict}}
+    (diagnostics: of the drive flights, "min_box_clearance" [m] and "max_slip" [m/s], see :class:`Flight`)."""
     cases = dict(CASES if cases is None else cases)
     flights = simulate_truth(cases, config)
-    return {name: {**write_logs(f, Path(out) / name, config), "truth": cases[name], "diagnostics": f.diagnostics}
-            for name, f in flights.items()}  # fmt: skip
+    logs = {}
+    for name, f in flights.items():
+        logs[name] = {**write_logs(f, Path(out) / name, config), "truth": cases[name], "diagnostics": f.diagnostics}
+        if ardupilot:
+            logs[name]["ardupilot"] = write_ardupilot_log(f, Path(out) / f"{name}_ardupilot.bin", config)
+    return logs

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,8 @@ DT = 2.5e-3  # [s] CPU-fast physics step, the same for the truth and the replay
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
-    return make_logs(tmp_path_factory.mktemp("truth"), config=TruthConfig(flights=4, duration_s=1.6, physics_dt=DT))
+    config = TruthConfig(flights=4, duration_s=1.6, physics_dt=DT)
+    return make_logs(tmp_path_factory.mktemp("truth"), config=config, ardupilot=True)
 
 
 @pytest.fixture(scope="module")
@@ -60,18 +62,19 @@ def test_null_log_yields_nothing(analyses):
     assert summary["unexplained"] == []
 
 
-def test_null_replay_matches_in_every_regime(analyses):
+def test_null_replay_matches_in_every_regime(analyses, replayer):
     """The model is the truth: multi-step windows from every regime stay at the sensor-noise level (EKF
-    velocity sigma 0.01 m/s, position 1 mm), and one-step thrust at the accelerometer's (0.1 m/s^2 x 0.38 kg).
-    Measured: height <= 2.8 mm, vertical speed <= 0.015 m/s per regime, one-step thrust 0.039 N; at the old
-    5e-3 s step climbing windows were off by 76 mm / 0.79 m/s (the tilt servos chatter there)."""
+    velocity sigma 0.01 m/s, position 1 mm), and one-step thrust at the accelerometer's (0.1 m/s^2 x the mass).
+    Measured on the 0.38 kg robot: height <= 2.8 mm, vertical speed <= 0.015 m/s per regime, one-step thrust
+    0.039 N; at the old 5e-3 s step climbing windows were off by 76 mm / 0.79 m/s (the tilt servos chatter there).
+    On the 3.22 kg robot of ec2c975 the thrust error is 0.327 N = 1.02 x 0.1 m/s^2 x 3.22 kg."""
     a = analyses["null"]
     for metric, bound in (("height_rmse", 0.01), ("vertical_speed_rmse", 0.04)):
         per = a.multi_step[metric]["per_regime"]
         assert set(per) == {"ground", "climbing", "airborne"}
         for regime, (before, _) in per.items():
             assert before < bound, (metric, regime, before)
-    assert a.one_step["thrust"]["before"] < 0.06
+    assert a.one_step["thrust"]["before"] < 1.6 * 0.1 * replayer.mass  # 1.6: 0.06 N on the 0.38 kg robot
 
 
 def test_supply_voltage_named_and_recovered(analyses):
@@ -204,3 +207,37 @@ def test_truncated_and_corrupt_logs(logs, tmp_path):
     empty.write_bytes(b"not a log" * 10)
     with pytest.raises((ReplayError, ValueError)):
         read_flight(empty)
+
+
+def test_sysid_cli_null_result_on_an_ardupilot_layout_log(logs, replayer, tmp_path, capsys, monkeypatch):
+    """The null truth as ArduPilot 4.x writes it (IMU[0]/[1], XKF1[0]/[1], BAT[0], PARM with docs/deploy.md's
+    wiring; dbee.sysid.truth.write_ardupilot_log) through scripts/sysid.py: exit 0, no effect, finite errors.
+    Before issue 39: "no ['BAT', 'IMU', 'XKF1'] in the log", exit 2. The module's replayer is shared with the
+    real analyse_log to keep the test fast."""
+    import sysid
+
+    import dbee.sysid.analysis as analysis
+
+    real = analysis.analyse_log
+    monkeypatch.setattr(analysis, "analyse_log", lambda path, config: real(path, config, replayer=replayer))
+    out = tmp_path / "null"
+    assert sysid.main(sysid.Args(path=logs["null"]["ardupilot"], out=out, bootstrap=20, physics_dt=DT)) == 0
+    assert "no effect proposed" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["effects"] == [] and summary["unexplained"] == []
+    errors = [v["before"] for v in summary["one_step"].values()] + [v["before"] for v in summary["multi_step"].values()]
+    assert errors and np.all(np.isfinite(errors))
+    assert any(s.startswith("IMU: read from IMU[0]") for s in summary["skipped"])
+
+
+def test_a_log_without_identification_rows_says_so(logs, replayer):
+    """Long enough for windows but with no row any output can use (on the ground, no battery samples): refused
+    as too short for any regime; before, the report said "unexplained: none" with NaN errors."""
+    flight = read_flight(logs["null"]["tlog"])
+    rows = np.flatnonzero(flight.segment == 0)[:40]
+    cut = {k: getattr(flight, k)[rows] for k in ("time", "command", "position", "quaternion", "velocity",
+                                                 "angular_velocity", "specific_force", "segment", "pwm")}  # fmt: skip
+    cut["position"][:, 2] = replayer.rest_height  # resting on the wheels throughout
+    ground = replace(flight, **cut, voltage=np.full(40, np.nan), power=np.full(40, np.nan), run=None)
+    with pytest.raises(ReplayError, match=r"too short for any regime \(40 rows .*no output has 10 identification"):
+        analyse_flight(ground, replayer)

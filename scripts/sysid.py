@@ -5,8 +5,10 @@
 
 PATH is a thrust-stand .csv (analysed with its siblings of the same motor/prop at other packs), a directory of
 them (one bench data set: the declared PWM-only model fitted on --fit-pack sweeps, the residual of the
---test-pack sweeps screened and explained), or a flight log (.tlog / .bin). Writes DIR/report.md,
-DIR/summary.json, PNG plots and, with --asset, DIR/asset_edits.json (write_override edits format).
+--test-pack sweeps screened and explained), or a flight log (.tlog / .bin). An export is recognised by its
+columns (an RCbenchmark export's, under any name); its motor, prop and pack come from --motor/--prop/--pack,
+a sidecar <stem>.json ({"motor": "c", "prop": "4", "pack": "11"}) or the name <motor><prop>_<pack>.csv.
+Writes DIR/report.md, DIR/summary.json, PNG plots and, with --asset, DIR/asset_edits.json (write_override edits format).
 Exit status: 0 done, 2 bad input. A flight log is replayed through the simulator (dbee.sysid.replay:
 one-step and multi-step errors, regimes), identified on thrust and power, and replayed again with the effect.
 """
@@ -34,6 +36,9 @@ class Args:
     bootstrap: int = 200
     seed: int = 0
     physics_dt: float = 1.0e-3  # [s] replay simulator step for flight logs (the logs' simulator's)
+    motor: str | None = None  # what a single thrust-stand export measured (else its sidecar or file name)
+    prop: str | None = None
+    pack: str | None = None
 
 
 def main(args: Args) -> int:
@@ -54,9 +59,8 @@ def main(args: Args) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     try:
-        analysis = analyse_bench(
-            path, fit_pack=args.fit_pack, test_pack=args.test_pack, bootstrap=args.bootstrap, seed=args.seed
-        )
+        analysis = analyse_bench(path, fit_pack=args.fit_pack, test_pack=args.test_pack, bootstrap=args.bootstrap,
+                                 seed=args.seed, motor=args.motor, prop=args.prop, pack=args.pack)  # fmt: skip
     except BenchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -117,10 +121,14 @@ def parse(argv: list[str] | None = None) -> Args:
     parser.add_argument("--bootstrap", type=int, default=200, help="bootstrap replicates for the intervals")
     parser.add_argument("--seed", type=int, default=0, help="random seed (bootstrap, permutations)")
     parser.add_argument("--physics-dt", type=float, default=1.0e-3, help="replay physics step [s] (flight logs)")
+    for name, example in (("motor", "c"), ("prop", "4"), ("pack", "11")):
+        parser.add_argument(f"--{name}", help=f"{name} a single thrust-stand export measured (e.g. {example}); "
+                            "default: its sidecar <stem>.json, else its name <motor><prop>_<pack>.csv")  # fmt: skip
     ns = parser.parse_args(argv)
     if ns.bootstrap < 10:
         parser.error(f"--bootstrap {ns.bootstrap}: need at least 10 replicates for a 95 % interval")
-    return Args(ns.path, ns.out, ns.asset, ns.fit_pack, ns.test_pack, ns.bootstrap, ns.seed, ns.physics_dt)
+    return Args(ns.path, ns.out, ns.asset, ns.fit_pack, ns.test_pack, ns.bootstrap, ns.seed, ns.physics_dt,
+                ns.motor, ns.prop, ns.pack)  # fmt: skip
 
 
 if __name__ == "__main__":

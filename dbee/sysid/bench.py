@@ -8,10 +8,18 @@ are motors, so every motor's error "after" comes from effect parameters fitted o
 
 Rows of a test sweep outside the PWM range its polynomial was fitted on are left out (the polynomials are
 not valid there; the fit range ends where the fit sweep's supply sagged, see ``fit_rotor``), and reported.
+
+An export is recognised by its columns (:data:`EXPORT_COLUMNS`, whatever else it holds: RCbenchmark's Torque,
+Servo, Accel or Mechanical Power columns are ignored), not by its name. Which motor, propeller and pack it
+measured comes, in this order, from flags (:func:`bench_files`'s ``motor``, ``prop``, ``pack``), from a sidecar
+``<export stem>.json`` beside it (``{"motor": "c", "prop": "4", "pack": "11"}``), or from the data folder's
+file-name convention ``<motor letter><prop digit>_<pack>.csv`` (e.g. ``c4_11.csv``).
 """
 
 from __future__ import annotations
 
+import csv
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,10 +29,13 @@ import numpy as np
 from dbee.calibration import CalibrationError, RotorCalibration, fit_rotor, read_bench_csv
 from dbee.sysid.effects import CommandDelay, Effect, RotorLag, SupplyVoltage
 from dbee.sysid.identify import Dataset, Identification, identify
-from dbee.sysid.logs import LogError, read_bench_csv_table
+from dbee.sysid.logs import BENCH_CSV_COLUMNS, LogError, read_bench_csv_table
 
 PACKS = {"11": "3S (11.1 V nominal)", "7": "2S (7.4 V nominal)"}
 FILE_NAME = re.compile(r"^(?P<motor>[a-z])(?P<prop>\d+)_(?P<pack>\d+)$")
+EXPORT_COLUMNS = ("Time (s)", *BENCH_CSV_COLUMNS.values())
+"""Columns a thrust-stand export must have: the stand's clock and what the declared model is fitted on."""
+SIDECAR_KEYS = ("motor", "prop", "pack")
 SCREENED = ("voltage", "pwm", "current")
 """Regressors the bench residual is screened against: supply voltage [V], ESC PWM [µs], current [A]."""
 
@@ -35,7 +46,7 @@ class BenchError(ValueError):
 
 @dataclass(frozen=True)
 class BenchFile:
-    """One thrust-stand export named ``<motor><prop>_<pack>.csv`` (see the data folder's README)."""
+    """One thrust-stand export and what it measured: motor, propeller, pack (see the module docstring)."""
 
     path: Path
     motor: str
@@ -48,31 +59,98 @@ class BenchFile:
 
     @property
     def combo(self) -> str:
-        return f"{self.motor}{self.prop}"
+        # the data folder's short ids read as before ("c4"); free-form names stay apart ("EMAX 2205/5x4")
+        short = len(self.motor) == 1 and self.prop.isdigit()
+        return f"{self.motor}{self.prop}" if short else f"{self.motor}/{self.prop}"
 
 
-def parse_name(path: str | Path) -> BenchFile:
+def missing_columns(path: str | Path) -> list[str]:
+    """The :data:`EXPORT_COLUMNS` the CSV at ``path`` lacks (reads its header line only)."""
+    try:
+        with Path(path).open(encoding="utf-8-sig", newline="") as handle:
+            header = next(csv.reader(handle), [])
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BenchError(f"{path}: cannot read it as a CSV ({exc})") from exc
+    return [c for c in EXPORT_COLUMNS if c not in header]
+
+
+def _sidecar(path: Path) -> dict[str, str]:
+    sidecar = path.with_suffix(".json")
+    if not sidecar.is_file():
+        return {}
+    try:
+        data = json.loads(sidecar.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BenchError(f"{sidecar}: not readable JSON ({exc}); write {_SIDECAR_EXAMPLE}") from exc
+    if not isinstance(data, dict) or set(data) - set(SIDECAR_KEYS):
+        extra = sorted(set(data) - set(SIDECAR_KEYS)) if isinstance(data, dict) else type(data).__name__
+        raise BenchError(f"{sidecar}: unknown key(s) {extra}; a sidecar holds only {_SIDECAR_EXAMPLE}")
+    bad = [k for k, v in data.items() if not isinstance(v, (str, int)) or not str(v).strip()]
+    if bad:
+        raise BenchError(f"{sidecar}: {bad[0]} must be a non-empty string or integer, e.g. {_SIDECAR_EXAMPLE}")
+    return {k: str(v).strip() for k, v in data.items()}
+
+
+_SIDECAR_EXAMPLE = '{"motor": "c", "prop": "4", "pack": "11"}'
+
+
+def parse_name(path: str | Path, motor: str | None = None, prop: str | None = None, pack: str | None = None,
+               ) -> BenchFile:  # fmt: skip
+    """The :class:`BenchFile` of the export at ``path``: checked by its columns, its motor, propeller and pack
+    from the arguments, else its sidecar, else its file name (see the module docstring)."""
     path = Path(path)
+    missing = missing_columns(path)
+    if missing:
+        raise BenchError(f"{path}: not a thrust-stand export: no column(s) {missing} (an RCbenchmark export has them)")
     match = FILE_NAME.match(path.stem)
-    if not match:
-        raise BenchError(f"{path}: bench file names must read <motor letter><prop digit>_<pack>.csv, e.g. c4_11.csv")
-    return BenchFile(path, match["motor"], match["prop"], match["pack"])
+    named = {k: match[k] for k in SIDECAR_KEYS} if match else {}
+    given = {k: v for k, v in (("motor", motor), ("prop", prop), ("pack", pack)) if v is not None}
+    found = {**named, **_sidecar(path), **given}
+    absent = [k for k in SIDECAR_KEYS if k not in found]
+    if absent:
+        raise BenchError(
+            f"{path}: {', '.join(absent)} not known: give them as --{' --'.join(absent)}, in "
+            f"{path.with_suffix('.json').name} beside it ({_SIDECAR_EXAMPLE}), or name the file "
+            "<motor letter><prop digit>_<pack>.csv, e.g. c4_11.csv"
+        )
+    return BenchFile(path, found["motor"], found["prop"], found["pack"])
 
 
-def bench_files(path: str | Path) -> list[BenchFile]:
-    """The exports of a directory, or one export plus its siblings of the same motor/propeller at other packs."""
+def bench_files(path: str | Path, motor: str | None = None, prop: str | None = None, pack: str | None = None,
+                ) -> tuple[list[BenchFile], list[str]]:  # fmt: skip
+    """The exports of a directory (each CSV with :data:`EXPORT_COLUMNS`), or one export (``motor``, ``prop``,
+    ``pack`` override what its sidecar or name say) plus its siblings of the same motor/propeller at other
+    packs; and what was left out, and why (a directory's other CSVs, siblings nothing identifies)."""
     path = Path(path)
+    excluded: list[str] = []
     if path.is_dir():
-        files = [parse_name(p) for p in sorted(path.glob("*.csv"))]
+        if (motor, prop, pack) != (None, None, None):
+            raise BenchError(f"{path}: motor/prop/pack name one export; give the file, or sidecars in the folder")
+        files = []
+        for csv_path in sorted(path.glob("*.csv")):
+            gaps = missing_columns(csv_path)
+            if gaps:
+                excluded.append(f"{csv_path.name}: not a thrust-stand export (no column(s) {gaps})")
+            else:
+                files.append(parse_name(csv_path))
         if not files:
-            raise BenchError(f"{path}: no thrust-stand .csv files in this directory")
-        return files
+            raise BenchError(f"{path}: no thrust-stand .csv export in this directory ({'; '.join(excluded[:3])})")
+        return files, excluded
     if not path.is_file():
         raise BenchError(f"{path}: not found; give a thrust-stand .csv or a directory of them")
-    one = parse_name(path)
-    return sorted(
-        (parse_name(p) for p in path.parent.glob(f"{one.combo}_*.csv")), key=lambda f: (f.pack != one.pack, f.pack)
-    )
+    one = parse_name(path, motor, prop, pack)
+    siblings = [one]
+    for other in sorted(path.parent.glob("*.csv")):
+        if other.resolve() == path.resolve() or missing_columns(other):
+            continue
+        try:
+            found = parse_name(other)
+        except BenchError:
+            excluded.append(f"{other.name}: beside {path.name}, but nothing says its motor, prop and pack")
+            continue
+        if found.combo == one.combo:
+            siblings.append(found)
+    return sorted(siblings, key=lambda f: (f.pack != one.pack, f.pack)), excluded
 
 
 def bench_library() -> list[Effect]:
@@ -102,15 +180,20 @@ class BenchData:
 
 
 def build_bench_data(
-    files: list[BenchFile], fit_pack: str = "11", test_pack: str = "7", reference: str = "no_load"
+    files: list[BenchFile],
+    fit_pack: str = "11",
+    test_pack: str = "7",
+    reference: str = "no_load",
+    excluded: list[str] | None = None,
 ) -> BenchData:
-    """Fit the declared polynomials on ``fit_pack`` sweeps; predict the ``test_pack`` sweeps of the same combos."""
+    """Fit the declared polynomials on ``fit_pack`` sweeps; predict the ``test_pack`` sweeps of the same combos.
+    ``excluded``: what was already left out (:func:`bench_files`), reported with the rest."""
     by_key = {(f.combo, f.pack): f for f in files}
     packs = sorted({f.pack for f in files})
     for label, pack in (("fit_pack", fit_pack), ("test_pack", test_pack)):
         if pack not in packs:
             raise BenchError(f"{label}={pack!r}: no sweeps at that pack; the files have packs {packs}")
-    excluded: list[str] = []
+    excluded = list(excluded or [])
     rows: dict[str, list[np.ndarray]] = {}
     calibrations: dict[str, RotorCalibration] = {}
     in_sample: dict[str, list[np.ndarray]] = {"voltage": [], "thrust": [], "power": []}
@@ -214,9 +297,14 @@ def analyse_bench(
     reference: str = "no_load",
     bootstrap: int = 200,
     seed: int = 0,
+    motor: str | None = None,
+    prop: str | None = None,
+    pack: str | None = None,
 ) -> BenchAnalysis:
-    """Fit the declared model on ``fit_pack``, identify what it misses on ``test_pack`` (thrust and power)."""
-    data = build_bench_data(bench_files(path), fit_pack, test_pack, reference)
+    """Fit the declared model on ``fit_pack``, identify what it misses on ``test_pack`` (thrust and power);
+    ``motor``, ``prop``, ``pack``: what a single export ``path`` measured (see :func:`bench_files`)."""
+    files, excluded = bench_files(path, motor, prop, pack)
+    data = build_bench_data(files, fit_pack, test_pack, reference, excluded)
     library = bench_library()
     results = {
         name: identify(dataset, library, regressors=SCREENED, inputs=("pwm",), bootstrap=bootstrap, seed=seed)

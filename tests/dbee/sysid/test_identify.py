@@ -30,7 +30,9 @@ from dbee.sysid.identify import Dataset, identify, minimise_scalar
 from dbee.sysid.screening import chi2_sf, cross_correlation, ljung_box, screen
 
 ROOT = Path(__file__).resolve().parents[3]
-ASSET = ROOT / "assets" / "doublebee" / "doublebee.usda"
+# The robot whose rotors were fitted on these bench sweeps (3S, 11.11 V): the 5-inch DoubleBee. The paper's robot
+# (assets/doublebee, since ec2c975) is fitted at 22.2 V on its own propulsion table.
+ASSET = ROOT / "assets" / "doublebee_5in" / "doublebee_5in.usda"
 
 
 def load_script():
@@ -377,3 +379,82 @@ def test_script_refuses_junk_flight_logs_and_unsupported_paths(tmp_path, capsys)
     assert script.main(script.Args(other, tmp_path / "out")) == 2
     assert "unsupported" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+# --- thrust-stand exports under their own names (issue 39 §1) ---------------------------------------------------
+
+EXPORT_NAMES = {"c4_11": "StepsTest_2018-05-14_154523", "c4_7": "StepsTest_2018-05-14_160112"}
+
+
+def rcbenchmark_exports(bench_dir, folder: Path, sidecars: bool = True) -> dict[str, Path]:
+    """c4_11 and c4_7 as RCbenchmark's software names and fills them: its own file name and the columns this
+    stand did not log (Torque, Accel, Mechanical Power) beside the ones the model is fitted on."""
+    import csv
+
+    folder.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for stem, name in EXPORT_NAMES.items():
+        with (bench_dir / f"{stem}.csv").open(encoding="utf-8-sig", newline="") as handle:
+            rows = list(csv.reader(handle))
+        with (folder / f"{name}.csv").open("w", encoding="utf-8", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(rows[0] + ["Torque (N·m)", "Accel X (g)", "Mechanical Power (W)"])
+            writer.writerows(row + ["0.012", "0.01", "3.5"] for row in rows[1:])
+        if sidecars:
+            (folder / f"{name}.json").write_text(json.dumps({"motor": "c", "prop": 4, "pack": stem[3:]}))
+        out[stem] = folder / f"{name}.csv"
+    return out
+
+
+def test_rcbenchmark_export_is_recognised_by_its_columns(bench_dir, tmp_path):
+    """Before issue 39: refused before being read ("bench file names must read <motor letter><prop digit>...")."""
+    exports = rcbenchmark_exports(bench_dir, tmp_path / "exports")
+    named = tmp_path / "named"
+    named.mkdir()
+    for stem in EXPORT_NAMES:
+        (named / f"{stem}.csv").write_bytes((bench_dir / f"{stem}.csv").read_bytes())
+    reference = analyse_bench(named / "c4_11.csv", bootstrap=20)
+    for found in (analyse_bench(exports["c4_11"], bootstrap=20), analyse_bench(tmp_path / "exports", bootstrap=20)):
+        for output in ("thrust", "power"):
+            ours, theirs = found.results[output].effects, reference.results[output].effects
+            assert [e.name for e in ours] == [e.name for e in theirs] == ["supply_voltage"]
+            assert ours[0].parameters == theirs[0].parameters
+        assert sorted(found.data.calibrations) == ["c4"]
+
+
+def test_export_identity_from_flags_sidecar_or_name(bench_dir, tmp_path):
+    from dbee.sysid.bench import BenchError, bench_files
+
+    exports = rcbenchmark_exports(bench_dir, tmp_path, sidecars=False)
+    with pytest.raises(BenchError) as error:
+        bench_files(exports["c4_11"])
+    assert (
+        "motor, prop, pack not known: give them as --motor --prop --pack, in StepsTest_2018-05-14_154523.json"
+        in str(error.value)
+    )
+    (tmp_path / f"{EXPORT_NAMES['c4_7']}.json").write_text('{"motor": "c", "prop": "4", "pack": "7"}')
+    files, excluded = bench_files(exports["c4_11"], motor="c", prop="4", pack="11")
+    assert [(f.combo, f.pack) for f in files] == [("c4", "11"), ("c4", "7")] and excluded == []
+    (tmp_path / "notes.csv").write_text("when,what\nmonday,props\n")
+    (tmp_path / f"{EXPORT_NAMES['c4_11']}.json").write_text('{"motor": "c", "prop": "4", "pack": "11"}')
+    files, excluded = bench_files(tmp_path)
+    assert len(files) == 2 and excluded == ["notes.csv: not a thrust-stand export (no column(s) ['Time (s)', "
+                                            "'ESC signal (µs)', 'Thrust (gf)', 'Voltage (V)', 'Current (A)', "
+                                            "'Electrical Power (W)', 'Motor Electrical Speed (RPM)'])"]  # fmt: skip
+    with pytest.raises(BenchError, match=r"notes.csv: not a thrust-stand export: no column\(s\) \['Time \(s\)'"):
+        bench_files(tmp_path / "notes.csv")
+    (tmp_path / f"{EXPORT_NAMES['c4_7']}.json").write_text('{"motor": "c", "propeller": "4"}')
+    with pytest.raises(BenchError, match=r"StepsTest_2018-05-14_160112.json: unknown key\(s\) \['propeller'\]"):
+        bench_files(tmp_path)
+
+
+def test_script_on_an_export_with_flags(bench_dir, tmp_path, capsys):
+    script = load_script()
+    exports = rcbenchmark_exports(bench_dir, tmp_path, sidecars=False)
+    (tmp_path / f"{EXPORT_NAMES['c4_7']}.json").write_text('{"motor": "c", "prop": "4", "pack": "7"}')
+    args = script.parse([str(exports["c4_11"]), "--out", str(tmp_path / "out"), "--bootstrap", "20", "--motor", "c",
+                         "--prop", "4", "--pack", "11"])  # fmt: skip
+    assert script.main(args) == 0 and (tmp_path / "out" / "report.md").is_file()
+    assert "thrust: supply_voltage exponent" in capsys.readouterr().out
+    assert script.main(script.parse([str(exports["c4_11"]), "--out", str(tmp_path / "again")])) == 2
+    assert "motor, prop, pack not known" in capsys.readouterr().err

@@ -1,19 +1,33 @@
 """The simulated vehicle: a backend (Newton physics, or a test stand) behind a MAVLink endpoint that
 behaves like ArduPilot for everything the runtime uses.
 
-* HEARTBEAT at 1 Hz (armed flag in ``base_mode``), SYSTEM_TIME with every publish (the lock-step marker);
-* COMMAND_LONG with COMMAND_ACK: MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_SET_MESSAGE_INTERVAL,
-  MAV_CMD_REQUEST_MESSAGE; anything else is acknowledged UNSUPPORTED;
-* RC_CHANNELS_OVERRIDE as ArduPilot handles it: accepted only from SYSID_MYGCS and addressed to this
-  system; per-channel ignore (UINT16_MAX, and 0 on channels 9-18) and release (0 on 1-8, UINT16_MAX-1 on
-  9-18) values; each override expires RC_OVERRIDE_TIME after its last refresh (-1: never, 0: overrides off);
+* HEARTBEAT at 1 Hz (armed flag in ``base_mode``, the Rover mode in ``custom_mode``), SYSTEM_TIME with every
+  publish (the lock-step marker);
+* messages addressed as ArduPilot's router takes them (MAVLink_routing.cpp): target system 0 (broadcast) or
+  this one, target component 0 or this one; anything addressed elsewhere is dropped (counted);
+* COMMAND_LONG and COMMAND_INT with COMMAND_ACK: MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_SET_MESSAGE_INTERVAL,
+  MAV_CMD_GET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, MAV_CMD_DO_SET_MODE (and the SET_MODE message: a
+  Rover mode number, FAILED for one Rover does not have), MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES; anything else
+  is acknowledged UNSUPPORTED;
+* REQUEST_DATA_STREAM: the rate of each stream group ArduPilot Rover sends (:data:`DATA_STREAMS`), as MAVProxy's
+  ``--streamrate`` and dronekit's ``connect(rate=...)`` ask for it;
+* the parameter protocol: PARAM_REQUEST_LIST (every parameter as PARAM_VALUE with its index and the count),
+  PARAM_REQUEST_READ (by name, or by index when ``param_index`` >= 0), PARAM_SET (answered with the value
+  set, rounded for an integer parameter; unknown names and non-finite values are ignored, as ArduPilot does);
+  the parameters are docs/deploy.md's (:func:`default_parameters`) and they act: SYSID_MYGCS, RC_OVERRIDE_TIME,
+  SERVOn_FUNCTION, SERVO_RC_FS_MSK and SERVOn_TRIM set over MAVLink change what the vehicle does;
+* RC_CHANNELS_OVERRIDE as ArduPilot handles it: accepted only from SYSID_MYGCS; per-channel ignore
+  (UINT16_MAX, and 0 on channels 9-18) and release (0 on 1-8, UINT16_MAX-1 on 9-18) values; each override
+  expires RC_OVERRIDE_TIME after its last refresh (-1: never, 0: overrides off);
 * outputs: SERVOn_FUNCTION = RCINk copies RC channel k; while no RC input is valid (every override expired,
   no receiver) the outputs in SERVO_RC_FS_MSK go to SERVOn_TRIM and the others hold their last value; a
   passthrough channel with no input sends no pulse (0 µs). As in ArduPilot, passthrough is not gated by
   arming: the runtime gates;
-* telemetry at the rates set by MAV_CMD_SET_MESSAGE_INTERVAL (capped at the 50 Hz step): ATTITUDE,
-  LOCAL_POSITION_NED, SCALED_IMU, WHEEL_DISTANCE, SERVO_OUTPUT_RAW, BATTERY_STATUS and SYS_STATUS from the
-  power model through :class:`~dbee.deploy.vehicle_backend.Battery`; its own .tlog of every packet.
+* telemetry at the rates set by MAV_CMD_SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM (at most one message per
+  50 Hz step): ATTITUDE, LOCAL_POSITION_NED, SCALED_IMU, WHEEL_DISTANCE, SERVO_OUTPUT_RAW, BATTERY_STATUS and
+  SYS_STATUS from the power model through :class:`~dbee.deploy.vehicle_backend.Battery`, GPS_RAW_INT with no fix
+  (the robot flies on motion capture; ArduPilot sends it so without a GPS, and dronekit waits for it); its own
+  .tlog of every packet.
 
 Timing: the vehicle runs on the clock it is given. Lock-step (tests, HIL demo): a shared
 :class:`~dbee.deploy.link.ManualClock` and the driver in :mod:`dbee.deploy.hil`; real-time or
@@ -30,27 +44,44 @@ from pathlib import Path
 import numpy as np
 
 from dbee.deploy import frames
-from dbee.deploy.ardupilot import RCIN_FUNCTION_BASE, parse_override_field, required_parameters
+from dbee.deploy.ardupilot import RCIN_FUNCTION_BASE, parameter_values, parse_override_field
 from dbee.deploy.channels import NO_PULSE, PassthroughMap
-from dbee.deploy.link import Link, TlogWriter, mavlink
+from dbee.deploy.link import Link, TlogWriter, mavlink, mavutil
 from dbee.deploy.vehicle_backend import Battery, VehicleState
 
-MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
+MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED = 0, 2, 3, 4
 STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED", "SCALED_IMU", "WHEEL_DISTANCE", "SERVO_OUTPUT_RAW",
-           "BATTERY_STATUS", "SYS_STATUS", "SYSTEM_TIME")  # fmt: skip
+           "BATTERY_STATUS", "SYS_STATUS", "GPS_RAW_INT", "SYSTEM_TIME")  # fmt: skip
 # [Hz] before any SET_MESSAGE_INTERVAL: ArduPilot's SRn_* defaults are a few Hz; SYSTEM_TIME every step
 # (the lock-step marker; ArduPilot sends it too).
 DEFAULT_RATES_HZ = {"ATTITUDE": 4.0, "LOCAL_POSITION_NED": 4.0, "SCALED_IMU": 4.0, "WHEEL_DISTANCE": 4.0,
-                    "SERVO_OUTPUT_RAW": 2.0, "BATTERY_STATUS": 1.0, "SYS_STATUS": 1.0, "SYSTEM_TIME": 50.0}  # fmt: skip
+                    "SERVO_OUTPUT_RAW": 2.0, "BATTERY_STATUS": 1.0, "SYS_STATUS": 1.0, "GPS_RAW_INT": 1.0,
+                    "SYSTEM_TIME": 50.0}  # fmt: skip
+# REQUEST_DATA_STREAM groups (MAV_DATA_STREAM_*) with the messages of this vehicle that ArduPilot Rover sends in
+# each (GCS_MAVLink_Rover.cpp STREAM_*_msgs; SCALED_IMU stands in for RAW_SENSORS' RAW_IMU). SYSTEM_TIME
+# (EXTRA3 there) goes out every step here regardless: the lock-step marker.
+DATA_STREAMS = {
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("SCALED_IMU",),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
+    mavlink.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED",),
+    mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "WHEEL_DISTANCE"),
+    mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS",),
+}
+# Rover's modes by number (pymavlink's table, as ground stations name them), less INITIALISING: no GCS sets it.
+ROVER_MODES = {k: v for k, v in mavutil.mode_mapping_bynumber(mavlink.MAV_TYPE_GROUND_ROVER).items() if k != 16}
+# ArduPilot's float parameters among docs/deploy.md's; the others are integers (rounded when set).
+FLOAT_PARAMETERS = frozenset({"RC_OVERRIDE_TIME", "WENC_RADIUS", "WENC2_RADIUS", "WENC_POS_Y", "WENC2_POS_Y"})
+# AUTOPILOT_VERSION: Rover 4.6.0 official (major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE_OFFICIAL)
+FLIGHT_SW_VERSION = (4 << 24) | (6 << 16) | (0 << 8) | 255
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)  # fmt: skip
 
 
 def default_parameters(channels: PassthroughMap | None = None) -> dict[str, float]:
-    """The autopilot parameters docs/deploy.md asks for (numeric ones), as the vehicle's configuration."""
-    out = {}
-    for p in required_parameters(channels):
-        if isinstance(p.value, (int, float)):
-            out[p.name] = float(p.value)
-    return out
+    """The autopilot parameters docs/deploy.md asks for (numeric ones), as the vehicle's configuration, and the
+    vehicle's own system id (SYSID_THISMAV, 1)."""
+    return {"SYSID_THISMAV": 1.0, **parameter_values(channels)}
 
 
 @dataclass
@@ -75,6 +106,7 @@ class SimVehicle:
         self.link = Link(cfg.connect, clock, cfg.system_id, cfg.component_id, self.tlog)
         self.boot_us = clock.now_us()
         self.armed = False
+        self.mode = 0  # Rover custom mode (ROVER_MODES): MANUAL at boot
         self.override: dict[int, tuple[int, int]] = {}  # RC channel -> (value [µs], last refresh [µs])
         self.outputs = np.zeros(16, np.int64)  # [µs] SERVO1..16, 0 = no pulse
         self.rates = {name: float(cfg.rates_hz.get(name, 0.0)) for name in STREAMS}
@@ -93,20 +125,31 @@ class SimVehicle:
 
     def service(self) -> None:
         """Handle every message waiting on the link."""
+        handlers = {"RC_CHANNELS_OVERRIDE": self._override, "COMMAND_LONG": self._command,
+                    "COMMAND_INT": self._command, "PARAM_REQUEST_LIST": self._param_list,
+                    "PARAM_REQUEST_READ": self._param_read, "PARAM_SET": self._param_set,
+                    "REQUEST_DATA_STREAM": self._data_stream, "SET_MODE": self._set_mode_message}  # fmt: skip
         for t, msg in self.link.receive():
             kind = msg.get_type()
             self.counts[f"rx_{kind}"] += 1
-            if kind == "RC_CHANNELS_OVERRIDE":
-                self._override(msg, t)
-            elif kind == "COMMAND_LONG":
-                self._command(msg)
+            handler = handlers.get(kind)
+            if handler is None:
+                continue
+            if not self._addressed(msg):
+                self.counts[f"{kind.lower()}_wrong_target"] += 1
+                continue
+            handler(msg, t)
+
+    def _addressed(self, msg) -> bool:
+        """ArduPilot's routing rule: processed here if addressed to system 0 (broadcast) or this one, and to
+        component 0 or this one (MAVLink_routing::check_and_forward). SET_MODE has no target component."""
+        system = getattr(msg, "target_system", 0)
+        component = getattr(msg, "target_component", 0)
+        return system in (0, self.cfg.system_id) and component in (0, self.cfg.component_id)
 
     def _override(self, msg, t_us: int) -> None:
         if msg.get_srcSystem() != int(self.params.get("SYSID_MYGCS", 255)):
             self.counts["override_wrong_sysid"] += 1  # ArduPilot: "only accept control from our gcs"
-            return
-        if msg.target_system != self.cfg.system_id:
-            self.counts["override_wrong_target"] += 1
             return
         for ch in range(1, 19):
             parsed = parse_override_field(ch, getattr(msg, f"chan{ch}_raw"))
@@ -117,13 +160,13 @@ class SimVehicle:
             else:
                 self.override[ch] = (int(parsed), t_us)
 
-    def _ack(self, msg, result: int) -> None:
-        self._send(self.link.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
+    def _ack(self, msg, result: int, command: int | None = None) -> None:
+        command = msg.command if command is None else command
+        self._send(self.link.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
                                                     msg.get_srcComponent()))  # fmt: skip
 
-    def _command(self, msg) -> None:
-        if msg.target_system not in (0, self.cfg.system_id):
-            return
+    def _command(self, msg, t_us: int = 0) -> None:
+        """COMMAND_LONG or COMMAND_INT (the commands served read param1 and param2, which both have)."""
         if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             self.armed = bool(round(msg.param1))
             self.counts["armed" if self.armed else "disarmed"] += 1
@@ -137,6 +180,14 @@ class SimVehicle:
             interval = msg.param2
             self.set_rate(name, DEFAULT_RATES_HZ[name] if interval == 0 else 0.0 if interval < 0 else 1e6 / interval)
             self._ack(msg, MAV_RESULT_ACCEPTED)
+        elif msg.command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            name = getattr(mavlink.mavlink_map.get(int(msg.param1)), "msgname", None)
+            if name not in STREAMS:
+                self._ack(msg, MAV_RESULT_DENIED)
+                return
+            self._ack(msg, MAV_RESULT_ACCEPTED)
+            interval = int(round(1e6 / self.rates[name])) if self.rates[name] > 0 else -1
+            self._send(self.link.mav.message_interval_encode(int(msg.param1), interval))
         elif msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE:
             name = getattr(mavlink.mavlink_map.get(int(msg.param1)), "msgname", None)
             if name not in STREAMS:
@@ -144,8 +195,79 @@ class SimVehicle:
                 return
             self._ack(msg, MAV_RESULT_ACCEPTED)
             self._publish_one(name)
+        elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
+            self._ack(msg, self._set_mode(int(msg.param1), int(msg.param2)))
+        elif msg.command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(msg, MAV_RESULT_ACCEPTED)
+            self._send(self.link.mav.autopilot_version_encode(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8,
+                                                              [0] * 8, [0] * 8, 0, 0, 0))  # fmt: skip
         else:
             self._ack(msg, MAV_RESULT_UNSUPPORTED)
+
+    def _set_mode(self, base_mode: int, custom_mode: int) -> int:
+        """ArduPilot's GCS_MAVLINK::_set_mode_common: a custom (Rover) mode number, or FAILED."""
+        if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return MAV_RESULT_UNSUPPORTED
+        if custom_mode not in ROVER_MODES:
+            return MAV_RESULT_FAILED
+        self.mode = custom_mode
+        self.counts[f"mode_{ROVER_MODES[custom_mode]}"] += 1
+        return MAV_RESULT_ACCEPTED
+
+    def _set_mode_message(self, msg, t_us: int = 0) -> None:
+        # ArduPilot answers SET_MODE with a COMMAND_ACK whose command is the message id (11)
+        self._ack(msg, self._set_mode(int(msg.base_mode), int(msg.custom_mode)), mavlink.MAVLINK_MSG_ID_SET_MODE)
+
+    def _data_stream(self, msg, t_us: int = 0) -> None:
+        """REQUEST_DATA_STREAM: ``req_message_rate`` [Hz] for the group (every group for MAV_DATA_STREAM_ALL);
+        ``start_stop`` 0 stops it. ArduPilot sends no acknowledgement."""
+        if msg.start_stop not in (0, 1):
+            return
+        rate = float(msg.req_message_rate) if msg.start_stop == 1 else 0.0
+        if msg.req_stream_id == mavlink.MAV_DATA_STREAM_ALL:
+            names = [n for group in DATA_STREAMS.values() for n in group]
+        else:
+            names = list(DATA_STREAMS.get(msg.req_stream_id, ()))
+        for name in names:
+            self.set_rate(name, rate)
+
+    # ------------------------------------------------------------------------------------------------
+    # parameters
+
+    def _param_type(self, name: str) -> int:
+        value = self.params[name]
+        floating = name in FLOAT_PARAMETERS or not float(value).is_integer()
+        return mavlink.MAV_PARAM_TYPE_REAL32 if floating else mavlink.MAV_PARAM_TYPE_INT32
+
+    def _param_value(self, name: str) -> None:
+        names = list(self.params)
+        self._send(self.link.mav.param_value_encode(name.encode(), float(self.params[name]), self._param_type(name),
+                                                    len(names), names.index(name)))  # fmt: skip
+
+    def _param_list(self, msg, t_us: int = 0) -> None:
+        for name in self.params:
+            self._param_value(name)
+
+    def _param_read(self, msg, t_us: int = 0) -> None:
+        names = list(self.params)
+        if msg.param_index >= 0:
+            name = names[msg.param_index] if msg.param_index < len(names) else None
+        else:
+            name = msg.param_id if msg.param_id in self.params else None
+        if name is None:
+            self.counts["param_unknown"] += 1  # ArduPilot answers nothing
+            return
+        self._param_value(name)
+
+    def _param_set(self, msg, t_us: int = 0) -> None:
+        name, value = msg.param_id, float(msg.param_value)
+        if name not in self.params or not math.isfinite(value):
+            self.counts["param_set_refused"] += 1  # unknown, or NaN/inf: ArduPilot ignores it
+            return
+        if self._param_type(name) != mavlink.MAV_PARAM_TYPE_REAL32:
+            value = float(round(value))  # an integer parameter stores, and reports, the rounded value
+        self.params[name] = value
+        self._param_value(name)
 
     def set_rate(self, name: str, rate_hz: float) -> None:
         """Stream ``name`` at ``rate_hz`` [Hz] (0: off) from the next publish on."""
@@ -225,7 +347,7 @@ class SimVehicle:
             base_mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
             status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
             kind = (mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
-            self._send(self.link.mav.heartbeat_encode(*kind, base_mode, 0, status))
+            self._send(self.link.mav.heartbeat_encode(*kind, base_mode, self.mode, status))
             self._next_heartbeat = now + 1_000_000
         dt = 0 if self._last_publish_us is None else now - self._last_publish_us
         self._battery(dt)
@@ -279,6 +401,8 @@ class SimVehicle:
                                          remaining, 0, 0, 0, 0, 0, 0)  # fmt: skip
         if name == "SYSTEM_TIME":
             return mav.system_time_encode(self.clock.epoch_us(), t_ms)
+        if name == "GPS_RAW_INT":  # no GPS: fix type NO_GPS, unknown accuracies (UINT16_MAX), satellites 255
+            return mav.gps_raw_int_encode(t_us, mavlink.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 65535, 65535, 65535, 65535, 255)
         raise ValueError(f"SimVehicle.encode: no stream {name!r}; streams are {STREAMS}")
 
     def _publish_one(self, name: str) -> None:

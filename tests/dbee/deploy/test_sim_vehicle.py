@@ -103,3 +103,101 @@ def test_battery_telemetry_follows_the_power_model(pair):
     assert power == pytest.approx(vehicle.state.power_w, rel=2e-3)  # V * I = the model's electrical power
     assert 10.0 < battery.voltages[0] * 1e-3 < 11.1 and status.voltage_battery == battery.voltages[0]
     assert vehicle.state.power_w > 20.0  # both rotors at 1500 µs
+
+
+# --- standard ground-station protocol (issue 39 §2): parameters, data streams, broadcast targets, modes -----------
+
+
+def _replies(gcs: Link, vehicle: SimVehicle, msg, kind: str) -> list:
+    return [m for m in _exchange(gcs, vehicle, msg) if m.get_type() == kind]
+
+
+def test_parameter_protocol(pair):
+    """PARAM_REQUEST_LIST / READ / SET as ArduPilot answers them; before issue 39 nothing answered, and
+    dronekit's connect() waited for ever for the first PARAM_VALUE."""
+    gcs, vehicle, clock = pair
+    listed = _replies(gcs, vehicle, gcs.mav.param_request_list_encode(1, 1), "PARAM_VALUE")
+    names = list(vehicle.params)
+    assert [m.param_index for m in listed] == list(range(len(names))) and {m.param_count for m in listed} == {
+        len(names)
+    }
+    values = {m.param_id: m.param_value for m in listed}
+    assert values["SERVO1_FUNCTION"] == 51 and values["SYSID_MYGCS"] == 255 and values["SYSID_THISMAV"] == 1
+    assert values["RC_OVERRIDE_TIME"] == pytest.approx(0.2) and len(names) > 60
+    types = {m.param_id: m.param_type for m in listed}
+    assert types["RC_OVERRIDE_TIME"] == mavlink.MAV_PARAM_TYPE_REAL32 == types["WENC_RADIUS"]
+    assert types["SERVO1_FUNCTION"] == mavlink.MAV_PARAM_TYPE_INT32
+    (by_name,) = _replies(gcs, vehicle, gcs.mav.param_request_read_encode(1, 1, b"SYSID_MYGCS", -1), "PARAM_VALUE")
+    (by_index,) = _replies(gcs, vehicle, gcs.mav.param_request_read_encode(1, 1, b"", 3), "PARAM_VALUE")
+    assert (by_name.param_index, by_index.param_id) == (names.index("SYSID_MYGCS"), names[3])
+    assert _replies(gcs, vehicle, gcs.mav.param_request_read_encode(1, 1, b"NO_SUCH_PARAM", -1), "PARAM_VALUE") == []
+    # PARAM_SET answers with the value set (an integer parameter rounds), and the vehicle acts on it.
+    real = mavlink.MAV_PARAM_TYPE_REAL32
+    (timeout,) = _replies(gcs, vehicle, gcs.mav.param_set_encode(1, 1, b"RC_OVERRIDE_TIME", 1.0, real), "PARAM_VALUE")
+    assert timeout.param_id == "RC_OVERRIDE_TIME" and timeout.param_value == 1.0 and timeout.param_count == len(names)
+    (mask,) = _replies(gcs, vehicle, gcs.mav.param_set_encode(1, 1, b"SERVO_RC_FS_MSK", 62.6, real), "PARAM_VALUE")
+    assert mask.param_value == 63.0 and vehicle.params["SERVO_RC_FS_MSK"] == 63.0
+    for bad in (gcs.mav.param_set_encode(1, 1, b"RC_OVERRIDE_TIME", float("nan"), real),
+                gcs.mav.param_set_encode(1, 1, b"NO_SUCH_PARAM", 1.0, real)):  # fmt: skip
+        assert _replies(gcs, vehicle, bad, "PARAM_VALUE") == []
+    assert vehicle.params["RC_OVERRIDE_TIME"] == 1.0 and vehicle.counts["param_set_refused"] == 2
+    _exchange(gcs, vehicle, _override(gcs, [1300]))
+    clock.advance_us(500_000)  # past the default 0.2 s, within the 1 s just set
+    assert vehicle.update_outputs(clock.now_us())[0] == 1300
+
+
+def test_request_data_stream_sets_the_group_rates(pair):
+    """MAVProxy --streamrate and dronekit's connect(rate=4) use REQUEST_DATA_STREAM; before, ATTITUDE stayed at
+    its 4 Hz default."""
+    gcs, vehicle, clock = pair
+    _exchange(gcs, vehicle, gcs.mav.request_data_stream_encode(1, 1, mavlink.MAV_DATA_STREAM_EXTRA1, 20, 1))
+    assert vehicle.rates["ATTITUDE"] == 20.0 == vehicle.rates["WHEEL_DISTANCE"] and vehicle.rates["SYS_STATUS"] == 1.0
+    got = []
+    for _ in range(50):  # one second at the 50 Hz step
+        clock.advance_us(20_000)
+        vehicle.publish()
+        gcs.wait(0.05)
+        got += [m.get_type() for _, m in gcs.receive()]
+    assert got.count("ATTITUDE") == 20 and got.count("BATTERY_STATUS") == 1
+    _exchange(gcs, vehicle, gcs.mav.request_data_stream_encode(0, 0, mavlink.MAV_DATA_STREAM_ALL, 10, 1))
+    assert {vehicle.rates[n] for n in vehicle.rates if n != "SYSTEM_TIME"} == {10.0}
+    _exchange(gcs, vehicle, gcs.mav.request_data_stream_encode(1, 1, mavlink.MAV_DATA_STREAM_POSITION, 10, 0))
+    assert vehicle.rates["LOCAL_POSITION_NED"] == 0.0 and vehicle.rates["ATTITUDE"] == 10.0
+    (interval,) = _replies(gcs, vehicle, gcs.mav.command_long_encode(1, 1, 510, 0, 30, 0, 0, 0, 0, 0, 0),
+                           "MESSAGE_INTERVAL")  # fmt: skip
+    assert interval.message_id == 30 and interval.interval_us == 100_000
+
+
+def test_messages_addressed_as_ardupilot_routes_them(pair):
+    """target_system 0 is a broadcast, taken as ArduPilot's router takes it: dronekit sends RC overrides so.
+    Before issue 39 such an override was dropped; one addressed to another system or component still is."""
+    gcs, vehicle, clock = pair
+    fields = [1600] + [UINT16_MAX] * 17
+    _exchange(gcs, vehicle, gcs.mav.rc_channels_override_encode(0, 0, *fields))
+    assert vehicle.update_outputs(clock.now_us())[0] == 1600
+    _exchange(gcs, vehicle, gcs.mav.rc_channels_override_encode(7, 1, *([1100] + fields[1:])))
+    _exchange(gcs, vehicle, gcs.mav.rc_channels_override_encode(1, 5, *([1100] + fields[1:])))
+    assert (
+        vehicle.update_outputs(clock.now_us())[0] == 1600 and vehicle.counts["rc_channels_override_wrong_target"] == 2
+    )
+    assert _replies(gcs, vehicle, gcs.mav.command_long_encode(1, 5, 400, 0, 1, 0, 0, 0, 0, 0, 0), "COMMAND_ACK") == []
+    assert not vehicle.armed
+    (ack,) = _replies(gcs, vehicle, gcs.mav.command_int_encode(0, 0, 0, 400, 0, 0, 1, 0, 0, 0, 0, 0, 0), "COMMAND_ACK")
+    assert ack.result == 0 and vehicle.armed  # COMMAND_INT too
+
+
+def test_flight_modes(pair):
+    """MAV_CMD_DO_SET_MODE (pymavlink's and dronekit's set_mode) and SET_MODE: Rover's mode numbers, reported in
+    the heartbeat; before issue 39 DO_SET_MODE was acknowledged UNSUPPORTED."""
+    gcs, vehicle, clock = pair
+    custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    (ack,) = _replies(gcs, vehicle, gcs.mav.command_long_encode(1, 1, 176, 0, custom, 4, 0, 0, 0, 0, 0), "COMMAND_ACK")
+    assert (ack.command, ack.result) == (176, 0) and vehicle.mode == 4
+    clock.advance_us(1_000_000)
+    (heartbeat,) = _replies(gcs, vehicle, gcs.mav.command_long_encode(1, 1, 176, 0, custom, 99, 0, 0, 0, 0, 0),
+                            "HEARTBEAT")  # fmt: skip
+    assert heartbeat.custom_mode == 4  # mode 99 refused (MAV_RESULT_FAILED), HOLD kept
+    (ack,) = _replies(gcs, vehicle, gcs.mav.set_mode_encode(1, custom, 15), "COMMAND_ACK")
+    assert (ack.command, ack.result) == (mavlink.MAVLINK_MSG_ID_SET_MODE, 0) and vehicle.mode == 15  # GUIDED
+    (ack,) = _replies(gcs, vehicle, gcs.mav.command_long_encode(1, 1, 176, 0, custom, 99, 0, 0, 0, 0, 0), "COMMAND_ACK")
+    assert ack.result == mavlink.MAV_RESULT_FAILED

@@ -9,8 +9,9 @@ schedule: telemetry -> observation (the task's kernels on the known terrain map)
 RC_CHANNELS_OVERRIDE on outputs set to RC passthrough (docs/deploy.md lists the ArduPilot parameters).
 Neutral commands (propellers 1000 µs, wheels stopped, tilts 0) until the autopilot reports armed and on
 every failsafe. ``--dry-run`` sends nothing at all. Logs: LOG_DIR/runtime.tlog, runtime.csv and
-summary.json; the loop jitter (p50, p99, max) is printed at the end. ``--time-scale`` < 1 runs the schedule
-slower than real time, against a simulated vehicle running at the same scale.
+summary.json; the loop jitter (p50, p99, max) is printed at the end. Ctrl-C and SIGTERM end the run alike:
+neutral commands, the logs closed and summary.json written (exit 0; 130 if no autopilot was found yet).
+``--time-scale`` < 1 runs the schedule slower than real time, against a simulated vehicle at the same scale.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pathlib import Path
 
 from dbee.atomic import write_text_atomic
 from dbee.deploy.contract import PolicyContract, to_jsonable
-from dbee.deploy.link import MonotonicClock
+from dbee.deploy.link import MonotonicClock, sigterm_as_interrupt
 from dbee.deploy.policy import load_controller
 from dbee.deploy.runtime import Runtime, RuntimeConfig
 from dbee.deploy.terrain_map import TERRAIN_NAMES, TerrainSpec
@@ -89,14 +90,22 @@ def main(args: Args) -> int:
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    if not runtime.wait_for_autopilot(args.wait, progress=not args.quiet):
-        runtime.close()
-        print(f"error: no autopilot heartbeat on {args.connect} within {args.wait:.0f} s", file=sys.stderr)
-        return 4
-    note = " (dry run: sending nothing)" if args.dry_run else ""
-    print(f"autopilot {runtime.store.target_system}/{runtime.store.target_component} on {args.connect}; "
-          f"{controller.name} at {contract.control_rate_hz:.0f} Hz{note}")  # fmt: skip
-    summary = runtime.run(args.duration, progress=not args.quiet)
+    with sigterm_as_interrupt():  # SIGTERM ends the run as Ctrl-C does: neutral, logs closed, summary written
+        try:
+            found = runtime.wait_for_autopilot(args.wait, progress=not args.quiet)
+        except KeyboardInterrupt:
+            found = None
+        if not found:
+            runtime.close()
+            if found is None:
+                print("interrupted while waiting for the autopilot; nothing was run", file=sys.stderr)
+                return 130
+            print(f"error: no autopilot heartbeat on {args.connect} within {args.wait:.0f} s", file=sys.stderr)
+            return 4
+        note = " (dry run: sending nothing)" if args.dry_run else ""
+        print(f"autopilot {runtime.store.target_system}/{runtime.store.target_component} on {args.connect}; "
+              f"{controller.name} at {contract.control_rate_hz:.0f} Hz{note}", flush=True)  # fmt: skip
+        summary = runtime.run(args.duration, progress=not args.quiet)
     t = summary.timing
     if "jitter_ms_p50" in t:
         print(f"{t['cycles']} cycles | period jitter p50 {t['jitter_ms_p50']:.3f} ms, "

@@ -5,6 +5,10 @@ only, never sent) DEBUG_FLOAT_ARRAY ``name="dbee_obs"`` with the observation (58
 layout exactly; the paper23 layout pads with NaN) and ``name="dbee_cyc"`` with the cycle record:
 ``[cycle, t_s, period_ms, latency_ms, telemetry_age_ms, failsafe_code, armed, sent, action(6),
 command(6), rc_pwm(6)]``. The CSV carries the same fields by name, plus the failsafe reason as text.
+
+The records come from their own MAVLink source, system 255 component MAV_COMP_ID_LOG (155), with their own
+sequence number counting up: a tool that checks the log's packet sequence per source (pymavlink's mavloss,
+MAVExplorer) sees the runtime's sent packets (255/191) and these as two gapless streams.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dbee.deploy.ardupilot import GCS_SYSID
 from dbee.deploy.channels import COMMAND_NAMES
 from dbee.deploy.link import TlogWriter, mavlink
 from dbee.observation import ObservationLayout
@@ -67,7 +72,8 @@ class CycleLog:
             + [f"command_{n}" for n in COMMAND_NAMES]
             + [f"pwm_{n}" for n in COMMAND_NAMES]
         )
-        self._mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=191)
+        # not the runtime link's 255/191: sharing its source, records with their own numbers read as lost packets
+        self._mav = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=mavlink.MAV_COMP_ID_LOG)
 
     def write(self, r: CycleRecord) -> None:
         self._csv.writerow(
@@ -90,6 +96,7 @@ class CycleLog:
             for name, array_id, data in (("dbee_obs", OBS_ARRAY_ID, obs), ("dbee_cyc", CYCLE_ARRAY_ID, cyc)):
                 msg = mavlink.MAVLink_debug_float_array_message(stamp, name.encode(), array_id, data.tolist())
                 self.tlog.write(msg.pack(self._mav))
+                self._mav.seq = (self._mav.seq + 1) % 256  # pack() stamps the sequence; only send() advances it
 
     def close(self) -> Path:
         if self._file is not None:

@@ -13,13 +13,40 @@ Clocks count integer microseconds so that deadlines compare exactly:
 from __future__ import annotations
 
 import os
+import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: WHEEL_DISTANCE (id 9000) needs MAVLink 2
 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402, F401 - re-exported for both ends
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Inside the block SIGTERM (``kill``, systemd, ``docker stop``) is handled as Ctrl-C: KeyboardInterrupt, so
+    the vehicle and the runtime close their logs, rename them from ``.part`` and write their summary as on
+    SIGINT. Signals after the first are ignored, so that a second one cannot cut that closing short. Off the
+    main thread (where Python cannot install handlers) the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+
+    def interrupt(signum, frame) -> None:
+        if not received:
+            received.append(signum)
+            raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class MonotonicClock:

@@ -16,7 +16,7 @@ import math
 import sys
 from pathlib import Path
 
-from dbee.deploy.link import MonotonicClock
+from dbee.deploy.link import MonotonicClock, sigterm_as_interrupt
 from dbee.deploy.sim_vehicle import STREAMS, SimVehicle, VehicleConfig
 from dbee.deploy.terrain_map import TERRAIN_NAMES, TerrainSpec
 
@@ -47,12 +47,16 @@ def main(argv: list[str] | None = None) -> int:
         cfg.rates_hz.update({name: a.stream_rate for name in STREAMS})
     vehicle = SimVehicle(cfg, backend, clock)
     print(f"simulated vehicle ({a.backend}) -> {a.connect}, time scale {a.time_scale}", flush=True)
-    try:
-        vehicle.serve(a.duration)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        vehicle.close()
+    with sigterm_as_interrupt():  # a stop by SIGTERM closes the .tlog like Ctrl-C does
+        try:
+            vehicle.serve(a.duration)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            vehicle.close()
+    received = {k[3:]: v for k, v in sorted(vehicle.counts.items()) if k.startswith("rx_")}
+    tlog = f", {vehicle.tlog.count} packets in {vehicle.tlog.path}" if vehicle.tlog is not None else ""
+    print(f"vehicle stopped at {vehicle.boot_ms() * 1e-3:.1f} s{tlog}; received {received}", flush=True)
     return 0
 
 

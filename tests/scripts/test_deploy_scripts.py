@@ -4,8 +4,10 @@ real time against a simulated vehicle on a test stand (dry run: nothing sent), h
 from __future__ import annotations
 
 import json
+import re
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -111,3 +113,88 @@ def test_hil_demo_writes_summary_and_figure(policy, tmp_path):
         assert {"energy_j", "power_w_mean", "success", "pitch_deg_mean", "pitch_deg_std", "pwm_mean"} <= set(m)
     assert (tmp_path / "comparison.png").stat().st_size > 10_000
     assert hil_demo.main(hil_demo.parse(["--out", str(tmp_path), "--controllers", "policy"])) == 2
+
+
+def _served_vehicle(port: int):
+    vehicle = SimVehicle(VehicleConfig(connect=f"udpout:127.0.0.1:{port}"), StaticBackend(), MonotonicClock())
+    stop = threading.Event()
+    thread = threading.Thread(target=vehicle.serve, kwargs={"stop": stop.is_set}, daemon=True)
+    thread.start()
+    return vehicle, stop, thread
+
+
+def test_runtime_tlog_has_no_sequence_gaps(tmp_path, capsys):
+    """pymavlink's mavloss on runtime.tlog, as a user runs it: the per-cycle DEBUG_FLOAT_ARRAY records have their
+    own source (255/155) and sequence. Before issue 39 they carried seq 0 under the runtime's own 255/191 and
+    mavloss reported 99.4 % loss."""
+    import subprocess
+
+    from pymavlink import mavutil
+
+    port = free_udp_port()
+    vehicle, stop, thread = _served_vehicle(port)
+    try:
+        args = deploy.parse(["--policy", "decouple1", "--connect", f"udpin:127.0.0.1:{port}", "--duration", "2",
+                             "--log-dir", str(tmp_path), "--quiet", "--wait", "10"])  # fmt: skip
+        assert deploy.main(args) == 0
+    finally:
+        stop.set()
+        thread.join(5)
+        vehicle.close()
+    capsys.readouterr()
+    tlog = tmp_path / "runtime.tlog"
+    sources = set()
+    log = mavutil.mavlink_connection(str(tlog))
+    while (msg := log.recv_msg()) is not None:
+        sources.add((msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type() == "DEBUG_FLOAT_ARRAY"))
+    assert {(255, 191, False), (255, 155, True), (1, 1, False)} <= sources and (255, 191, True) not in sources
+    tool = Path(sys.executable).with_name("mavloss.py")
+    report = subprocess.run([sys.executable, str(tool), str(tlog)], capture_output=True, text=True, timeout=60).stdout
+    total = re.search(r"Total: (\d+) packets, (\d+) lost", report)
+    assert total and int(total[1]) > 500 and int(total[2]) == 0, report
+
+
+def _start(command: list[str], marker: str, timeout_s: float = 120.0):
+    """A subprocess, returned once it has printed a line containing ``marker`` (it is then serving)."""
+    import subprocess
+
+    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines, deadline = [], time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        lines.append(line)
+        if marker in line:
+            return process, lines
+        if not line and process.poll() is not None:
+            break
+    process.kill()
+    pytest.fail(f"{command[1:3]} did not print {marker!r} within {timeout_s} s: {''.join(lines)[-2000:]}")
+
+
+def test_sigterm_closes_logs_and_writes_the_summary(tmp_path):
+    """scripts/deploy.py and the vehicle CLI stopped by SIGTERM (kill, systemd, docker stop) as by Ctrl-C: the
+    logs renamed from .part, summary.json written, exit 0. Before issue 39 both died at once and left only
+    runtime.tlog.part, runtime.csv.part and vehicle.tlog.part."""
+    import signal
+
+    port = free_udp_port()
+    vehicle, _ = _start([sys.executable, "-m", "dbee.deploy.vehicle_cli", "--backend", "static", "--connect",
+                         f"udpout:127.0.0.1:{port}", "--tlog", str(tmp_path / "vehicle.tlog")],
+                        "simulated vehicle")  # fmt: skip
+    try:
+        runtime, _ = _start([sys.executable, "scripts/deploy.py", "--policy", "decouple1", "--connect",
+                             f"udpin:127.0.0.1:{port}", "--log-dir", str(tmp_path), "--quiet", "--wait", "60"],
+                            "autopilot 1/1")  # fmt: skip
+        time.sleep(1.0)  # a few dozen cycles
+        for process in (runtime, vehicle):
+            process.send_signal(signal.SIGTERM)
+        outputs = [p.communicate(timeout=60)[0] for p in (runtime, vehicle)]
+    finally:
+        vehicle.kill()
+    assert [p.returncode for p in (runtime, vehicle)] == [0, 0], outputs
+    assert "interrupted: sending neutral commands" in outputs[0] and "vehicle stopped at" in outputs[1]
+    assert not list(tmp_path.glob("*.part"))
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["timing"]["cycles"] > 10 and summary["files"]["tlog"].endswith("runtime.tlog")
+    for name in ("runtime.tlog", "runtime.csv", "vehicle.tlog"):
+        assert (tmp_path / name).stat().st_size > 1000, name

@@ -81,7 +81,7 @@ def run_case(worlds: int, args: Args) -> list[dict]:
     rows = []
     device = wp.get_device(args.device)
     held = gpu_memory_mib(device)
-    task = StairTask(StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain, asset=args.asset, asset=args.asset))
+    task = StairTask(StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain, asset=args.asset))
     task_mem = None if held is None else gpu_memory_mib(device) - held
     generator = torch.Generator(device=task.obs_t.device).manual_seed(0)
     actions = torch.rand(worlds, 6, generator=generator, device=task.obs_t.device) * 2 - 1
@@ -96,8 +96,8 @@ def run_case(worlds: int, args: Args) -> list[dict]:
     del task
     gc.collect()
     if args.task_eager:
-        eager = StairTask(StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain, asset=args.asset,
-                                          use_cuda_graph=False, use_cpu_graph=False))  # fmt: skip
+        eager = StairTask(StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain,
+                                          asset=args.asset, use_cuda_graph=False, use_cpu_graph=False))  # fmt: skip
         seconds, steps, warmup = _time(functools.partial(eager.step, actions), args.control_steps, device,
                                        args.time_budget)  # fmt: skip
         rows.append(dict(case="task (eager)", worlds=worlds, s_per_control_step=seconds,

@@ -10,18 +10,28 @@ import pytest
 
 from dbee.asset import load_robot_params, open_stage
 from dbee.calibration import (
+    DATA_ENV,
     GRAM_FORCE,
+    REFERENCE_TABLES,
     SAG_LIMIT,
     CalibrationError,
+    data_dir,
     fit_polynomial,
+    fit_propulsion_table,
     fit_rotor,
+    fit_wheel_power_table,
     normalise_pwm,
     raw_pwm_coefficients,
     read_bench_csv,
     select_rotor,
 )
 from dbee.description import RobotDescription
-from dbee.sim import DEFAULT_ASSET
+from dbee.sim import DEFAULT_ASSET, FIVE_INCH_ASSET
+
+# The Strawson bench data are 5-inch motors and propellers: they belong to the frozen 0.38 kg 5-inch robot
+# (assets/doublebee_5in/README.md), whose rotors select_rotor picked from them. The shipped (paper's) robot's
+# rotors come from the paper's own PWM2TE.csv (SPEC §6).
+FIVE_INCH_MASS = 0.38  # [kg] the 5-inch robot's bench_mass (dbee/description.py at 1d8f102)
 
 COLUMNS = [
     "ESC signal (µs)",
@@ -34,8 +44,8 @@ COLUMNS = [
 
 
 def asset_run() -> str:
-    """The bench run the shipped asset names as its calibration source (e.g. 'f4_11')."""
-    stage = open_stage(DEFAULT_ASSET)
+    """The bench run the 5-inch robot's asset names as its calibration source (e.g. 'f4_11')."""
+    stage = open_stage(FIVE_INCH_ASSET)
     source = stage.GetPrimAtPath("/DoubleBee/left_arm").GetAttribute("dbee:rotor:calibrationSource").Get()
     match = re.search(r"bench/strawson/(\w+)\.csv", source)
     assert match, f"calibrationSource {source!r} names no bench run"
@@ -122,7 +132,7 @@ def test_raw_pwm_coefficients_agree_with_normalised_form(bench_dir):
 
 
 def test_select_rotor_meets_its_rules(bench_dir):
-    mass = RobotDescription().total_mass
+    mass = FIVE_INCH_MASS
     choice = select_rotor(bench_dir, mass)
     cal = choice.calibration
     weight = mass * 9.81
@@ -145,13 +155,18 @@ def test_select_rotor_meets_its_rules(bench_dir):
             continue
         hover = other.hover_pwm(weight / 2.0)
         assert 2.0 * other.power(hover) >= choice.hover_power_total - 1e-9, f"{path.stem} hovers on less power"
-    # ... and it is the run the shipped asset was built from.
+    # ... and it is the run the 5-inch robot's asset was built from.
     assert cal.run == asset_run()
 
 
-def test_asset_thrust_and_power_come_from_the_data(bench_dir):
-    # The shipped asset's polynomials are a fresh fit of the run it names: the asset came from the data.
-    robot = load_robot_params(open_stage(DEFAULT_ASSET))
+def test_the_five_inch_mass_is_that_asset_s_mass():
+    # FIVE_INCH_MASS above is the robot the frozen asset describes, not a number picked to make a run qualify.
+    assert load_robot_params(open_stage(FIVE_INCH_ASSET)).total_mass == pytest.approx(FIVE_INCH_MASS, rel=1e-6)
+
+
+def test_five_inch_asset_thrust_and_power_come_from_the_bench(bench_dir):
+    # The 5-inch asset's polynomials are a fresh fit of the bench run it names: that asset came from the data.
+    robot = load_robot_params(open_stage(FIVE_INCH_ASSET))
     cal = fit_rotor(read_bench_csv(bench_dir / f"{asset_run()}.csv"))
     for side in range(2):
         # USD stores the doubles as shortest round-trip text (~1 ulp), but the least-squares fit itself differs
@@ -159,6 +174,54 @@ def test_asset_thrust_and_power_come_from_the_data(bench_dir):
         np.testing.assert_allclose(robot.thrust_polynomial[side], cal.thrust.coefficients, rtol=1e-10)
         np.testing.assert_allclose(robot.power_polynomial[side], cal.power.coefficients, rtol=1e-10)
         assert robot.valid_pwm_range[side] == cal.thrust.pwm_range
+
+
+@pytest.fixture(scope="module")
+def reference_tables():
+    """The paper's own tables (SPEC §6), below dbee.calibration.data_dir(); skips when absent."""
+    path = data_dir() / REFERENCE_TABLES
+    if not (path / "PWM2TE.csv").is_file() or not (path / "RPM2POWER.csv").is_file():
+        pytest.skip(f"the paper's tables PWM2TE.csv and RPM2POWER.csv not found at {path}; set {DATA_ENV}")
+    return path
+
+
+def test_shipped_asset_thrust_and_power_come_from_the_paper_s_table(reference_tables):
+    # The shipped (paper's) robot's rotor polynomials are a fresh fit of PWM2TE.csv at the description's reference
+    # voltage, and the asset names that table as their source.
+    stage = open_stage(DEFAULT_ASSET)
+    robot = load_robot_params(stage)
+    voltage = RobotDescription().propulsion.reference_voltage.value
+    cal = fit_propulsion_table(reference_tables / "PWM2TE.csv", voltage)
+    for side, arm in enumerate(("left_arm", "right_arm")):
+        source = stage.GetPrimAtPath(f"/DoubleBee/{arm}").GetAttribute("dbee:rotor:calibrationSource").Get()
+        assert source.startswith("reference/doublebee/PWM2TE.csv"), source
+        # rtol 1e-10: the least-squares fit differs between LAPACK builds (see the 5-inch test above).
+        np.testing.assert_allclose(robot.thrust_polynomial[side], cal.thrust.coefficients, rtol=1e-10)
+        np.testing.assert_allclose(robot.power_polynomial[side], cal.power.coefficients, rtol=1e-10)
+        assert robot.valid_pwm_range[side] == cal.thrust.pwm_range == (1000.0, 2000.0)
+    assert robot.reference_voltage == pytest.approx((voltage, voltage))
+    # The table's own points, through the asset: 11 points, the fit within 0.01 N and 4 W of every one.
+    table = np.loadtxt(reference_tables / "PWM2TE.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose([robot.thrust(p) for p in table[:, 0]], table[:, 1], atol=0.01)
+    np.testing.assert_allclose(cal.power(table[:, 0]), table[:, 2], atol=4.0)
+    # What that makes of the 3.2182 kg robot (build_asset.py prints it): hover at 1578.5 us on 717 W for both
+    # rotors, thrust/weight 2.10 at 2000 us, from the weight and the fit alone.
+    hover = cal.hover_pwm(robot.total_mass * 9.81 / 2.0)
+    assert robot.hover_pwm() == pytest.approx(hover, abs=0.25)
+    assert hover == pytest.approx(1578.5, abs=0.5) and 2.0 * cal.power(hover) == pytest.approx(717.0, abs=2.0)
+    assert 2.0 * cal.thrust(2000.0) / (robot.total_mass * 9.81) == pytest.approx(2.10, abs=0.005)
+
+
+def test_shipped_asset_wheel_power_comes_from_the_paper_s_table(reference_tables):
+    # P_rpm is the quadratic fit of RPM2POWER.csv, held beyond the table's top speed (300 1/min).
+    robot = load_robot_params(open_stage(DEFAULT_ASSET))
+    model, error, top_rpm = fit_wheel_power_table(reference_tables / "RPM2POWER.csv")
+    assert top_rpm == 300.0 and error < 0.1  # the table is a straight line from 72 W to 8.7 W, to its ~ rounding
+    for side in range(2):
+        np.testing.assert_allclose(robot.wheel_power_polynomial[side], model.coefficients, rtol=1e-10)
+        assert robot.wheel_power_speed_limit[side] == top_rpm
+    assert np.polyval(robot.wheel_power_polynomial[0], 0.0) == pytest.approx(72.0, abs=0.1)  # stall
+    assert np.polyval(robot.wheel_power_polynomial[0], 300.0) == pytest.approx(8.7, abs=0.1)
 
 
 # ------------------------------------------------------------------------------------------------------

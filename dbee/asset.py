@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade
 
 from dbee.atomic import write_text_atomic
 from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE, RotorCalibration, WheelPowerModel
@@ -409,9 +409,17 @@ def open_stage(path: str | Path) -> Usd.Stage:
     path = Path(path)
     if not path.is_file():
         raise AssetError(f"{path}: asset file not found")
-    stage = Usd.Stage.Open(str(path))
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Tf.ErrorException as exc:  # a truncated, random or syntax-error layer: pxr's multi-line parser message
+        # Each pxr line reads "Error in '<function>' at line N in file F : '<message>'": keep the first message.
+        messages = [line.split(" : ", 1)[1].strip(" '") for line in str(exc).splitlines() if " : " in line]
+        reason = " ".join((messages[0] if messages else str(exc)).split())[:200]
+        raise AssetError(f"{path}: not a readable USD layer ({reason}); rebuild it or restore it") from None
     if stage is None:
         raise AssetError(f"{path}: not a readable USD layer")
+    if not stage.GetPrimAtPath(ROOT):
+        raise AssetError(f"{path}: no {ROOT} prim; not a DoubleBee asset (scripts/build_asset.py writes one)")
     # An override moved away from its base still opens, over nothing: say so before a missing prim does.
     for layer in stage.GetLayerStack(includeSessionLayers=False):
         for sub in layer.subLayerPaths:
@@ -662,6 +670,13 @@ def write_override(base_path: str | Path, edits: dict[str, str], out_path: str |
     composed result is validated before the layer is saved, so a bad edit never reaches disk.
     """
     base_path, out_path = Path(base_path).resolve(), Path(out_path).resolve()
+    if out_path == base_path:
+        raise AssetError(f"--out {out_path} is the base asset itself: an override must sublayer the base, not replace "
+                         "it; write it to another file (e.g. my_robot.usda)")  # fmt: skip
+    if out_path.is_dir():
+        raise AssetError(f"--out {out_path} is a folder; give the override's file name, e.g. {out_path}/my_robot.usda")
+    if not out_path.parent.is_dir():
+        raise AssetError(f"--out {out_path}: folder {out_path.parent} does not exist; create it first")
     base = open_stage(base_path)
     layer = Sdf.Layer.CreateAnonymous(".usda")
     layer.subLayerPaths.append(str(base_path))

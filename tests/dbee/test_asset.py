@@ -7,7 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
-from pxr import Sdf, Usd
+from pxr import Sdf, Usd, UsdPhysics
 
 from dbee.asset import (
     ATTRIBUTES,
@@ -53,14 +53,61 @@ def test_load_robot_params_of_shipped_asset():
     limit = math.radians(d.arm.tilt_limit.value)
     for lo, hi in p.tilt_limits:  # the USD limits are degrees; RobotParams holds radians
         assert lo == pytest.approx(-limit, rel=1e-6) and hi == pytest.approx(limit, rel=1e-6)
-    assert p.wheel_radius == pytest.approx((0.03, 0.03), rel=1e-12)
+    assert p.wheel_radius == pytest.approx((0.058, 0.058), rel=1e-12)  # SPEC §6: the reference's tape measurement
+    assert p.wheel_torque_limit == (0.51, 0.51)  # SPEC §6
     assert p.servo_speed_limit == (d.arm.servo_speed_limit.value,) * 2
     assert p.rotor_delay == (d.arm.rotor_delay.value,) * 2
     assert p.wheel_kp == (d.wheel.kp.value,) * 2
     assert p.rotor_position == (tuple(d.arm.rotor_position.value),) * 2
-    # Hover needs 0.38 kg * 9.81 / 2 = 1.86 N per rotor, which f4_11 gives at ~1593 us.
+    # Hover needs 3.2182 kg * 9.81 / 2 = 15.8 N per rotor, which PWM2TE.csv gives between 1500 and 1600 us.
     assert 2.0 * p.thrust(p.hover_pwm()) == pytest.approx(p.total_mass * 9.81, rel=2e-3)
-    assert 1500.0 < p.hover_pwm() < 1700.0
+    assert 1550.0 < p.hover_pwm() < 1600.0
+    # The wheel power is held at the table's last point, 300 1/min (no extrapolation).
+    assert p.wheel_power_speed_limit == (300.0, 300.0)
+
+
+def _composed_com(stage) -> np.ndarray:
+    """The whole robot's centre of mass [m] in the base frame (origin on the axle), arms at 0 tilt."""
+    total, moment = 0.0, np.zeros(3)
+    for body in BODIES:
+        prim = stage.GetPrimAtPath(f"{ROOT}/{body}")
+        api = UsdPhysics.MassAPI(prim)
+        mass = float(api.GetMassAttr().Get())
+        origin = np.array(prim.GetAttribute("xformOp:translate").Get(), np.float64)
+        com = origin + np.array(api.GetCenterOfMassAttr().Get(), np.float64)
+        total, moment = total + mass, moment + mass * com
+    base_origin = np.array(stage.GetPrimAtPath(f"{ROOT}/base").GetAttribute("xformOp:translate").Get())
+    return moment / total - base_origin
+
+
+def test_the_shipped_robot_is_the_papers():
+    """SPEC §6, read from the reference implementation: 3.2182 kg weighed (1 %), CoM 0.14 m and rotors 0.44 m above
+    the axle, thrust/weight 1.16 at the hybrid_mode branch's 1650 us cap and about 2.1 at the paper's 2000 us.
+    Read from the USD itself (bodies, their placements and mass properties), not from the description."""
+    stage = open_stage(DEFAULT_ASSET)
+    p = load_robot_params(stage)
+    assert p.total_mass == pytest.approx(3.2182, rel=0.01)
+    com = _composed_com(stage)
+    assert com[2] == pytest.approx(0.14, abs=2e-3) and abs(com[0]) < 1e-6 and abs(com[1]) < 1e-6
+    arm = stage.GetPrimAtPath(f"{ROOT}/left_arm")
+    base = np.array(stage.GetPrimAtPath(f"{ROOT}/base").GetAttribute("xformOp:translate").Get())
+    hub = np.array(arm.GetAttribute("xformOp:translate").Get()) + np.array(p.rotor_position[0]) - base
+    assert hub[2] == pytest.approx(0.44, abs=1e-6)
+    weight = p.total_mass * 9.81
+    assert 2.0 * p.thrust(2000.0) / weight == pytest.approx(2.10, abs=0.01)
+    hybrid_mode = load_robot_params(open_stage(DEFAULT_ASSET.with_name("pwm_hybrid_mode.usda")))
+    assert (hybrid_mode.pwm_gain, hybrid_mode.pwm_limits) == (1.3, (1000.0, 1650.0))
+    assert 2.0 * hybrid_mode.thrust(hybrid_mode.pwm_limits[1]) / weight == pytest.approx(1.16, abs=0.01)
+    # Action +-1 is 500 rad/s of rotor speed (SPEC §2): both maps reach their cap exactly there.
+    for robot in (p, hybrid_mode):
+        assert robot.pwm_offset + robot.pwm_gain * 500.0 == pytest.approx(robot.pwm_limits[1])
+
+
+def test_the_five_inch_robot_still_loads():
+    from dbee.sim import FIVE_INCH_ASSET
+
+    p = load_robot_params(open_stage(FIVE_INCH_ASSET))
+    assert p.total_mass == pytest.approx(0.38, rel=1e-3) and p.wheel_radius == pytest.approx((0.03, 0.03))
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -86,6 +133,18 @@ def test_load_robot_params_of_shipped_asset():
             "/DoubleBee/joints/left_tilt_joint.dbee:servo:commandDelay",
         ),
         ({"left_tilt_joint.dbee:servo:speedLimit": "0"}, "/DoubleBee/joints/left_tilt_joint.dbee:servo:speedLimit"),
+        ({"base.physics:mass": "0"}, "/DoubleBee/base.physics:mass"),
+        ({"base.physics:mass": "inf"}, "/DoubleBee/base.physics:mass"),
+        # A thrust table that does not increase: flat over the whole range.
+        (
+            {"right_arm.dbee:rotor:thrustPolynomial": "[0, 0, 0, 0, 5]"},
+            "/DoubleBee/right_arm.dbee:rotor:thrustPolynomial",
+        ),
+        # A PWM cap below the offset: no command could spin the rotors.
+        ({"/DoubleBee.dbee:rotor:pwmLimits": "(900, 950)"}, "/DoubleBee.dbee:rotor:pwmLimits"),
+        ({"/DoubleBee.dbee:rotor:pwmGain": "-2"}, "/DoubleBee.dbee:rotor:pwmGain"),
+        ({"materials/rubber.physics:staticFriction": "-0.5"}, "/DoubleBee/materials/rubber.physics:staticFriction"),
+        ({"left_wheel/collision.radius": "-0.02"}, "/DoubleBee/left_wheel/collision.radius"),
     ],
 )
 def test_bad_override_is_refused_and_never_written(base_copy, tmp_path, edits, where):
@@ -179,16 +238,18 @@ def test_write_override_layer(base_copy, tmp_path, device):
     moved.mkdir()
     shutil.copytree(base_copy.parent, moved / "base")
     shutil.copytree(out_dir, moved / "edits")
-    assert load_robot_params(open_stage(moved / "edits" / "heavier.usda")).servo_kp == (0.7, 0.5)
+    kp = RobotDescription().arm.servo_kp.value
+    assert load_robot_params(open_stage(moved / "edits" / "heavier.usda")).servo_kp == (0.7, kp)
 
     # A simulator built from the override sees both changes: Newton's model (mass) and dbee's params (gain).
     sim = Simulator(SimConfig(asset=out, world_count=2, device=device))
     base_idx = sim.index.base_body.numpy()
     np.testing.assert_allclose(sim.model.body_mass.numpy()[base_idx], 0.30, rtol=1e-6)
-    assert sim.robot.servo_kp == (0.7, 0.5)
-    np.testing.assert_allclose(sim.params.servo_kp.numpy(), [0.7, 0.5], rtol=1e-6)
-    # Total mass: 0.38 kg + 0.04 kg heavier base.
-    assert sim.robot.total_mass == pytest.approx(RobotDescription().total_mass + 0.04, rel=1e-6)
+    assert sim.robot.servo_kp == (0.7, kp)
+    np.testing.assert_allclose(sim.params.servo_kp.numpy(), [0.7, kp], rtol=1e-6)
+    # Total mass: the base now 0.30 kg instead of its parts' sum.
+    base = sum(part.mass.value for part in RobotDescription().base.parts)
+    assert sim.robot.total_mass == pytest.approx(RobotDescription().total_mass - base + 0.30, rel=1e-6)
 
 
 def _authored_properties(layer):
@@ -209,7 +270,9 @@ def test_list_parameters_lists_every_dbee_attribute_with_its_unit():
     # Nothing listed without a unit, and the dbee attributes listed are exactly the specified ones.
     assert all(e.unit and e.unit != "?" for e in entries)
     dbee = {k for k in index if k[1].startswith("dbee:")}
-    assert dbee == {(p, s.name) for s in ATTRIBUTES for p in _prim_paths(s.prim)}
+    shipped_options = {("wheel_joint", "dbee:wheel:powerSpeedLimit")}  # held at RPM2POWER.csv's last point
+    expected = {(p, s.name) for s in ATTRIBUTES for p in _prim_paths(s.prim)}
+    assert dbee == expected | {(p, name) for role, name in shipped_options for p in _prim_paths(role)}
     # The UsdPhysics values are listed too, e.g. every body's mass in kg.
     for body in BODIES:
         assert index[(f"{ROOT}/{body}", "physics:mass")].unit == "kg"
@@ -222,8 +285,8 @@ EFFECT_ATTRIBUTES = {
     "dbee:wheel:torqueSpeedSlope": ("wheel_joint", "N*m*s/rad"),
     "dbee:wheel:rollingResistance": ("wheel_joint", "-"),
     "dbee:rotor:dragTorqueEnabled": ("arm", "-"),
-    "dbee:wheel:powerSpeedLimit": ("wheel_joint", "1/min"),
 }
+# dbee:wheel:powerSpeedLimit is authored in the shipped asset: the wheel power is held at RPM2POWER.csv's last point.
 
 
 def test_effect_attributes_round_trip_through_an_override(base_copy, tmp_path):
@@ -238,7 +301,7 @@ def test_effect_attributes_round_trip_through_an_override(base_copy, tmp_path):
             assert not (attr and attr.HasAuthoredValue()), f"{path}.{name} is authored in the shipped asset"
     p = load_robot_params(stage)
     assert (p.wheel_torque_speed_slope, p.wheel_rolling_resistance, p.drag_torque_enabled) == ((0, 0), (0, 0), False)
-    assert p.wheel_power_speed_limit == (0.0, 0.0)
+    assert p.wheel_power_speed_limit == (300.0, 300.0)
 
     # Written through the editing API (distinct left/right values, so a swap would show), loaded back.
     edits = {
@@ -303,3 +366,45 @@ def test_bad_effect_attribute_is_refused(base_copy, tmp_path, edits, where):
     attribute = next(iter(edits)).rsplit(".", 1)[1]
     assert where in str(info.value) and attribute in str(info.value), str(info.value)
     assert not out.exists()
+
+
+# ------------------------------------------------------------------------------------------------------
+# bad files and bad destinations: one line naming the file and the fix, the base never touched
+
+
+@pytest.mark.parametrize(
+    ("content", "says"),
+    [
+        (b"", "not a valid usda layer"),
+        (b'#usda 1.0\n(\n def Xform "A" {\n', "Expected )"),
+        (bytes(range(256)) * 8, "not a valid usda layer"),
+        (b"#usda 1.0\n", "no /DoubleBee prim"),
+    ],
+    ids=["empty", "syntax-error", "random", "not-a-robot"],
+)
+def test_an_unreadable_asset_is_one_clear_error(tmp_path, content, says):
+    path = tmp_path / "robot.usda"
+    path.write_bytes(content)
+    with pytest.raises(AssetError) as info:
+        open_stage(path)
+    message = str(info.value)
+    assert str(path) in message and says in message and "\n" not in message
+
+
+def test_a_truncated_asset_is_one_clear_error(tmp_path):
+    path = tmp_path / "robot.usda"
+    path.write_bytes(DEFAULT_ASSET.read_bytes()[:3000])
+    with pytest.raises(AssetError, match="not a readable USD layer") as info:
+        open_stage(path)
+    assert "\n" not in str(info.value)
+
+
+def test_an_override_never_replaces_its_base(base_copy, tmp_path):
+    before = base_copy.read_bytes()
+    with pytest.raises(AssetError, match="is the base asset itself"):
+        write_override(base_copy, {"base.physics:mass": "3.0"}, base_copy)
+    with pytest.raises(AssetError, match="is a folder"):
+        write_override(base_copy, {"base.physics:mass": "3.0"}, tmp_path)
+    with pytest.raises(AssetError, match="does not exist"):
+        write_override(base_copy, {"base.physics:mass": "3.0"}, tmp_path / "missing" / "robot.usda")
+    assert base_copy.read_bytes() == before

@@ -505,6 +505,11 @@ class Simulator:
         self.initial.physics.joint_qd.assign(joint_qd)
         newton.eval_fk(self.model, self.initial.physics.joint_q, self.initial.physics.joint_qd, self.initial.physics)
         self.states[0].assign(self.initial)
+        if self.config.solver == "mujoco":
+            # MuJoCo warm-starts each step from the last one's accelerations: left over from the previous run, they
+            # changed the first steps after a reset by up to 2e-6 m on the CPU (the 3.2 kg robot, 2026-12-25), so
+            # two identical runs differed. Flags 0: only the solver's buffers, the joint state is set above.
+            self.solver.reset(self.states[0].physics, flags=0)
         self.command.assign(start_command)
         self.previous_command.assign(start_command)
         return self.states[0]

@@ -133,6 +133,17 @@ def sim(request, device):
     return Simulator(SimConfig(world_count=WORLD_COUNT, device=device, **FORWARD_CONFIGS[request.param]))
 
 
+@pytest.fixture(scope="session", params=list(FORWARD_CONFIGS))
+def five_inch_sim(request, device):
+    """As :func:`sim`, on the 0.38 kg 5-inch robot (assets/doublebee_5in): its CoM lies below the axle, so it rests
+    on its wheels unpowered. Mechanism tests of wheels on the ground use it: the paper's robot is an inverted
+    pendulum (CoM 0.14 m above the axle) that topples without a controller."""
+    from dbee.sim import FIVE_INCH_ASSET
+
+    config = SimConfig(asset=FIVE_INCH_ASSET, world_count=WORLD_COUNT, device=device, **FORWARD_CONFIGS[request.param])
+    return Simulator(config)
+
+
 # MuJoCo-Warp's CUDA kernels accumulate contact terms with atomics, whose order changes from run to run: two
 # identical CUDA runs differed by up to 1.3e-7 in body poses within 10 control steps (H100, 2026-12-15); on the
 # CPU they agree to the last bit. Reproducibility checks allow this much on CUDA and nothing on the CPU.

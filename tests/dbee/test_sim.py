@@ -71,9 +71,10 @@ def test_free_fall_with_idle_motors(sim):
     np.testing.assert_allclose(log["position"][:, :, 1], -0.5 * t[:, None].repeat(sim.world_count, 1), atol=1e-5)
 
 
-def test_wheel_speed_tracking_and_rolling(sim):
+def test_wheel_speed_tracking_and_rolling(five_inch_sim):
     # Each world starts with its own heading (yaw), so reset's base_orientation is exercised too: the robot
-    # must roll along its own body x axis.
+    # must roll along its own body x axis. On the 5-inch robot, which rests on its wheels (conftest).
+    sim = five_inch_sim
     yaw = np.array([0.0, np.pi / 2, -3 * np.pi / 4, np.pi])[np.arange(sim.world_count) % 4]
     quat = np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)], axis=1)
     sim.reset(base_orientation=quat)
@@ -100,20 +101,22 @@ def test_wheel_speed_tracking_and_rolling(sim):
 
 
 def test_servo_tracks_within_its_speed_limit(sim):
-    sim.reset()
+    # In free fall from 2 m (0.6 s, no contact): the tilt is the arm's angle relative to the base, whatever the
+    # base does, and the paper's robot would topple on the ground.
+    sim.reset(base_position=(0.0, 0.0, 2.0))
     sim.set_command([0.0, 0.0, 0.0, 0.0, 0.8, 0.8])
-    states = sim.rollout([sim.command] * 12)  # every physics step of 0.24 s
+    states = sim.rollout([sim.command] * 30)  # every physics step of 0.6 s
     tilt = np.array([s.actuators.tilt.numpy() for s in states[1:]])  # (steps, world, joint)
     dt = sim.config.physics_dt
     limit = sim.robot.servo_speed_limit[0]
-    # The setpoint slews at 10.5 rad/s and the PD follows it with a small lag; the arm's rate overshoots
-    # the slew rate by at most ~3 % (measured 10.63 / 10.78 rad/s per physics step); 10 % allowed.
+    # The setpoint slews at 2 rad/s and the PD follows it with a small lag; the arm's rate overshoots
+    # the slew rate by a few % at most; 10 % allowed.
     rate = np.diff(tilt, axis=0) / dt
     assert np.abs(rate).max() <= limit * 1.10
     # The slew really binds: the arm moves near its limit at some point (so the bound above is tested).
     assert np.abs(rate).max() >= limit * 0.9
-    # Reached within 0.03 rad after slew time + command delay + 0.1 s for the PD to settle (gravity droop of
-    # the arm on kp = 0.5 N*m/rad is ~0.013 rad at 0.8 rad).
+    # Reached within 0.03 rad after slew time + command delay + 0.1 s for the PD to settle (no gravity droop in
+    # free fall).
     settle = 0.8 / limit + sim.robot.servo_delay[0] + 0.1
     after = int(np.ceil(settle / dt))
     assert np.abs(tilt[after:] - 0.8).max() < 0.03
@@ -361,14 +364,15 @@ TORQUE_SPEED_SLOPE = 3.75e-3
 @pytest.fixture(scope="module")
 def wheel_effects_sim(device, tmp_path_factory):
     """The default simulator (MuJoCo-Warp, 1 ms; its implicit contacts hold a steady rolling torque, where
-    Featherstone's explicit friction chatters by 4e-3 N*m) of the shipped asset plus both wheel effects."""
+    Featherstone's explicit friction chatters by 4e-3 N*m) of the 5-inch robot plus both wheel effects."""
     from dbee.asset import write_override
-    from dbee.sim import DEFAULT_ASSET
+    from dbee.sim import FIVE_INCH_ASSET
 
+    # The 5-inch robot: it rests on its wheels while they spin in place (conftest.five_inch_sim says why).
     values = {"rollingResistance": ROLLING_COEFFICIENT, "torqueSpeedSlope": TORQUE_SPEED_SLOPE}
     edits = {f"{s}_wheel_joint.dbee:wheel:{n}": str(v) for s in ("left", "right") for n, v in values.items()}
     override = tmp_path_factory.mktemp("wheel_effects") / "wheels.usda"
-    write_override(DEFAULT_ASSET, edits, override)
+    write_override(FIVE_INCH_ASSET, edits, override)
     return Simulator(SimConfig(asset=override, world_count=4, device=device))
 
 
@@ -480,3 +484,17 @@ def test_asset_switches_the_rotor_drag_torque_on(device, tmp_path):
     # robot clockwise: measured yaw rate -0.139 rad/s after 0.1 s, where the declared model has 0.
     assert abs(yaw_rate["off"]) < 1e-4
     assert yaw_rate["config"] < -0.1
+
+
+def test_the_papers_robot_is_an_inverted_pendulum(sim):
+    """Its CoM 0.14 m above the axle (SPEC §6): unpowered and nudged back by 2 degrees, it falls back, and the
+    fall starts as a pendulum's: theta'' = m g h sin(theta) / I_contact, so the lean at least doubles in 0.3 s
+    (e-folding time sqrt(I / (m g h)) ~ 0.1 s) and passes 30 degrees within 1 s."""
+    nudge = np.radians(-2.0)
+    quat = (0.0, np.sin(nudge / 2), 0.0, np.cos(nudge / 2))  # about body y: negative leans back
+    sim.reset(base_orientation=np.tile(quat, (sim.world_count, 1)))
+    log = run(sim, 50)
+    q = log["quaternion"]
+    pitch = 2.0 * np.arctan2(q[..., 1], q[..., 3])  # (steps, worlds), pure rotation about y
+    assert np.all(pitch[15] < 2.0 * nudge)  # after 0.3 s
+    assert np.all(pitch.min(axis=0) < np.radians(-30.0))

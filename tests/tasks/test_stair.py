@@ -139,8 +139,14 @@ def test_bad_actions_are_refused(task):
         task.step(torch.zeros(WORLDS, 5))
 
 
-def test_driving_toward_the_goal_is_rewarded(task):
-    """Physically sensible: wheels driven along the goal direction give a positive align term."""
+def test_driving_toward_the_goal_is_rewarded(device, tmp_path):
+    """Physically sensible: wheels driven along the goal direction give a positive align term. Open-loop wheels
+    on the 5-inch robot, which rests on them: the paper's robot would topple without a balancing controller."""
+    from dbee.sim import FIVE_INCH_ASSET
+
+    cfg = StairTaskConfig(world_count=WORLDS, device=device, terrain="flat", terrain_dir=tmp_path,
+                          asset=FIVE_INCH_ASSET)  # fmt: skip
+    task = StairTask(cfg)
     task.reset()
     s = task.layout.slices()
     obs = task.obs_t
@@ -215,9 +221,11 @@ def test_paper_layout_has_23_values(device, tmp_path):
 def test_progress_target_term_sums_to_the_distance_covered(device, tmp_path):
     """target_term="progress": each step's target term is the planar distance to the goal gained that step over
     progress_speed * control_dt (the first from the spawn's start distance), so driving towards the goal earns
-    a positive sum equal to the distance covered over that step length."""
+    a positive sum equal to the distance covered over that step length. Open-loop wheels: the 5-inch robot."""
+    from dbee.sim import FIVE_INCH_ASSET
+
     cfg = StairTaskConfig(world_count=2, device=device, terrain="flat", terrain_dir=tmp_path, randomization=0.0,
-                          target_term="progress")  # fmt: skip
+                          target_term="progress", asset=FIVE_INCH_ASSET)  # fmt: skip
     task = StairTask(cfg)
     obs, _ = task.reset()
     s = task.layout.slices()

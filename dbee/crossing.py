@@ -6,13 +6,17 @@ ways the robot can do it (``scripts/riser_manoeuvres.py`` sets the measured cros
 
 * **A vertical hop.** Both rotors at one PWM, their thrust at its value at once (no spin-up lag), vertical,
   then ballistic to the apex: a burst of length t at net acceleration a rises a t^2 (1 + a/g) / 2. The PWM
-  that minimises P(pwm) t is the floor. With momentum theory's P ~ T^1.5 it would be the thrust 2 m g (7.5 N);
-  on these rotors' fitted curves the energy falls all the way to full throttle (8.1 N).
+  that minimises P(pwm) t, i.e. P / sqrt(T (T - m g)), is the floor. With momentum theory's P ~ T^1.5 it would
+  be the thrust 2 m g. On the paper's robot (PWM2TE.csv) the power rises faster than that near the top, and the
+  floor sits below it: 1911 µs, 57.9 N against 2 m g = 63.1 N. On the 5-inch robot's bench fit the energy falls
+  all the way to full throttle (8.1 N, above 2 m g = 7.5 N).
 * **A face climb.** The wheels roll up the riser's vertical face, pressed onto it by the thrust's forward
   part, friction carrying what the thrust's vertical part does not: T (cos lean + mu sin lean) >= m g, least
   at tan(lean) = mu, where T = m g / sqrt(1 + mu^2). Quasi-statically at climbing speed v it costs
   P(T) h / v. It needs the wheel to meet the face first: :func:`box_clear_rise` gives the tallest riser whose
-  top passes under the base box's front edge at the deepest lean back the box allows.
+  top passes under the base box's front edge at the deepest lean back the box allows (the 5-inch robot's box
+  juts out ahead of its wheels), or says that the wheels meet every riser first (the paper's robot: its body's
+  front face lies behind the wheel's rim at every height its floor spans).
 
 Neither counts the drive, the approach or any margin: they are floors of the riser's extra cost.
 
@@ -39,8 +43,20 @@ from dbee.terrain import TerrainConfig
 GRAVITY = 9.81  # [m/s^2]
 
 WHEEL_TOP_RPM = RobotDescription().wheel.top_speed.value
-"""[1/min] the assumed wheel motor's top speed (the description the shipped asset is built from; the asset holds
-only its power curve)."""
+"""[1/min] the shipped robot's wheel top speed (its description: the last point of RPM2POWER.csv, which the asset
+authors as ``dbee:wheel:powerSpeedLimit``)."""
+
+UNCAPPED_WHEEL_TOP_RPM = 1000.0
+"""[1/min] the top speed assumed for an asset that authors no ``dbee:wheel:powerSpeedLimit``: the 5-inch robot's
+(``assets/doublebee_5in``, its description's ``wheel.no_load_rpm`` at 1d8f102, 3.1 m/s on 3 cm wheels)."""
+
+
+def wheel_top_rpm(robot: RobotParams) -> float:
+    """[1/min] the wheel motor's top speed for ``robot``: the speed its asset holds the wheel power at
+    (``dbee:wheel:powerSpeedLimit``, "the motor cannot run faster"), else :data:`UNCAPPED_WHEEL_TOP_RPM`."""
+    limit = float(min(robot.wheel_power_speed_limit))
+    return limit if limit > 0.0 else UNCAPPED_WHEEL_TOP_RPM
+
 
 WHEEL_FACE_FRICTION = TerrainConfig().friction * RobotDescription().friction.value
 """[-] 0.8 x 0.8: the task multiplies the terrain's and the robot's friction across a contact pair (SPEC §2)."""
@@ -104,7 +120,8 @@ def face_climb_floor(robot: RobotParams, rise: float, speed: float, friction: fl
 
 LAG_DT = 5.0e-4
 """[s] time step of the lagged floors' integration: the lag is discretised exactly; the flight's explicit steps
-move the energies by < 0.5 % against 2e-4 s (tests/dbee/test_crossing.py). The rotor lag is 30 ms."""
+move the energies by < 0.5 % against 2e-4 s (tests/dbee/test_crossing.py). The rotor lag is 60 ms on the paper's
+robot, 30 ms on the 5-inch one."""
 
 
 def _both_rotors(robot: RobotParams, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -223,7 +240,12 @@ def base_box(stage: Usd.Stage) -> tuple[np.ndarray, np.ndarray]:
 def box_clear_rise(center: np.ndarray, half: np.ndarray, wheel_radius: float) -> dict:
     """The deepest lean back [rad] before the box's rear bottom edge touches flat ground (the axle at the wheel
     radius), and the height [m] of its front bottom edge above the ground there: the tallest riser whose top
-    passes under the box, so that the wheels meet it first."""
+    passes under the box, so that the wheels meet it first.
+
+    Where the box's front face lies behind the wheel's rim at every height the box spans when upright, no riser
+    meets the box first: a riser below the box's floor passes under it, and one reaching the floor meets the rim
+    ahead of the face (the rim reaches x = sqrt(2 r h - h^2) at height h < r, x = r above). Then
+    ``wheel_meets_every_riser`` is True, ``front_edge_height_m`` infinite and the lean 0 (none is needed)."""
     cx, cz = float(center[0]), float(center[2])
     hx, hz = float(half[0]), float(half[2])
 
@@ -233,23 +255,31 @@ def box_clear_rise(center: np.ndarray, half: np.ndarray, wheel_radius: float) ->
     lo, hi = 0.0, 0.5 * math.pi
     if height(cx - hx, cz - hz, lo) <= 0.0:
         raise ValueError("box_clear_rise: the box reaches the ground when upright")
+    front, floor = cx + hx, height(cx, cz - hz, 0.0)
+    if front < wheel_radius and wheel_radius - math.sqrt(wheel_radius**2 - front**2) <= floor:
+        return {"lean_rad": 0.0, "front_edge_height_m": math.inf, "upright_floor_height_m": floor,
+                "wheel_meets_every_riser": True}  # fmt: skip
     for _ in range(60):  # bisection on the rear edge's height
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if height(cx - hx, cz - hz, mid) > 0.0 else (lo, mid)
-    return {"lean_rad": lo, "front_edge_height_m": height(cx + hx, cz - hz, lo),
-            "upright_floor_height_m": height(cx, cz - hz, 0.0)}  # fmt: skip
+    return {"lean_rad": lo, "front_edge_height_m": height(cx + hx, cz - hz, lo), "upright_floor_height_m": floor,
+            "wheel_meets_every_riser": False}  # fmt: skip
 
 
 def drive_floor(robot: RobotParams, distance: float, top_speed: float) -> dict:
     """The cheapest steady drive over ``distance`` [m] at a speed up to ``top_speed`` [m/s]: rotors idle at the
-    ESC minimum, both wheels charged SPEC's P_rpm at the matching reference, no acceleration, no turning. Its
-    energy [J] and speed [m/s]."""
+    ESC minimum, both wheels charged SPEC's P_rpm at the matching reference, held beyond the asset's
+    ``dbee:wheel:powerSpeedLimit`` as the simulator holds it, no acceleration, no turning. Its energy [J] and
+    speed [m/s]."""
     if not (distance > 0.0 and top_speed > 0.0):
         raise ValueError(f"drive_floor: distance {distance} m and top speed {top_speed} m/s must be positive")
     _, _, power = rotor_curves(robot)
     speed = np.linspace(top_speed / 200.0, top_speed, 200)
     rpm = speed / float(robot.wheel_radius[0]) * 60.0 / (2.0 * math.pi)
-    wheels = sum(np.polyval(robot.wheel_power_polynomial[side], rpm) for side in (0, 1))
+    wheels = 0.0
+    for side in (0, 1):
+        limit = float(robot.wheel_power_speed_limit[side])
+        wheels = wheels + np.polyval(robot.wheel_power_polynomial[side], np.minimum(rpm, limit) if limit > 0 else rpm)
     energy = (power[0] + wheels) * distance / speed
     i = int(np.argmin(energy))
     return {"energy_j": float(energy[i]), "speed_m_s": float(speed[i])}
@@ -274,7 +304,7 @@ def pyramid_floor(
     center, half = base_box(stage)
     wheel_radius = float(robot.wheel_radius[0])
     clear = box_clear_rise(center, half, wheel_radius)
-    top_speed = WHEEL_TOP_RPM * 2.0 * math.pi / 60.0 * wheel_radius  # [m/s]
+    top_speed = wheel_top_rpm(robot) * 2.0 * math.pi / 60.0 * wheel_radius  # [m/s]
     drive = drive_floor(robot, PYRAMID_GOAL_M, top_speed)
     n = PYRAMID_RISERS
     per_level = []

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from dbee.manoeuvre import ManoeuvreGrid
+from dbee.sim import FIVE_INCH_ASSET
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "scripts"))
@@ -17,7 +18,10 @@ sys.path.insert(0, str(REPO / "scripts"))
 import evaluate  # noqa: E402
 import riser_manoeuvres  # noqa: E402
 
-# Drive only, and drive with a short burst: both cross a 1.2 cm riser (the wheels alone roll over it).
+# Drive only, and drive with a short burst: both cross a 1.2 cm riser (the wheels alone roll over it). On the
+# 5-inch robot: a mechanism test needs a robot that rests on its wheels and whose 0.15 N*m wheels lift it over 1.2 cm;
+# the paper's robot is an inverted pendulum (CoM 0.14 m above the axle) whose 0.51 N*m wheels climb no riser over 1 cm.
+ASSET = str(FIVE_INCH_ASSET)
 TINY_GRID = ManoeuvreGrid(wheel_speed=(50.0,), trigger_row=(5,), burst_delay=(0,), burst_steps=(0, 3),
                           burst_pwm=(1800.0,), burst_lean=(0.0,))  # fmt: skip
 
@@ -29,7 +33,8 @@ def riser_run(tmp_path_factory):
     riser_manoeuvres.GRIDS["quick"] = TINY_GRID
     try:
         args = riser_manoeuvres.parse_args(["--grid", "quick", "--heights", "0.012", "--repeats", "2",
-                                            "--pyramid-reference", "170", "--out", str(out)])  # fmt: skip
+                                            "--pyramid-reference", "170", "--asset", ASSET,
+                                            "--out", str(out)])  # fmt: skip
         assert riser_manoeuvres.main(args) == 0
     finally:
         riser_manoeuvres.GRIDS["quick"] = saved
@@ -40,7 +45,7 @@ def test_the_report_prices_the_drive_and_the_riser(riser_run):
     report = json.loads((riser_run / "report.json").read_text())
     assert report["partial"] is False and report["heights_m"] == [0.012]
     drive = {d["goal_m"]: d["energy_j"] for d in report["level_drive"]}
-    # Driving 4 m costs more than 2 m, and both are far below flight (hover alone draws 70.8 W).
+    # Driving 4 m costs more than 2 m, and both are far below flight (the 5-inch robot's hover alone draws 70.8 W).
     assert 0.0 < drive[2.0] < drive[4.0] < 70.8 * 4.0 / 1.5 * 0.5
     (row,) = report["risers"]
     assert row["points"] == 2 and row["crossing_points"] == 2 and row["best_success"] == 1.0
@@ -70,11 +75,13 @@ def test_the_schedule_runs_in_evaluate_and_re_derives_from_the_report(riser_run,
     assert schedule["wheel_speed"] == 50.0 and schedule["schedule"]["heights"] == [0.012]
     args = evaluate.parse_args(["--controller", f"drivehop:{riser_run / 'schedule.json'}", "--terrain", "single_stair",
                                 "--stair-height", "0.012", "--worlds", "2", "--episodes", "2", "--randomization", "0",
-                                "--episode-length", "5", "--quiet", "--out", str(tmp_path / "eval")])  # fmt: skip
+                                "--episode-length", "5", "--asset", ASSET, "--quiet",
+                                "--out", str(tmp_path / "eval")])  # fmt: skip
     assert evaluate.main(args) == 0
     summary = json.loads((tmp_path / "eval" / "summary.json").read_text())
     assert summary["success_rate"] == 1.0 and summary["config"]["controller"]["name"] == "drivehop"
-    again = riser_manoeuvres.parse_args(["--from-report", str(riser_run / "report.json"), "--out", str(tmp_path / "d")])
+    again = riser_manoeuvres.parse_args(["--from-report", str(riser_run / "report.json"), "--asset", ASSET,
+                                         "--out", str(tmp_path / "d")])  # fmt: skip
     assert riser_manoeuvres.main(again) == 0
     assert json.loads((tmp_path / "d" / "schedule.json").read_text())["schedule"] == schedule["schedule"]
 

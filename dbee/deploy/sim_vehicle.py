@@ -25,7 +25,8 @@ behaves like ArduPilot for everything the runtime uses.
   arming: the runtime gates;
 * telemetry at the rates set by MAV_CMD_SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM (at most one message per
   50 Hz step): ATTITUDE, LOCAL_POSITION_NED, SCALED_IMU, WHEEL_DISTANCE, SERVO_OUTPUT_RAW, BATTERY_STATUS and
-  SYS_STATUS from the power model through :class:`~dbee.deploy.vehicle_backend.Battery`, GPS_RAW_INT with no fix
+  SYS_STATUS from the power model through :class:`~dbee.deploy.vehicle_backend.Battery` (the robot's pack:
+  cells from its rotors' reference voltage), GPS_RAW_INT with no fix
   (the robot flies on motion capture; ArduPilot sends it so without a GPS, and dronekit waits for it); its own
   .tlog of every packet.
 
@@ -78,6 +79,26 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)  # fmt: skip
 
 
+def centiamps(current_a: float) -> int:
+    """``current_a`` [A] as BATTERY_STATUS / SYS_STATUS current_battery (int16, cA) carries it: clamped to
+    ±INT16_MAX (±327.67 A), as ArduPilot's GCS_MAVLINK::send_battery_status does (``constrain_float(current * 100,
+    -INT16_MAX, INT16_MAX)``); -1 is the field's "not measured" and INT16_MIN is never sent. Unclamped, a current
+    beyond 327.67 A made pymavlink's struct.pack raise (the paper's robot's kilowatts on the old 3S default pack,
+    whose voltage collapses to V0 / 2 beyond 1.5 kW)."""
+    return int(np.clip(round(current_a * 100.0), -32767, 32767))
+
+
+def pack_voltage_cells(voltage: float) -> list[int]:
+    """BATTERY_STATUS voltages [mV] of a monitor that measures the pack, not its cells, as ArduPilot sends them:
+    the pack voltage in the first field, the part above 65.534 V (UINT16_MAX - 1) carried into the next fields,
+    unused fields UINT16_MAX. Readers sum the fields that are not UINT16_MAX (a 6S pack fits the first)."""
+    cells, rest = [], voltage * 1000.0
+    for _ in range(10):
+        cells.append(65535 if rest < 0.001 else int(min(round(rest), 65534)))
+        rest -= 65534.0
+    return cells
+
+
 def default_parameters(channels: PassthroughMap | None = None) -> dict[str, float]:
     """The autopilot parameters docs/deploy.md asks for (numeric ones), as the vehicle's configuration, and the
     vehicle's own system id (SYSID_THISMAV, 1)."""
@@ -91,7 +112,7 @@ class VehicleConfig:
     component_id: int = 1
     parameters: dict[str, float] = field(default_factory=default_parameters)
     rates_hz: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
-    battery: Battery = field(default_factory=Battery)
+    battery: Battery | None = None  # None: the backend robot's pack (Battery.for_robot: cells from its V_ref)
     tlog: Path | None = None
 
 
@@ -102,6 +123,11 @@ class SimVehicle:
         channels = channels if channels is not None else PassthroughMap()
         self.cfg, self.backend, self.clock, self.channels = cfg, backend, clock, channels
         self.params = dict(cfg.parameters)
+        robot = getattr(backend, "robot", None)
+        if cfg.battery is not None:
+            self.battery = cfg.battery
+        else:
+            self.battery = Battery.for_robot(robot) if robot is not None else Battery()
         self.tlog = TlogWriter(cfg.tlog, clock) if cfg.tlog is not None else None
         self.link = Link(cfg.connect, clock, cfg.system_id, cfg.component_id, self.tlog)
         self.boot_us = clock.now_us()
@@ -361,7 +387,7 @@ class SimVehicle:
         self._publish_one("SYSTEM_TIME")
 
     def _battery(self, dt_us: int) -> None:
-        voltage, current = self.cfg.battery.operating_point(self.state.power_w)
+        voltage, current = self.battery.operating_point(self.state.power_w)
         self.voltage, self.current = voltage, current
         self.consumed_mah += current * dt_us * 1e-6 / 3.6
 
@@ -390,15 +416,15 @@ class SimVehicle:
         if name == "SERVO_OUTPUT_RAW":
             return mav.servo_output_raw_encode(t_us & 0xFFFFFFFF, 0, *map(int, self.outputs))
         voltage, current = getattr(self, "voltage", 0.0), getattr(self, "current", 0.0)
-        remaining = int(max(0.0, 100.0 * (1.0 - self.consumed_mah / self.cfg.battery.capacity_mah)))
+        remaining = int(max(0.0, 100.0 * (1.0 - self.consumed_mah / self.battery.capacity_mah)))
         if name == "BATTERY_STATUS":
-            cells = [int(round(voltage * 1000))] + [65535] * 9
+            cells = pack_voltage_cells(voltage)
             energy_hj = int(s.energy_j / 100.0)
-            return mav.battery_status_encode(0, 0, 0, 32767, cells, int(round(current * 100)),
-                                             int(self.consumed_mah), energy_hj, remaining)  # fmt: skip
+            return mav.battery_status_encode(0, 0, 0, 32767, cells, centiamps(current), int(self.consumed_mah),
+                                             energy_hj, remaining)  # fmt: skip
         if name == "SYS_STATUS":
-            return mav.sys_status_encode(0, 0, 0, 0, int(round(voltage * 1000)), int(round(current * 100)),
-                                         remaining, 0, 0, 0, 0, 0, 0)  # fmt: skip
+            millivolts = int(min(round(voltage * 1000), 65534))  # uint16 [mV]; UINT16_MAX means "unknown"
+            return mav.sys_status_encode(0, 0, 0, 0, millivolts, centiamps(current), remaining, 0, 0, 0, 0, 0, 0)
         if name == "SYSTEM_TIME":
             return mav.system_time_encode(self.clock.epoch_us(), t_ms)
         if name == "GPS_RAW_INT":  # no GPS: fix type NO_GPS, unknown accuracies (UINT16_MAX), satellites 255

@@ -41,16 +41,73 @@ class VehicleState:
     energy_j: float  # [J] since reset
 
 
+CELL_NOMINAL_V = 3.7  # [V] a LiPo cell's nominal voltage: packs are named by it (3S = 11.1 V, 6S = 22.2 V)
+CELL_FULL_V = 4.2  # [V] a freshly charged LiPo cell (6S = 25.2 V full, SPEC §6)
+
+
+@dataclass(frozen=True)
+class PackSizing:
+    """Capacity and internal resistance assumed for a LiPo pack of a given cell count, with the reason."""
+
+    capacity_mah: float  # [mAh]
+    resistance_per_cell: float  # [ohm]
+    reason: str
+
+
+# Assumed packs (neither robot's pack is measured: SPEC §6 gives the paper's robot's as 6S and nothing more).
+PACK_SIZING = {
+    # The 5-inch robot (0.38 kg, 11.1 V rotor fit, 20-100 W): a 5-inch quadcopter's usual 3S 1300 mAh, ~7 mOhm a
+    # cell (the 20 mOhm this battery always had).
+    3: PackSizing(1300.0, 0.02 / 3, "3S 1300 mAh, 5-inch-quadcopter class (assumed)"),
+    # The paper's robot (3.22 kg, 22.2 V rotor fit, 200-700 W, ~717 W hovering on both rotors): 6S 5000 mAh is
+    # 111 Wh, ~9 min of hover or ~30 min at 200 W, 32 A at hover = 6.5 C (a 25-50 C pack holds that), and weighs
+    # ~0.75 kg, 23 % of the robot, the usual battery fraction of a multirotor; ~3.5 mOhm a cell (a new 5000 mAh
+    # 35-50 C LiPo), 21 mOhm for the pack: 0.7 V (3 %) of sag at hover. An assumption: the pack is not measured.
+    6: PackSizing(5000.0, 0.0035, "6S 5000 mAh for a 3.2 kg robot drawing 200-700 W (assumed)"),
+}
+
+
+def cells_for_voltage(nominal_voltage: float) -> int:
+    """LiPo cell count whose nominal voltage (3.7 V a cell) is nearest ``nominal_voltage`` [V]."""
+    return max(int(round(nominal_voltage / CELL_NOMINAL_V)), 1)
+
+
 @dataclass(frozen=True)
 class Battery:
-    """A voltage source behind an internal resistance; current follows the power drawn, I = P / V."""
+    """A voltage source behind an internal resistance; current follows the power drawn, I = P / V.
 
-    open_circuit_voltage: float = 11.1  # [V] the bench supply the power polynomials were fitted at (3S, 11.1 V)
-    internal_resistance: float = 0.02  # [ohm] assumed: a 3S LiPo of ~7 mOhm per cell
-    capacity_mah: float = 1300.0  # [mAh] assumed pack size, for battery_remaining only
+    The defaults are the paper's robot's pack (6S, :data:`PACK_SIZING`); :meth:`for_robot` sizes the pack of the
+    robot an asset describes. The open-circuit voltage holds over the flight (no discharge curve): the rotor
+    polynomials hold at V_ref and the simulator's supply is V_ref, so the pack stands at its nominal voltage,
+    not at the 4.2 V a cell of a fresh charge (CELL_FULL_V)."""
+
+    open_circuit_voltage: float = 6 * CELL_NOMINAL_V  # [V] 22.2 V: the paper's robot's 6S pack, nominal
+    internal_resistance: float = 6 * PACK_SIZING[6].resistance_per_cell  # [ohm] 21 mOhm, assumed (PACK_SIZING)
+    capacity_mah: float = PACK_SIZING[6].capacity_mah  # [mAh] assumed pack size, for battery_remaining only
+    cells: int = 6  # LiPo cells in series
+
+    @classmethod
+    def for_robot(cls, robot: RobotParams) -> Battery:
+        """The pack of ``robot``: its rotors' dbee:rotor:referenceVoltage is the pack's nominal voltage (the rotor
+        fit's supply: 22.2 V = 6S for the paper's robot, 11.1 V = 3S for the 5-inch one), the cell count that
+        voltage names, capacity and resistance from :data:`PACK_SIZING` (a cell count not listed there takes the
+        nearest listed one's capacity and per-cell resistance)."""
+        return cls.for_voltage(float(np.mean(robot.reference_voltage)))
+
+    @classmethod
+    def for_voltage(cls, nominal_voltage: float, open_circuit_voltage: float | None = None) -> Battery:
+        """The pack of nominal voltage ``nominal_voltage`` [V] (:meth:`for_robot`), standing at
+        ``open_circuit_voltage`` [V] (default: the nominal voltage)."""
+        cells = cells_for_voltage(nominal_voltage)
+        sizing = PACK_SIZING[min(PACK_SIZING, key=lambda c: (abs(c - cells), c))]
+        v0 = nominal_voltage if open_circuit_voltage is None else open_circuit_voltage
+        return cls(float(v0), cells * sizing.resistance_per_cell, sizing.capacity_mah, cells)
 
     def operating_point(self, power_w: float) -> tuple[float, float]:
-        """Terminal voltage [V] and current [A] at ``power_w`` [W]: V = (V0 + sqrt(V0^2 - 4 R P)) / 2."""
+        """Terminal voltage [V] and current [A] at ``power_w`` [W]: V = (V0 + sqrt(V0^2 - 4 R P)) / 2.
+
+        Beyond V0^2 / (4 R) (the most the pack can deliver: 5.9 kW for the 6S pack, 1.5 kW for the 3S one) the
+        voltage stays at V0 / 2 and I = P / V still carries the model's power."""
         v0, r = self.open_circuit_voltage, self.internal_resistance
         disc = max(v0 * v0 - 4.0 * r * max(power_w, 0.0), 0.0)
         voltage = 0.5 * (v0 + math.sqrt(disc)) if r > 0.0 else v0

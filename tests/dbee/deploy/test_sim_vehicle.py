@@ -11,7 +11,7 @@ from dbee.deploy.ardupilot import UINT16_MAX
 from dbee.deploy.hil import free_udp_port
 from dbee.deploy.link import Link, ManualClock, mavlink
 from dbee.deploy.sim_vehicle import SimVehicle, VehicleConfig
-from dbee.deploy.vehicle_backend import StaticBackend
+from dbee.deploy.vehicle_backend import Battery, StaticBackend
 
 
 @pytest.fixture()
@@ -101,8 +101,47 @@ def test_battery_telemetry_follows_the_power_model(pair):
     status = [m for m in msgs if m.get_type() == "SYS_STATUS"][-1]
     power = battery.voltages[0] * 1e-3 * battery.current_battery * 1e-2
     assert power == pytest.approx(vehicle.state.power_w, rel=2e-3)  # V * I = the model's electrical power
-    assert 10.0 < battery.voltages[0] * 1e-3 < 11.1 and status.voltage_battery == battery.voltages[0]
-    assert vehicle.state.power_w > 20.0  # both rotors at 1500 µs
+    # The paper's robot (the default asset): its rotors are fitted at 22.2 V, a 6S pack, which sags under load.
+    assert vehicle.battery.cells == 6 and vehicle.battery.capacity_mah == 5000.0
+    assert 21.0 < battery.voltages[0] * 1e-3 < 22.2 and status.voltage_battery == battery.voltages[0]
+    assert battery.voltages[1:] == [UINT16_MAX] * 9  # the pack's voltage in the first field, as ArduPilot sends it
+    assert vehicle.state.power_w > 200.0  # both rotors at 1500 µs: 2 x 277 W on PWM2TE.csv
+
+
+def test_battery_follows_the_asset():
+    """The pack comes from the asset's dbee:rotor:referenceVoltage (the rotor fit's supply): 22.2 V = 6S for the
+    paper's robot, 11.1 V = 3S for the 5-inch one; an explicit VehicleConfig.battery wins."""
+    from dbee.asset import load_robot_params, open_stage
+    from dbee.sim import DEFAULT_ASSET, FIVE_INCH_ASSET
+
+    paper = Battery.for_robot(load_robot_params(open_stage(DEFAULT_ASSET)))
+    five = Battery.for_robot(load_robot_params(open_stage(FIVE_INCH_ASSET)))
+    assert (paper.cells, paper.open_circuit_voltage) == (6, pytest.approx(22.2))
+    assert (five.cells, five.open_circuit_voltage) == (3, pytest.approx(11.11, abs=0.01))
+    assert paper.capacity_mah > five.capacity_mah and paper.internal_resistance == pytest.approx(0.021)
+    clock = ManualClock()
+    vehicle = SimVehicle(
+        VehicleConfig(connect=f"udpout:127.0.0.1:{free_udp_port()}"), StaticBackend(asset=FIVE_INCH_ASSET), clock
+    )
+    own = SimVehicle(VehicleConfig(connect=f"udpout:127.0.0.1:{free_udp_port()}", battery=paper),
+                     StaticBackend(asset=FIVE_INCH_ASSET), clock)  # fmt: skip
+    try:
+        assert vehicle.battery == five and own.battery is paper
+    finally:
+        vehicle.close()
+        own.close()
+
+
+def test_battery_current_is_clamped_to_the_int16_field(pair):
+    """current_battery is int16 in cA: a current beyond 327.67 A is sent as 32767, as ArduPilot's
+    send_battery_status constrains it; before, pymavlink's struct.pack raised (the hil demo's struct.error)."""
+    gcs, vehicle, clock = pair
+    vehicle.voltage, vehicle.current = 11.0, 400.0
+    battery, status = vehicle.encode("BATTERY_STATUS"), vehicle.encode("SYS_STATUS")
+    battery.pack(vehicle.link.mav), status.pack(vehicle.link.mav)  # raised struct.error before the clamp
+    assert battery.current_battery == status.current_battery == 32767
+    vehicle.current = 31.5
+    assert vehicle.encode("BATTERY_STATUS").current_battery == 3150
 
 
 # --- standard ground-station protocol (issue 39 §2): parameters, data streams, broadcast targets, modes -----------

@@ -208,24 +208,34 @@ def test_bad_arguments_fail_with_a_message(tmp_path, capsys, extra, message):
 
 def test_a_constant_action_is_evaluated_like_any_controller(tmp_path):
     """``--controller constant:...`` (no file): standing still on the 1 cm stair never reaches the goal; every
-    episode times out, with the rotors and wheels at idle power (a few W)."""
+    0.5 s episode times out (the upright spawn has not toppled yet), the rotors at their 1000 us idle draw and
+    both wheels, held at a zero speed reference, charged P_rpm(0): the paper's robot draws 2 x 23.7 W + 2 x 72 W
+    (PWM2TE.csv at 1000 us, RPM2POWER.csv's stall power), 191.5 W."""
     out = tmp_path / "eval"
     assert evaluate.main(tiny(out, "--controller", "constant:0,0,0,0,0,0")) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success_rate"] == 0.0 and summary["failures"]["timeout"] == summary["episodes"]
-    assert 2.0 < summary["power_w_mean"] < 6.0
+    params = load_robot_params(open_stage(DEFAULT_ASSET))
+    rotors = sum(float(np.polyval(c, -1.0)) for c in params.power_polynomial)  # x = (1000 - 1500) / 500
+    wheels = sum(float(np.polyval(c, 0.0)) for c in params.wheel_power_polynomial)
+    assert rotors == pytest.approx(47.5, abs=0.1) and wheels == pytest.approx(144.0, abs=0.1)
+    assert summary["power_w_mean"] == pytest.approx(rotors + wheels, rel=1e-4)
     assert summary["config"]["controller"] == {"name": "constant", "action": [0.0] * 6}
 
 
 def test_wheel_energy_is_the_reference_power_over_the_episode(tmp_path):
-    """A constant wheel action 0.1 (reference 50 rad/s on both wheels) draws P_rpm(60/(2 pi)·50) per wheel for
-    every control step: the episode's wheel energy is that times its duration, a part of its total energy."""
+    """A constant wheel action 0.05 (reference 25 rad/s, 239 1/min, on both wheels) draws P_rpm(60/(2 pi)·25)
+    per wheel for every control step: the episode's wheel energy is that times its duration, a part of its total
+    energy. 239 1/min lies inside RPM2POWER.csv (0-300 1/min): the fitted quadratic itself, not the power the asset
+    holds beyond its dbee:wheel:powerSpeedLimit."""
     out = tmp_path / "eval"
-    assert evaluate.main(tiny(out, "--controller", "constant:0.1,0.1,0,0,0,0")) == 0
+    assert evaluate.main(tiny(out, "--controller", "constant:0.05,0.05,0,0,0,0")) == 0
     summary = json.loads((out / "summary.json").read_text())
     params = load_robot_params(open_stage(DEFAULT_ASSET))
-    rpm = 60.0 / (2.0 * math.pi) * 0.1 * ActionMapping().wheel_scale
+    rpm = 60.0 / (2.0 * math.pi) * 0.05 * ActionMapping().wheel_scale
+    assert rpm < min(params.wheel_power_speed_limit)
     per_wheel = [float(np.polyval(c, rpm)) for c in params.wheel_power_polynomial]
+    assert per_wheel[0] == pytest.approx(21.7, abs=0.1)  # RPM2POWER.csv: 19.3 W at 250 1/min, 29.8 W at 200
     for record in summary["episode_records"]:
         expected = sum(per_wheel) * record["duration_s"]
         assert record["wheel_energy_j"] == pytest.approx(expected, rel=1e-4)

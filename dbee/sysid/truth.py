@@ -5,8 +5,10 @@ A truth case is the declared simulator plus at most one effect the declared mode
 - ``null``: none (the declared model exactly);
 - ``supply_voltage``: thrust and power at a fixed PWM follow the battery voltage as (V/V_ref)^a, with the
   exponents identified on the real bench data (docs/results.md: a = 1.603 thrust, 2.275 power), and a pack
-  whose open-circuit voltage differs per flight (10.6-12.4 V: a 3S LiPo from nearly empty to full) behind a
-  20 mOhm internal resistance (:class:`dbee.deploy.vehicle_backend.Battery`), so the voltage also sags with load;
+  whose open-circuit voltage differs per flight (3.53-4.13 V a cell: a LiPo from nearly empty to full) behind the
+  robot's internal resistance (:meth:`dbee.deploy.vehicle_backend.Battery.for_robot`: the cells its V_ref names,
+  21.2-24.8 V and 21 mOhm for the paper's 6S robot, 10.6-12.4 V and 20 mOhm for the 5-inch 3S one), so the
+  voltage also sags with load. Every case logs that pack's voltage and current (only this one's rotors feel it);
 - ``command_delay``: the autopilot writes its outputs one control period late (20 ms on top of the declared
   5 ms ESC delay), done by applying the previous period's logged command;
 - ``ground_effect``: the rotor kernel's Cheeseman-Bennett term (dbee.kernels.rotor) with R = the propeller
@@ -59,7 +61,7 @@ as .tlog (MAVLink, as a ground station records it) and as .bin (DataFlash).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import newton
@@ -89,7 +91,9 @@ class TruthCase:
     thrust_exponent: float = 0.0  # [-] truth thrust ∝ (V/V_ref)^a; 0: no voltage dependence
     power_exponent: float = 0.0  # [-]
     delay_periods: int = 0  # whole control periods by which the outputs act late
-    open_circuit_voltage: tuple[float, float] = (10.6, 12.4)  # [V] range of the pack per flight
+    # [V] range of the pack's open-circuit voltage per cell per flight (x the robot's cells, Battery.for_robot):
+    # 3.53-4.13 V is a LiPo from nearly empty to full (10.6-12.4 V for 3S, 21.2-24.8 V for 6S)
+    cell_voltage: tuple[float, float] = (10.6 / 3, 12.4 / 3)
     ground_effect_radius: float = 0.0  # [m] Cheeseman-Bennett rotor radius of the truth; 0: no ground effect
     time_constant: float | None = None  # [s] truth rotor lag; None: the asset's (declared) value
     heights: tuple[float, float] = (0.15, 0.5)  # [m] range of the height steps above resting height
@@ -137,7 +141,10 @@ PITCH_KD = 0.1  # [rad/(rad/s)]
 PITCH_TILT_LIMIT = 0.8  # [rad] tilt reference bound of the pitch loop
 TRUE_TORQUE_SPEED_SLOPE = 0.0075  # [N*m*s/rad] truth b: 0.15 N*m stall over a 20 rad/s (190 rpm) no-load speed
 BACK_EMF_DRIVE_SPEED = (24.0, 32.0)  # [rad/s] its flights' targets: beyond the 20 rad/s free speed
-# Cases for library effects beyond the first three, simulated apart (tests/dbee/sysid/test_truth_effects.py).
+# Cases for library effects beyond the first three, simulated apart (tests/dbee/sysid/test_truth_effects.py). Their
+# truths are the 5-inch robot's (dbee.sim.FIVE_INCH_ASSET: 5 in propellers, hubs 0.1-0.3 m up, 0.15 N*m wheel
+# motors, loops tuned on 0.38 kg) and they fly it (TruthConfig(asset=FIVE_INCH_ASSET)); on the paper's robot the
+# hubs sit >= 0.44 m up (no ground effect to see) and its drive flights slip under these loops. CASES fly either.
 EFFECT_CASES = {
     "ground_effect": TruthCase(
         "ground_effect", ground_effect_radius=PROPELLER_RADIUS, heights=(0.03, 0.2), airborne_start=0.08
@@ -244,7 +251,11 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
     voltage_world = np.array([cases[names[c]].thrust_exponent != 0 or cases[names[c]].power_exponent != 0
                               for c in case_of])  # fmt: skip
     delay = np.array([cases[names[c]].delay_periods for c in case_of])
-    v_oc = np.array([rng.uniform(*cases[names[c]].open_circuit_voltage) for c in case_of])
+    # The robot's own pack (cells and resistance from its V_ref), not a fixed 3S one: on the 22.2 V paper robot a
+    # 3S pack's (11.5/22.2)^1.6 = 35 % thrust left the supply_voltage flights on the ground, saturating at 2000 µs.
+    pack = Battery.for_robot(sim.robot)
+    v_oc = np.array([rng.uniform(*cases[names[c]].cell_voltage) for c in case_of]) * pack.cells
+    batteries = [replace(pack, open_circuit_voltage=float(v)) for v in v_oc]
     radius = np.array([cases[names[c]].ground_effect_radius for c in case_of])
     sim.params.ground_effect_radius.assign(np.repeat(radius[:, None], 2, axis=1).astype(np.float32))
     low = np.array([cases[names[c]].heights[0] for c in case_of])
@@ -278,11 +289,20 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
     integral = np.zeros(n)
     dither = np.zeros(n)
     differential = np.zeros(n)
+    # One control period on the start command before the log opens: the first row then carries the power the
+    # start command draws (and its battery sample that power's sag) and the accelerometer a real sample. Before,
+    # row 0 logged 0 W at the open-circuit voltage beside a hovering or near-hovering rotor, an outlier in each
+    # run's voltage-sag fit (dbee.sysid.flight.row_voltage) that grew with the 3.22 kg robot's kilowatt loads.
+    v_prev = system_velocity(sim)
+    sim.params.supply_voltage.assign(np.where(voltage_world, v_oc, v_ref).astype(np.float32))
+    sim.set_command(command_of(pwm0))
+    sim.step()
+    sim.check_finite()
     q = sim.states[0].physics.body_q.numpy()[base].astype(np.float64)
     qd = sim.states[0].physics.body_qd.numpy()[base].astype(np.float64)
     v_sys = system_velocity(sim)
-    v_prev = v_sys.copy()
-    power = np.zeros(n)
+    act = sim.states[0].actuators
+    power = act.rotor_power.numpy().sum(axis=1) + act.wheel_power.numpy().sum(axis=1)
     applied_prev = pwm0.copy()
     drive_rng = np.random.default_rng(config.seed + 2)  # its own stream: the hop cases' draws stay as they were
     drive_pwm, speed_target, wheel_ref = np.full(n, np.mean(DRIVE_PWM)), np.zeros(n), np.zeros(n)
@@ -326,8 +346,7 @@ def _simulate_group(cases: dict[str, TruthCase], config: TruthConfig) -> dict[st
             pwm = np.where(drive[:, None], driven, pwm)
         if k < hold:
             pwm, integral = pwm0.copy(), np.zeros(n)
-        battery = [Battery(open_circuit_voltage=float(v)) for v in v_oc]
-        volt = np.array([bat.operating_point(float(p))[0] for bat, p in zip(battery, power, strict=True)])
+        volt = np.array([bat.operating_point(float(p))[0] for bat, p in zip(batteries, power, strict=True)])
         sf = np.einsum("nji,nj->ni", R, (v_sys - v_prev) / dt + np.array([0.0, 0.0, GRAVITY]))
         omega_body = np.einsum("nji,nj->ni", R, qd[:, 3:])
         for key, value in (("pwm", pwm), ("pos", q[:, :3]), ("quat", q[:, 3:]), ("vel", qd[:, :3]),

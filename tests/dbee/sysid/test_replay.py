@@ -85,12 +85,16 @@ def test_supply_voltage_named_and_recovered(analyses):
     assert lo <= CASES["supply_voltage"].power_exponent <= hi
     thrust = found[("thrust", "supply_voltage")]
     lo, hi = thrust["intervals"]["exponent"]
-    assert lo <= CASES["supply_voltage"].thrust_exponent <= hi  # measured 1.602 [1.588, 1.621] vs 1.603
+    # measured 1.602 [1.588, 1.621] vs 1.603 on the 0.38 kg robot; on the 3.22 kg robot of ec2c975 (its own 6S
+    # pack, 21.2-24.8 V) 1.606 [1.594, 1.632], power 2.274 [2.259, 2.284] vs 2.275
+    assert lo <= CASES["supply_voltage"].thrust_exponent <= hi
     for e in found.values():
         assert e["error_after"] < 0.5 * e["error_before"]  # held-out one-step error
     for metric in ("height_rmse", "vertical_speed_rmse"):
         multi = analyses["supply_voltage"].multi_step[metric]
-        assert multi["after"] < 0.3 * multi["before"]  # measured 35 -> 2.6 mm, 0.22 -> 0.014 m/s
+        assert (
+            multi["after"] < 0.3 * multi["before"]
+        )  # measured 35 -> 2.6 mm, 0.22 -> 0.014 m/s (3.22 kg: 24 -> 2.3 mm)
 
 
 def test_command_delay_named_and_recovered(analyses):
@@ -110,7 +114,8 @@ def test_command_delay_named_and_recovered(analyses):
 
 def test_flight_report_and_asset_edits(analyses, tmp_path):
     """The identified voltage exponents become asset edits on both arms, written as an override the simulator
-    loads; a 25 ms total rotor delay (> one 20 ms control period) is reported as not storable, not clipped."""
+    loads; a total rotor delay above one 20 ms control period (declared + 20 ms) is reported as not storable,
+    not clipped."""
     from dbee.asset import load_robot_params, open_stage
 
     a = analyses["supply_voltage"]
@@ -140,7 +145,9 @@ def test_flight_report_and_asset_edits(analyses, tmp_path):
     ((x,),) = [edits["not_storable"]]
     total = d.nominal["rotor_delay"] + found_delay(d)
     assert x["attribute"] == "dbee:rotor:commandDelay" and x["value"] == pytest.approx(total)
-    assert 0.022 < x["value"] < 0.028  # declared 5 ms + identified ~20 ms
+    # the declared delay + the truth's one 20 ms control period: 5 + 20 ms on the 5-inch robot, 20 + 20.7 ms on the
+    # paper's robot of ec2c975 (its asset declares dbee:rotor:commandDelay = 20 ms)
+    assert x["value"] > 0.02 and abs(x["value"] - (d.nominal["rotor_delay"] + 0.02)) < 0.003
 
 
 def found_delay(analysis) -> float:

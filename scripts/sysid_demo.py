@@ -6,8 +6,9 @@
 Real: the PWM-only thrust/power polynomials fitted on the 3S bench runs, the supply-voltage effect found
 on the 2S runs (``scripts/sysid.py`` on ``$DBEE_DATA/bench/strawson``; skipped when the data is absent).
 Simulated: dbee.sysid.truth flies one log per case (null, supply_voltage, command_delay, ground_effect,
-rotor_lag, rotor_drag_torque, rolling_resistance;
-``--cases`` picks some), written as .tlog and .bin, and each .tlog is analysed
+rotor_lag, rotor_drag_torque, rolling_resistance, back_emf_torque_limit;
+``--cases`` picks some; the first three on ``--asset``, default the paper's robot, the others on the 5-inch robot
+their truths belong to), written as .tlog and .bin, and each .tlog is analysed
 blind (replay -> identify -> replay with the effect). Writes
 DIR/bench/, DIR/logs/, DIR/<case>/ (report.md, summary.json) and DIR/demo.json (truth vs identified).
 """
@@ -22,6 +23,7 @@ import time
 from pathlib import Path
 
 from dbee.calibration import data_dir
+from dbee.sim import DEFAULT_ASSET, FIVE_INCH_ASSET
 from dbee.sysid.analysis import analyse_flight
 from dbee.sysid.bench import analyse_bench
 from dbee.sysid.flight import read_flight
@@ -45,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cases", nargs="+", default=list(ALL_CASES), choices=list(ALL_CASES),
                         help="simulated truth cases (default: all)")  # fmt: skip
     parser.add_argument("--skip-bench", action="store_true", help="leave out the real bench case")
+    parser.add_argument("--asset", type=Path, default=DEFAULT_ASSET,
+                        help="robot of the null, supply_voltage, command_delay cases (others: 5-inch)")  # fmt: skip
     ns = parser.parse_args(argv)
     out: Path = ns.out
     out.mkdir(parents=True, exist_ok=True)
@@ -62,11 +66,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench data not found at {bench}: real case skipped")
     t0 = time.perf_counter()
     cases = {name: ALL_CASES[name] for name in ns.cases}
-    logs = make_logs(out / "logs", cases=cases, config=TruthConfig(flights=ns.flights, duration_s=ns.duration,
-                                                                   physics_dt=ns.physics_dt))  # fmt: skip
+    # EFFECT_CASES' truths are the 5-inch robot's (dbee.sysid.truth): they fly, and are replayed on, its asset;
+    # CASES fly --asset (default: the paper's robot).
+    assets = {name: FIVE_INCH_ASSET if name in EFFECT_CASES else ns.asset for name in cases}
+    logs, replayers = {}, {}
+    for asset in dict.fromkeys(assets.values()):
+        group = {name: case for name, case in cases.items() if assets[name] == asset}
+        config = TruthConfig(flights=ns.flights, duration_s=ns.duration, physics_dt=ns.physics_dt, asset=asset)
+        logs.update(make_logs(out / "logs", cases=group, config=config))
     result["truth_wall_s"] = time.perf_counter() - t0
-    replayer = Replayer(ReplayConfig(physics_dt=ns.physics_dt, bootstrap=ns.bootstrap, segment_s=0.8))
+    result["assets"] = {name: str(asset) for name, asset in assets.items()}
+    logs = {name: logs[name] for name in cases}
     for name, files in logs.items():
+        asset = assets[name]
+        if asset not in replayers:
+            replayers[asset] = Replayer(ReplayConfig(asset=asset, physics_dt=ns.physics_dt, bootstrap=ns.bootstrap,
+                                                     segment_s=0.8))  # fmt: skip
+        replayer = replayers[asset]
         t0 = time.perf_counter()
         analysis = analyse_flight(read_flight(files["tlog"]), replayer)
         flight_report(analysis, out / name)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dbee.sim import DEFAULT_ASSET, GROUND_MESH, GROUND_PLANE, SimConfig, Simulator
+from dbee.sim import FIVE_INCH_ASSET, GROUND_MESH, GROUND_PLANE, SimConfig, Simulator
 from dbee.sysid.analysis import analyse_flight
 from dbee.sysid.flight import read_flight
 from dbee.sysid.replay import ReplayConfig, Replayer
@@ -34,13 +34,23 @@ from dbee.sysid.truth import (
 )
 
 DT = 2.5e-3  # [s] CPU-fast physics step, the same for the truth and the replay (test_replay.py)
+# These truths are the 5-inch robot's (assets/doublebee_5in, the default asset before ec2c975), and so is the asset
+# every case here flies, replays and edits: the ground effect's R = 0.0635 m is its 5 in propeller, whose hubs fly
+# 0.1-0.3 m up (the paper's robot carries its rotors 0.44 m above the axle, >= 4 R even for a 10 in propeller: a
+# gain under 0.5 %, nothing to identify); the drag torque k = 0.016 m is a 5 in propeller's; the back-EMF slope is
+# set against its 0.15 N*m wheel motors; the roll and pitch loops and the drive PWM are tuned on its 0.38 kg. On
+# the paper's 3.22 kg inverted pendulum (measured): ground-effect gain 1.001 at the hubs, so nothing found; the
+# rotor_lag truth 0.08 s sits near its declared 0.06 s (held-out gain 0.48 -> 0.33 N, test needs < 0.6x); and
+# the drive flights slip (0.96 m/s, 2.2 m/s) under the 5-inch pitch loop. test_replay.py's cases (null, supply
+# voltage, command delay) fly the paper's robot.
+ASSET = FIVE_INCH_ASSET
 
 
 @pytest.fixture(scope="module")
 def analyses(tmp_path_factory):
     logs = make_logs(tmp_path_factory.mktemp("effects"), cases=EFFECT_CASES,
-                     config=TruthConfig(flights=4, duration_s=1.6, physics_dt=DT))  # fmt: skip
-    replayer = Replayer(ReplayConfig(physics_dt=DT, world_count=64, bootstrap=60, segment_s=0.8))
+                     config=TruthConfig(flights=4, duration_s=1.6, physics_dt=DT, asset=ASSET))  # fmt: skip
+    replayer = Replayer(ReplayConfig(asset=ASSET, physics_dt=DT, world_count=64, bootstrap=60, segment_s=0.8))
     out = {name: analyse_flight(read_flight(files["tlog"]), replayer) for name, files in logs.items()}
     out["_diagnostics"] = {name: files["diagnostics"] for name, files in logs.items()}
     return out
@@ -128,7 +138,7 @@ def test_ground_effect_becomes_an_asset_edit(analyses, tmp_path):
 
     a = analyses["ground_effect"]
     radius = _effects(a)[("thrust", "ground_effect")]["parameters"]["radius"]
-    written = write_flight_report(a, tmp_path / "ge", DEFAULT_ASSET)
+    written = write_flight_report(a, tmp_path / "ge", ASSET)
     edits = json.loads(written["asset_edits"].read_text())
     assert set(edits["edits"]) == {f"{arm}.dbee:rotor:groundEffectRadius" for arm in ("left_arm", "right_arm")}
     assert edits["missing_attributes"] == [] and edits["not_storable"] == []
@@ -148,7 +158,7 @@ def test_rotor_drag_torque_becomes_an_asset_edit(analyses, tmp_path):
 
     a = analyses["rotor_drag_torque"]
     k = _effects(a)[("yaw_torque", "rotor_drag_torque")]["parameters"]["drag_coefficient"]
-    written = write_flight_report(a, tmp_path / "drag", DEFAULT_ASSET)
+    written = write_flight_report(a, tmp_path / "drag", ASSET)
     edits = json.loads(written["asset_edits"].read_text())
     names = ("dbee:rotor:dragTorqueCoefficient", "dbee:rotor:dragTorqueEnabled")
     assert set(edits["edits"]) == {f"{arm}.{n}" for arm in ("left_arm", "right_arm") for n in names}
@@ -168,12 +178,12 @@ def test_ground_effect_asset_attribute_enters_the_simulation(tmp_path):
     from dbee.asset import write_override
     from dbee.terrain import flat, write_usd
 
-    base = Simulator(SimConfig(world_count=1, device="cpu", physics_dt=DT))
+    base = Simulator(SimConfig(asset=ASSET, world_count=1, device="cpu", physics_dt=DT))
     assert base.robot.ground_effect_radius == (0.0, 0.0)
     assert np.all(base.params.ground_effect_radius.numpy() == 0.0)
     edits = {f"{s}_arm.dbee:rotor:groundEffectRadius": str(PROPELLER_RADIUS) for s in ("left", "right")}
     override = tmp_path / "ge.usda"
-    write_override(DEFAULT_ASSET, edits, override)
+    write_override(ASSET, edits, override)
     terrain = tmp_path / "flat.usda"
     write_usd(flat(size=4.0), terrain)
     for config, mode in ((SimConfig(), GROUND_PLANE), (SimConfig(terrain=terrain), GROUND_MESH)):
@@ -242,7 +252,7 @@ def test_rolling_resistance_becomes_an_asset_edit(analyses, tmp_path):
 
     a = analyses["rolling_resistance"]
     c_rr = _effects(a)[("wheel_force", "rolling_resistance")]["parameters"]["rolling_coefficient"]
-    written = write_flight_report(a, tmp_path / "rr", DEFAULT_ASSET)
+    written = write_flight_report(a, tmp_path / "rr", ASSET)
     edits = json.loads(written["asset_edits"].read_text())
     assert set(edits["edits"]) == {f"{s}_wheel_joint.dbee:wheel:rollingResistance" for s in ("left", "right")}
     assert edits["missing_attributes"] == [] and edits["not_storable"] == []
@@ -287,7 +297,7 @@ def test_back_emf_torque_limit_becomes_an_asset_edit(analyses, tmp_path):
 
     a = analyses["back_emf_torque_limit"]
     b = _effects(a)[("wheel_force", "back_emf_torque_limit")]["parameters"]["torque_speed_slope"]
-    written = write_flight_report(a, tmp_path / "bemf", DEFAULT_ASSET)
+    written = write_flight_report(a, tmp_path / "bemf", ASSET)
     edits = json.loads(written["asset_edits"].read_text())
     assert set(edits["edits"]) == {f"{s}_wheel_joint.dbee:wheel:torqueSpeedSlope" for s in ("left", "right")}
     assert edits["missing_attributes"] == [] and edits["not_storable"] == []

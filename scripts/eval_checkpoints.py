@@ -2,7 +2,8 @@
 training run), the MuJoCo task's energy and success go, beside the run's own training-time numbers.
 
     python scripts/eval_checkpoints.py docs/policies/h100_2026-12-23/ppo_hybrid_00200.pt runs/refine_paired_s0 \\
-        --terrain single_stair --worlds 64 --episodes 64 --seed 7 --out runs/eval_checkpoints/stair_s7
+        --terrain single_stair --worlds 64 --episodes 64 --seed 7 --asset assets/doublebee_5in/doublebee_5in.usda \\
+        --out runs/eval_checkpoints/stair_s7
 
 Every policy is evaluated by ``scripts/evaluate.py`` (its ``main``, in this process) into ``OUT/base`` and
 ``OUT/<run name>/policy_N``. A folder whose summary.json already holds the same evaluation is reused, so a
@@ -11,6 +12,8 @@ has: the iteration, the policy's path, the episode count, the success rate, ener
 and its wheel share [J], and the paired change of energy against the base with its 95 % interval
 (``dbee.paired``). It also has the run's training-time success and episode energy over the ``--window``
 iterations before the policy (from log.jsonl). ``scripts/select_validated.py`` picks from such tables.
+``--asset`` is evaluate.py's: the robot every policy runs on (the policies in docs/policies/ were trained on the
+5-inch robot, ``assets/doublebee_5in/doublebee_5in.usda``; the default is the shipped robot).
 """
 
 from __future__ import annotations
@@ -42,16 +45,18 @@ class Args:
     device: str = "cpu"
     every: int = 1  # evaluate every k-th kept policy of a run (its last always)
     window: int = 25  # [iterations] of the training log before each policy
+    asset: Path | None = None  # the robot USD (evaluate.py's --asset); None: the shipped one
     out: Path = Path("runs/eval_checkpoints")
 
 
-SAME = ("controller", "terrain", "worlds", "episodes", "seed", "device")  # what must match for reuse
+SAME = ("controller", "terrain", "worlds", "episodes", "seed", "device", "asset")  # what must match for reuse
 
 
 def evaluated(policy: Path, out: Path, args: Args) -> dict | None:
     """``policy`` evaluated into ``out`` (reused if done before with the same settings); None if it failed."""
     eval_args = EvaluateArgs(controller=str(policy), terrain=args.terrain, worlds=args.worlds, episodes=args.episodes,
-                             device=args.device, seed=args.seed, out=out, quiet=True)  # fmt: skip
+                             device=args.device, seed=args.seed, asset=args.asset, out=out,
+                             quiet=True)  # fmt: skip
     done = out / "summary.json"
     if done.is_file():
         old = json.loads(done.read_text()).get("config", {})
@@ -150,6 +155,8 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--device", default=d.device, help="cpu or cuda")
     p.add_argument("--every", type=int, default=d.every, help="every k-th kept policy (and the last)")
     p.add_argument("--window", type=int, default=d.window, help="training-log iterations before each policy")
+    p.add_argument("--asset", type=Path, default=d.asset,
+                   help="robot USD every policy runs on (evaluate.py's --asset); default the shipped one")  # fmt: skip
     p.add_argument("--out", type=Path, default=d.out, help="output folder")
     a = vars(p.parse_args(argv))
     return Args(**{**a, "runs": tuple(a["runs"])})

@@ -20,6 +20,8 @@ import eval_checkpoints  # noqa: E402
 from dbee.learning.runlog import window_mean  # noqa: E402
 
 KEPT = REPO / "docs" / "policies" / "h100_2026-12-23"
+# The kept policies were trained on the 5-inch robot (their _config.json says so): evaluated on it.
+FIVE_INCH = REPO / "assets" / "doublebee_5in" / "doublebee_5in.usda"
 
 
 def make_run(root: Path) -> Path:
@@ -44,7 +46,7 @@ def test_window_mean_is_the_rows_before_the_policy():
 def test_sweep_pairs_against_the_base_and_resumes(tmp_path, capsys):
     run = make_run(tmp_path)
     argv = [str(KEPT / "ppo_hybrid_00200.pt"), str(run), "--worlds", "2", "--episodes", "2", "--window", "5",
-            "--out", str(tmp_path / "sweep")]  # fmt: skip
+            "--asset", str(FIVE_INCH), "--out", str(tmp_path / "sweep")]  # fmt: skip
     assert eval_checkpoints.main(eval_checkpoints.parse(argv)) == 0
     table = json.loads((tmp_path / "sweep" / "checkpoints.json").read_text())
     base, same, refined = table["rows"]
@@ -57,6 +59,9 @@ def test_sweep_pairs_against_the_base_and_resumes(tmp_path, capsys):
     assert same["train_success_rate"] == pytest.approx(0.5) and refined["train_success_rate"] == pytest.approx(1.0)
     assert refined["train_energy_j"] == pytest.approx((15 + 16 + 17 + 18 + 19) / 5)
     assert table["arguments"]["runs"] == [str(run)] and table["arguments"]["worlds"] == 2
+    assert table["arguments"]["asset"] == str(FIVE_INCH)
+    summary = json.loads((tmp_path / "sweep" / "base" / "summary.json").read_text())
+    assert summary["config"]["arguments"]["asset"] == str(FIVE_INCH)
     capsys.readouterr()
     assert eval_checkpoints.main(eval_checkpoints.parse(argv)) == 0
     assert capsys.readouterr().out.count(": reused") == 3
@@ -66,6 +71,10 @@ def test_sweep_pairs_against_the_base_and_resumes(tmp_path, capsys):
     assert capsys.readouterr().out.count(": reused") == 2
     rows = json.loads((tmp_path / "sweep" / "checkpoints.json").read_text())["rows"]
     assert rows[1]["success_energy_j"] == pytest.approx(rows[2]["success_energy_j"])  # now the refined policy twice
+    # an evaluation on another robot is not reused either: the base alone, on the shipped asset
+    on_shipped = [a for a in argv if a not in ("--asset", str(FIVE_INCH))]
+    assert eval_checkpoints.main(eval_checkpoints.parse(on_shipped)) == 0
+    assert capsys.readouterr().out.count(": reused") == 0
 
 
 def test_bad_arguments_fail_with_a_message(tmp_path, capsys):

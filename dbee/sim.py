@@ -56,6 +56,9 @@ GROUND_RAY_LENGTH = 2.0
 # [m] height used where nothing lies under a hub (no ground, or off the terrain): (R/4z)^2 rounds to 0 in float32.
 GROUND_MISS_HEIGHT = 1.0e6
 GROUND_NONE, GROUND_PLANE, GROUND_MESH = 0, 1, 2  # kernel ground modes: none, the z = 0 plane, the terrain mesh
+# [m] SemiImplicit's joint attachment sag under the robot's weight when SimConfig.semi_implicit_joint_ke is None:
+# 0.38 kg * 9.81 / 1e3 N/m, the 5-inch robot's measured-stable setting (SimConfig's comment).
+SEMI_IMPLICIT_JOINT_SAG = 3.73e-3
 # Wheel rolling resistance (dbee.kernels.drives.wheel_step), on where ActuatorParams.wheel_rolling_resistance > 0:
 # [m/s] rolling speed below which sign(w) becomes the ramp w / deadband: dbee.sysid.effects.RollingResistance's
 # default deadband (1e-3) read as a contact-point speed, far below any commanded motion (20 rad/s = 0.6 m/s), and
@@ -85,9 +88,11 @@ class SimConfig:
     use_cpu_graph: bool = True  # and as a Warp CPU graph on CPUs (same launches, bit-identical: tests/dbee/test_sim.py)
     gravity: float = 9.81  # [m/s^2]
     spawn_height: float = 0.0  # [m] extra base height above resting on the wheels
-    # SemiImplicit holds joints together with penalty springs that also act on angular errors; with the
-    # 3.6e-6 kg*m^2 wheels, kd 1e2 diverges at any dt tried, kd 10 with ke 1e3 is stable at 5e-5 s.
-    semi_implicit_joint_ke: float = 1.0e3  # [N/m, N*m/rad] joint attachment stiffness (1.2 mm sag)
+    # SemiImplicit holds joints together with penalty springs that also act on angular errors. On the 5-inch robot
+    # (3.6e-6 kg*m^2 wheels) kd 1e2 diverged at any dt tried; kd 10 with ke 1e3 was stable at 5e-5 s. None: ke =
+    # weight / SEMI_IMPLICIT_JOINT_SAG, so every robot sags as much as that one did (8.5e3 N/m for the 3.2 kg
+    # robot, whose flight gradient missed finite differences at 1e3: the joints sagged 3 cm; 2026-12-25).
+    semi_implicit_joint_ke: float | None = None  # [N/m, N*m/rad] joint attachment stiffness
     semi_implicit_joint_kd: float = 1.0e1  # [N*s/m, N*m*s/rad] joint attachment damping
     semi_implicit_angular_damping: float = 0.0  # [1/s] Newton's default 0.05 would drain spin energy
     # Wheel electrical power (dbee.kernels.power): "reference_speed" P_rpm on the speed reference (the paper's
@@ -371,6 +376,10 @@ class Simulator:
         self.rolling_deadband = ROLLING_DEADBAND_SPEED / max(self.robot.wheel_radius)
 
         self.collision = None
+        ke = config.semi_implicit_joint_ke
+        self.semi_implicit_joint_ke = (
+            ke if ke is not None else self.robot.total_mass * config.gravity / SEMI_IMPLICIT_JOINT_SAG
+        )
         if config.solver == "featherstone":
             self.solver = newton.solvers.SolverFeatherstone(self.model)
         elif config.solver == "mujoco":
@@ -379,7 +388,7 @@ class Simulator:
         else:
             self.solver = newton.solvers.SolverSemiImplicit(
                 self.model,
-                joint_attach_ke=config.semi_implicit_joint_ke,
+                joint_attach_ke=self.semi_implicit_joint_ke,
                 joint_attach_kd=config.semi_implicit_joint_kd,
                 angular_damping=config.semi_implicit_angular_damping,
             )

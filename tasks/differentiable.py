@@ -76,7 +76,7 @@ class DifferentiableTaskConfig:
     # randomised robots (task.randomization) make the worlds differ. A jitter widens the starts beyond it.
     spawn_jitter: float = 0.0  # [m] half-width of the uniform spawn offset in x and y
     yaw_jitter: float = 0.0  # [rad] half-width of the uniform spawn yaw
-    contact_stiffness: float | None = None  # [N/m]; None: the asset's 1e4
+    contact_stiffness: float | None = None  # [N/m]; None: the asset's (1e5 on the paper's robot, 1e4 on the 5-inch)
     # [-] every contact friction coefficient times this (before randomisation), a calibration knob against
     # MuJoCo: SemiImplicit's penalty friction grips less than MuJoCo's soft-constraint friction at the same
     # coefficient. Replaying one MuJoCo rollout's actions open loop, the landed wheel spins at 48-66 rad/s
@@ -150,9 +150,15 @@ class DifferentiableStairTask:
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"{self.terrain.name}.usda"
         terrains.write_usd(self.terrain, path)
+        # The task's robot and accounting: before 2026-12-25 the asset was dropped here, so SHAC and refinement ran
+        # the shipped robot whatever override StairTaskConfig.asset named.
+        asset = {} if t.asset is None else {"asset": Path(t.asset)}
         self.sim = Simulator(
-            SimConfig.for_gradients(world_count=t.world_count, device=t.device, physics_dt=cfg.physics_dt, terrain=path)
-        )
+            SimConfig.for_gradients(
+                world_count=t.world_count, device=t.device, physics_dt=cfg.physics_dt, terrain=path,
+                wheel_power=t.wheel_power, **asset,
+            )
+        )  # fmt: skip
         if cfg.contact_stiffness is not None:
             set_contact_stiffness(self.sim, cfg.contact_stiffness)
         if cfg.friction_scale != 1.0:

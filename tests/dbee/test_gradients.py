@@ -68,15 +68,16 @@ def tape_and_fd(sim, buffers, command, direction, axis, eps):
 
 
 def test_driving_gradient_matches_finite_differences(grad_sim, buffers):
-    # d(final base x) / d(wheel reference) over 60 ms of driving from rest, both wheels together.
+    # d(final base x) / d(wheel reference) over 60 ms of driving from rest, both wheels together. 2 rad/s keeps the
+    # PI below its 0.51 N*m clamp (kp 0.15 N*m*s/rad): a saturated motor's torque, and so x, would not depend on it.
     grad_sim.reset()
-    command = np.array([0.0, 0.0, 20.0, 20.0, 0.0, 0.0])
+    command = np.array([0.0, 0.0, 2.0, 2.0, 0.0, 0.0])
     direction = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0])
-    x, grad, fd = tape_and_fd(grad_sim, buffers, command, direction, axis=0, eps=0.5)
-    assert x > 0.005  # it really drove forward (measured 11.6 mm)
+    x, grad, fd = tape_and_fd(grad_sim, buffers, command, direction, axis=0, eps=0.2)
+    assert x > 0.002  # it really drove forward (measured 4.3 mm)
     assert fd > 0.0  # a faster reference goes further
-    # Through penalty contacts, friction and the PI's clamps the tape is not the FD slope exactly:
-    # measured 3 % at 60 ms (12 % at 100 ms); 20 % allowed.
+    # Through penalty contacts, friction and the PI's clamps the tape is not the FD slope exactly: measured 0.01 %
+    # here on the paper's robot (2026-12-25; 3 % on the 5-inch robot at 20 rad/s, its PI unsaturated); 20 % allowed.
     assert grad == pytest.approx(fd, rel=0.20)
 
 

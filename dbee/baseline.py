@@ -13,34 +13,25 @@ Decouple-1 drifts more negative "due to the torque generated from the wheels" wh
 forward wheel torque reacts on the base about -y, i.e. leans it back; its RL policy "leans backward"
 at a mean pitch of -38 degrees.
 
-Why the structure works in this geometry, and where it does not (all lengths from dbee.description):
-the servo axes sit d = 0.04 m above the wheel axle and the axle r = 0.03 m above the ground, the thrust
-line passes through the servo axis, and the arms tilt by sigma relative to the base. About the wheel
-contact line, with both thrusts F [N] in total and the tilt law above (T_lead = 0), the pitch torque is
+Why the structure works in this geometry, and where it does not (all lengths from dbee.description, the paper's
+robot): the servo axes sit d = 0.40 m above the wheel axle and the axle r = 0.058 m above the ground, the thrust
+line passes through the servo axis, and the arms tilt by sigma relative to the base. About the wheel contact line,
+with both thrusts F [N] in total and the tilt law above (T_lead = 0), the pitch torque is
 
     tau(theta, F) = m g h sin(theta) + F [d sin(delta_sigma - theta) + r sin(delta_sigma)]
 
-(m g h: gravity's tipping moment of the base and arms, their centre of mass h above the axle; measured
-about 0.03 N m). Hence:
+(m g h = 4.4 N m: the CoM 0.14 m above the axle makes the robot an inverted pendulum). Hence:
 
-* The tilt term ``-theta`` is what holds pitch: it turns the thrust vector against the lean and gives
-  a stiffness d F - m g h, positive once F exceeds m g h / d (about 0.75 N, ~1180 us).
-* The throttle's pitch authority is ``d sin(delta_sigma - theta) + r sin(delta_sigma)`` [m], which is
-  zero near theta = delta_sigma (1 + r/d) and changes sign across it. The paper's PID sign (more
-  throttle raises theta) is right only where theta < delta_sigma (1 + r/d); "delta_sigma is a small
-  bias used to maintain pitch control" is this lever.
-* A pitch reference theta_ref != 0 needs delta_sigma between theta_ref d/(d + r) and 0: then the
-  throttle acts with the PID's sign at theta_ref, and at theta = 0 any thrust leans the robot back
-  towards theta_ref (a positive delta_sigma tips it forward onto the box; there the PID, its sign now
-  wrong, cuts the throttle that would right it: measured stuck at +20 degrees).
+* The tilt term ``-theta`` is what holds pitch upright: it turns the thrust vector against the lean and gives
+  a stiffness d F - m g h, positive once F exceeds m g h / d = 11 N (~1195 µs on both rotors).
+* The throttle's pitch authority is ``d sin(delta_sigma - theta) + r sin(delta_sigma)`` [m], which is zero near
+  theta = delta_sigma (1 + r/d) and changes sign across it. The paper's PID sign (more throttle raises theta)
+  is right only where theta < delta_sigma (1 + r/d).
+* Deep in the lean (Decouple-1, -80 degrees) the robot is a wheelbarrow: the thrust holds the tail up on a 0.38 m
+  lever, the throttle is the pitch actuator, and the tilt term keeps the discs level. Taking the lean at once is
+  a fall; the reference ramps there (``reference_rate``).
 * theta_ref = 0 can only be held with delta_sigma = 0 (vertical thrust through the contact line); the
   throttle then has no first-order authority at all and the tilt term alone holds the pitch.
-* Without the lead term the thrust-vectoring mode oscillates by +-20 degrees (the servo's 10 ms delay
-  and 10.5 rad/s slew lag the pitch); commanding the servos to the pitch predicted T_lead ahead damps it.
-
-The paper's Decouple-1 pitch of -80 degrees is not reachable here: the base box (12 x 12 x 6 cm, its
-floor 2 cm above the ground) touches the ground at about -20 degrees. ``DECOUPLE_1`` maps it to the
-deepest lean back that keeps the box clear, -15 degrees; ``DECOUPLE_2`` is the paper's 0 degrees.
 
 Hardware runtime: this module imports only dbee.observation, dbee.actuation and dbee.asset (no
 simulator, no task).
@@ -64,65 +55,76 @@ DEFAULT_ASSET = Path(__file__).resolve().parents[1] / "assets" / "doublebee" / "
 
 @dataclass(frozen=True)
 class DecoupledConfig:
-    """Gains and references of the decoupled controller; angles in rad, PWM in µs, times in s."""
+    """Gains and references of the decoupled controller; angles in rad, PWM in µs, times in s. The defaults are
+    DECOUPLE_1 on the paper's robot (dbee.description), tuned on flat ground and the 8 cm gap in the task
+    (2026-12-25): the reference ramp, the hold and the gains below each say what was measured."""
 
-    theta_ref: float = math.radians(-15.0)  # [rad] pitch reference (DECOUPLE_1's; see the module docstring)
-    # [rad] world-frame thrust tilt bias: in (theta_ref d/(d+r), 0) = (-8.6, 0) deg for -15 deg, so the
-    # throttle keeps the PID's sign at theta_ref and thrust at theta = 0 leans the robot back, not forward.
+    theta_ref: float = math.radians(-80.0)  # [rad] pitch reference: the paper's Decouple-1 (SPEC §4)
+    # [rad] world-frame thrust tilt bias: in (theta_ref d/(d+r), 0) = (-70, 0) deg, so the throttle keeps the PID's
+    # sign at theta_ref and thrust at theta = 0 leans the robot back, not forward.
     delta_sigma: float = math.radians(-5.0)
-    # [µs] throttle feedforward: the paper's Decouple-1 mean PWM (1355 µs, SPEC §4). Measured here: -15 deg
-    # with delta_sigma = -5 deg settles at 1344 µs, so the integral only trims. Not the hover PWM (1593 µs,
-    # RobotParams.hover_pwm()): that would carry the whole weight and lift the wheels off the ground.
-    pwm_hold: float = 1350.0
-    # [µs/rad] 26 µs/deg: on the 4.3 mm lever at -15 deg, ~0.04 N m/rad of stiffness on top of d F - m g h;
-    # 800 (no integral) left 4-7 deg of error.
-    kp: float = 1500.0
-    ki: float = 6000.0  # [µs/(rad s)] integral corner kp/ki = 0.25 s: 3000 left a 1 deg error for 1.5 s after the ramp
-    kd: float = 200.0  # [µs s/rad] on the measured pitch rate; 0 left a +-1 deg wobble, 100-300 settled alike
+    # [µs] throttle feedforward: the static balance at -80 degrees, m g h sin(80) = F (d sin(75) + r sin(-5)),
+    # needs F = 11 N for both rotors, 1195 µs by PWM2TE.csv read per rotor; measured settled at 1196 µs. The
+    # hardware held 1307-1395 µs (mean 1355, SPEC §4): that gap is the residual of docs/results.md.
+    pwm_hold: float = 1200.0
+    # [µs/rad] at -80 deg the throttle's lever d sin(80 + delta_sigma) + r sin(delta_sigma) is 0.38 m, so 200 µs/rad
+    # (0.044 N/µs of thrust slope) is 3.4 N m/rad of pitch stiffness, ~4.7 rad/s on the ~0.15 kg m^2 about the contact
+    kp: float = 200.0
+    ki: float = 400.0  # [µs/(rad s)] integral corner kp/ki = 0.5 s: trims the +-20 % mass and thrust of training
+    kd: float = (
+        60.0  # [µs s/rad] on the measured pitch rate; 100 overshot to -92 deg as well, with more throttle ripple
+    )
     integral_limit: float = 150.0  # [µs] bound on ki * integral: +-20 % mass and thrust move the trim <= ~100 µs
     derivative_filter: float = 0.02  # [s] first-order filter on the gyro rate: one control period (noise on hardware)
-    # [s] servo command leads the pitch by T q: damps the thrust-vectoring mode. Measured on Decouple-2: 0 s,
-    # a +-20 deg limit cycle; 0.05 s, 2.7 deg error 2 s after the start; 0.08 s, 0.5 deg; 0.1 s oscillated
-    # by +-2 deg under a wheel-speed step.
-    tilt_lead: float = 0.08
-    # [µs] throttle range. Ground mode: 1550 µs gives 3.35 N, 90 % of the 3.73 N weight, so the wheels keep
-    # their load; without the cap the PID reached 1934 µs in tests and flipped the robot off the ground.
+    # [s] servo command leads the pitch by T q: damps the thrust-vectoring mode (thrust F d T of damping, ~0.7 N m s
+    # at 18 N), within the servo's 2 rad/s slew at the few-degree oscillations it damps.
+    tilt_lead: float = 0.1
+    # [µs] throttle range. 1500 µs is 26.5 N for both rotors, 84 % of the 31.6 N weight: the wheels keep a load.
     pwm_min: float = 1000.0
-    pwm_max: float = 1550.0
-    # [rad/s] wheel speed towards the goal: 0.45 m/s on 3 cm wheels (the paper's Decouple-1: mean 0.31, peak
-    # 0.65 m/s). Measured on the roughened, randomised 1 cm step: 10 rad/s stalled at the edge in most worlds
-    # of two of four terrain seeds, 15 rad/s in none (final gains: 16 of 16 climbed); momentum carries it.
-    forward_speed: float = 15.0
-    # [rad/s^2] slew of the forward wheel reference: a step to 10 rad/s kicks the base back by the wheels'
-    # reaction torque (measured 20 deg, onto the box); 15 rad/s^2 = 0.45 m/s^2 reaches speed in 1 s. While
-    # it accelerates the base leans back by about m a r / (d F - m g h) = 7 deg more.
-    forward_acceleration: float = 15.0
+    pwm_max: float = 1500.0
+    # [rad/s] wheel speed towards the goal: 0.35 m/s on 5.8 cm wheels (the paper's Decouple-1: mean 0.31, peak
+    # 0.65 m/s). A 1 cm riser needs (W/2 - F/2) sqrt(2 r h - h^2) <= 0.34 N m per wheel at -80 deg: within 0.51.
+    forward_speed: float = 6.0
+    # [rad/s^2] slew of the forward wheel reference: 0.35 m/s^2, speed in 1 s; the wheels' reaction torque
+    # m a r = 0.065 N m then leans the base back by under 2 degrees.
+    forward_acceleration: float = 6.0
     # [rad/s] differential wheel speed per unit heading command sin(alpha): yaw rate 2 r k / track =
-    # 2 * 0.03 * 3 / 0.17 = 1.1 rad/s at sin(alpha) = 1.
-    turn_gain: float = 3.0
+    # 2 * 0.058 * 2 / 0.26 = 0.9 rad/s at sin(alpha) = 1.
+    turn_gain: float = 2.0
     control_dt: float = 0.02  # [s] the policy period (50 Hz, SPEC §1)
+    # [rad/s] the pitch reference moves from 0 (upright, where every episode starts) to theta_ref at this rate; 0:
+    # theta_ref at once. 0.7 rad/s reaches -80 deg in 2 s; measured: it overshoots to -90 deg at 2.4 s and settles
+    # within 2 deg by 3.4 s. A lean taken at once is a fall the 80 ms rotor response cannot catch.
+    reference_rate: float = 0.7
 
     def __post_init__(self) -> None:
         if not self.pwm_min <= self.pwm_hold <= self.pwm_max:
             raise ValueError(f"DecoupledConfig: pwm_hold {self.pwm_hold} µs outside [{self.pwm_min}, {self.pwm_max}]")
-        for name in ("integral_limit", "derivative_filter", "tilt_lead", "forward_acceleration", "control_dt"):
+        for name in (
+            "integral_limit",
+            "derivative_filter",
+            "tilt_lead",
+            "forward_acceleration",
+            "control_dt",
+            "reference_rate",
+        ):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"DecoupledConfig.{name} = {getattr(self, name)}: must be non-negative")
         if not self.control_dt > 0.0:
             raise ValueError("DecoupledConfig.control_dt must be positive")
 
 
-# Decouple-1 (paper: theta_ref = -80 deg, the successful climb) mapped to dbee's deepest clear lean back.
+# Decouple-1 (paper: theta_ref = -80 deg, the successful climb): the defaults above.
 DECOUPLE_1 = DecoupledConfig()
-# Decouple-2 (paper: theta_ref = 0 deg, standing). delta_sigma must be 0 (see the module docstring); the
-# throttle then has no first-order pitch authority, so the gains are small: the paper's PID sign is
-# right for a lean back (it adds the thrust that rights it) and wrong for a lean forward, where a large
-# kp would cut the thrust below m g h / d. No integral: with no authority it could only wind up
-# (measured: ki = 3000 ran the throttle into its 1550 µs cap). pwm_hold: the paper's Decouple-2 mean,
-# 1348 µs (1.8 N, stiffness d F - m g h ~ 0.04 N m/rad).
+# Decouple-2 (paper: theta_ref = 0 deg, standing). delta_sigma must be 0 (see the module docstring); the tilt term
+# alone holds the pitch, with stiffness F d - m g h: 18 N at the paper's Decouple-2 mean PWM (1348 µs, by the table
+# per rotor) gives 2.8 N m/rad. The throttle has no first-order pitch authority, so its gains are small; no integral
+# (it could only wind up). The lead 0.2 s: about critical damping (F d T / (2 sqrt(k I)) = 1.1). Measured on flat
+# ground: the lean back under the wheel ramp peaks at 3.8 deg and is gone by 2.4 s.
 DECOUPLE_2 = DecoupledConfig(
-    theta_ref=0.0, delta_sigma=0.0, pwm_hold=1350.0, kp=300.0, ki=0.0, kd=50.0, integral_limit=0.0
-)
+    theta_ref=0.0, delta_sigma=0.0, pwm_hold=1350.0, kp=300.0, ki=0.0, kd=50.0, integral_limit=0.0, tilt_lead=0.2,
+    reference_rate=0.0,
+)  # fmt: skip
 PRESETS = {1: DECOUPLE_1, 2: DECOUPLE_2}
 
 
@@ -208,8 +210,9 @@ class CommandToAction:
 class DecoupledController:
     """The decoupled controller for ``world_count`` worlds: observation (N, layout.size) -> action (N, 6).
 
-    State per world: the PID integral [rad s], the filtered pitch rate [rad/s] and the ramped forward wheel
-    reference [rad/s]; :meth:`reset` clears them for the worlds that start a new episode. After a call,
+    State per world: the PID integral [rad s], the filtered pitch rate [rad/s], the ramped forward wheel
+    reference [rad/s] and the ramped pitch reference [rad]; :meth:`reset` clears them for the worlds that start a new
+    episode. After a call,
     ``pitch`` [rad], ``pid_output`` [µs] and ``pwm`` [µs] (each (N,)) hold what was commanded.
     """
 
@@ -242,6 +245,7 @@ class DecoupledController:
         self.integral = zeros()  # [rad s]
         self.rate = zeros()  # [rad/s] filtered pitch rate
         self.forward = zeros()  # [rad/s] ramped forward wheel reference
+        self.reference = zeros()  # [rad] ramped pitch reference (DecoupledConfig.reference_rate)
         self._fresh = torch.ones(world_count, dtype=torch.bool, device=self.device)
         self.pitch = zeros()
         self.pid_output = zeros()
@@ -250,7 +254,7 @@ class DecoupledController:
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Clear the state of the worlds in ``mask`` (bool (N,)); all worlds when None."""
         mask = reset_mask(mask, self.world_count, self.device)
-        for state in (self.integral, self.rate, self.forward):
+        for state in (self.integral, self.rate, self.forward, self.reference):
             state.masked_fill_(mask, 0.0)
         self._fresh |= mask
 
@@ -266,7 +270,12 @@ class DecoupledController:
         self.rate += weight * (measured_rate - self.rate)
         self._fresh.zero_()
 
-        error = cfg.theta_ref - theta
+        if cfg.reference_rate > 0.0:
+            step = cfg.reference_rate * cfg.control_dt
+            self.reference += (cfg.theta_ref - self.reference).clamp(-step, step)
+        else:
+            self.reference.fill_(cfg.theta_ref)
+        error = self.reference - theta
         pid = cfg.kp * error - cfg.kd * self.rate  # derivative on the measurement: no kick from reference steps
         if cfg.ki > 0.0:
             candidate = self.integral + error * cfg.control_dt

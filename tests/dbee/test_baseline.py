@@ -3,6 +3,7 @@ on the rotors, state resets, and in the task: holding pitch on flat ground and c
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -28,11 +29,12 @@ from dbee.observation import ObservationLayout
 from dbee.sim import SimConfig, Simulator, read_base
 
 PITCH_TOLERANCE_DEG = 2.0  # [deg] settled band on flat ground
-SETTLE_LIMIT_S = 2.0  # [s] from rest, including the 1 s wheel-speed ramp
-STAIR_DISTANCE = 1.2  # [m] flat run before the step: the window after settling is ~0.6 s long
-GOAL_DISTANCE = 1.6  # [m] on top of the step
+# [s] from rest: Decouple-1's reference ramps to -80 deg in 2 s and settles by ~3.4 s (measured)
+SETTLE_LIMIT_S = 3.8
+STAIR_DISTANCE = 1.8  # [m] flat run before the step: at 0.35 m/s the window after settling is ~0.6 s long
+GOAL_DISTANCE = 2.2  # [m] on top of the step
 STEP_HEIGHT = 0.01  # [m]
-FLAT_UNTIL_X = 1.0  # [m] base x where the window ends: the wheel (3 cm radius) is still 17 cm from the edge
+FLAT_UNTIL_X = 1.55  # [m] base x where the window ends: the wheel (5.8 cm radius) is still 19 cm from the edge
 
 
 @pytest.fixture(scope="module")
@@ -89,9 +91,9 @@ def observation(layout: ObservationLayout, pitch: torch.Tensor, rate: torch.Tens
 @pytest.mark.parametrize("variant", ["scan6x6", "paper23"])
 def test_rotor_pwm_is_hold_plus_pid_output(variant, robot):
     layout = ObservationLayout(variant)
-    pitch = torch.deg2rad(torch.tensor([-40.0, -20.0, -15.0, -10.0]))  # the first saturates the throttle
+    pitch = torch.deg2rad(torch.tensor([-10.0, -60.0, -75.0, -85.0]))  # the first saturates the throttle low
     rate = torch.tensor([0.5, -0.2, 0.0, 1.0])  # [rad/s]
-    cfg = DECOUPLE_1
+    cfg = dataclasses.replace(DECOUPLE_1, reference_rate=0.0)  # the reference at theta_ref from the first call
     controller = DecoupledController(cfg, layout, world_count=4, robot=robot)
     action = controller(observation(layout, pitch, rate))
     assert action.shape == (4, 6) and torch.isfinite(action).all() and action.abs().max() <= 1.0
@@ -104,7 +106,7 @@ def test_rotor_pwm_is_hold_plus_pid_output(variant, robot):
     torch.testing.assert_close(controller.pid_output, expected_pid, atol=1e-3, rtol=1e-5)
     expected_pwm = (cfg.pwm_hold + expected_pid).clamp(cfg.pwm_min, cfg.pwm_max)
     torch.testing.assert_close(controller.pwm, expected_pwm)
-    assert controller.pwm[0] == cfg.pwm_max and cfg.pwm_min < controller.pwm[1:].min() < cfg.pwm_max
+    assert controller.pwm[0] == cfg.pwm_min and cfg.pwm_min < controller.pwm[1:].min() < cfg.pwm_max
     command = ActionMapping().command(action.numpy())
     for k in (0, 1):
         np.testing.assert_allclose(pwm_for_rotor_speed(command[:, k], robot), expected_pwm.numpy(), atol=1e-2)
@@ -112,6 +114,23 @@ def test_rotor_pwm_is_hold_plus_pid_output(variant, robot):
     np.testing.assert_allclose(command[:, 4], expected_tilt.numpy(), atol=1e-5)
     ramp = cfg.forward_acceleration * cfg.control_dt  # [rad/s] the wheel reference's first step
     np.testing.assert_allclose(command[:, 2:4], ramp, atol=1e-5)
+
+
+def test_the_pitch_reference_ramps_from_upright():
+    """DECOUPLE_1 leans back to -80 deg at reference_rate from the upright start, and again after a reset."""
+    layout = ObservationLayout()
+    controller = DecoupledController(DECOUPLE_1, layout, world_count=2)
+    obs = observation(layout, torch.zeros(2), torch.zeros(2))
+    step = DECOUPLE_1.reference_rate * DECOUPLE_1.control_dt
+    for k in range(1, 4):
+        controller(obs)
+        torch.testing.assert_close(controller.reference, torch.full((2,), -k * step))
+    controller.reset(torch.tensor([True, False]))
+    controller(obs)
+    torch.testing.assert_close(controller.reference, torch.tensor([-step, -4 * step]))
+    for _ in range(200):  # 4 s: past the 2 s the ramp takes
+        controller(obs)
+    torch.testing.assert_close(controller.reference, torch.full((2,), DECOUPLE_1.theta_ref))
 
 
 def test_proportional_only_and_turning():

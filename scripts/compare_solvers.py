@@ -6,6 +6,11 @@ CPU cost per control step; for the differentiable solvers, the tape gradient of 
 w.r.t. the wheel reference against central finite differences over growing horizons.
 
     python scripts/compare_solvers.py --json runs/compare_solvers.json
+    python scripts/compare_solvers.py --asset assets/doublebee_5in/doublebee_5in.usda   # the decision's robot
+
+docs/design.md's numbers were measured on the 5-inch robot, which rests on its wheels; the shipped robot (the
+paper's, an inverted pendulum) topples under an open-loop drive, and its 0.51 N*m wheels saturate their PI loop
+at the default 20 rad/s reference within a control step, so the travel's gradient there is exactly zero.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import warp as wp
 
 from dbee.actuation import rotor_speed_for_pwm
 from dbee.atomic import write_text_atomic
-from dbee.sim import SimConfig, Simulator, read_base
+from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator, read_base
 
 FORWARD = (
     ("featherstone", 1e-3),
@@ -45,10 +50,11 @@ class Args:
     fd_step: float = 0.5  # [rad/s]
     forward: tuple[tuple[str, float], ...] = FORWARD  # (solver, physics dt [s]) cases
     gradient: tuple[tuple[str, float], ...] = GRADIENT
+    asset: Path = DEFAULT_ASSET  # the robot USD (or an override layer)
 
 
 def forward_case(solver: str, dt: float, args: Args) -> dict:
-    sim = Simulator(SimConfig(world_count=1, device=args.device, solver=solver, physics_dt=dt))
+    sim = Simulator(SimConfig(world_count=1, device=args.device, solver=solver, physics_dt=dt, asset=args.asset))
     sim.set_command([0, 0, args.wheel_speed, args.wheel_speed, 0, 0])
     sim.step()  # compile outside the timing
     sim.reset()
@@ -87,7 +93,9 @@ def _base_x(body_q: wp.array(dtype=wp.transform), body: int, loss: wp.array(dtyp
 
 
 def gradient_case(solver: str, dt: float, horizon: int, args: Args) -> dict:
-    sim = Simulator(SimConfig.for_gradients(world_count=1, device=args.device, solver=solver, physics_dt=dt))
+    sim = Simulator(
+        SimConfig.for_gradients(world_count=1, device=args.device, solver=solver, physics_dt=dt, asset=args.asset)
+    )
     base = int(sim.index.base_body.numpy()[0])
 
     def travel(u: float, tape: wp.Tape | None):
@@ -155,6 +163,7 @@ def parse(argv: list[str] | None = None) -> Args:
     parser.add_argument("--gradient-horizons", type=int, nargs="+", default=list(Args.gradient_horizons))
     parser.add_argument("--forward", nargs="*", type=_case, default=list(FORWARD), metavar="SOLVER:DT")
     parser.add_argument("--gradient", nargs="*", type=_case, default=list(GRADIENT), metavar="SOLVER:DT")
+    parser.add_argument("--asset", type=Path, default=Args.asset, help="robot USD; default the shipped one")
     ns = parser.parse_args(argv)
     return Args(
         json=ns.json,
@@ -163,6 +172,7 @@ def parse(argv: list[str] | None = None) -> Args:
         gradient_horizons=tuple(ns.gradient_horizons),
         forward=tuple(ns.forward),
         gradient=tuple(ns.gradient),
+        asset=ns.asset,
     )
 
 

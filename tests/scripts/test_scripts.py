@@ -14,6 +14,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 ASSET = REPO / "assets" / "doublebee" / "doublebee.usda"
+FIVE_INCH = REPO / "assets" / "doublebee_5in" / "doublebee_5in.usda"
 sys.path.insert(0, str(REPO / "scripts"))
 
 import bench_sim  # noqa: E402
@@ -40,12 +41,31 @@ def assert_same_usda(built: Path, shipped: Path, rtol: float = 1.0e-9) -> None:
         )
 
 
-def test_build_asset_reproduces_the_shipped_asset(bench_dir, tmp_path):
-    """The committed asset is exactly what build_asset makes from the description and the data."""
+@pytest.fixture(scope="module")
+def reference_tables() -> Path:
+    """The paper's PWM2TE.csv and RPM2POWER.csv (SPEC §6) below the data folder; skips when absent."""
+    from dbee.calibration import DATA_ENV, REFERENCE_TABLES, data_dir
+
+    path = data_dir() / REFERENCE_TABLES
+    if not (path / "PWM2TE.csv").is_file() or not (path / "RPM2POWER.csv").is_file():
+        pytest.skip(f"the paper's tables PWM2TE.csv and RPM2POWER.csv not found at {path}; set {DATA_ENV}")
+    return path
+
+
+def test_build_asset_reproduces_the_shipped_asset(reference_tables, tmp_path):
+    """The committed asset is exactly what build_asset makes from the description and the paper's tables."""
     out = tmp_path / "doublebee.usda"
-    report = build_asset.main(build_asset.Args(out=out, bench=bench_dir))
-    assert report["bench_run"] == "f4_11"
-    assert 1500.0 < report["hover_pwm_us"] < 1700.0  # assumed 0.38 kg on 5-inch props: see docs/design.md
+    report = build_asset.main(build_asset.Args(out=out, tables=reference_tables))
+    assert report["rotor_table"] == str(reference_tables / "PWM2TE.csv")
+    assert report["total_mass_kg"] == pytest.approx(3.2182, rel=1e-6)
+    assert report["com_height_m"] == pytest.approx(0.14, abs=1e-4) and report["rotor_height_m"] == pytest.approx(0.44)
+    # The paper's 3.2182 kg robot on PWM2TE.csv (6S): hover 1578.5 us on ~717 W for both rotors, T/W 2.10 at
+    # 2000 us (the paper's map) and 1.16 at 1650 us (the reference code's hybrid_mode map, SPEC §6).
+    assert report["hover_pwm_us"] == pytest.approx(1578.5, abs=0.5)
+    assert report["hover_power_total_W"] == pytest.approx(717.0, abs=2.0)
+    assert report["thrust_to_weight"]["paper_2000us"] == pytest.approx(2.10, abs=0.005)
+    assert report["thrust_to_weight"]["hybrid_mode_1650us"] == pytest.approx(1.16, abs=0.005)
+    assert report["wheel_power_held_above_rpm"] == 300.0
     assert_same_usda(out, ASSET)
 
 
@@ -165,13 +185,19 @@ def test_compare_solvers_tiny(tmp_path):
             "semi_implicit:5e-5",
             "--gradient-horizons",
             "1",
+            # The solver decision's robot, which rests on its wheels and whose PI loop is unsaturated at 20 rad/s:
+            # the paper's 0.51 N*m wheels hit their 17 N*m/s slew limit at any reference above kp^-1 * 0.34 N*m
+            # = 2.3 rad/s within a step, so its travel is the same for 19.5 and 20.5 rad/s (a zero difference).
+            "--asset",
+            str(FIVE_INCH),
         ]
     )
     result = compare_solvers.main(args)
     forward, gradient = result["forward"][0], result["gradient"][0]
     assert forward["finite"] and forward["x_1s_m"] > 0.0  # 80 ms of driving moved the robot forward
     assert np.isfinite(gradient["tape_gradient"]) and gradient["fd_gradient"] > 0.0
-    assert json.loads(out.read_text())["config"]["drive_steps"] == 4
+    config = json.loads(out.read_text())["config"]
+    assert config["drive_steps"] == 4 and config["asset"] == str(FIVE_INCH)
 
 
 def test_gpu_kernels_packs_cuda_binaries_under_the_names_a_cuda_load_looks_for(tmp_path):

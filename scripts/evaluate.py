@@ -47,6 +47,7 @@ from dbee.evaluation import (
 )
 from dbee.observation import LAYOUTS, ObservationLayout
 from dbee.provenance import git_commit
+from dbee.sim import WHEEL_POWER_SOURCES
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,11 @@ class EvaluateArgs:
         default=None,
         metadata={"help": "[V] battery voltage in every world; default the rotors' reference voltage "
                   "(the PWM-only model's operating point)"},
+    )  # fmt: skip
+    wheel_power: str = field(
+        default="reference_speed",
+        metadata={"help": "wheel power accounting: reference_speed (the paper's text), measured_speed (the reference "
+                  "code) or load (a DC motor's draw for the applied torque); an accounting only: the same episodes"},
     )  # fmt: skip
     airborne_wheel_scale: float | None = field(
         default=None,
@@ -161,6 +167,8 @@ def check(args: EvaluateArgs) -> str | None:
             )
     if args.airborne_wheel_scale is not None and not math.isfinite(args.airborne_wheel_scale):
         return f"--airborne-wheel-scale {args.airborne_wheel_scale}: give a finite factor (0 zeroes the references)"
+    if args.wheel_power not in WHEEL_POWER_SOURCES:
+        return f"--wheel-power {args.wheel_power}: choose one of {', '.join(WHEEL_POWER_SOURCES)}"
     if args.supply_voltage is not None and not (math.isfinite(args.supply_voltage) and args.supply_voltage > 0.0):
         return f"--supply-voltage {args.supply_voltage}: must be a positive, finite voltage in V (e.g. 10.8)"
     return None
@@ -175,6 +183,7 @@ def task_config(args: EvaluateArgs) -> StairTaskConfig:
         episode_length_s=args.episode_length, stair_height=args.stair_height, observation=args.observation,
         actuation=args.actuation, terrain_dir=args.out / "terrain", asset=args.asset,
         supply_voltage=args.supply_voltage,
+        wheel_power=args.wheel_power,
     )  # fmt: skip
 
 

@@ -6,6 +6,7 @@ writes loop.json with both rows."""
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import torch
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
 from dbee.actuation import rotor_speed_for_pwm
-from dbee.asset import write_override
+from dbee.asset import load_robot_params, open_stage, write_override
 from dbee.sim import DEFAULT_ASSET
 
 REPO = Path(__file__).resolve().parents[2]
@@ -25,7 +26,10 @@ import evaluate  # noqa: E402
 import sysid_loop  # noqa: E402
 
 THRUST_EXPONENT, POWER_EXPONENT = 1.603, 2.275  # [-] the bench fit of scripts/sysid.py
-PACK = 10.8  # [V] a loaded 3S pack, below the asset's V_ref (11.11 V)
+# [V] a loaded pack (3.6 V a cell) of the shipped asset's cell count, below its V_ref: 21.6 V of the paper's robot's
+# 6S pack, whose rotor fit (PWM2TE.csv) holds at 22.2 V
+V_REF = load_robot_params(open_stage(DEFAULT_ASSET)).reference_voltage[0]
+PACK = 3.6 * round(V_REF / 3.7)
 
 
 @pytest.fixture(scope="module")
@@ -61,8 +65,8 @@ def small_task(tmp_path: Path, asset: Path | None) -> StairTask:
 
 def thrust_and_power_at_hover(task: StairTask, reference: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World 0 at the configured pack voltage, world 1 put back to ``reference`` [V]; both rotors commanded
-    to the hover PWM for three control steps (the rotor lag leaves them near
-    1500 µs). Returns PWM [µs], thrust [N] and rotor power [W], (2, 2)."""
+    to the hover PWM for three control steps (the rotor delay and lag leave them short of it). Returns PWM [µs],
+    thrust [N] and rotor power [W], (2, 2)."""
     np.testing.assert_allclose(task.sim.params.supply_voltage.numpy(), PACK, rtol=1e-6)  # the config reached it
     task.sim.params.supply_voltage.assign(np.array([PACK, reference], np.float32))
     task.reset()
@@ -86,14 +90,21 @@ def test_pack_voltage_scales_thrust_and_power_only_in_the_corrected_model(tmp_pa
 
     pwm_n, thrust_n, power_n = thrust_and_power_at_hover(nominal, reference)
     pwm_c, thrust_c, power_c = thrust_and_power_at_hover(corrected, reference)
-    assert np.all((pwm_c > 1450.0) & (pwm_c < corrected.sim.robot.hover_pwm()))  # rising to hover: 1498 µs
+    # Rising to hover through the command delay d and the first-order lag tau: after 3 control steps (60 ms) the
+    # speed is (1 - exp(-(60 ms - d) / tau)) of its command, 1281.5 us of 1578.5 on the paper's robot (d 20 ms,
+    # tau 60 ms).
+    robot = corrected.sim.robot
+    hover = robot.hover_pwm()
+    risen = 1.0 - math.exp(-(3 * corrected.control_dt - robot.rotor_delay[0]) / robot.rotor_time_constant[0])
+    np.testing.assert_allclose(pwm_c, robot.pwm_offset + (hover - robot.pwm_offset) * risen, atol=1.0)
+    assert np.all((pwm_c > robot.pwm_offset) & (pwm_c < hover))
     np.testing.assert_allclose(pwm_c, pwm_n, rtol=1e-6)
     np.testing.assert_allclose(thrust_n[0], thrust_n[1], rtol=1e-6)  # nominal: the voltage changes nothing
     np.testing.assert_allclose(power_n[0], power_n[1], rtol=1e-6)
     np.testing.assert_allclose(thrust_c[1], thrust_n[1], rtol=1e-5)  # corrected at V_ref = nominal
     np.testing.assert_allclose(power_c[1], power_n[1], rtol=1e-5)
     ratio = PACK / reference
-    np.testing.assert_allclose(thrust_c[0] / thrust_c[1], ratio**THRUST_EXPONENT, rtol=1e-5)  # 0.955: 4.5 % less
+    np.testing.assert_allclose(thrust_c[0] / thrust_c[1], ratio**THRUST_EXPONENT, rtol=1e-5)  # 0.957: 4.3 % less
     np.testing.assert_allclose(power_c[0] / power_c[1], ratio**POWER_EXPONENT, rtol=1e-5)
 
 

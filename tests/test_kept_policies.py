@@ -1,7 +1,7 @@
 """The trained policies kept in docs/policies/ (docs/results.md cites them) still load and act on today's
 observation layout: a change to the layout or to the loader that breaks them fails here, not in a user's run.
-Each one's _config.json names the robot it was trained on (all of them: the 0.38 kg 5-inch robot, the shipped
-asset before ec2c975), and each acts on that robot's task."""
+Each one's _config.json names the robot it was trained on (the 0.38 kg 5-inch robot, the shipped asset before
+ec2c975, or since 2026-12-25 the paper's 3.2182 kg robot), and each acts on that robot's task."""
 
 from __future__ import annotations
 
@@ -15,11 +15,12 @@ from dbee.tasks.stair import StairTask, StairTaskConfig
 from dbee.asset import load_robot_params, open_stage
 from dbee.evaluation import load_controller
 from dbee.observation import ObservationLayout
-from dbee.sim import FIVE_INCH_ASSET
+from dbee.sim import DEFAULT_ASSET, FIVE_INCH_ASSET
 
 REPO = Path(__file__).resolve().parents[1]
 KEPT = sorted((REPO / "docs" / "policies").glob("*/*.pt"))
-ROBOTS = {"doublebee_5in": FIVE_INCH_ASSET}  # the robot a _config.json names -> its asset
+ROBOTS = {"doublebee_5in": FIVE_INCH_ASSET, "doublebee": DEFAULT_ASSET}  # a _config.json's robot -> its asset
+MASSES = {"doublebee_5in": 0.38, "doublebee": 3.2182}  # [kg] each robot's mass before randomisation
 
 
 def kept_config(path: Path) -> dict:
@@ -51,32 +52,39 @@ def test_kept_policy_names_the_robot_it_was_trained_on(path: Path):
     assert record.get("robot") in ROBOTS, f"{path.name}: _config.json names no known robot ('robot')"
     asset = REPO / record["robot_asset"]
     assert asset.resolve() == ROBOTS[record["robot"]].resolve()
-    # The 5-inch robot: 0.38 kg, the mass every kept policy saw (before randomisation).
-    assert load_robot_params(open_stage(asset)).total_mass == pytest.approx(0.38, rel=1e-6)
+    assert load_robot_params(open_stage(asset)).total_mass == pytest.approx(MASSES[record["robot"]], rel=1e-4)
 
 
 @pytest.fixture(scope="module")
-def five_inch_task(tmp_path_factory):
-    """A two-world single-stair task on the 5-inch robot with the kept policies' observation (scan6x6, saturated)."""
-    cfg = StairTaskConfig(
-        world_count=2, device="cpu", terrain="single_stair", micro_geometry=False, randomization=0.0,
-        episode_length_s=1.0, observation="scan6x6", saturate_observation=True, asset=FIVE_INCH_ASSET,
-        terrain_dir=tmp_path_factory.mktemp("terrain"),
-    )  # fmt: skip
-    return StairTask(cfg)
+def robot_tasks(tmp_path_factory):
+    """Two-world single-stair tasks, one per robot, built on first use, with the kept policies' observation
+    (scan6x6, saturated)."""
+    tasks = {}
+
+    def get(robot: str) -> StairTask:
+        if robot not in tasks:
+            cfg = StairTaskConfig(
+                world_count=2, device="cpu", terrain="single_stair", micro_geometry=False, randomization=0.0,
+                episode_length_s=1.0, observation="scan6x6", saturate_observation=True, asset=ROBOTS[robot],
+                terrain_dir=tmp_path_factory.mktemp("terrain"),
+            )  # fmt: skip
+            tasks[robot] = StairTask(cfg)
+        return tasks[robot]
+
+    return get
 
 
 @pytest.mark.parametrize("path", KEPT, ids=lambda p: f"{p.parent.name}/{p.name}")
-def test_kept_policy_runs_on_its_robot(path: Path, five_inch_task):
+def test_kept_policy_runs_on_its_robot(path: Path, robot_tasks):
     record = kept_config(path)
-    assert ROBOTS[record["robot"]] == FIVE_INCH_ASSET
+    task = robot_tasks(record["robot"])
     task_config = record["config"]["task"].get("task", record["config"]["task"])
     assert (task_config["observation"], task_config["saturate_observation"]) == ("scan6x6", True)
-    controller = load_controller(path, five_inch_task.layout, "cpu")
-    observation, _ = five_inch_task.reset()
+    controller = load_controller(path, task.layout, "cpu")
+    observation, _ = task.reset()
     with torch.no_grad():
         for _ in range(3):  # a few control steps of the robot it was trained on
             action = controller(observation)
             assert action.shape == (2, 6) and torch.isfinite(action).all()
-            observation, *_ = five_inch_task.step(action)
+            observation, *_ = task.step(action)
     assert torch.isfinite(observation).all()

@@ -69,7 +69,7 @@ class RandomController:
 class AirborneWheelScale:
     """An ablation wrapper: ``controller``'s wheel actions (0, 1) times ``scale`` in the worlds whose observation
     flags both wheels off the ground, every other action as it was. ``scale`` 0 asks whether a policy needs
-    its wheel references in the air (spun-up wheels are reaction wheels for pitch: docs/results.md)."""
+    its wheel references in the air (spun-up wheels are reaction wheels for pitch: docs/notebook/2026-12-24.md)."""
 
     def __init__(self, controller: Controller, layout: ObservationLayout, scale: float):
         if not math.isfinite(scale):

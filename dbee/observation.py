@@ -42,7 +42,7 @@ class ObservationLimits:
     of rad/s). One such sample in PPO's running observation normaliser inflates that term's standard deviation
     for the rest of the run and drowns the real signal: on 2026-12-21 (H100) the hybrid run's angular-velocity
     std grew from 43-98 rad/s to 584-1072 rad/s within 21 iterations while its success fell from 0.67 to 0.01
-    (docs/results.md, "Observation outliers"). A real sensor saturates; so does the observation.
+    (docs/notebook/2026-12-24.md, "Observation outliers"). A real sensor saturates; so does the observation.
     """
 
     wheel_speed: float = 600.0  # [rad/s] 1.2x the 500 rad/s the largest wheel action asks for (ActionMapping)
@@ -68,7 +68,8 @@ SENSOR_LIMITS = ObservationLimits()
 """The limits observations are assembled with (not yet a per-robot setting)."""
 
 NO_LIMITS = ObservationLimits(math.inf, math.inf, math.inf)
-"""No clamping: ``ObservationLayout(saturate=False)``, the ablation of docs/results.md ("Observation outliers")."""
+"""No clamping: ``ObservationLayout(saturate=False)``, the ablation of docs/notebook/2026-12-24.md ("Observation
+outliers")."""
 
 _PREVIOUS_ACTION = ObservationTerm("previous_action", 6, "-", "the policy's last action in [-1, 1]")
 

@@ -36,7 +36,7 @@ def paired_change(base: dict, other: dict, resamples: int = 4000, tail: int = 5)
     ``median``, the median of the per-pair changes (E_other - E_base) / E_base, and ``tail_share``, what the
     ``tail`` pairs with the largest increase add to ``change``, and ``tail_keys``, those pairs, costliest
     first. A mean carried by a few slow episodes shows as a median below the mean and a large tail share
-    (docs/results.md, 2026-12-24)."""
+    (docs/notebook/2026-12-24.md, 2026-12-24)."""
     keys = both_succeeded(base, other)
     if not keys:
         raise ValueError("no episode succeeded in both evaluations: were they run with the same seed and counts?")
@@ -98,7 +98,7 @@ def select_validated(sweeps: list[list[dict]], slack: int = 0) -> tuple[dict | N
     ``run``, ``iteration``, per-set ``changes`` and ``failures``, ``eligible`` and ``score`` (the mean change).
 
     A rule fixed before the held-out sets are seen, so that their verdict is not a selection on the test set
-    (docs/results.md, 2026-12-24: a pick by the refinement's own return did not carry over)."""
+    (docs/notebook/2026-12-24.md, 2026-12-24: a pick by the refinement's own return did not carry over)."""
     if not sweeps:
         raise ValueError("no validation table given")
     tables = []

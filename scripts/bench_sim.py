@@ -149,7 +149,7 @@ def gradient_case(worlds: int, args: Args) -> dict:
 
 
 def to_markdown(result: dict) -> str:
-    """The result as the tables docs/results.md holds."""
+    """The result as the tables docs/notebook/2026-12-24.md holds."""
     lines = [f"{result['device']}, {result['date']}, commit {result['commit']}, warp {result['warp']}"]
     if result["forward"]:
         lines += [

@@ -1,5 +1,6 @@
 """How long headless Chromium takes to screenshot the viser page with software WebGL, per window size and
-virtual-time budget: the measurement behind the viewer test's 640 x 450 window (docs/results.md, "Test suite").
+virtual-time budget: the measurement behind the viewer test's 640 x 450 window (docs/notebook/2026-12-24.md,
+"Test suite").
 
     python scripts/play.py decoupled --terrain gap8 --worlds 2 --max-steps 6 --goal-distance 2.0 --viewer file \\
         --out runs/play_bench

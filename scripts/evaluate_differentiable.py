@@ -106,7 +106,7 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--spawn-jitter", type=float, default=d.spawn_jitter, help="[m] spawn offset half-width")
     p.add_argument("--yaw-jitter", type=float, default=d.yaw_jitter, help="[rad] spawn yaw half-width")
     p.add_argument("--friction-scale", type=float, default=d.friction_scale,
-                   help="[-] contact friction x this (SemiImplicit against MuJoCo, docs/results.md)")  # fmt: skip
+                   help="[-] friction x this (SemiImplicit vs MuJoCo: docs/notebook/2026-12-24.md)")  # fmt: skip
     p.add_argument("--airborne-wheel-scale", type=float, default=d.airborne_wheel_scale,
                    help="ablation: wheel actions x this while both wheels are off the ground")  # fmt: skip
     p.add_argument("--out", type=Path, default=d.out)

@@ -4,7 +4,7 @@ PPO's normaliser learned, beside each term's sensor range (dbee.observation.Obse
     python scripts/inspect_policy.py runs/ppo_hybrid/checkpoints/policy_00225.pt runs/ppo_hybrid/policy.pt
 
 A standard deviation far above what the robot can do (base angular velocity in the hundreds of rad/s) says that
-outliers reached the normaliser: the real signal is then scaled to almost nothing (docs/results.md,
+outliers reached the normaliser: the real signal is then scaled to almost nothing (docs/notebook/2026-12-24.md,
 "Observation outliers"). ``--json`` writes the numbers too.
 """
 

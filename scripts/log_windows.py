@@ -1,5 +1,5 @@
 """Per-window means of a training log's keys, and the last value of others: how a run moved over its
-iterations (docs/results.md, 2026-12-23, the refinement's own-model table).
+iterations (docs/notebook/2026-12-24.md, 2026-12-23, the refinement's own-model table).
 
     python scripts/log_windows.py runs/refine_paired_s0 --every 50 \\
         --mean episode/success_rate episode/energy_j episode/length_s window_return --last gains/contact_0

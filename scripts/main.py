@@ -5,9 +5,10 @@
 
 The embedded default is sized for a laptop CPU: 64 worlds and 15 PPO iterations (about 23 k environment
 steps, a few minutes). That is far too little to learn the task; the report says so with its numbers. The
-GPU command is the full-size run; docs/results.md has the H100 training it stands on (scripts/train.py,
-4096 worlds: 419 iterations, 41 M environment steps in 290 s on 2026-12-14; 525 iterations, 51.6 M steps
-in 429 s on 2026-12-15, 100 % success on the pyramid and the single stair in evaluation).
+GPU command is the full-size run. On the paper's robot (the shipped asset since 2026-12-25) an H100 run of
+426 iterations (41.9 M environment steps, 758 s) reached 0.48 training success and 0.40 in the pyramid
+evaluation (docs/results.md, "Actuation ablation"); the 5-inch robot's runs reached 100 % in 429 s
+(docs/notebook/2026-12-24.md).
 
 Writes ``OUT/report.md``, ``OUT/training.png``, ``OUT/train/`` (the run: config, log, checkpoint, policy)
 and ``OUT/eval_<controller>/summary.{json,png}``.
@@ -108,8 +109,9 @@ def main(args: Args) -> int:
                      f"{r['power_w_mean'] or float('nan'):.1f} | {failures or '-'} |")  # fmt: skip
     lines += [
         "",
-        "A CPU run of this size learns little: the H100 run in docs/results.md needed about 200 iterations "
-        "(20 M environment steps) before its training-time success passed 50 %. For the full result run "
+        "A CPU run of this size learns little: on the paper's robot an H100 run (docs/results.md) reached 0.48 "
+        "training-time success after 300 iterations (30 M environment steps) and was still rising. For the full "
+        "result run "
         "`python scripts/main.py --device cuda --worlds 4096 --iterations 400 --eval-worlds 256 "
         "--eval-episodes 1024`.",
     ]

@@ -1,5 +1,5 @@
 """Paired change of energy per successful episode between evaluations of the same episodes, with a bootstrap
-interval: how docs/results.md compares a refined policy with its start.
+interval: how docs/notebook/2026-12-24.md compares a refined policy with its start.
 
     python scripts/paired_change.py runs/eval/start runs/eval/refined [runs/eval/other ...]
 

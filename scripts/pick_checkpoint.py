@@ -1,6 +1,6 @@
 """Pick the best of a training run's kept policies (``RUN/checkpoints/policy_N.pt``) by its training log:
 the one whose last ``--window`` iterations before it had the highest mean ``--metric``. A run's last
-policy can be worse than an earlier one (docs/results.md, "A PPO hybrid run that learned to loiter").
+policy can be worse than an earlier one (docs/notebook/2026-12-24.md, "A PPO hybrid run that learned to loiter").
 
     python scripts/pick_checkpoint.py runs/ppo_hybrid                       # by training-time success
     python scripts/evaluate.py --controller "$(python scripts/pick_checkpoint.py runs/ppo_hybrid)" ...

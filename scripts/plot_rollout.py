@@ -119,7 +119,7 @@ def main(args: Args) -> int:
         "forward_speed_mps_mean": float(rollout.forward_velocity[active].mean()),
         "final_goal_distance_m": [round(float(d), 3) for d in rollout.final_goal_distance()],
         "slowest_episodes": rollout.slowest_episodes(),  # where the longest episodes spent their time
-        # above the largest reference an action can ask for: overshoot of the wheel loop (docs/results.md)
+        # above the largest reference an action can ask for: overshoot of the wheel loop (docs/notebook/2026-12-24.md)
         "wheel_speed": rollout.wheel_speed_statistics(ActionMapping(mode=args.actuation).wheel_scale),
         "weight_n": rollout.weight,
     }

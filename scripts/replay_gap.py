@@ -8,7 +8,7 @@ and model: base x and z [m], pitch [deg] (positive leans forward), the left whee
 axle [rad/s] (rolling without slip on flat ground: v_x / r), the rotor speeds [rad/s] and the servo angles
 [deg]. The same actions drive both, so a column that parts shows an effect the two models disagree on; once
 the states differ, the policy's actions no longer fit the replayed model, so read the first rows.
-Refinement's gradients come from the second model and MuJoCo judges the result (docs/results.md).
+Refinement's gradients come from the second model and MuJoCo judges the result (docs/notebook/2026-12-24.md).
 """
 
 from __future__ import annotations

@@ -73,7 +73,7 @@ class Args:
     actuation: str = "hybrid"
     terrain: str | None = None  # None: pyramid for ppo, single_stair for shac/refine
     # [m] the single stair's step (any algo; 0.129 is the pyramid's top level, where refinement on the 0.10 m
-    # stair lost episodes: docs/results.md, 2026-12-24)
+    # stair lost episodes: docs/notebook/2026-12-24.md, 2026-12-24)
     stair_height: float = StairTaskConfig().stair_height
     observation: str = "scan6x6"
     # clamp the measured observation terms to the sensor ranges; --no-observation-limits: the ablation
@@ -375,7 +375,7 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--stair-height", type=float, default=d.stair_height, help="[m] the single stair's step")
     p.add_argument("--observation", default=d.observation, choices=["scan6x6", "paper23"])
     p.add_argument("--no-observation-limits", dest="saturate_observation", action="store_false",
-                   help="observe without clamping to the sensor ranges (an ablation; docs/results.md)")  # fmt: skip
+                   help="no clamping to the sensor ranges (ablation: docs/notebook/2026-12-24.md)")  # fmt: skip
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", type=Path, default=d.out)
     p.add_argument("--resume", action="store_true")

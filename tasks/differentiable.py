@@ -81,7 +81,7 @@ class DifferentiableTaskConfig:
     # MuJoCo: SemiImplicit's penalty friction grips less than MuJoCo's soft-constraint friction at the same
     # coefficient. Replaying one MuJoCo rollout's actions open loop, the landed wheel spins at 48-66 rad/s
     # under SemiImplicit with the asset's 0.8 and at -13 to 14 rad/s with 2x, against -11 to 25 under MuJoCo;
-    # closed loop, 16 worlds could not tell 2x from 1x (docs/results.md, 2026-12-22), so 1.
+    # closed loop, 16 worlds could not tell 2x from 1x (docs/notebook/2026-12-24.md, 2026-12-22), so 1.
     friction_scale: float = 1.0
     physics_dt: float = 5.0e-5  # [s] SemiImplicit's stable step (docs/design.md)
     proximity_width: float = 0.05  # [m] sigmoid width of the smooth goal bonus (kernels/surrogate.py)

@@ -95,8 +95,8 @@ class StairTaskConfig:
     terminal_reward: float = 10.0
     align_speed: float = 2.0  # [m/s] speed at which the align term saturates
     # "level": SPEC's target term exp(-d^2/sigma^2) every step. "progress" (a departure from SPEC, for the energy
-    # study of docs/results.md): the distance gained per step at progress_speed earns 1, so an episode's sum is
-    # the same however slowly it gets there and the per-step energy term decides how (kernels/reward.py).
+    # study of docs/notebook/2026-12-24.md): the distance gained per step at progress_speed earns 1, so an episode's
+    # sum is the same however slowly it gets there and the per-step energy term decides how (kernels/reward.py).
     target_term: str = "level"
     progress_speed: float = 2.0  # [m/s] align_speed's value: the speed at which both terms saturate
     energy_scale: float = 20.0  # [J]
@@ -111,7 +111,7 @@ class StairTaskConfig:
     propeller_rim_points: int = 8
     propeller_ray_height: float = 0.2  # [m] above a rim point: finds terrain it has sunk into (steps <= 0.13 m)
     # clamp the measured terms to the sensor ranges (dbee.observation.ObservationLimits); False: the ablation of
-    # docs/results.md ("Observation outliers"), as every run before 2026-12-21 observed
+    # docs/notebook/2026-12-24.md ("Observation outliers"), as every run before 2026-12-21 observed
     saturate_observation: bool = True
     validate_actions: bool = True  # one host check per step that actions are finite (a clear error on NaN)
     log_every: int = 24  # [control steps] how often info["log"] carries episode statistics
@@ -119,7 +119,7 @@ class StairTaskConfig:
     physics_dt: float = 1.0e-3  # [s]
     use_cuda_graph: bool = True  # replay the task step as a CUDA graph on GPUs
     # Replay it as a Warp CPU graph on CPUs: same launches, bit-identical results, 3-6x faster at 16-64
-    # worlds (docs/results.md, "CPU graphs"), where Python's per-launch cost dominates.
+    # worlds (docs/notebook/2026-12-24.md, "CPU graphs"), where Python's per-launch cost dominates.
     use_cpu_graph: bool = True
     scan: HeightScanConfig = field(default_factory=HeightScanConfig)
     terrain_dir: Path | None = None  # where the terrain USD is written; None: a temporary folder
@@ -279,7 +279,7 @@ class StairTask:
         # Zero-copy torch views.
         self.obs_t = to_torch(self.observation)
         # How often a measured term reads at or beyond its sensor range (dbee.observation.SENSOR_LIMITS, whether
-        # or not the layout clamps it): the finite blow-ups of docs/results.md ("Observation outliers").
+        # or not the layout clamps it): the finite blow-ups of docs/notebook/2026-12-24.md ("Observation outliers").
         ranges = torch.full((self.layout.size,), math.inf, device=self.obs_t.device)
         self._range_terms: list[tuple[str, slice]] = []
         for name, part in self.layout.slices().items():

@@ -39,7 +39,7 @@ DEVICES = ["cpu"] + (["cuda"] if wp.is_cuda_available() else [])
 # A second process compiles the CPU kernels that the suite reaches late (tests/warm_kernels.py), for sessions
 # of at least this many tests; DBEE_WARM_KERNELS=0 turns it off. With an empty kernel cache on 2 cores the
 # whole suite took 647 s without it and 428 s with it and NO_MUJOCO_MODULES first (2026-12-21, one machine,
-# docs/results.md "Test suite"); nothing in the suite depends on it.
+# docs/notebook/2026-12-24.md "Test suite"); nothing in the suite depends on it.
 WARM_KERNELS_MIN_TESTS = 100
 _warm_kernels: subprocess.Popen | None = None
 

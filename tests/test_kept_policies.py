@@ -1,5 +1,5 @@
-"""The trained policies kept in docs/policies/ (docs/results.md cites them) still load and act on today's
-observation layout: a change to the layout or to the loader that breaks them fails here, not in a user's run.
+"""The trained policies kept in docs/policies/ (docs/results.md and the notebook cite them) still load and act on
+today's observation layout: a change to the layout or to the loader that breaks them fails here, not in a user's run.
 Each one's _config.json names the robot it was trained on (the 0.38 kg 5-inch robot, the shipped asset before
 ec2c975, or since 2026-12-25 the paper's 3.2182 kg robot), and each acts on that robot's task."""
 

@@ -6,7 +6,7 @@ starting at 1 (the policy as trained). The policy's own weights stay frozen. Ref
 differentiable dynamics then moves only these twelve numbers.
 
 Why: refining every weight of the network on the differentiable task's SemiImplicit model lowered its energy by
-23 % there and by 4 % on the MuJoCo task that judges it (docs/results.md, 2026-12-22). The gradient fitted
+23 % there and by 4 % on the MuJoCo task that judges it (docs/notebook/2026-12-24.md, 2026-12-22). The gradient fitted
 whatever that model rewards, including where the two models disagree. A hand ablation, the airborne wheel
 actions scaled by one factor, paid on both models. Twelve gains can express that kind of change and little
 else, so they ask whether a low-dimensional refinement carries over where the full one did not. The phase split

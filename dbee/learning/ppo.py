@@ -174,8 +174,8 @@ def export_jit(alg, path: Path) -> None:
 
 def keep_policy(out: Path, iteration: int) -> Path:
     """Copy ``out/policy.pt`` to ``out/checkpoints/policy_ITERATION.pt`` (atomically): a run's late policy can
-    be worse than an earlier one (a reward optimum that loiters short of the goal; docs/results.md), so every
-    checkpointed policy stays evaluable with ``scripts/evaluate.py --controller``."""
+    be worse than an earlier one (a reward optimum that loiters short of the goal; docs/notebook/2026-12-24.md), so
+    every checkpointed policy stays evaluable with ``scripts/evaluate.py --controller``."""
     kept = out / "checkpoints" / f"policy_{iteration:05d}.pt"
     kept.parent.mkdir(exist_ok=True)
     copy_atomic(out / "policy.pt", kept)

@@ -1,7 +1,7 @@
 """Reading a training run's ``log.jsonl``: the reward terms per control step, the figure that says what a
 policy pays each step to stay alive (e.g. SPEC's tilt term) against what it earns; and which of the run's
 kept policies (``checkpoints/policy_N.pt``) scored best, since a run's last policy can be worse than an
-earlier one (docs/results.md, "A PPO hybrid run that learned to loiter")."""
+earlier one (docs/notebook/2026-12-24.md, "A PPO hybrid run that learned to loiter")."""
 
 from __future__ import annotations
 
@@ -92,7 +92,7 @@ def success_drop(rows: list[dict], window: int = 25, drop: float = 0.2) -> str |
     """A warning when the last ``window`` rows' mean ``episode/success_rate`` lies more than ``drop`` below the
     best mean of any ``window`` consecutive rows before them, else None. Rows without a finite success (no
     episode ended) are left out. A refinement can peak on its own model and then collapse past it
-    (docs/results.md, 2026-12-23); the policy it writes is the last one."""
+    (docs/notebook/2026-12-24.md, 2026-12-23); the policy it writes is the last one."""
     if window < 1 or not 0.0 < drop < 1.0:
         raise ValueError(f"window {window}, drop {drop}: give window >= 1 and 0 < drop < 1")
     found = [(r.get("iteration", i), r["episode/success_rate"]) for i, r in enumerate(rows)

@@ -57,7 +57,9 @@ REFINE_PARAMETERS = ("policy", "gains", "paired_gains")
 class ShacConfig:
     """Every hyperparameter of a SHAC or refinement run; saved with the run."""
 
-    horizon: int = 8  # [control steps] window; tape gradients on the ground hold to 2-4 steps (docs/results.md)
+    horizon: int = (
+        8  # [control steps] window; tape gradients on the ground hold to 2-4 steps (docs/notebook/2026-12-24.md)
+    )
     gamma: float = 0.99
     lam: float = 0.95  # TD(lambda) of the critic targets
     actor_learning_rate: float = 1.0e-3
@@ -74,12 +76,13 @@ class ShacConfig:
     anchor_weight: float = 0.0  # refinement: weight of |clip(mean) - clip(initial mean)|^2 (anchor_penalty)
     # pulls means into [-1, 1], where the (clipped) dynamics have a gradient. Under Adam its size hardly matters
     # where it is a parameter's only gradient: it alone moved refined rotor gains from 1 to 0.46 in 125
-    # iterations (docs/results.md, 2026-12-24)
+    # iterations (docs/notebook/2026-12-24.md, 2026-12-24)
     action_bound_weight: float = 0.01
     critic_warmup: int = 0  # [iterations] critic-only iterations before the actor moves
     # action indices (dbee.actuation.ACTION_GROUPS) whose analytic gradient reaches the actor; None: all. The
     # others still act but are detached from the return, so they move only through shared layers, where the
-    # anchor holds them: one actuator group (e.g. the wheel references) refined, the rest held (docs/results.md)
+    # anchor holds them: one actuator group (e.g. the wheel references) refined, the rest held
+    # (docs/notebook/2026-12-24.md)
     gradient_actions: tuple[int, ...] | None = None
     # refinement: "policy" trains every weight of the initial policy; "gains" freezes it and trains per-action
     # output gains, one set with a wheel on the ground and one with both off it (dbee.learning.gains);
@@ -88,7 +91,7 @@ class ShacConfig:
     # (low, high) [-]: gain refinement projected into this box after every step, a trust region around the trained
     # policy (gain 1) for a model that agrees with the judging one only near it; None: unbounded. The gradient
     # took the airborne wheel gain to 0.24 where MuJoCo's robots lose episodes, and a hand factor of 0.5 kept them
-    # (docs/results.md, 2026-12-24, third session): (0.5, 2.0) is a factor of two either way
+    # (docs/notebook/2026-12-24.md, 2026-12-24, third session): (0.5, 2.0) is a factor of two either way
     gain_bounds: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:

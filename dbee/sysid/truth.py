@@ -4,7 +4,7 @@ A truth case is the declared simulator plus at most one effect the declared mode
 
 - ``null``: none (the declared model exactly);
 - ``supply_voltage``: thrust and power at a fixed PWM follow the battery voltage as (V/V_ref)^a, with the
-  exponents identified on the real bench data (docs/results.md: a = 1.603 thrust, 2.275 power), and a pack
+  exponents identified on the real bench data (docs/notebook/2026-12-24.md: a = 1.603 thrust, 2.275 power), and a pack
   whose open-circuit voltage differs per flight (3.53-4.13 V a cell: a LiPo from nearly empty to full) behind the
   robot's internal resistance (:meth:`dbee.deploy.vehicle_backend.Battery.for_robot`: the cells its V_ref names,
   21.2-24.8 V and 21 mOhm for the paper's 6S robot, 10.6-12.4 V and 20 mOhm for the 5-inch 3S one), so the
@@ -77,7 +77,7 @@ from dbee.sysid.dataflash import DataFlashWriter, write_flight
 from dbee.sysid.flight import GRAVITY, Flight
 from dbee.sysid.replay import MAX_PHYSICS_DT, system_velocity
 
-BENCH_THRUST_EXPONENT = 1.603  # [-] docs/results.md, bench identification (2S vs 3S packs)
+BENCH_THRUST_EXPONENT = 1.603  # [-] docs/notebook/2026-12-24.md, bench identification (2S vs 3S packs)
 BENCH_POWER_EXPONENT = 2.275  # [-] same source
 DRIVE_SPEED = 20.0  # [rad/s] largest wheel speed target of the drive flights (0.6 m/s on the 0.03 m wheels)
 EPOCH_US = 1_765_000_000_000_000  # [µs] a fixed Unix time for the tlog's receive stamps (reproducible files)

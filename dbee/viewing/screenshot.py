@@ -3,7 +3,7 @@ checks (the page draws) and what ``scripts/bench_viser_screenshot.py`` measures 
 
 Software WebGL renders every frame of ``--virtual-time-budget``, so the time to the screenshot grows with
 the window's pixels: on 2026-12-21 (2 cores, the same page) 1280 x 900 took 7 s once and 99 s to over 200 s
-in three other runs, where ten runs at 640 x 450 took 2.5-14 s (docs/results.md, "Test suite"). Hence
+in three other runs, where ten runs at 640 x 450 took 2.5-14 s (docs/notebook/2026-12-24.md, "Test suite"). Hence
 :data:`WINDOW`.
 """
 

@@ -40,7 +40,7 @@ def robot():
 
 @pytest.fixture(scope="module")
 def five_inch():
-    """The frozen 0.38 kg 5-inch robot (assets/doublebee_5in), whose numbers docs/results.md cites."""
+    """The frozen 0.38 kg 5-inch robot (assets/doublebee_5in), whose numbers docs/notebook/2026-12-24.md cites."""
     return load_robot_params(open_stage(FIVE_INCH_ASSET))
 
 

@@ -54,7 +54,9 @@ def test_sweep_pairs_against_the_base_and_resumes(tmp_path, capsys):
     assert refined["policy"] == str(run / "checkpoints" / "policy_00020.pt") and base["episodes"] == 2
     # the start evaluated again on the same episodes: the same energies, a change of exactly zero
     assert same["success_energy_j"] == pytest.approx(base["success_energy_j"])
-    assert same["pairs"] == 2, "the start reaches the goal in both episodes (1.00 on this stair, docs/results.md)"
+    assert same["pairs"] == 2, (
+        "the start reaches the goal in both episodes (1.00 on this stair, docs/notebook/2026-12-24.md)"
+    )
     assert same["change"] == pytest.approx(0.0, abs=1e-12) and same["ci95"] == pytest.approx([0.0, 0.0], abs=1e-12)
     assert same["train_success_rate"] == pytest.approx(0.5) and refined["train_success_rate"] == pytest.approx(1.0)
     assert refined["train_energy_j"] == pytest.approx((15 + 16 + 17 + 18 + 19) / 5)

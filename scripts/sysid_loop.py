@@ -12,13 +12,15 @@ power ∝ (V/V_ref)^b at a fixed PWM. Both runs use the same controller, seed, w
 domain randomisation and the same pack voltage, so they differ only in the identified effect. Each is a full
 scripts/evaluate.py run (OUT/nominal, OUT/corrected: summary.json and summary.png).
 
---supply-voltage takes a voltage [V] or a pack state: ``loaded`` (10.8 V, the default) or ``full`` (12.6 V);
-see PACK_VOLTAGES. Exit status 0 after both evaluations, 2 on bad arguments (the message says which).
+--supply-voltage takes a voltage [V] or a pack state: ``loaded`` (3.6 V a cell, the default) or ``full`` (4.2 V a
+cell), times the robot's cell count (6S on the paper's robot: 21.6 / 25.2 V; 3S on the 5-inch: 10.8 / 12.6 V).
+Exit status 0 after both evaluations, 2 on bad arguments (the message says which).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import math
@@ -37,7 +39,13 @@ from dbee.provenance import git_commit
 # "loaded": 3.6 V/cell, a 3S pack under load late in a flight (the bench's 3S sweeps sag from 11.11 V at idle
 # to a median 10.34 V at full throttle, so a flying pack sits a little below V_ref most of the time);
 # "full": 4.2 V/cell, a freshly charged pack (above V_ref: more thrust and power at the same PWM).
-PACK_VOLTAGES = {"loaded": 10.8, "full": 12.6}
+# [V per cell] named pack states; the cell count is the robot's (its rotors' reference voltage at 3.7 V a cell,
+# dbee.deploy.vehicle_backend.cells_for_voltage): 3S on the 5-inch robot, 6S on the paper's.
+PACK_CELL_VOLTAGES = {"loaded": 3.6, "full": 4.2}
+PACK_REASONS = {
+    "loaded": "LiPo at 3.6 V/cell, under load late in a flight",
+    "full": "LiPo at 4.2 V/cell, freshly charged",
+}
 DEFAULT_PACK = "loaded"
 CASES = ("nominal", "corrected")
 # Summary keys compared between the two models, with their units.
@@ -69,7 +77,7 @@ class LoopArgs:
     out: Path
     controller: str = "decoupled"
     decoupled_preset: int = 1
-    supply_voltage: float = PACK_VOLTAGES[DEFAULT_PACK]  # [V]
+    supply_voltage: float | str = DEFAULT_PACK  # [V], or a PACK_CELL_VOLTAGES state resolved on the robot's pack
     terrain: str = "single_stair"
     stair_height: float = 0.10  # [m]
     worlds: int = 4
@@ -82,16 +90,28 @@ class LoopArgs:
     quiet: bool = False
 
 
-def pack_voltage(text: str) -> float:
-    """A voltage [V] from ``text``: a pack state of PACK_VOLTAGES or a number."""
-    if text in PACK_VOLTAGES:
-        return PACK_VOLTAGES[text]
+def pack_voltage(text: str) -> float | str:
+    """A voltage [V] from ``text``, or a pack state of PACK_CELL_VOLTAGES (resolved once the robot is known)."""
+    if text in PACK_CELL_VOLTAGES:
+        return text
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: give a voltage in V or one of {', '.join(f'{k} ({v} V)' for k, v in PACK_VOLTAGES.items())}"
-        ) from None
+        states = ", ".join(f"{k} ({v} V a cell)" for k, v in PACK_CELL_VOLTAGES.items())
+        raise argparse.ArgumentTypeError(f"{text!r}: give a voltage in V or one of {states}") from None
+
+
+def resolved_voltage(args: LoopArgs, base: Path) -> tuple[float, str]:
+    """The pack voltage [V] every world runs at and the reason recorded with it: a named state times the cell count
+    of the robot in ``base`` (from its rotors' reference voltage), or the number given."""
+    if not isinstance(args.supply_voltage, str):
+        return float(args.supply_voltage), "given on the command line"
+    from dbee.asset import load_robot_params, open_stage
+    from dbee.deploy.vehicle_backend import cells_for_voltage
+
+    cells = cells_for_voltage(load_robot_params(open_stage(base)).reference_voltage[0])
+    state = args.supply_voltage
+    return cells * PACK_CELL_VOLTAGES[state], f"{cells}S {PACK_REASONS[state]}"
 
 
 def parse_args(argv: list[str] | None = None) -> LoopArgs:
@@ -103,8 +123,8 @@ def parse_args(argv: list[str] | None = None) -> LoopArgs:
     parser.add_argument("--decoupled-preset", type=int, default=d.decoupled_preset, help="1 or 2")
     parser.add_argument(
         "--supply-voltage", type=pack_voltage, default=d.supply_voltage,
-        help=f"[V] pack voltage of every world, or {' / '.join(PACK_VOLTAGES)}; default {DEFAULT_PACK} "
-        f"({PACK_VOLTAGES[DEFAULT_PACK]} V)",
+        help=f"[V] pack voltage of every world, or {' / '.join(PACK_CELL_VOLTAGES)} (per cell, times the robot's "
+        f"cells); default {DEFAULT_PACK} ({PACK_CELL_VOLTAGES[DEFAULT_PACK]} V a cell)",
     )  # fmt: skip
     parser.add_argument("--terrain", default=d.terrain, help=f"one of {', '.join(TERRAINS)}")
     parser.add_argument("--stair-height", type=float, default=d.stair_height, help="[m] single_stair step")
@@ -167,7 +187,9 @@ def corrected_model(sysid_dir: Path) -> tuple[Path, Path]:
 
 def check(args: LoopArgs) -> str | None:
     """The first problem with ``args`` that scripts/evaluate.py would not report, or None."""
-    if not (math.isfinite(args.supply_voltage) and args.supply_voltage > 0.0):
+    if not isinstance(args.supply_voltage, str) and not (
+        math.isfinite(args.supply_voltage) and args.supply_voltage > 0.0
+    ):
         return f"--supply-voltage {args.supply_voltage}: must be a positive, finite voltage in V"
     if not args.sysid_dir.is_dir():
         return f"--sysid-dir {args.sysid_dir}: no such folder (scripts/sysid.py's --out)"
@@ -265,6 +287,8 @@ def main(args: LoopArgs) -> int:
     if problem is not None:
         print(f"sysid_loop.py: error: {problem}", file=sys.stderr)
         return 2
+    volts, reason = resolved_voltage(args, base)
+    args = dataclasses.replace(args, supply_voltage=volts)
     # The override carries the base's stage metadata (dbee.asset.write_override), and evaluate.py refuses a
     # layer that opens Y-up or in centimetres: it is evaluated as written.
     summaries = {}
@@ -279,11 +303,6 @@ def main(args: LoopArgs) -> int:
            for i in range(2)):  # fmt: skip
         print(f"sysid_loop.py: warning: the nominal asset {base} already has a voltage effect", file=sys.stderr)
     absolute, relative = differences(rows["nominal"], rows["corrected"])
-    pack = next((name for name, volts in PACK_VOLTAGES.items() if volts == args.supply_voltage), None)
-    reason = {
-        "loaded": "3S LiPo at 3.6 V/cell, under load late in a flight",
-        "full": "3S LiPo at 4.2 V/cell, freshly charged",
-    }.get(pack, "given on the command line")
     loop = {
         "controller": args.controller if args.controller != "decoupled" else f"decoupled {args.decoupled_preset}",
         "supply_voltage_v": args.supply_voltage,

@@ -116,20 +116,22 @@ def test_loop_writes_both_rows(tmp_path, sysid_dir):
     assert sysid_loop.main(sysid_loop.parse_args(argv)) == 0
     loop = json.loads((out / "loop.json").read_text())
     assert set(loop["rows"]) == {"nominal", "corrected"}
-    assert loop["supply_voltage_v"] == 12.6 and "4.2 V/cell" in loop["supply_voltage_reason"]
+    # "full" on the paper's robot: its rotors' 22.2 V reference is a 6S pack, 6 x 4.2 V (3S, 12.6 V, on the 5-inch).
+    full = 6 * 4.2
+    assert loop["supply_voltage_v"] == pytest.approx(full) and "6S LiPo at 4.2 V/cell" in loop["supply_voltage_reason"]
     nominal, corrected = loop["rows"]["nominal"], loop["rows"]["corrected"]
     for row in (nominal, corrected):
         assert row["episodes"] == 1 and row["success_rate"] == 0.0  # 0.1 s: a timeout
         assert row["energy_j_mean"] > 0.0 and row["power_w_mean"] > 0.0
-        assert row["model"]["supply_voltage_v"] == pytest.approx(12.6)
+        assert row["model"]["supply_voltage_v"] == pytest.approx(full)
     assert nominal["model"]["thrust_factor"] == [1.0, 1.0]
-    factor = (12.6 / nominal["model"]["reference_voltage_v"][0]) ** POWER_EXPONENT
-    assert loop["effect"]["power_factor"] == pytest.approx(factor)  # 1.33 on a full pack
+    factor = (full / nominal["model"]["reference_voltage_v"][0]) ** POWER_EXPONENT
+    assert loop["effect"]["power_factor"] == pytest.approx(factor)  # 1.33 on a full 6S pack
     assert loop["difference"]["energy_j_mean"] == pytest.approx(corrected["energy_j_mean"] - nominal["energy_j_mean"])
     assert loop["difference"]["time_to_goal_s_mean"] is None  # no successes
     assert (out / "nominal" / "summary.json").is_file() and (out / "corrected" / "summary.json").is_file()
     text = (out / "loop.md").read_text()
-    assert "| success rate |" in text and "12.60 V" in text
+    assert "| success rate |" in text and "25.20 V" in text
 
 
 def test_bad_sysid_folder_and_voltage_are_refused(tmp_path, capsys):

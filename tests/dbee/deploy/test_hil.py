@@ -16,7 +16,7 @@ import pytest
 import torch
 from dbee.tasks.stair import StairTaskConfig
 
-from dbee.baseline import PRESETS
+from dbee.baseline import PRESETS, load_default_robot
 from dbee.deploy import metrics
 from dbee.deploy.contract import PolicyContract
 from dbee.deploy.hil import TrialConfig, run_trial
@@ -88,7 +88,11 @@ def test_commands_telemetry_and_logs_flow(trials):
         for key in ("vehicle_tlog", "runtime_tlog", "runtime_csv"):
             assert (root / name / key.replace("_tlog", ".tlog").replace("_csv", ".csv")).stat().st_size > 1000
         assert trial["counts"].get("malformed", 0) == 0 and trial["counts"]["accepted"] > 500
-        assert m["window_s"] > 1.0 and 0.0 < m["energy_j"] and 0.0 < m["power_w_mean"] < 300.0
+        # Power below what the robot can draw at all: both rotors at 2000 µs and both wheels at stall.
+        robot = load_default_robot()
+        ceiling = sum(max(np.polyval(robot.power_polynomial[k], 1.0), 0.0) for k in range(2))  # x = 1: 2000 µs
+        ceiling += sum(np.polyval(robot.wheel_power_polynomial[k], 0.0) for k in range(2))
+        assert m["window_s"] > 1.0 and 0.0 < m["energy_j"] and 0.0 < m["power_w_mean"] < ceiling
         # ∫V·I dt of the logged BATTERY_STATUS (mV, cA at 50 Hz) over the whole trial matches the simulator's
         # own energy integral (1 ms steps): the logs carry the power model faithfully.
         logged = float(np.sum(0.5 * (series.power_w[1:] + series.power_w[:-1]) * np.diff(series.t_power)))
@@ -101,8 +105,10 @@ def test_decoupled_presets_behave_as_designed(trials):
     _, out = trials
     d1, d2 = out["decouple_1"][2], out["decouple_2"][2]
     print(metrics.comparison_table({name: m for name, (_, _, m) in out.items()}))
-    ref1 = math.degrees(PRESETS[1].theta_ref)  # dbee's Decouple-1 lean back (the paper's -80 deg, mapped)
-    assert d1["pitch_deg_mean"] < 0.5 * ref1, d1  # leans back towards its reference
+    # Decouple-1 leans back towards -80 deg on its 0.7 rad/s reference ramp: over the 1.6 s active here the
+    # reference reaches -64 deg, its mean over the window about -32 deg.
+    ramp_end = math.degrees(-PRESETS[1].reference_rate * (TRIAL.duration_s - 1.0))
+    assert d1["pitch_deg_mean"] < 0.25 * ramp_end and d1["pitch_deg_peak"] < 0.5 * ramp_end, d1
     # Stands nearer level; the wheels' reaction torque tips it back a little (the paper's mean: -6.9 deg).
     assert abs(d2["pitch_deg_mean"]) < 10.0 and d2["pitch_deg_mean"] > d1["pitch_deg_mean"] + 3.0, d2
     assert d1["speed_mean"] > 0.05 and d1["distance_m"] > 0.1  # drives towards the step

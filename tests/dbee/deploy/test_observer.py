@@ -15,6 +15,7 @@ from dbee.deploy.observer import ObservationBuilder, RobotState
 from dbee.deploy.sim_vehicle import SimVehicle, VehicleConfig
 from dbee.deploy.telemetry import TelemetryStore
 from dbee.deploy.vehicle_backend import NewtonBackend
+from dbee.sim import FIVE_INCH_ASSET
 
 STEPS = 30
 # A drive that moves, pitches, spins and touches: wheels forward, tilts back, some thrust, then a turn.
@@ -39,6 +40,9 @@ def task():
         randomization=0.0,
         physics_dt=2.0e-3,
         use_cuda_graph=False,
+        # The 5-inch robot: it rests on its wheels through this open-loop drive; the paper's robot, an inverted
+        # pendulum, topples and the task restarts the episode halfway through the comparison.
+        asset=FIVE_INCH_ASSET,
     )
     return StairTask(cfg)
 
@@ -49,7 +53,7 @@ def test_observation_from_mavlink_equals_the_task_observation(task, variant):
     vehicle = SimVehicle(VehicleConfig(connect="udpout:127.0.0.1:9"), NewtonBackend(sim=task.sim), clock)
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
-    geometry = RobotGeometry.from_asset()
+    geometry = RobotGeometry.from_asset(FIVE_INCH_ASSET)
     store = TelemetryStore(geometry.wheel_radius)
     sensing = SensingConfig(
         scan=task.cfg.scan, contact_margin=task.cfg.contact_margin, contact_history=task.cfg.contact_history

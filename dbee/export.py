@@ -193,10 +193,22 @@ def export_policy(checkpoint: str | Path, out: str | Path, cfg: ExportConfig = E
                   recorded: np.ndarray | None = None, progress: bool = True) -> dict:  # fmt: skip
     """Write ``out/policy.onnx``, ``out/policy.pt`` and ``out/policy.json``; returns policy.json's content.
 
-    ``recorded``: observations to check parity on instead of recording them in the task. Raises
-    ValueError if the parity error exceeds ``cfg.tolerance`` (the files are then not written).
-    """
-    actor, config, saved = load_checkpoint(checkpoint)
+    ``checkpoint``: a run's ``checkpoint.pt``, or a kept TorchScript policy (``runs/X/checkpoints/policy_N.pt``,
+    ``docs/policies/...``) with its training record ``<stem>_config.json`` beside it (as docs/policies keeps them,
+    or the run's ``config.json`` two folders up). ``recorded``: observations to check parity on instead of recording
+    them in the task. Raises ValueError if the parity error exceeds ``cfg.tolerance`` (the files are then not
+    written)."""
+    checkpoint = Path(checkpoint)
+    kept = _kept_policy(checkpoint)
+    if kept is None:
+        actor, config, saved = load_checkpoint(checkpoint)
+        reference = actor.as_jit().eval()
+        training = {"checkpoint": str(checkpoint.resolve()), "iteration": saved.get("iteration"),
+                    "env_steps": saved.get("env_steps")}  # fmt: skip
+    else:
+        reference, config, record = kept
+        actor = None
+        training = {"kept_policy": str(checkpoint.resolve()), "record": str(record)}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     task = config["task"]
@@ -204,16 +216,23 @@ def export_policy(checkpoint: str | Path, out: str | Path, cfg: ExportConfig = E
     work = Path(tempfile.mkdtemp(prefix="dbee-export-", dir=out))
     try:
         if progress:
-            print(f"exporting {checkpoint} (iteration {saved.get('iteration')}) -> {out}", flush=True)
-        export_onnx(actor, work / "policy.onnx")
-        export_torchscript(actor, work / "policy.pt")
+            print(f"exporting {checkpoint} ({training.get('iteration', 'kept policy')}) -> {out}", flush=True)
+        if actor is not None:
+            export_onnx(actor, work / "policy.onnx")
+            export_torchscript(actor, work / "policy.pt")
+        else:
+            export_onnx_from_torchscript(reference, layout.size, work / "policy.onnx")
+            shutil.copyfile(checkpoint, work / "policy.pt")
         jit = torch.jit.load(str(work / "policy.pt"))
-        random_obs = random_observations(actor, cfg.random_count, cfg.seed)
+        if actor is not None:
+            random_obs = random_observations(actor, cfg.random_count, cfg.seed)
+        else:  # no normaliser statistics in a TorchScript file: a standard normal instead
+            random_obs = np.random.default_rng(cfg.seed).standard_normal((cfg.random_count, layout.size))
+            random_obs = random_obs.astype(np.float32)
         if recorded is None:
             recorded = record_observations(jit, task, cfg, progress)
         recorded = np.asarray(recorded, dtype=np.float32)
         layout.check(recorded)
-        reference = actor.as_jit().eval()
         errors = {
             "random": {"count": len(random_obs), "max_abs_error": parity(work / "policy.onnx", reference, random_obs)},
             "recorded": {"count": len(recorded), "max_abs_error": parity(work / "policy.onnx", reference, recorded)},
@@ -223,7 +242,9 @@ def export_policy(checkpoint: str | Path, out: str | Path, cfg: ExportConfig = E
         worst = max(errors["random"]["max_abs_error"], errors["recorded"]["max_abs_error"])
         if not worst < cfg.tolerance:
             raise ValueError(f"ONNX parity {worst:.3g} exceeds the tolerance {cfg.tolerance:g}; files not written")
+        asset = task.get("asset")
         contract = PolicyContract.for_asset(
+            *(() if asset is None else (asset,)),
             layout=layout,
             mapping=ActionMapping(mode=task.get("actuation", "hybrid")),
             sensing=SensingConfig.from_task_config(task),
@@ -236,9 +257,7 @@ def export_policy(checkpoint: str | Path, out: str | Path, cfg: ExportConfig = E
                          "contents": "observation normaliser + MLP + deterministic (mean) action; not clipped"},
                 "torchscript": {"file": "policy.pt", "sha256": file_sha256(work / "policy.pt")},
                 "parity": {**errors, "tolerance": cfg.tolerance, "max_abs_error": worst},
-                "training": {"checkpoint": str(Path(checkpoint).resolve()), "iteration": saved.get("iteration"),
-                             "env_steps": saved.get("env_steps"), "config_sha256": config_hash(config),
-                             "config": config},
+                "training": {**training, "config_sha256": config_hash(config), "config": config},
                 "versions": versions(),
                 "ardupilot_parameters": _parameters(contract),
             }),
@@ -249,6 +268,52 @@ def export_policy(checkpoint: str | Path, out: str | Path, cfg: ExportConfig = E
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return contract.to_dict()
+
+
+def _kept_policy(path: Path) -> tuple[torch.jit.ScriptModule, dict, Path] | None:
+    """A kept TorchScript policy, its training config and the record it came from; None for a checkpoint."""
+    import json
+
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file; pass a run's checkpoint.pt or a kept policy")
+    try:
+        module = torch.jit.load(str(path), map_location="cpu")
+    except Exception:  # noqa: BLE001 - not TorchScript: a checkpoint, which load_checkpoint reads and judges
+        return None
+    for record in (path.with_name(path.stem + "_config.json"), path.parent.parent / "config.json"):
+        if record.is_file():
+            try:
+                data = json.loads(record.read_text())
+            except ValueError as error:
+                raise CheckpointError(f"{record}: not valid JSON ({error})") from error
+            config = data.get("config", data)
+            if "task" not in config:
+                raise CheckpointError(f"{record}: no task configuration ('config.task'); not a dbee training record")
+            if data.get("robot_asset") and config["task"].get("asset") is None:
+                # A kept policy names the robot it was trained on (docs/policies): the contract and the recording
+                # task must be that robot's, not whatever the shipped asset is today.
+                repo = Path(__file__).resolve().parents[1]
+                config = {**config, "task": {**config["task"], "asset": str(repo / data["robot_asset"])}}
+            return module.eval(), config, record
+    raise CheckpointError(
+        f"{path}: a TorchScript policy without its training record: put <stem>_config.json beside it (as "
+        "docs/policies keeps them) or export the run's checkpoint.pt"
+    )
+
+
+def export_onnx_from_torchscript(module: torch.jit.ScriptModule, size: int, path: Path) -> None:
+    """A kept TorchScript policy as ONNX (opset 18, obs -> actions, dynamic batch) through torch's TorchScript
+    exporter, written atomically: the actor it was scripted from is not in the file, so torch.export cannot trace
+    it."""
+    import onnx
+
+    with replaced_atomically(path) as tmp:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the legacy exporter's deprecation and signature notes
+            torch.onnx.export(module, (torch.zeros(1, size),), str(tmp), input_names=[ONNX_INPUT],
+                              output_names=[ONNX_OUTPUT], opset_version=ONNX_OPSET, dynamo=False,
+                              dynamic_axes={ONNX_INPUT: {0: "batch"}, ONNX_OUTPUT: {0: "batch"}})  # fmt: skip
+        onnx.checker.check_model(onnx.load(str(tmp)))
 
 
 def _parameters(contract: PolicyContract) -> list[dict]:

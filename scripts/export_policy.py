@@ -1,6 +1,7 @@
-"""Export a trained PPO checkpoint as a deployable policy and verify it.
+"""Export a trained PPO checkpoint, or a kept TorchScript policy with its _config.json, as a deployable policy.
 
     python scripts/export_policy.py runs/ppo_hybrid/checkpoint.pt --out runs/ppo_hybrid/deploy
+    python scripts/export_policy.py docs/policies/h100_2026-12-25/ppo_hybrid_00300.pt --out runs/deploy_hybrid
 
 Writes ``OUT/policy.onnx`` (normaliser + network + mean action; input ``obs`` (batch, N), output
 ``actions`` (batch, 6), float32, opset 18), ``OUT/policy.pt`` (TorchScript) and ``OUT/policy.json`` (the

@@ -79,3 +79,28 @@ def test_not_a_checkpoint_is_a_clear_error(exported, tmp_path):
         load_checkpoint(junk)
     with pytest.raises(CheckpointError, match="no such file"):
         load_checkpoint(Path(tmp_path / "missing.pt"))
+
+
+def test_a_kept_torchscript_policy_exports_with_its_record(exported, tmp_path):
+    """A kept policy (TorchScript + <stem>_config.json, as docs/policies keeps them) exports to ONNX through
+    torch's TorchScript exporter, with the same parity check, and its contract is the robot its record names."""
+    root, _ = exported
+    kept = tmp_path / "kept" / "policy_00001.pt"
+    kept.parent.mkdir()
+    kept.write_bytes((root / "run" / "policy.pt").read_bytes())
+    config = torch.load(root / "run" / "checkpoint.pt", weights_only=False)["config"]
+    record = {"robot": "doublebee_5in", "robot_asset": "assets/doublebee_5in/doublebee_5in.usda", "config": config}
+    (tmp_path / "kept" / "policy_00001_config.json").write_text(json.dumps(record))
+    recorded = np.random.default_rng(3).standard_normal((50, 58)).astype(np.float32)
+    data = export_policy(kept, tmp_path / "deploy", recorded=recorded, progress=False)
+    assert data["parity"]["max_abs_error"] < 1e-5
+    assert data["training"]["kept_policy"].endswith("policy_00001.pt")
+    loaded = PolicyContract.load(tmp_path / "deploy" / "policy.onnx")
+    assert loaded.geometry.wheel_radius[0] == pytest.approx(0.03)  # the 5-inch robot's, as its record says
+    policy = OnnxPolicy(tmp_path / "deploy" / "policy.onnx")
+    with torch.no_grad():
+        want = torch.jit.load(str(kept))(torch.from_numpy(recorded[:1])).numpy()[0]
+    np.testing.assert_allclose(policy(recorded[0]), want, atol=1e-5)
+    (tmp_path / "kept" / "policy_00001_config.json").unlink()
+    with pytest.raises(CheckpointError, match="without its training record"):
+        export_policy(kept, tmp_path / "deploy2", recorded=recorded, progress=False)

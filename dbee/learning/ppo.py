@@ -172,6 +172,28 @@ def export_jit(alg, path: Path) -> None:
     save_torchscript_atomic(torch.jit.script(model), path)
 
 
+def pick_best(out: Path, progress: bool = True) -> dict | None:
+    """Every run ends on its best policy as well as its last: the kept policy with the best training success over
+    the 10 iterations before it (dbee.learning.runlog.best_checkpoint, scripts/pick_checkpoint.py's pick), copied
+    atomically to ``out/policy_best.pt``. SPEC's reward can pass its best and loiter (docs/notebook/2026-12-24.md,
+    "A PPO hybrid run that learned to loiter"): the last policy is then not the one to use. None (and nothing
+    written) where no kept policy has a success in its window."""
+    from dbee.learning.runlog import best_checkpoint, read_log, success_drop
+
+    rows = read_log(out)
+    try:
+        path, iteration, score = best_checkpoint(out, rows)
+    except ValueError:
+        return None
+    copy_atomic(path, out / "policy_best.pt")
+    drop = success_drop(rows)
+    if progress:
+        print(f"best kept policy: iteration {iteration}, training success {score:.3f} -> {out / 'policy_best.pt'}"
+              + (f"; {drop}" if drop else ""), flush=True)  # fmt: skip
+    return {"policy": str(out / "policy_best.pt"), "kept": str(path), "iteration": iteration,
+            "success_rate_window_mean": score, "warning": drop}  # fmt: skip
+
+
 def keep_policy(out: Path, iteration: int) -> Path:
     """Copy ``out/policy.pt`` to ``out/checkpoints/policy_ITERATION.pt`` (atomically): a run's late policy can
     be worse than an earlier one (a reward optimum that loiters short of the goal; docs/notebook/2026-12-24.md), so
@@ -404,6 +426,8 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
         writer.close()
     summary = {**head, "status": status, "iterations_done": it + 1 if status != "diverged" else it,
                "env_steps": env_steps, "wall_s": wall_before + time.perf_counter() - started, "last": last}  # fmt: skip
+    if main and status != "diverged":
+        summary["best"] = pick_best(out, progress)
     if main:
         write_text_atomic(out / "summary.json", json.dumps(summary, indent=2))
     if status == "diverged":

@@ -267,3 +267,24 @@ def test_resume_refuses_another_configuration_by_name(trained, tmp_path):
     with pytest.raises(ValueError, match=rf"--iterations {done}: the run is at iteration {done} already"):
         train_stair(task, replace(resume, iterations=done), progress=False)
     assert (cfg.out / "config.json").read_text() == record
+
+
+def test_every_run_ends_on_its_best_kept_policy(tmp_path):
+    """pick_best: the kept policy with the best training success over the 10 iterations before it is copied to
+    policy_best.pt; a run whose success fell after its best says so (SPEC's reward can loiter)."""
+    from dbee.learning.ppo import pick_best
+
+    (tmp_path / "checkpoints").mkdir()
+    for n in (20, 40, 60):
+        (tmp_path / "checkpoints" / f"policy_{n:05d}.pt").write_bytes(f"policy {n}".encode())
+    success = [0.1] * 10 + [0.3] * 10 + [0.9] * 20 + [0.2] * 20  # best in iterations 20-39, then a collapse
+    rows = [{"iteration": i, "episode/success_rate": s} for i, s in enumerate(success)]
+    (tmp_path / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    best = pick_best(tmp_path, progress=False)
+    assert best["iteration"] == 40 and best["success_rate_window_mean"] == pytest.approx(0.9)
+    assert (tmp_path / "policy_best.pt").read_bytes() == b"policy 40"
+    assert best["warning"] is not None and "fell" in best["warning"]
+    # No episode ended in any kept policy's window: nothing to pick, nothing written.
+    (tmp_path / "log.jsonl").write_text(json.dumps({"iteration": 0, "steps_per_s": 1.0}) + "\n")
+    (tmp_path / "policy_best.pt").unlink()
+    assert pick_best(tmp_path, progress=False) is None and not (tmp_path / "policy_best.pt").exists()

@@ -42,6 +42,8 @@ def main(args: Args) -> dict:
             wheel_power,
             rotor_source=f"reference/doublebee/PWM2TE.csv ({REFERENCE})",
             wheel_power_speed_limit=top_rpm,
+            wheel_power_source=f"data: SPEC §1's P_rpm fitted to reference/doublebee/RPM2POWER.csv ({REFERENCE}), "
+            f"max error {wheel_error:.3f} W",
         )
     params = load_robot_params(open_stage(args.out))
     weight = params.total_mass * 9.81

@@ -29,7 +29,8 @@ class Args:
 def main(args: Args) -> int:
     if args.list:
         for entry in list_parameters(open_stage(args.base)):
-            print(f"{entry.prim}.{entry.attribute} = {entry.value} [{entry.unit}]  {entry.doc}")
+            source = f"  (source: {entry.source})" if entry.source else ""
+            print(f"{entry.prim}.{entry.attribute} = {entry.value} [{entry.unit}]  {entry.doc}{source}")
         return 0
     if not args.edits or args.out is None:
         raise AssetError("give --set PRIM_OR_NAME.ATTR=VALUE (one or more) and --out OVERRIDE.usda, or --list")

@@ -408,3 +408,18 @@ def test_an_override_never_replaces_its_base(base_copy, tmp_path):
     with pytest.raises(AssetError, match="does not exist"):
         write_override(base_copy, {"base.physics:mass": "3.0"}, tmp_path / "missing" / "robot.usda")
     assert base_copy.read_bytes() == before
+
+
+def test_every_value_of_the_shipped_asset_names_its_source():
+    """issue 36: ``edit_asset.py --list`` shows each value with its unit and its source (paper, reference
+    implementation, data, or an assumption with its reason), read from the USD's customData."""
+    missing = [
+        f"{e.prim}.{e.attribute}"
+        for e in list_parameters(open_stage(DEFAULT_ASSET))
+        if not e.source and e.attribute != "dbee:rotor:calibrationSource"  # that one is itself the source
+    ]
+    assert not missing, f"values without a source: {missing}"
+    sources = {
+        e.attribute: e.source for e in list_parameters(open_stage(DEFAULT_ASSET)) if e.prim.endswith("_wheel_joint")
+    }
+    assert "fig_actuation_limits.py" in sources["dbee:wheel:torqueLimit"]  # SPEC §6's figure, by its file

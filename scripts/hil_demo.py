@@ -87,9 +87,10 @@ def main(args: Args) -> int:
                "trial_duration_s": args.duration, "physics_dt_s": args.physics_dt, "policy": str(args.policy),
                "controllers": results, "paper": metrics.PAPER}  # fmt: skip
     if "rl" in ok and "decouple_1" in ok:
-        summary["power_reduction_vs_decouple_1_pct"] = 100.0 * (
-            1 - ok["rl"]["power_w_mean"] / ok["decouple_1"]["power_w_mean"]
-        )
+        saving = metrics.savings(ok)
+        summary["power_reduction_vs_decouple_1_pct"] = saving["power_saving_pct"]
+        summary["energy_reduction_vs_decouple_1_common_window_pct"] = saving["common_energy_saving_pct"]
+        summary["common_window_s"] = saving["common_window_s"]
     write_text_atomic(args.out / "summary.json", json.dumps(to_jsonable(summary), indent=2) + "\n")
     print(f"wrote {args.out / 'summary.json'} and {args.out / 'comparison.png'}")
     return 0

@@ -129,8 +129,18 @@ def _in(t: np.ndarray, end: float) -> np.ndarray:
     return (t >= 0.0) & (t <= end)
 
 
-def trial_metrics(series: Series, terrain: TerrainSpec, wheel_radius: float = 0.03, post_climb_s: float = 0.5) -> dict:
-    """The paper's numbers for one trial (see the module docstring); SI units, angles in degrees."""
+COMMON_WINDOW_S = 3.1
+"""[s] the paper's one window for all three gap trials (SPEC §4: 356 / 571 / 498 J over 3.1 s)."""
+
+
+def trial_metrics(series: Series, terrain: TerrainSpec, wheel_radius: float = 0.03, post_climb_s: float = 0.5,
+                  common_window_s: float = COMMON_WINDOW_S) -> dict:  # fmt: skip
+    """The paper's numbers for one trial (see the module docstring); SI units, angles in degrees.
+
+    Beside the trial's own window (to ``post_climb_s`` after its climb, or the trial's end), ``common`` holds the
+    energy and mean power over the last ``common_window_s`` of that window: the same horizon for every trial, so
+    trials compare on equal windows as the paper's do, aligned on the end of their climb phase (the trial's start
+    where it is shorter)."""
     p = phases(series, terrain, wheel_radius)
     trial_end = float(series.t_position[-1])
     end = min(p["on_top_s"] + post_climb_s, trial_end) if p["on_top_s"] is not None else trial_end
@@ -161,6 +171,27 @@ def trial_metrics(series: Series, terrain: TerrainSpec, wheel_radius: float = 0.
         "speed_peak": float(speed.max()),
         "distance_m": float(series.position[last, 0] - series.position[np.flatnonzero(pos_in)[0], 0]),
         "phases": {"approach_end_s": p["contact_s"], "climb_end_s": p["on_top_s"], "window_end_s": end},
+        "common": common_window(series, end, common_window_s),
+    }
+
+
+def common_window(series: Series, end: float, length: float) -> dict:
+    """Energy [J] and mean power [W] over ``[end - length, end]`` (clipped at the window start, 0 s)."""
+    start = max(0.0, end - length)
+    energy = float(np.interp(end, series.t_power, series.energy_j) - np.interp(start, series.t_power, series.energy_j))
+    return {"start_s": start, "end_s": end, "energy_j": energy, "power_w_mean": energy / (end - start)}
+
+
+def savings(results: dict[str, dict], policy: str = "rl", reference: str = "decouple_1") -> dict:
+    """The paper's two savings of ``policy`` over ``reference`` [%]: average power over each trial's own window,
+    and energy over the common window (the same horizon: the paper's 37.7 %)."""
+    a, b = results[policy], results[reference]
+    return {
+        "power_saving_pct": 100.0 * (1.0 - a["power_w_mean"] / b["power_w_mean"]),
+        "common_energy_saving_pct": 100.0 * (1.0 - a["common"]["energy_j"] / b["common"]["energy_j"]),
+        "common_window_s": min(
+            a["common"]["end_s"] - a["common"]["start_s"], b["common"]["end_s"] - b["common"]["start_s"]
+        ),
     }
 
 
@@ -183,9 +214,14 @@ def comparison_table(results: dict[str, dict], reference: str = "decouple_1", po
             cells.append(text.rjust(width))
         lines.append(key.ljust(16) + "".join(cells))
     if policy in results and reference in results:
-        ours = 100.0 * (1.0 - results[policy]["power_w_mean"] / results[reference]["power_w_mean"])
+        ours = savings(results, policy, reference)
         paper = 100.0 * (1.0 - PAPER[policy]["power_w_mean"] / PAPER[reference]["power_w_mean"])
-        lines.append(f"average power of {policy} vs {reference}: {ours:+.1f} % lower (paper: {paper:.1f} % lower)")
+        paper_energy = 100.0 * (1.0 - PAPER[policy]["energy_j"] / PAPER[reference]["energy_j"])
+        lines.append(f"average power of {policy} vs {reference}: {ours['power_saving_pct']:+.1f} % lower "
+                     f"(paper: {paper:.1f} % lower)")  # fmt: skip
+        horizon, energy = ours["common_window_s"], ours["common_energy_saving_pct"]
+        lines.append(f"energy over the common {horizon:.1f} s: {energy:+.1f} % lower "
+                     f"(paper: {paper_energy:.1f} % lower over 3.1 s)")  # fmt: skip
     return "\n".join(lines)
 
 

@@ -28,6 +28,11 @@ import warp as wp
 
 from dbee.atomic import replaced_atomically, write_text_atomic
 
+REPO = Path(__file__).resolve().parents[1]
+# The H100-trained hybrid policy of the paper's robot kept in the repository (docs/results.md, "Actuation ablation"):
+# evaluated beside this run's policy and the baseline, so the report shows what a full-size training reaches.
+KEPT_POLICY = REPO / "docs" / "policies" / "h100_2026-12-25" / "ppo_hybrid_00300.pt"
+
 
 @dataclass(frozen=True)
 class Args:
@@ -73,8 +78,11 @@ def main(args: Args) -> int:
         return code
     plot_training(run / "log.jsonl", out / "training.png")
     results = {}
-    for name, controller in (("policy", str(run / "policy.pt")), ("decoupled", "decoupled")):
-        eval_out = out / f"eval_{name}"
+    # (output folder, report label, controller)
+    controllers = (("policy", "policy (this run)", str(run / "policy.pt")),
+                   ("kept", "kept H100 policy", str(KEPT_POLICY)), ("decoupled", "decoupled", "decoupled"))  # fmt: skip
+    for key, name, controller in controllers:
+        eval_out = out / f"eval_{key}"
         code = evaluate.main(evaluate.parse_args([
             "--controller", controller, "--terrain", args.eval_terrain, "--worlds", str(args.eval_worlds),
             "--episodes", str(args.eval_episodes), "--device", args.device, "--seed", str(args.seed),
@@ -108,6 +116,8 @@ def main(args: Args) -> int:
         lines.append(f"| {name} | {r['success_rate']:.2f} | {r['energy_j_mean'] or float('nan'):.1f} | "
                      f"{r['power_w_mean'] or float('nan'):.1f} | {failures or '-'} |")  # fmt: skip
     lines += [
+        "",
+        f"The kept H100 policy is `{KEPT_POLICY.relative_to(REPO)}`: 758 s of PPO on one H100 (docs/results.md).",
         "",
         "A CPU run of this size learns little: on the paper's robot an H100 run (docs/results.md) reached 0.48 "
         "training-time success after 300 iterations (30 M environment steps) and was still rising. For the full "

@@ -598,6 +598,34 @@ def load_robot_params(stage: Usd.Stage) -> RobotParams:
 
 
 @dataclass(frozen=True)
+class RobotHeights:
+    """Heights [m] above the wheel axle of an upright robot with its arms at 0 tilt, read from the stage."""
+
+    com: tuple[float, float, float]  # the whole robot's centre of mass (x, y, z), base frame
+    pivot: float  # the servo (tilt) axes
+    rotor: float  # the propeller hubs
+
+
+def robot_heights(stage: Usd.Stage) -> RobotHeights:
+    """The whole robot's CoM and the servo-axis and hub heights, from the bodies' placements and mass properties
+    (what the simulator builds), not from the description the asset was authored from."""
+
+    def translate(path: str) -> np.ndarray:
+        return np.array(_prim(stage, path).GetAttribute("xformOp:translate").Get(), np.float64)
+
+    base = translate(f"{ROOT}/base")
+    total, moment = 0.0, np.zeros(3)
+    for body in BODIES:
+        api = UsdPhysics.MassAPI(_prim(stage, f"{ROOT}/{body}"))
+        mass = float(api.GetMassAttr().Get())
+        total += mass
+        moment += mass * (translate(f"{ROOT}/{body}") + np.array(api.GetCenterOfMassAttr().Get(), np.float64))
+    pivot = translate(f"{ROOT}/left_arm") - base
+    hub = pivot + np.array(_get(stage, f"{ROOT}/left_arm", "dbee:rotor:position"), np.float64)
+    return RobotHeights(tuple(float(v) for v in moment / total - base), float(pivot[2]), float(hub[2]))
+
+
+@dataclass(frozen=True)
 class ParameterEntry:
     """One editable parameter as listed by ``edit_asset.py --list``."""
 

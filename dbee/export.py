@@ -280,7 +280,9 @@ def _kept_policy(path: Path) -> tuple[torch.jit.ScriptModule, dict, Path] | None
         module = torch.jit.load(str(path), map_location="cpu")
     except Exception:  # noqa: BLE001 - not TorchScript: a checkpoint, which load_checkpoint reads and judges
         return None
-    for record in (path.with_name(path.stem + "_config.json"), path.parent.parent / "config.json"):
+    # docs/policies/<stem>_config.json, a run's checkpoints/policy_N.pt two folders below it, or its policy.pt
+    for record in (path.with_name(path.stem + "_config.json"), path.parent.parent / "config.json",
+                   path.parent / "config.json"):  # fmt: skip
         if record.is_file():
             try:
                 data = json.loads(record.read_text())

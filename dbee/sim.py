@@ -370,6 +370,7 @@ class Simulator:
                 )
         elif config.ground:
             self.ground_mode = GROUND_PLANE
+        self.wheel_power_code = WHEEL_POWER_SOURCES.index(config.wheel_power)  # the power kernel's source switch
         # The rotor drag reaction torque: switched on by the config or by the asset (dbee:rotor:dragTorqueEnabled).
         self.rotor_drag_torque = bool(config.rotor_drag_torque or self.robot.drag_torque_enabled)
         # [rad/s] the rolling-resistance deadband as a wheel rate: the larger wheel's, so neither ramps beyond 1 mm/s.
@@ -707,7 +708,7 @@ class Simulator:
                 p.reference_voltage,
                 p.power_voltage_exponent,
                 WHEEL,
-                WHEEL_POWER_SOURCES.index(cfg.wheel_power),
+                self.wheel_power_code,
                 PWM_CENTER,
                 PWM_HALF_RANGE,
                 dt,

@@ -6,7 +6,8 @@
 Replays the trials' reported mean PWMs through the asset's propulsion table and fits each candidate effect of
 ``dbee.sysid.hardware`` on the two decoupled trials, checked on the RL trial's 119 W; prints the table (power per
 trial, error before and after, the Decouple-1 hold PWM each implies) and writes ``OUT/hardware.json`` and the
-best-predicting effect as an override layer, ``OUT/doublebee_both_rotors.usda`` (the table read for both rotors).
+both-rotors reading as an override layer, ``OUT/doublebee_both_rotors.usda`` (on the shipped robot the candidate
+that predicts the RL trial best; the table says which candidate does on the asset given).
 With ``--hil`` (a ``scripts/hil_demo.py`` output folder) the simulated trials' PWM, power, pitch and success are
 listed beside the paper's.
 """
@@ -19,9 +20,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from dbee.asset import AssetError, load_robot_params, open_stage
+from dbee.asset import AssetError, load_robot_params, open_stage, robot_heights
 from dbee.atomic import write_text_atomic
-from dbee.description import RobotDescription
 from dbee.provenance import git_commit
 from dbee.sim import DEFAULT_ASSET
 from dbee.sysid.hardware import PAPER_TRIALS, decouple_1_hold_thrust, explain, write_both_rotors_override
@@ -36,7 +36,8 @@ class Args:
 
 def main(args: Args) -> int:
     try:
-        robot = load_robot_params(open_stage(args.asset))
+        stage = open_stage(args.asset)
+        robot, heights = load_robot_params(stage), robot_heights(stage)
     except AssetError as exc:
         print(f"error: --asset: {exc}", file=sys.stderr)
         return 2
@@ -49,8 +50,7 @@ def main(args: Args) -> int:
             )
             return 2
         hil = json.loads(summary.read_text())["controllers"]
-    d = RobotDescription()
-    hold = decouple_1_hold_thrust(robot, d.com_height, d.arm.pivot.value[2], d.wheel.radius.value)
+    hold = decouple_1_hold_thrust(robot, heights.com[2], heights.pivot, robot.wheel_radius[0])
     explanations = explain(robot, hold)
     names = [t.name for t in PAPER_TRIALS]
     print(

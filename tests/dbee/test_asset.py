@@ -7,7 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
-from pxr import Sdf, Usd, UsdPhysics
+from pxr import Sdf, Usd
 
 from dbee.asset import (
     ATTRIBUTES,
@@ -18,6 +18,7 @@ from dbee.asset import (
     list_parameters,
     load_robot_params,
     open_stage,
+    robot_heights,
     validate_stage,
     write_override,
 )
@@ -66,20 +67,6 @@ def test_load_robot_params_of_shipped_asset():
     assert p.wheel_power_speed_limit == (300.0, 300.0)
 
 
-def _composed_com(stage) -> np.ndarray:
-    """The whole robot's centre of mass [m] in the base frame (origin on the axle), arms at 0 tilt."""
-    total, moment = 0.0, np.zeros(3)
-    for body in BODIES:
-        prim = stage.GetPrimAtPath(f"{ROOT}/{body}")
-        api = UsdPhysics.MassAPI(prim)
-        mass = float(api.GetMassAttr().Get())
-        origin = np.array(prim.GetAttribute("xformOp:translate").Get(), np.float64)
-        com = origin + np.array(api.GetCenterOfMassAttr().Get(), np.float64)
-        total, moment = total + mass, moment + mass * com
-    base_origin = np.array(stage.GetPrimAtPath(f"{ROOT}/base").GetAttribute("xformOp:translate").Get())
-    return moment / total - base_origin
-
-
 def test_the_shipped_robot_is_the_papers():
     """SPEC §6, read from the reference implementation: 3.2182 kg weighed (1 %), CoM 0.14 m and rotors 0.44 m above
     the axle, thrust/weight 1.16 at the hybrid_mode branch's 1650 us cap and about 2.1 at the paper's 2000 us.
@@ -87,12 +74,11 @@ def test_the_shipped_robot_is_the_papers():
     stage = open_stage(DEFAULT_ASSET)
     p = load_robot_params(stage)
     assert p.total_mass == pytest.approx(3.2182, rel=0.01)
-    com = _composed_com(stage)
+    heights = robot_heights(stage)
+    com = heights.com
     assert com[2] == pytest.approx(0.14, abs=2e-3) and abs(com[0]) < 1e-6 and abs(com[1]) < 1e-6
-    arm = stage.GetPrimAtPath(f"{ROOT}/left_arm")
-    base = np.array(stage.GetPrimAtPath(f"{ROOT}/base").GetAttribute("xformOp:translate").Get())
-    hub = np.array(arm.GetAttribute("xformOp:translate").Get()) + np.array(p.rotor_position[0]) - base
-    assert hub[2] == pytest.approx(0.44, abs=1e-6)
+    assert heights.rotor == pytest.approx(0.44, abs=1e-6)
+    assert com[2] == pytest.approx(RobotDescription().com_height, abs=1e-6)  # the USD is what the description says
     weight = p.total_mass * 9.81
     assert 2.0 * p.thrust(2000.0) / weight == pytest.approx(2.10, abs=0.01)
     hybrid_mode = load_robot_params(open_stage(DEFAULT_ASSET.with_name("pwm_hybrid_mode.usda")))

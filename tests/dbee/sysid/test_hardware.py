@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dbee.asset import load_robot_params, open_stage
-from dbee.description import RobotDescription
+from dbee.asset import load_robot_params, open_stage, robot_heights
 from dbee.sim import DEFAULT_ASSET
 from dbee.sysid.hardware import PAPER_TRIALS, decouple_1_hold_thrust, explain, write_both_rotors_override
 
@@ -17,8 +16,8 @@ def robot():
 
 
 def hold(robot) -> float:
-    d = RobotDescription()
-    return decouple_1_hold_thrust(robot, d.com_height, d.arm.pivot.value[2], d.wheel.radius.value)
+    heights = robot_heights(open_stage(DEFAULT_ASSET))
+    return decouple_1_hold_thrust(robot, heights.com[2], heights.pivot, robot.wheel_radius[0])
 
 
 def test_the_static_balance_at_minus_80_degrees(robot):

@@ -38,6 +38,7 @@ from pxr import Usd, UsdGeom
 from dbee.asset import ROOT, RobotParams, load_robot_params
 from dbee.calibration import PWM_CENTER, PWM_HALF_RANGE
 from dbee.description import RobotDescription
+from dbee.sim import SimConfig, pair_friction
 from dbee.terrain import TerrainConfig
 
 GRAVITY = 9.81  # [m/s^2]
@@ -58,8 +59,11 @@ def wheel_top_rpm(robot: RobotParams) -> float:
     return limit if limit > 0.0 else UNCAPPED_WHEEL_TOP_RPM
 
 
-WHEEL_FACE_FRICTION = TerrainConfig().friction * RobotDescription().friction.value
-"""[-] 0.8 x 0.8: the task multiplies the terrain's and the robot's friction across a contact pair (SPEC §2)."""
+WHEEL_FACE_FRICTION = float(
+    pair_friction(RobotDescription().friction.value, TerrainConfig().friction, SimConfig().friction_combination)
+)
+"""[-] the wheel/terrain pair's coefficient as the simulator combines it by default (``dbee.sim.pair_friction``):
+0.8 x 0.8 = 0.64 under the paper's product rule (SPEC §2)."""
 
 PYRAMID_RISERS = 4
 """Risers between the pyramid's platform and its border, the 4 m evaluation goal (dbee.terrain's 10 m tile)."""

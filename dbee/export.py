@@ -36,7 +36,7 @@ from dbee.deploy.contract import (
     file_sha256,
     to_jsonable,
 )  # fmt: skip
-from dbee.observation import ObservationLayout
+from dbee.observation import ObservationLayout, SensingNoise
 
 
 class CheckpointError(ValueError):
@@ -142,6 +142,7 @@ def record_observations(
     values["scan"] = HeightScanConfig(**values.get("scan", {}))
     values["weights"] = RewardWeights(**values.get("weights", {}))
     values["tilt_gains"] = tuple(values.get("tilt_gains", (3.0, 7.0)))
+    values["sensing"] = SensingNoise.from_dict(values.get("sensing"))
     values.update(world_count=cfg.record_worlds, device=cfg.device, physics_dt=cfg.record_physics_dt,
                   use_cuda_graph=False, terrain_dir=Path(tempfile.mkdtemp(prefix="dbee-export-")))  # fmt: skip
     if values.get("terrain") == "pyramid":

@@ -71,6 +71,84 @@ NO_LIMITS = ObservationLimits(math.inf, math.inf, math.inf)
 """No clamping: ``ObservationLayout(saturate=False)``, the ablation of docs/notebook/2026-12-24.md ("Observation
 outliers")."""
 
+_NOISY_TERMS = ("wheel_speed", "base_linear_velocity", "base_angular_velocity", "projected_gravity")
+
+
+@dataclass(frozen=True)
+class TermNoise:
+    """The sensing error of one observation term, in that term's own unit: ``white`` is the half-width of a uniform
+    draw added at every control step, ``bias`` the half-width of a uniform offset drawn once per episode."""
+
+    white: float = 0.0
+    bias: float = 0.0
+
+
+@dataclass(frozen=True)
+class SensingNoise:
+    """The paper randomises "dynamics and sensing parameters" (SPEC §2) and gives no ranges, so these are Isaac Lab's
+    (its locomotion velocity task's additive uniform observation noise, ``velocity_env_cfg.py``), the nearest
+    published recipe for a sim-to-real locomotion policy; the biases and the delay are assumptions, each with its
+    reason. Terms not listed (contact flags, goal command, previous action) are exact: flags are a threshold on the
+    height map, the goal command comes from the motion-capture pose, the previous action is the policy's own.
+
+    Applied in the MuJoCo task (``kernels/observation.py``'s ``perturb_observation``) after the sensor-range clamp;
+    the deployment runtime reads real sensors and adds none.
+    """
+
+    enabled: bool = True
+    # [rad/s] Isaac Lab's joint_vel noise (+-1.5); no bias: an encoder counts, it does not drift
+    wheel_speed: TermNoise = TermNoise(1.5, 0.0)
+    # [m/s] Isaac Lab's base_lin_vel (+-0.1); bias 0.05 m/s: an EKF velocity's slow error (assumption)
+    base_linear_velocity: TermNoise = TermNoise(0.1, 0.05)
+    # [rad/s] Isaac Lab's base_ang_vel (+-0.2); bias 0.02 rad/s (1.1 deg/s): a MEMS gyro's uncalibrated offset
+    base_angular_velocity: TermNoise = TermNoise(0.2, 0.02)
+    # [-] Isaac Lab's projected_gravity (+-0.05); bias 0.02 (1.1 deg of attitude): an accelerometer's level error
+    projected_gravity: TermNoise = TermNoise(0.05, 0.02)
+    # [m] height scan / terrain height ahead: half Isaac Lab's +-0.1 m, since this task's risers (0.03-0.13 m) are about
+    # half the height of Isaac Lab's rough-terrain stairs (0.05-0.23 m); bias 0.02 m: a map's registration error
+    terrain: TermNoise = TermNoise(0.05, 0.02)
+    # [control periods] the observation reaches the policy 0..delay_max periods late, drawn per episode: one 20 ms
+    # period of sensing and link latency (assumption: the paper's MAVLink loop runs at the 50 Hz control rate)
+    delay_max: int = 1
+
+    def __post_init__(self) -> None:
+        for name in (*_NOISY_TERMS, "terrain"):
+            term = getattr(self, name)
+            if not (math.isfinite(term.white) and math.isfinite(term.bias) and term.white >= 0.0 and term.bias >= 0.0):
+                raise ValueError(f"SensingNoise.{name} = {term}: white and bias must be finite half-widths >= 0")
+        if not (isinstance(self.delay_max, int) and 0 <= self.delay_max <= 10):
+            raise ValueError(f"SensingNoise.delay_max = {self.delay_max!r}: a whole number of control periods in 0..10")
+
+    @staticmethod
+    def from_dict(values: dict | None) -> SensingNoise:
+        """From a run record's ``sensing`` (``dataclasses.asdict``); a record without one predates the noise, so
+        its observations were exact (:data:`NO_SENSING_NOISE`)."""
+        if values is None:
+            return NO_SENSING_NOISE
+        terms = {k: TermNoise(**v) if isinstance(v, dict) else v for k, v in values.items() if k != "enabled"}
+        return SensingNoise(enabled=bool(values.get("enabled", True)), **terms)
+
+    def of(self, term: str) -> TermNoise:
+        """The noise of observation term ``term`` (exact terms: zero)."""
+        if term in ("height_scan", "terrain_height_ahead"):
+            return self.terrain
+        return getattr(self, term) if term in _NOISY_TERMS else TermNoise()
+
+    def per_value(self, layout: ObservationLayout) -> tuple[np.ndarray, np.ndarray, int]:
+        """Per observation value: the white-noise and bias half-widths (layout.size,) in each value's unit, and
+        the delay bound [control periods]; all zero when not ``enabled``."""
+        white, bias = np.zeros(layout.size, np.float32), np.zeros(layout.size, np.float32)
+        if not self.enabled:
+            return white, bias, 0
+        for name, part in layout.slices().items():
+            noise = self.of(name)
+            white[part], bias[part] = noise.white, noise.bias
+        return white, bias, self.delay_max
+
+
+NO_SENSING_NOISE = SensingNoise(enabled=False)
+"""Exact observations: every run before 2026-12-25's second session, and the noise ablation's other arm."""
+
 _PREVIOUS_ACTION = ObservationTerm("previous_action", 6, "-", "the policy's last action in [-1, 1]")
 
 LAYOUTS: dict[str, tuple[ObservationTerm, ...]] = {

@@ -42,6 +42,14 @@ COMMAND_SIZE = 6
 ROTOR, WHEEL, TILT = 0, 2, 4  # offsets of the three channel pairs in the command
 JOINT_AXIS = (0.0, 1.0, 0.0)
 SOLVERS = ("featherstone", "semi_implicit", "mujoco")
+# SimConfig.friction_combination: "product", the paper's rule (SPEC §2: mu = 0.8 "multiplicatively combined across
+# contact pairs", 0.64 for wheel on ground), or "solver", each solver's own (MuJoCo the larger of the two,
+# Newton's SemiImplicit and Featherstone contacts their mean): every result before 2026-12-25's second session.
+FRICTION_COMBINATIONS = ("product", "solver")
+# [-] the static shapes' own coefficient once the robot's shapes carry each pair's: below any pair (>= 0.5), so
+# MuJoCo's larger-of-two returns the robot's exactly, and above MuJoCo-Warp's MJ_MINMU (1e-5), below which it warns
+# of NaN; the averaging solvers' robot value is 2 p - this (randomised by f, the pair is f p within 1e-4).
+STATIC_SHAPE_FRICTION = 1.0e-3
 WHEEL_POWER_SOURCES = (
     "reference_speed",
     "measured_speed",
@@ -69,6 +77,14 @@ ROLLING_DEADBAND_SPEED = 1.0e-3
 # contact ripple; 2 mm also covers bounces and a wheel lifted clear by more than 2 mm feels none (the contact flags
 # of kernels/contact.py use 5 mm, for a held observation rather than a force).
 WHEEL_CONTACT_MARGIN = 2.0e-3
+
+
+def pair_friction(robot, ground: float, combination: str = "product", solver: str = "mujoco"):
+    """The friction coefficient [-] of a robot shape with coefficient ``robot`` [-] (scalar or array) on ground
+    with ``ground`` [-], under ``combination`` (FRICTION_COMBINATIONS) with ``solver``'s own rule for "solver"."""
+    if combination == "product":
+        return robot * ground
+    return np.maximum(robot, ground) if solver == "mujoco" else 0.5 * (robot + ground)
 
 
 @dataclass(frozen=True)
@@ -100,6 +116,9 @@ class SimConfig:
     # motor's tau*w + c*tau^2 from the applied torque, c = P_rpm(0)/tau_limit^2: the table's stall power at the
     # stall torque). An accounting only: it changes energy and rewards, never the dynamics.
     wheel_power: str = "reference_speed"
+    # How a robot/ground contact pair combines the two friction coefficients (FRICTION_COMBINATIONS): the
+    # Simulator writes the pair's value on the robot's shapes and 0 on the static ones, so any solver applies it.
+    friction_combination: str = "product"
     ground: bool = True  # a flat ground plane at z = 0, when no terrain is given
     terrain: Path | None = None  # a terrain USD (dbee.terrain.write_usd), static in world -1, replaces the plane
 
@@ -321,6 +340,11 @@ class Simulator:
             raise ValueError(f"SimConfig.solver = {config.solver!r}: choose one of {SOLVERS}")
         if config.wheel_power not in WHEEL_POWER_SOURCES:
             raise ValueError(f"SimConfig.wheel_power = {config.wheel_power!r}: choose one of {WHEEL_POWER_SOURCES}")
+        if config.friction_combination not in FRICTION_COMBINATIONS:
+            raise ValueError(
+                f"SimConfig.friction_combination = {config.friction_combination!r}: choose one of "
+                f"{FRICTION_COMBINATIONS}"
+            )
         if config.solver == "mujoco" and config.requires_grad:
             raise ValueError("SimConfig.solver = 'mujoco' is not differentiable; use SimConfig.for_gradients()")
 
@@ -352,6 +376,7 @@ class Simulator:
             )
         scene.replicate(robot, config.world_count)
         self.model = scene.finalize(device=self.device, requires_grad=config.requires_grad)
+        self.pair_friction = self._combine_friction()  # before any solver reads the model's materials
         self.world_count = config.world_count
         self.index = self._find_indices()
         self.params = ActuatorParams.from_robot(self.robot, self.world_count, self.device)
@@ -416,6 +441,30 @@ class Simulator:
 
     # ------------------------------------------------------------------------------------------------
     # construction helpers
+
+    def _combine_friction(self) -> float:
+        """Write each robot/ground pair's friction on the robot's shapes and STATIC_SHAPE_FRICTION on the static
+        ones: solvers differ in how they combine a pair (MuJoCo takes the larger, Newton's contact pipeline the
+        mean), so the robot's value is the pair's p under MuJoCo and 2 p - STATIC_SHAPE_FRICTION under the others.
+        Returns the pair's nominal coefficient [-] for the wheels (``dbee.crossing`` and the tasks read it)."""
+        model = self.model
+        mu = model.shape_material_mu.numpy()
+        static = model.shape_body.numpy() < 0
+        if not static.any():  # no ground: nothing to combine with
+            return float(mu[~static].max())
+        ground = np.unique(mu[static])
+        if ground.size != 1:
+            raise ValueError(
+                f"SimConfig.terrain = {self.config.terrain}: its shapes carry {ground.size} friction coefficients "
+                f"{ground.tolist()}; a robot/ground pair needs one (write the terrain with one friction)"
+            )
+        mu[~static] = pair_friction(mu[~static], float(ground[0]), self.config.friction_combination, self.config.solver)
+        wheel = float(mu[~static].max())
+        if self.config.solver != "mujoco":
+            mu[~static] = 2.0 * mu[~static] - STATIC_SHAPE_FRICTION
+        mu[static] = STATIC_SHAPE_FRICTION
+        model.shape_material_mu.assign(mu)
+        return wheel
 
     def _find_indices(self) -> _Indices:
         model = self.model

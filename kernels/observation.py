@@ -60,3 +60,49 @@ def assemble_observation(
         observation[w, 16 + i] = terrain_heights[w, i]
     for i in range(6):
         observation[w, 16 + h + i] = previous_action[w, i]
+
+
+@wp.kernel
+def perturb_observation(
+    exact: wp.array2d(dtype=float),
+    restart: wp.array(dtype=bool),
+    episode_step: wp.array(dtype=int),
+    counter: wp.array(dtype=int),
+    white: wp.array(dtype=float),
+    bias_width: wp.array(dtype=float),
+    seed: int,
+    delay_max: int,
+    # outputs
+    history: wp.array3d(dtype=float),
+    bias: wp.array2d(dtype=float),
+    delay: wp.array(dtype=int),
+    observed: wp.array2d(dtype=float),
+):
+    """What the policy reads: the observation ``exact`` (N, D) as it was ``delay[w]`` control periods ago, plus a
+    per-episode ``bias`` (N, D) and a fresh uniform draw of half-width ``white`` (D,) [each value's unit]. One thread
+    per (world, value). ``history`` (N, delay_max + 1, D) holds the last exact observations by ``episode_step``
+    (mod delay_max + 1); a world of ``restart`` fills it with this step's, draws its bias in +-``bias_width`` (D,)
+    and its delay in 0..``delay_max`` [control periods], so an episode never reads its predecessor's.
+    ``counter`` (1,): the task's random stream index (advanced once per step by the caller)."""
+    w, i = wp.tid()
+    # Seed offsets (primes a million apart, 7919 per value) keep these streams apart from each other and from the
+    # episode sampler's (seed) and the randomiser's (seed + 7919) on the same stream index.
+    slots = delay_max + 1
+    n = exact.shape[0]
+    x = exact[w, i]
+    stream = w + n * counter[0]
+    d = int(0)
+    if restart[w]:
+        # One delay per world: every thread of world w seeds the same stream and takes its first draw.
+        d = int(wp.randi(wp.rand_init(seed + 1000003, stream), 0, slots))
+        if i == 0:
+            delay[w] = d
+        bias[w, i] = bias_width[i] * (2.0 * wp.randf(wp.rand_init(seed + 2000003 + 7919 * i, stream)) - 1.0)
+        for k in range(slots):
+            history[w, k, i] = x
+    else:
+        d = delay[w]
+        history[w, episode_step[w] % slots, i] = x
+    past = history[w, (episode_step[w] - d + slots) % slots, i]
+    draw = wp.randf(wp.rand_init(seed + 3000017 + 7919 * i, stream))
+    observed[w, i] = past + bias[w, i] + white[i] * (2.0 * draw - 1.0)

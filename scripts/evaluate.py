@@ -45,9 +45,9 @@ from dbee.evaluation import (
     plot_summary,
     write_json_atomic,
 )
-from dbee.observation import LAYOUTS, ObservationLayout
+from dbee.observation import LAYOUTS, NO_SENSING_NOISE, ObservationLayout, SensingNoise
 from dbee.provenance import git_commit
-from dbee.sim import WHEEL_POWER_SOURCES
+from dbee.sim import FRICTION_COMBINATIONS, WHEEL_POWER_SOURCES
 
 
 @dataclass(frozen=True)
@@ -92,6 +92,15 @@ class EvaluateArgs:
         metadata={"help": "wheel power accounting: reference_speed (the paper's text), measured_speed (the reference "
                   "code) or load (a DC motor's draw for the applied torque); an accounting only: the same episodes"},
     )  # fmt: skip
+    friction_combination: str = field(
+        default="product",
+        metadata={"help": "robot/terrain friction pair: product (the paper's mu_r * mu_t, 0.64) or solver (MuJoCo's "
+                  "larger of the two, 0.8: runs before 2026-12-25's second session)"},
+    )  # fmt: skip
+    no_sensing_noise: bool = field(
+        default=False,
+        metadata={"help": "exact observations (dbee.observation.NO_SENSING_NOISE); default the task's sensing noise"},
+    )
     airborne_wheel_scale: float | None = field(
         default=None,
         metadata={"help": "ablation: multiply the controller's wheel actions by this factor while both wheels are "
@@ -169,6 +178,8 @@ def check(args: EvaluateArgs) -> str | None:
         return f"--airborne-wheel-scale {args.airborne_wheel_scale}: give a finite factor (0 zeroes the references)"
     if args.wheel_power not in WHEEL_POWER_SOURCES:
         return f"--wheel-power {args.wheel_power}: choose one of {', '.join(WHEEL_POWER_SOURCES)}"
+    if args.friction_combination not in FRICTION_COMBINATIONS:
+        return f"--friction-combination {args.friction_combination}: choose one of {', '.join(FRICTION_COMBINATIONS)}"
     if args.supply_voltage is not None and not (math.isfinite(args.supply_voltage) and args.supply_voltage > 0.0):
         return f"--supply-voltage {args.supply_voltage}: must be a positive, finite voltage in V (e.g. 10.8)"
     return None
@@ -183,7 +194,8 @@ def task_config(args: EvaluateArgs) -> StairTaskConfig:
         episode_length_s=args.episode_length, stair_height=args.stair_height, observation=args.observation,
         actuation=args.actuation, terrain_dir=args.out / "terrain", asset=args.asset,
         supply_voltage=args.supply_voltage,
-        wheel_power=args.wheel_power,
+        wheel_power=args.wheel_power, friction_combination=args.friction_combination,
+        sensing=NO_SENSING_NOISE if args.no_sensing_noise else SensingNoise(),
     )  # fmt: skip
 
 

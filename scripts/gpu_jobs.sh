@@ -277,6 +277,67 @@ robot)  # issue 36 on the paper's robot: the actuation MODES at once for BUDGET 
         fi
     done
     ;;
+campaign)  # 2026-12-25 (second session): issues 36 and 41 under the paper's friction rule and sensing noise. Four PPO
+    # runs at once, 4096 worlds each: hybrid and propellers-only warm-started from the first session's kept policies,
+    # wheels-only from scratch, and hybrid warm-started without sensing noise (the noise ablation's other arm).
+    # PHASE=1 starts them for BUDGET s; PHASE=2 resumes them for BUDGET s; then each run's files go to $OUT.
+    B=${BUDGET:-480}
+    K=docs/policies/h100_2026-12-25
+    for run in hybrid propellers_only wheels_only hybrid_exact; do
+        case $run in
+            hybrid) flags="--actuation hybrid --init $K/ppo_hybrid_00300.pt" ;;
+            propellers_only) flags="--actuation propellers_only --init $K/ppo_propellers_only_00400.pt" ;;
+            wheels_only) flags="--actuation wheels_only" ;;
+            hybrid_exact) flags="--actuation hybrid --init $K/ppo_hybrid_00300.pt --no-sensing-noise" ;;
+        esac
+        if [ "${PHASE:-1}" = 1 ]; then
+            python scripts/train.py --device cuda --worlds 4096 --iterations 3000 --time-budget "$B" --checkpoint-every 25 \
+                --seed 0 $flags --out "runs/ppo_$run" > "$OUT/train_$run.log" 2>&1 &
+        else
+            python scripts/train.py --resume --device cuda --time-budget "$B" --out "runs/ppo_$run" \
+                > "$OUT/train_${run}_2.log" 2>&1 &
+        fi
+        sleep 2
+    done
+    wait
+    for run in hybrid propellers_only wheels_only hybrid_exact; do
+        mkdir -p "$OUT/ppo_$run"
+        cp runs/ppo_$run/{config.json,summary.json,log.jsonl,policy.pt,policy_best.pt,checkpoint.pt} "$OUT/ppo_$run/" 2>/dev/null
+        tail -1 "$OUT"/train_${run}*.log
+    done
+    ;;
+campaigneval)  # the campaign's kept policies (pick_checkpoint.py) on the evaluation terrains, four at a time (ET s each)
+    ev() {  # CONTROLLER ACTUATION TERRAIN N NAME [flags]
+        timeout ${ET:-150} python scripts/evaluate.py --controller "$1" --actuation "$2" --terrain "$3" --worlds "$4" \
+            --episodes "$4" --device cuda --seed 1 --quiet --out "$OUT/eval/$5" "${@:6}" > "$OUT/eval_$5.log" 2>&1
+        echo "$5: $(tail -1 "$OUT/eval_$5.log")"
+    }
+    for run in hybrid propellers_only wheels_only hybrid_exact; do
+        best=$(python scripts/pick_checkpoint.py runs/ppo_$run --json "$OUT/pick_$run.json") || best=runs/ppo_$run/policy.pt
+        echo "$run -> $best"; mkdir -p "$OUT/kept"; cp "$best" "$OUT/kept/ppo_${run}_$(basename "$best")"
+        eval "best_$run=$best"
+    done
+    ev "$best_hybrid" hybrid pyramid 256 hybrid_pyramid & ev "$best_propellers_only" propellers_only pyramid 256 props_pyramid &
+    ev "$best_wheels_only" wheels_only pyramid 256 wheels_pyramid & ev "$best_hybrid_exact" hybrid pyramid 256 exact_pyramid &
+    wait
+    ev "$best_hybrid" hybrid single_stair 128 hybrid_single_stair & ev "$best_hybrid" hybrid gap8 64 hybrid_gap8 &
+    ev decoupled hybrid pyramid 256 decouple1_pyramid --decoupled-preset 1 &
+    ev decoupled hybrid pyramid 256 decouple2_pyramid --decoupled-preset 2 & wait
+    for wp_ in measured_speed load; do
+        ev "$best_hybrid" hybrid pyramid 256 hybrid_pyramid_$wp_ --wheel-power $wp_ &
+        ev "$best_propellers_only" propellers_only pyramid 256 props_pyramid_$wp_ --wheel-power $wp_ &
+    done; wait
+    ;;
+frictioneval)  # the first session's kept hybrid policy under each friction rule and with/without sensing noise
+    K=docs/policies/h100_2026-12-25/ppo_hybrid_00300.pt
+    for f in product solver; do for n in noise exact; do
+        extra=(); [ $n = exact ] && extra=(--no-sensing-noise)
+        timeout ${ET:-150} python scripts/evaluate.py --controller $K --terrain pyramid --worlds 256 --episodes 256 \
+            --device cuda --seed 1 --quiet --friction-combination $f "${extra[@]}" --out "$OUT/eval/old_${f}_$n" \
+            > "$OUT/eval_old_${f}_$n.log" 2>&1 &
+    done; done; wait
+    for f in product solver; do for n in noise exact; do echo "old $f $n: $(tail -1 "$OUT/eval_old_${f}_$n.log")"; done; done
+    ;;
 robotbench)  # issue 36: bench_task rows for both robots from one call (task and bare simulator, 4096 and 16384 worlds)
     for a in assets/doublebee/doublebee.usda assets/doublebee_5in/doublebee_5in.usda; do
         n=$(basename "$a" .usda)

@@ -59,6 +59,7 @@ from dbee.learning import distributed
 from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
 from dbee.learning.resume import given_fields, plain_arguments, resumed_arguments
 from dbee.learning.shac import REFINE_PARAMETERS, ShacConfig, ShacTrainConfig, train_shac
+from dbee.observation import NO_SENSING_NOISE, SensingNoise
 
 ALGOS = ("ppo", "shac", "refine")
 
@@ -99,6 +100,8 @@ class Args:
     gradient_actions: tuple[str, ...] | None = None
     action_bound_weight: float = ShacConfig().action_bound_weight  # shac/refine: pull of the means into [-1, 1]
     randomization: float = StairTaskConfig().randomization  # [-] domain-randomisation half-width (any algo)
+    sensing_noise: bool = True  # the task's sensing noise, bias and delay (dbee.observation.SensingNoise); any algo
+    friction_combination: str = StairTaskConfig().friction_combination  # "product" (the paper) or "solver"
     refine_parameters: str = ShacConfig().refine_parameters  # refine: "policy" (every weight), "gains", "paired_gains"
     gain_bounds: tuple[float, float] | None = ShacConfig().gain_bounds  # refine, gains: [-] the box they stay in
     # shac/refine: the differentiable task's spawn jitter [m], yaw jitter [rad], friction calibration [-] and
@@ -227,7 +230,8 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
                            saturate_observation=args.saturate_observation,
                            progress_speed=args.progress_speed, terrain_dir=args.out / "terrain",
                            asset=args.asset, randomization=args.randomization,
-                           stair_height=args.stair_height)  # fmt: skip
+                           stair_height=args.stair_height, friction_combination=args.friction_combination,
+                           sensing=SensingNoise() if args.sensing_noise else NO_SENSING_NOISE)  # fmt: skip
     if args.asset is not None and not Path(args.asset).is_file():
         raise FileNotFoundError(f"--asset {args.asset}: no such USD file (omit it for the shipped asset)")
     if args.energy_weight is not None:  # a stated departure from SPEC's 0.05, recorded in config.json
@@ -261,7 +265,8 @@ def shac_config(args: Args) -> tuple[object, ShacTrainConfig]:
                            terrain=terrain_of(args), observation=args.observation, seed=args.seed,
                            target_term=args.target_term, progress_speed=args.progress_speed,
                            terrain_dir=args.out / "terrain", randomization=args.randomization,
-                           saturate_observation=args.saturate_observation, stair_height=args.stair_height)  # fmt: skip
+                           saturate_observation=args.saturate_observation, stair_height=args.stair_height,
+                           friction_combination=args.friction_combination)  # fmt: skip
     if args.gamma is not None:
         raise ValueError("--gamma is a PPO setting; shac/refine take their discount from ShacConfig")
     if args.asset is not None:
@@ -423,6 +428,18 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--gain-bounds", nargs=2, type=float, default=d.gain_bounds, metavar=("LOW", "HIGH"),
                    help="refine with --refine-parameters gains or paired_gains: [-] keep every gain in [LOW, HIGH] "
                    "(projected after each step; default unbounded)")  # fmt: skip
+    p.add_argument(
+        "--no-sensing-noise",
+        dest="sensing_noise",
+        action="store_false",
+        help="exact observations (the noise ablation's other arm; runs before 2026-12-25's second session)",
+    )
+    p.add_argument(
+        "--friction-combination",
+        default=d.friction_combination,
+        choices=["product", "solver"],
+        help="robot/terrain friction pair: the paper's product (0.64) or MuJoCo's larger of the two (0.8)",
+    )
     p.add_argument("--randomization", type=float, default=d.randomization,
                    help="[-] randomisation half-width: mass, inertia, friction, thrust, servo speed")  # fmt: skip
     p.add_argument("--spawn-jitter", type=float, default=d.spawn_jitter, help="shac/refine: [m] spawn offset")

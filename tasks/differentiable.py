@@ -59,7 +59,7 @@ from dbee.capture import CapturedCall
 from dbee.learning.differentiable import SurrogateReward, set_contact_stiffness
 from dbee.observation import ObservationLayout
 from dbee.sensors import HeightScanner
-from dbee.sim import COMMAND_SIZE, SimConfig, Simulator
+from dbee.sim import COMMAND_SIZE, STATIC_SHAPE_FRICTION, SimConfig, Simulator
 
 LINK_FIELDS = ("rotor_speed", "servo_setpoint", "wheel_integral", "wheel_torque", "energy")
 """Actuator states the next physics step reads (besides body_q, body_qd and the previous command)."""
@@ -70,6 +70,7 @@ class DifferentiableTaskConfig:
     """Settings of the differentiable task; terrain, observation, actuation and reward constants come from
     ``task`` (the MuJoCo task's config), so both see the same stair and the same reward weights."""
 
+    # Its observations are exact (the gradient model's): task.sensing is read only by the MuJoCo task that judges it.
     task: StairTaskConfig = field(default_factory=lambda: StairTaskConfig(terrain="single_stair", world_count=64))
     episode_length_s: float = 4.0  # [s] the single stair takes ~1 s; shorter than the MuJoCo task's 20 s
     # The MuJoCo task spawns on the stair tiles at one point, heading +x (StairTask.spawn_half_width 0); the
@@ -156,19 +157,20 @@ class DifferentiableStairTask:
         self.sim = Simulator(
             SimConfig.for_gradients(
                 world_count=t.world_count, device=t.device, physics_dt=cfg.physics_dt, terrain=path,
-                wheel_power=t.wheel_power, **asset,
+                wheel_power=t.wheel_power, friction_combination=t.friction_combination, **asset,
             )
         )  # fmt: skip
         if cfg.contact_stiffness is not None:
             set_contact_stiffness(self.sim, cfg.contact_stiffness)
-        if cfg.friction_scale != 1.0:
-            mu = self.sim.model.shape_material_mu
-            mu.assign(mu.numpy() * cfg.friction_scale)
+        if cfg.friction_scale != 1.0:  # the pair's value times the scale: SemiImplicit averages robot and ground
+            model = self.sim.model
+            mu, robot = model.shape_material_mu.numpy(), model.shape_body.numpy() >= 0
+            mu[robot] = (mu[robot] + STATIC_SHAPE_FRICTION) * cfg.friction_scale - STATIC_SHAPE_FRICTION
+            model.shape_material_mu.assign(mu)
         # An offset keeps its robots apart from the MuJoCo task's of the same seed: the same distribution.
         # The wheels keep their nominal mass and inertia: lighter ones break SemiImplicit (tasks/randomization.py).
         wheels = self.sim.index.wheel_body.numpy().ravel()
-        terrain_friction = self.terrain.friction * cfg.friction_scale  # as scaled above: the pair's nominal
-        self.randomizer = DomainRandomization(self.sim, t.randomization, t.seed + 1, terrain_friction, wheels)
+        self.randomizer = DomainRandomization(self.sim, t.randomization, t.seed + 1, wheels)
         self.episode_starts = wp.zeros(1, dtype=int, device=self.sim.device)  # restarts so far: the stream's index
         sim, n, dev = self.sim, t.world_count, self.sim.device
         self.world_count, self.device = n, dev

@@ -5,11 +5,9 @@ Per world, at each episode start (``dbee.kernels.episode.randomize_world``): eve
 one factor, the robot's contact friction by one factor, each rotor's thrust scale and each servo's speed limit
 by their own, all uniform in [1 - spread, 1 + spread].
 
-The friction factor must act on the pair robot/terrain, and the two solvers combine a pair differently:
-MuJoCo takes the larger of the two coefficients, so the terrain goes to the bottom of the randomised range and
-each world's robot coefficient is the pair's; SemiImplicit averages them, so the terrain goes to 0 and the
-robot's nominal becomes the sum of both, which makes each world's pair ``factor * (robot + terrain) / 2``:
-the nominal pair times the factor, as under MuJoCo.
+The friction factor acts on the pair robot/terrain: the simulator writes each pair's coefficient on the robot's
+shapes and 0 on the static ones (``dbee.sim.Simulator._combine_friction``, under either friction combination), so
+scaling the robot's shapes scales the pair under every solver.
 
 ``fixed_bodies`` keep their nominal mass and inertia. The differentiable task fixes the wheels: SemiImplicit at
 5e-5 s with the joint attachment of ``SimConfig`` (ke 1e3, kd 10) blows up within the first control steps once
@@ -32,12 +30,9 @@ from dbee.sim import Simulator
 
 class DomainRandomization:
     """Randomises the worlds of ``sim`` by ``spread`` [-] (0: off, the model stays as built); ``seed`` picks
-    the stream, ``terrain_friction`` [-] is the terrain's own coefficient (``dbee.terrain.Terrain.friction``);
-    ``fixed_bodies``: model body indices that keep their nominal mass and inertia."""
+    the stream; ``fixed_bodies``: model body indices that keep their nominal mass and inertia."""
 
-    def __init__(
-        self, sim: Simulator, spread: float, seed: int, terrain_friction: float, fixed_bodies: Sequence[int] = ()
-    ) -> None:
+    def __init__(self, sim: Simulator, spread: float, seed: int, fixed_bodies: Sequence[int] = ()) -> None:
         if not 0.0 <= spread < 1.0:
             raise ValueError(f"randomization = {spread}: must lie in [0, 1)")
         self.sim, self.spread, self.seed = sim, float(spread), int(seed)
@@ -46,21 +41,13 @@ class DomainRandomization:
         shape_world = model.shape_world.numpy()
         free = ~np.isin(np.arange(body_world.size), np.asarray(fixed_bodies, dtype=np.int64))
         bodies = np.stack([np.flatnonzero((body_world == w) & free) for w in range(n)])
-        shapes = np.stack([np.flatnonzero(shape_world == w) for w in range(n)])
+        robot_shape = model.shape_body.numpy() >= 0  # a world's static shapes (a terrain of its own) keep theirs
+        shapes = np.stack([np.flatnonzero((shape_world == w) & robot_shape) for w in range(n)])
         self.world_bodies = wp.array(bodies.astype(np.int32), dtype=int, device=dev)
         self.world_shapes = wp.array(shapes.astype(np.int32), dtype=int, device=dev)
         self.nominal_mass = wp.clone(model.body_mass)
         self.nominal_inertia = wp.clone(model.body_inertia)
         self.mujoco = sim.config.solver == "mujoco"
-        if self.spread > 0.0:
-            mu = model.shape_material_mu.numpy()
-            ground = shape_world == -1
-            if self.mujoco:
-                mu[ground] = terrain_friction * (1.0 - self.spread)
-            else:
-                mu[~ground] += terrain_friction
-                mu[ground] = 0.0
-            model.shape_material_mu.assign(mu)
         self.nominal_friction = wp.clone(model.shape_material_mu)
         self.nominal_servo_speed = wp.array(
             np.asarray(sim.robot.servo_speed_limit, np.float32), dtype=float, device=dev

@@ -24,7 +24,7 @@ from dbee.kernels.actuation import action_to_command
 from dbee.kernels.contact import propeller_strike, wheel_contact
 from dbee.kernels.episode import advance_counter, sample_episode
 from dbee.kernels.goal import goal_command
-from dbee.kernels.observation import assemble_observation
+from dbee.kernels.observation import assemble_observation, perturb_observation
 from dbee.kernels.reward import TARGET_LEVEL, TARGET_PROGRESS, TERM_COUNT, task_reward
 from dbee.kernels.statistics import TOTALS_HEAD, accumulate_episodes, store_action
 from dbee.tasks.randomization import DomainRandomization
@@ -33,9 +33,9 @@ from dbee import terrain as terrains
 from dbee.actuation import ActionMapping
 from dbee.bridge import to_torch
 from dbee.capture import CapturedCall
-from dbee.observation import SENSOR_LIMITS, ObservationLayout
+from dbee.observation import SENSOR_LIMITS, ObservationLayout, SensingNoise
 from dbee.sensors import HeightScanConfig, HeightScanner
-from dbee.sim import DEFAULT_ASSET, WHEEL_POWER_SOURCES, SimConfig, Simulator
+from dbee.sim import DEFAULT_ASSET, FRICTION_COMBINATIONS, WHEEL_POWER_SOURCES, SimConfig, Simulator
 
 TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
 TARGET_TERMS = ("level", "progress")  # indexed by kernels/reward.py's TARGET_LEVEL, TARGET_PROGRESS
@@ -122,12 +122,20 @@ class StairTaskConfig:
     # worlds (docs/notebook/2026-12-24.md, "CPU graphs"), where Python's per-launch cost dominates.
     use_cpu_graph: bool = True
     scan: HeightScanConfig = field(default_factory=HeightScanConfig)
+    # Sensing noise, bias and delay on what the policy reads (dbee.observation.SensingNoise: the ranges and their
+    # sources); on by default, as the paper randomises "dynamics and sensing parameters" (SPEC §2).
+    # dbee.observation.NO_SENSING_NOISE: exact observations, every run before 2026-12-25's second session.
+    sensing: SensingNoise = field(default_factory=SensingNoise)
     terrain_dir: Path | None = None  # where the terrain USD is written; None: a temporary folder
     # The robot USD, or an override layer over it (scripts/sysid.py writes one); None: the shipped asset.
     asset: Path | None = None
     # Wheel electrical power accounting (dbee.sim.SimConfig.wheel_power): "reference_speed" (the paper's text),
     # "measured_speed" (the reference code) or "load" (a DC motor's draw for the torque applied).
     wheel_power: str = "reference_speed"
+    # Robot/terrain friction pair (dbee.sim.FRICTION_COMBINATIONS): "product", the paper's mu_r * mu_t (0.64 for the
+    # 0.8 wheel on 0.8 ground, SPEC §2), or "solver", MuJoCo's larger-of-the-two (0.8): every run before 2026-12-25's
+    # second session. Randomisation scales the pair's value either way.
+    friction_combination: str = "product"
     # [V] battery voltage in every world, read by the rotors' (V/V_ref)^a thrust and (V/V_ref)^b power terms;
     # None: each rotor's reference voltage V_ref, the operating point of the PWM-only model.
     supply_voltage: float | None = None
@@ -146,6 +154,9 @@ class StairTaskConfig:
                              "(the default stair is 0.10 m, the pyramid's top level 0.129 m)")  # fmt: skip
         if self.wheel_power not in WHEEL_POWER_SOURCES:
             raise ValueError(f"StairTaskConfig.wheel_power = {self.wheel_power!r}: choose one of {WHEEL_POWER_SOURCES}")
+        if self.friction_combination not in FRICTION_COMBINATIONS:
+            raise ValueError(f"StairTaskConfig.friction_combination = {self.friction_combination!r}: choose one of "
+                             f"{FRICTION_COMBINATIONS}")  # fmt: skip
         if not 0.0 <= self.randomization < 1.0:
             raise ValueError(f"StairTaskConfig.randomization = {self.randomization}: must lie in [0, 1)")
         v = self.supply_voltage
@@ -156,6 +167,9 @@ class StairTaskConfig:
             )
         ObservationLayout(self.observation)
         ActionMapping(mode=self.actuation)
+        if not isinstance(self.sensing, SensingNoise):
+            raise ValueError(f"StairTaskConfig.sensing = {self.sensing!r}: give a dbee.observation.SensingNoise "
+                             "(SensingNoise.from_dict reads a run record's)")  # fmt: skip
 
     def to_dict(self) -> dict:
         """Plain data for run records."""
@@ -208,6 +222,7 @@ class StairTask:
                 terrain=self.terrain_path,
                 asset=Path(cfg.asset) if cfg.asset is not None else DEFAULT_ASSET,
                 wheel_power=cfg.wheel_power,
+                friction_combination=cfg.friction_combination,
             )
         )
         if cfg.supply_voltage is not None:  # before any step or graph capture: every world, every rotor
@@ -266,12 +281,22 @@ class StairTask:
         self.last_energy = zeros(n)
         self.last_length = zeros(n, int)
         self.counter = zeros(1, int)
-        self.observation = zeros((n, self.layout.size))
+        self.observation = zeros((n, self.layout.size))  # what the policy reads
+        white, bias_width, delay_max = cfg.sensing.per_value(self.layout)
+        self.noisy = bool(white.any() or bias_width.any() or delay_max > 0)
+        # The exact observation, before the sensing noise (the same array as what the policy reads without noise).
+        self.exact_observation = zeros((n, self.layout.size)) if self.noisy else self.observation
+        self.noise_white = wp.array(white, dtype=float, device=dev)
+        self.noise_bias_width = wp.array(bias_width, dtype=float, device=dev)
+        self.noise_delay_max = delay_max
+        self.observation_history = zeros((n, delay_max + 1, self.layout.size))
+        self.observation_bias = zeros((n, self.layout.size))
+        self.observation_delay = zeros(n, int)
         self.weights = wp.array(cfg.weights.as_array(), dtype=float, device=dev)
         rng = np.random.default_rng(cfg.seed)
         top = min(cfg.initial_max_level, self.level_count - 1) if cfg.terrain_curriculum else self.level_count - 1
         self.level = wp.array(rng.integers(0, top + 1, n).astype(np.int32), dtype=int, device=dev)
-        self.randomizer = DomainRandomization(sim, cfg.randomization, cfg.seed, self.terrain.friction)
+        self.randomizer = DomainRandomization(sim, cfg.randomization, cfg.seed)
         r = sim.robot
         self.wheel_radius = wp.array(np.asarray(r.wheel_radius, np.float32), dtype=float, device=dev)
         self.propeller_radius = wp.array(np.asarray(r.propeller_radius, np.float32), dtype=float, device=dev)
@@ -353,9 +378,18 @@ class StairTask:
             dim=self.world_count,
             inputs=[phys.body_q, phys.body_qd, sim.index.base_body, sim.state.actuators.wheel_speed, self.wheel_flag,
                     self.goal_cmd, heights, self.previous_action, *self.layout.limits_args()],
-            outputs=[self.observation],
+            outputs=[self.exact_observation],
             device=dev,
         )  # fmt: skip
+        if self.noisy:
+            wp.launch(
+                perturb_observation,
+                dim=(self.world_count, self.layout.size),
+                inputs=[self.exact_observation, restart, self.episode_step, self.counter, self.noise_white,
+                        self.noise_bias_width, cfg.seed, self.noise_delay_max],
+                outputs=[self.observation_history, self.observation_bias, self.observation_delay, self.observation],
+                device=dev,
+            )  # fmt: skip
 
     def _step_device(self) -> None:
         cfg, sim, dev = self.cfg, self.sim, self.device

@@ -16,7 +16,7 @@ from conftest import assert_reproduced
 from dbee.actuation import rotor_speed_for_pwm
 from dbee.asset import AssetError
 from dbee.calibration import rpm_from_rad_per_s
-from dbee.sim import SimConfig, SimulationError, Simulator, read_base
+from dbee.sim import STATIC_SHAPE_FRICTION, SimConfig, SimulationError, Simulator, pair_friction, read_base
 
 
 def hover_command(sim) -> np.ndarray:
@@ -273,6 +273,33 @@ def test_bad_config_is_refused(tmp_path):
         Simulator(SimConfig(solver="bullet", device="cpu"))
     with pytest.raises(ValueError, match="not differentiable"):
         Simulator(SimConfig(solver="mujoco", requires_grad=True, device="cpu"))
+    with pytest.raises(ValueError, match="friction_combination"):
+        Simulator(SimConfig(friction_combination="max", device="cpu"))
+
+
+def test_pair_friction_rules():
+    assert pair_friction(0.8, 0.8) == pytest.approx(0.64)  # the paper's product (SPEC §2)
+    assert pair_friction(0.8, 0.5, "solver", "mujoco") == pytest.approx(0.8)  # MuJoCo: the larger
+    assert pair_friction(0.8, 0.5, "solver", "semi_implicit") == pytest.approx(0.65)  # Newton's contacts: the mean
+
+
+@pytest.mark.parametrize("combination, expected", [("product", 0.64), ("solver", 0.8)])
+def test_mujoco_contacts_carry_the_combined_friction(combination, expected):
+    """The wheels' contacts with the ground, as MuJoCo solves them, carry the pair's coefficient."""
+    sim = Simulator(SimConfig(world_count=1, device="cpu", friction_combination=combination))
+    for _ in range(3):
+        sim.step()
+    data = sim.solver.mjw_data
+    count = int(data.nacon.numpy()[0])
+    assert count >= 2 and sim.pair_friction == pytest.approx(expected)
+    np.testing.assert_allclose(data.contact.friction.numpy()[:count, 0], expected, rtol=1e-6)
+
+
+def test_averaging_solvers_get_twice_the_pair_on_the_robot():
+    sim = Simulator(SimConfig(world_count=2, device="cpu", solver="semi_implicit", physics_dt=5.0e-5))
+    mu, static = sim.model.shape_material_mu.numpy(), sim.model.shape_body.numpy() < 0
+    assert np.all(mu[static] == np.float32(STATIC_SHAPE_FRICTION))
+    np.testing.assert_allclose(0.5 * (mu[~static] + STATIC_SHAPE_FRICTION), 0.64, rtol=1e-6)  # the pair's mean
 
 
 @pytest.mark.parametrize("bad", [0, -1])

@@ -7,6 +7,8 @@ import torch
 from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
 from dbee.tasks.stair import RewardWeights, StairTaskConfig
 
+from dbee.sim import STATIC_SHAPE_FRICTION
+
 
 def make_task(asset) -> DifferentiableStairTask:
     cfg = DifferentiableTaskConfig(
@@ -246,7 +248,8 @@ def test_evaluate_differentiable_takes_each_worlds_first_episode(task):
 
 def test_friction_scale_and_randomisation_compose():
     """friction_scale multiplies the pair's nominal friction and randomisation scales that: each world's
-    SemiImplicit pair (the average of robot and terrain) lies in 2 x 0.8 x [0.8, 1.2]; the wheels stay nominal."""
+    SemiImplicit pair (the mean of robot and terrain, the terrain at dbee.sim.STATIC_SHAPE_FRICTION) lies in
+    2 x 0.64 x [0.8, 1.2] (the paper's product 0.8 x 0.8) within 1e-4; the wheels stay nominal."""
     cfg = DifferentiableTaskConfig(
         task=StairTaskConfig(terrain="flat", world_count=4, device="cpu", randomization=0.2), friction_scale=2.0
     )
@@ -254,8 +257,8 @@ def test_friction_scale_and_randomisation_compose():
     task.reset()
     model = task.sim.model
     mu, shape_world = model.shape_material_mu.numpy(), model.shape_world.numpy()
-    assert np.all(mu[shape_world == -1] == 0.0)
-    pairs = [0.5 * mu[shape_world == w][0] for w in range(4)]
-    assert min(pairs) >= 2 * 0.64 - 1e-5 and max(pairs) <= 2 * 0.96 + 1e-5 and np.ptp(pairs) > 1e-3
+    assert np.all(mu[shape_world == -1] == np.float32(STATIC_SHAPE_FRICTION))
+    pairs = [0.5 * (mu[shape_world == w][0] + STATIC_SHAPE_FRICTION) for w in range(4)]
+    assert min(pairs) >= 2 * 0.512 - 2e-4 and max(pairs) <= 2 * 0.768 + 2e-4 and np.ptp(pairs) > 1e-3
     wheels = task.sim.index.wheel_body.numpy().ravel()
     np.testing.assert_array_equal(model.body_mass.numpy()[wheels], task.randomizer.nominal_mass.numpy()[wheels])

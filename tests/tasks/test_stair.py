@@ -11,6 +11,9 @@ from conftest import assert_reproduced
 from dbee.kernels.reward import GOAL, NON_FINITE, TIMEOUT
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
+from dbee.observation import NO_SENSING_NOISE, SensingNoise, TermNoise
+from dbee.sim import STATIC_SHAPE_FRICTION
+
 WORLDS = 4
 EPISODE_S = 0.5  # [s] 25 control steps: timeouts come quickly
 
@@ -20,8 +23,55 @@ def task(device, tmp_path_factory):
     cfg = StairTaskConfig(
         world_count=WORLDS, device=device, terrain_levels=2, terrain_variations=1, bumps_per_tile=4,
         episode_length_s=EPISODE_S, log_every=5, terrain_dir=tmp_path_factory.mktemp("terrain"),
+        sensing=NO_SENSING_NOISE,  # exact values to check against; the noise has its own test below
     )  # fmt: skip
     return StairTask(cfg)
+
+
+def test_sensing_noise_is_on_by_default_within_its_ranges(tmp_path):
+    """What the policy reads differs from the exact observation by at most bias + white noise per term (the delay
+    held at 0 here); the exact terms (flags, goal, previous action) are untouched; NaN stays NaN downstream."""
+    sensing = SensingNoise(delay_max=0)
+    assert StairTaskConfig().sensing == SensingNoise() and SensingNoise().enabled
+    task = StairTask(
+        StairTaskConfig(world_count=8, device="cpu", terrain="flat", sensing=sensing, terrain_dir=tmp_path)
+    )
+    white, bias, _ = sensing.per_value(task.layout)
+    worst = np.zeros(task.layout.size)
+    task.reset()
+    for _ in range(6):
+        task.step(torch.zeros(8, 6))
+        error = np.abs(task.obs_t.numpy() - task.exact_observation.numpy())
+        assert np.all(error <= white + bias + 1e-5)
+        worst = np.maximum(worst, error.max(axis=0))
+    s = task.layout.slices()
+    for exact in ("wheel_contact", "goal_command", "previous_action"):
+        assert np.all(worst[s[exact]] == 0.0), exact
+    for noisy in ("base_angular_velocity", "projected_gravity", "height_scan"):
+        assert worst[s[noisy]].min() > 0.2 * (white + bias)[s[noisy]].min(), noisy
+
+
+def test_sensing_delay_reads_the_previous_step(tmp_path):
+    """A one-period delay with no noise: each world reads either this step's exact observation or the last one's."""
+    exact = TermNoise(0.0, 0.0)
+    sensing = SensingNoise(wheel_speed=exact, base_linear_velocity=exact, base_angular_velocity=exact,
+                           projected_gravity=exact, terrain=exact, delay_max=1)  # fmt: skip
+    task = StairTask(
+        StairTaskConfig(world_count=16, device="cpu", terrain="flat", sensing=sensing, terrain_dir=tmp_path)
+    )
+    task.reset()
+    drive = torch.zeros(16, 6)
+    drive[:, 2:4] = 0.5  # the wheels speed up: consecutive observations differ
+    previous = task.exact_observation.numpy().copy()
+    delay = task.observation_delay.numpy().copy()
+    assert set(delay) == {0, 1}
+    for _ in range(4):
+        task.step(drive)
+        now = task.exact_observation.numpy().copy()
+        expected = np.where(delay[:, None] == 1, previous, now)
+        running = task.episode_step.numpy() > 0
+        np.testing.assert_allclose(task.obs_t.numpy()[running], expected[running], atol=1e-6)
+        previous = now
 
 
 def base_positions(task) -> np.ndarray:
@@ -124,9 +174,13 @@ def test_randomization_is_written_into_the_model(task):
     body_world = task.sim.model.body_world.numpy()
     for w in range(task.world_count):
         assert np.ptp(factor[body_world == w]) > 1e-4
-    # MuJoCo takes the larger coefficient of a pair: the terrain sits at the bottom of the range
+    # The paper's product rule: the robot's shapes carry the pair's 0.8 x 0.8 times each world's factor, the
+    # terrain 0 (MuJoCo takes the larger of a pair)
     model = task.sim.model
-    np.testing.assert_allclose(model.shape_material_mu.numpy()[model.shape_world.numpy() == -1], 0.8 * 0.8, rtol=1e-6)
+    mu, shape_world = model.shape_material_mu.numpy(), model.shape_world.numpy()
+    assert np.all(mu[shape_world == -1] == np.float32(STATIC_SHAPE_FRICTION))
+    pairs = np.array([mu[shape_world == w][0] for w in range(task.world_count)])
+    assert pairs.min() >= 0.64 * 0.8 - 1e-6 and pairs.max() <= 0.64 * 1.2 + 1e-6 and np.ptp(pairs) > 1e-3
 
 
 def test_bad_actions_are_refused(task):

@@ -29,10 +29,13 @@ from dbee.observation import ObservationLayout
 if TYPE_CHECKING:  # the task is passed in: dbee never imports dbee.tasks at run time
     from dbee.tasks.stair import StairTask
 
-# Failure modes, disjoint: "timeout" is a timeout with both wheels in the same contact state, and
-# "timeout_asymmetric_contact" one stuck with one wheel in contact and the other not (the paper's
-# second failure mode). Together with the successes they add up to the episodes.
-FAILURE_MODES = ("timeout", "timeout_asymmetric_contact", "collision", "out_of_bounds", "non_finite")
+# Failure modes, disjoint: "asymmetric_contact" is a timeout stuck with one wheel on the upper tread and the other
+# below (the paper's second failure mode): the terrain under the two wheel centres differs by more than
+# StairTaskConfig.asymmetry_fraction of the step height (kernels/contact.py::asymmetric_contact), whether or not
+# both wheels touch; "timeout" is every other timeout. Together with the successes they add up to the episodes.
+# Until 2026-12-25 the class was "timeout_asymmetric_contact", a timeout whose two contact flags differed: it
+# missed both wheels touching at different heights and counted one wheel lifted on flat ground.
+FAILURE_MODES = ("timeout", "asymmetric_contact", "collision", "out_of_bounds", "non_finite")
 CONTROLLER_KINDS = ("decoupled", "random")  # or a path to a TorchScript policy
 # [m] evaluation goal distance per terrain: the stairs' 2.0 m is the task's own default (the goal sits 1 m
 # beyond a step 1 m ahead); on the pyramid 4.0 m from the central platform puts the goal on the top border.
@@ -167,6 +170,13 @@ def load_controller(path: str | Path, layout: ObservationLayout, device: str | t
     return controller
 
 
+def end_reason(code: int, asymmetric: int) -> str:
+    """The name of an episode's end: ``END_REASONS[code]``, or "asymmetric_contact" for a timeout that the task
+    flagged ``asymmetric`` (its ``last_asymmetric``)."""
+    reason = END_REASONS[int(code)]
+    return "asymmetric_contact" if reason == "timeout" and int(asymmetric) != 0 else reason
+
+
 def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
@@ -219,7 +229,7 @@ class EpisodeRecord:
 
     world: int
     level: int
-    reason: str  # one of END_REASONS, or "timeout_asymmetric_contact"
+    reason: str  # one of END_REASONS, or "asymmetric_contact" (see FAILURE_MODES)
     energy_j: float  # [J]
     length_steps: int  # [control steps]
     duration_s: float  # [s]
@@ -252,7 +262,6 @@ def evaluate(
     n = task.world_count
     if not task.cfg.terrain_curriculum and task.level_count > 1:
         task.level.assign((np.arange(n) % task.level_count).astype(np.int32))
-    contact = task.layout.slices()["wheel_contact"]
     controller.reset(None)
     obs, _ = task.reset()
     robots = task.randomizer.world_factors()  # the running episodes' robots, refreshed after each auto-reset
@@ -267,8 +276,6 @@ def evaluate(
     step_of = np.zeros(n, dtype=np.int64)  # control steps into it
     while len(records) < episodes:
         level = task.level.numpy().copy()  # the level of the episode that may end in this step
-        # The contact flags the task judges a timeout's asymmetry by are the ones in this observation.
-        flags = obs[:, contact].detach().cpu().numpy().copy()
         action = controller(obs)
         check_finite_action(action, obs, episode_of, step_of, level, len(records), episodes)
         obs, _, terminated, truncated, _ = task.step(action)
@@ -280,15 +287,14 @@ def evaluate(
         done = done_t.cpu().numpy()
         if done.any():
             reasons, energy = task.last_reason.numpy(), task.last_energy.numpy()
+            asymmetric = task.last_asymmetric.numpy()
             lengths = task.last_length.numpy()
             wheel = wheel_energy.cpu().numpy()
             for w in np.flatnonzero(done):
                 if counted[w] >= quota[w]:
                     continue  # this world's quota is full: later episodes would over-sample short ones
                 counted[w] += 1
-                reason = END_REASONS[int(reasons[w])]
-                if reason == "timeout" and flags[w, 0] != flags[w, 1]:
-                    reason = "timeout_asymmetric_contact"
+                reason = end_reason(reasons[w], asymmetric[w])
                 length = int(lengths[w])
                 records.append(
                     EpisodeRecord(
@@ -313,6 +319,8 @@ def evaluate(
             last_report = now
     summary = summarize(records, task.level_step_height, task.control_dt)
     summary.update(steps=steps, wall_time_s=time.monotonic() - started, world_count=n)
+    # [m] per level: the terrain-height difference under the wheels above which a timeout is asymmetric_contact
+    summary["asymmetric_contact_threshold_m"] = [float(h) for h in task.level_asymmetry_height.numpy()]
     return summary
 
 

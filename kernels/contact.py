@@ -1,8 +1,12 @@
 """Geometric contact sensing against the terrain mesh: wheel contact flags and propeller strikes.
 
-The robot has no contact force sensor, so the paper computed its wheel flags on hardware from pose and
-a terrain map; dbee does the same in simulation (one code path for training and deployment): a wheel is
-in contact when its sphere reaches within ``margin`` of the terrain. Pure Warp.
+The paper's contact flags are a force test in its simulator (its commented-out definition: the contact
+force's largest magnitude over a short history above 1 N); on hardware it says only that its height map was
+computed "from the robot states and the known terrain", nothing of the flags. The robot has no contact force
+sensor, so dbee computes the flags geometrically, from pose and the known terrain, in simulation as it would
+on the robot (one code path for training and deployment): a wheel is in contact when its sphere reaches within
+``margin`` of the terrain. The asymmetric-contact failure (the paper's second failure mode: one wheel on the
+upper platform, the other below) is judged from the terrain height under each wheel. Pure Warp.
 """
 
 import warp as wp
@@ -71,6 +75,64 @@ def wheel_contact(
     if bits != 0:
         value = 1.0
     flag[w, k] = value
+
+
+@wp.func
+def terrain_height_below(terrain: wp.uint64, point: wp.vec3, ray_height: float, max_distance: float):
+    """World z [m] of the terrain surface straight below ``point`` (a downward ray cast from ``ray_height`` [m]
+    above it, so a point sunk into the terrain by less than that still finds the surface it is in), NaN where the
+    ray finds nothing within ``max_distance`` [m] (off the tile)."""
+    origin = point + wp.vec3(0.0, 0.0, ray_height)
+    hit = wp.mesh_query_ray(terrain, origin, wp.vec3(0.0, 0.0, -1.0), max_distance)
+    out = wp.nan
+    if hit.result:
+        out = origin[2] - hit.t
+    return out
+
+
+@wp.func
+def is_asymmetric(height_left: float, height_right: float, threshold: float):
+    """True if the terrain under the two wheels, ``height_left`` and ``height_right`` [m], differs by more than
+    ``threshold`` [m]; False where either is NaN (a wheel off the tile) or the threshold is not finite."""
+    return wp.abs(height_left - height_right) > threshold
+
+
+@wp.kernel
+def wheel_ground_height(
+    terrain: wp.uint64,
+    body_q: wp.array(dtype=wp.transform),
+    wheel_body: wp.array2d(dtype=int),
+    ray_height: float,
+    max_distance: float,
+    # outputs
+    ground: wp.array2d(dtype=float),
+):
+    """``ground[w, k]`` [m]: world z of the terrain straight below wheel k's centre, shape (world_count, 2); NaN
+    off the tile. Below the centre, not at the contact point: a wheel pressed against a riser touches the
+    riser's face or edge but stands on the lower tread, which is what the asymmetry test asks. One thread per
+    (world, wheel)."""
+    w, k = wp.tid()
+    centre = wp.transform_get_translation(body_q[wheel_body[w, k]])
+    ground[w, k] = terrain_height_below(terrain, centre, ray_height, max_distance)
+
+
+@wp.kernel
+def asymmetric_contact(
+    ground: wp.array2d(dtype=float),
+    time_out: wp.array(dtype=bool),
+    level: wp.array(dtype=int),
+    level_threshold: wp.array(dtype=float),
+    # outputs
+    asymmetric: wp.array(dtype=int),
+):
+    """``asymmetric[w]`` = 1 if world w's episode ended by timeout (``time_out``) with the terrain under its two
+    wheels (``ground`` (world_count, 2) [m], :func:`wheel_ground_height`) differing by more than the threshold of
+    its difficulty level, ``level_threshold[level[w]]`` [m] (inf: never); else 0. One thread per world."""
+    w = wp.tid()
+    out = int(0)
+    if time_out[w] and is_asymmetric(ground[w, 0], ground[w, 1], level_threshold[level[w]]):
+        out = int(1)
+    asymmetric[w] = out
 
 
 @wp.kernel

@@ -1,7 +1,8 @@
 """Episode bookkeeping on the device: per-episode reward sums and totals over finished episodes. Pure Warp.
 
 ``totals`` columns (``TOTALS`` names them in dbee.tasks.stair): episodes, goal, collision, out of bounds,
-timeout, non-finite, timeout with asymmetric wheel contact, energy [J], length [steps], energy of
+timeout (all of them), non-finite, asymmetric contact (the timeouts with the terrain under the two wheels at
+different heights: kernels/contact.py::asymmetric_contact), energy [J], length [steps], energy of
 successful episodes [J], length of successful episodes [steps], then the per-episode sum of each reward term.
 """
 
@@ -19,7 +20,7 @@ def accumulate_episodes(
     reason: wp.array(dtype=int),
     episode_step: wp.array(dtype=int),
     energy: wp.array(dtype=float),
-    wheel_flag: wp.array2d(dtype=float),
+    asymmetric: wp.array(dtype=int),
     level: wp.array(dtype=int),
     # outputs
     episode_sums: wp.array2d(dtype=float),
@@ -28,10 +29,12 @@ def accumulate_episodes(
     last_reason: wp.array(dtype=int),
     last_energy: wp.array(dtype=float),
     last_length: wp.array(dtype=int),
+    last_asymmetric: wp.array(dtype=int),
 ):
     """Add this step's weighted terms to ``episode_sums`` (world_count, 7); for worlds that are ``done``,
-    add their episode to ``totals`` and to ``level_totals[level]`` (episodes, successes, energy [J]),
-    keep its end in ``last_*`` (reason, energy [J], length [steps]) and clear its sums. One thread per world."""
+        add their episode to ``totals`` and to ``level_totals[level]`` (episodes, successes, energy [J]),
+        keep its end in ``last_*`` (reason, energy [J], length [steps], ``asymmetric``: 1 for a timeout with the wheels
+    on terrain of different heights) and clear its sums. One thread per world."""
     w = wp.tid()
     for i in range(TERM_COUNT):
         episode_sums[w, i] = episode_sums[w, i] + weights[i] * terms[w, i]
@@ -51,7 +54,7 @@ def accumulate_episodes(
         wp.atomic_add(totals, 3, 1.0)
     elif why == TIMEOUT:
         wp.atomic_add(totals, 4, 1.0)
-        if wheel_flag[w, 0] != wheel_flag[w, 1]:
+        if asymmetric[w] != 0:
             wp.atomic_add(totals, 6, 1.0)
     elif why == NON_FINITE:
         wp.atomic_add(totals, 5, 1.0)
@@ -70,6 +73,7 @@ def accumulate_episodes(
     last_reason[w] = why
     last_energy[w] = e
     last_length[w] = episode_step[w]
+    last_asymmetric[w] = asymmetric[w]
 
 
 @wp.kernel

@@ -261,6 +261,9 @@ def main(args: EvaluateArgs) -> int:
         f"(wheels {wheel if wheel is not None else float('nan'):.1f} J), "
         f"power {power if power is not None else float('nan'):.1f} W; wrote {args.out / 'summary.json'}"
     )
+    # asymmetric_contact: a timeout with the wheels on terrain of different heights (the paper's second failure mode)
+    failures = ", ".join(f"{mode} {k}" for mode, k in summary["failures"].items() if k)
+    print(f"failures: {failures or 'none'}")
     return 0
 
 

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import warp as wp
 from dbee.kernels.actuation import action_to_command
-from dbee.kernels.contact import propeller_strike, wheel_contact
+from dbee.kernels.contact import asymmetric_contact, propeller_strike, wheel_contact, wheel_ground_height
 from dbee.kernels.episode import advance_counter, sample_episode
 from dbee.kernels.goal import goal_command
 from dbee.kernels.observation import assemble_observation
@@ -41,7 +41,7 @@ TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
 TARGET_TERMS = ("level", "progress")  # indexed by kernels/reward.py's TARGET_LEVEL, TARGET_PROGRESS
 TERM_NAMES = ("align", "target", "energy", "heading", "tilt", "speed", "terminal")
 TOTALS = (
-    "episodes", "goal", "collision", "out_of_bounds", "timeout", "non_finite", "timeout_asymmetric_contact",
+    "episodes", "goal", "collision", "out_of_bounds", "timeout", "non_finite", "asymmetric_contact",
     "energy_j", "length_steps", "success_energy_j", "success_length_steps",
 )  # fmt: skip
 assert len(TOTALS) == TOTALS_HEAD
@@ -110,6 +110,12 @@ class StairTaskConfig:
     propeller_margin: float = 0.003  # [m] rim-terrain distance that counts as a strike
     propeller_rim_points: int = 8
     propeller_ray_height: float = 0.2  # [m] above a rim point: finds terrain it has sunk into (steps <= 0.13 m)
+    # A timeout is the asymmetric-contact failure (the paper's second mode: one wheel up, one down) when the
+    # terrain under the two wheel centres differs by more than this fraction of the world's step height: half a
+    # step is the midpoint between the same tread (0) and one step (h). Micro-geometry moves one surface by up to
+    # 2 x 3 mm (box tops) + 6 mm (a bump) = 12 mm, below half of every step but the pyramid's lowest (11.7 mm).
+    asymmetry_fraction: float = 0.5  # [-] of the level's step height; flat ground: never asymmetric
+    ground_ray_height: float = 0.2  # [m] above a wheel centre, where its downward terrain ray starts (as above)
     # clamp the measured terms to the sensor ranges (dbee.observation.ObservationLimits); False: the ablation of
     # docs/notebook/2026-12-24.md ("Observation outliers"), as every run before 2026-12-21 observed
     saturate_observation: bool = True
@@ -146,6 +152,9 @@ class StairTaskConfig:
                              "(the default stair is 0.10 m, the pyramid's top level 0.129 m)")  # fmt: skip
         if self.wheel_power not in WHEEL_POWER_SOURCES:
             raise ValueError(f"StairTaskConfig.wheel_power = {self.wheel_power!r}: choose one of {WHEEL_POWER_SOURCES}")
+        if not (math.isfinite(self.asymmetry_fraction) and 0.0 < self.asymmetry_fraction <= 1.0):
+            raise ValueError(f"StairTaskConfig.asymmetry_fraction = {self.asymmetry_fraction}: must lie in (0, 1] "
+                             "(a fraction of the step height; 0.5 is the default)")  # fmt: skip
         if not 0.0 <= self.randomization < 1.0:
             raise ValueError(f"StairTaskConfig.randomization = {self.randomization}: must lie in [0, 1)")
         v = self.supply_voltage
@@ -265,6 +274,12 @@ class StairTask:
         self.last_reason = zeros(n, int)
         self.last_energy = zeros(n)
         self.last_length = zeros(n, int)
+        self.wheel_ground = zeros((n, 2))  # [m] terrain z under each wheel centre
+        self.asymmetric = zeros(n, int)  # 1: this step's timeout has the wheels on terrain of different heights
+        self.last_asymmetric = zeros(n, int)
+        heights = np.asarray(self.level_step_height, np.float64)
+        threshold = np.where(heights > 0.0, cfg.asymmetry_fraction * heights, np.inf)  # flat: no step to straddle
+        self.level_asymmetry_height = wp.array(threshold.astype(np.float32), dtype=float, device=dev)  # [m]
         self.counter = zeros(1, int)
         self.observation = zeros((n, self.layout.size))
         self.weights = wp.array(cfg.weights.as_array(), dtype=float, device=dev)
@@ -397,13 +412,21 @@ class StairTask:
         )  # fmt: skip
         wp.copy(self.energy_before, act.energy)
         wp.copy(self.distance_before, self.distance_now)
+        # Judged here, on the state the episode ended in: the reset below moves the worlds that finished.
+        wp.launch(wheel_ground_height, dim=(self.world_count, 2),
+                  inputs=[self.scanner.mesh.id, phys.body_q, sim.index.wheel_body, cfg.ground_ray_height,
+                          cfg.scan.max_distance],
+                  outputs=[self.wheel_ground], device=dev)  # fmt: skip
+        wp.launch(asymmetric_contact, dim=self.world_count,
+                  inputs=[self.wheel_ground, self.time_out, self.level, self.level_asymmetry_height],
+                  outputs=[self.asymmetric], device=dev)  # fmt: skip
         wp.launch(
             accumulate_episodes,
             dim=self.world_count,
-            inputs=[self.terms, self.weights, self.done, self.reason, self.episode_step, act.energy, self.wheel_flag,
+            inputs=[self.terms, self.weights, self.done, self.reason, self.episode_step, act.energy, self.asymmetric,
                     self.level],
             outputs=[self.episode_sums, self.totals, self.level_totals, self.last_reason, self.last_energy,
-                     self.last_length],
+                     self.last_length, self.last_asymmetric],
             device=dev,
         )  # fmt: skip
         self._start_episodes(self.done)
@@ -508,7 +531,7 @@ class StairTask:
                 collision_rate=raw["collision"] / episodes,
                 out_of_bounds_rate=raw["out_of_bounds"] / episodes,
                 timeout_rate=raw["timeout"] / episodes,
-                timeout_asymmetric_contact_rate=raw["timeout_asymmetric_contact"] / episodes,
+                asymmetric_contact_rate=raw["asymmetric_contact"] / episodes,  # a subset of the timeouts
                 non_finite=int(raw["non_finite"]),
                 energy_j=raw["energy_j"] / valid,
                 length_s=raw["length_steps"] / episodes * self.control_dt,
@@ -536,7 +559,8 @@ class StairTask:
         if episodes > 0:
             for name in TERM_NAMES:
                 log[f"/reward/{name}"] = out[f"reward_{name}"]
-            for key in ("success_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate", "energy_j", "length_s"):
+            for key in ("success_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate",
+                        "asymmetric_contact_rate", "energy_j", "length_s"):  # fmt: skip
                 log[f"/episode/{key}"] = out[key]
             log["/episode/non_finite"] = out["non_finite"]
         return log

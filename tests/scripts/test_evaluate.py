@@ -78,7 +78,8 @@ def test_decoupled_end_to_end_writes_summary_and_plot(tmp_path):
     assert summary["episodes"] == 3
     assert set(summary["failures"]) == set(FAILURE_MODES)
     assert sum(summary["failures"].values()) + round(summary["success_rate"] * 3) == 3
-    assert summary["failures"]["timeout"] + summary["failures"]["timeout_asymmetric_contact"] == 3  # 0.5 s
+    assert summary["failures"]["timeout"] + summary["failures"]["asymmetric_contact"] == 3  # 0.5 s
+    assert summary["asymmetric_contact_threshold_m"] == [pytest.approx(0.005)]  # half the 1 cm step
     records = summary["episode_records"]
     assert all(math.isclose(r["duration_s"], 0.5) for r in records)
     assert summary["energy_j_mean"] > 0.0
@@ -171,13 +172,13 @@ def test_summarize_failure_modes_and_levels():
     records = [
         EpisodeRecord(0, 0, "goal", 100.0, 150, 3.0),
         EpisodeRecord(1, 1, "timeout", 400.0, 1000, 20.0),
-        EpisodeRecord(2, 1, "timeout_asymmetric_contact", 300.0, 1000, 20.0),
+        EpisodeRecord(2, 1, "asymmetric_contact", 300.0, 1000, 20.0),
         EpisodeRecord(3, 1, "non_finite", math.nan, 10, 0.2),
     ]
     summary = summarize(records, [0.01, 0.05, 0.10], 0.02)
     assert summary["success_rate"] == 0.25
     assert summary["failures"] == {
-        "timeout": 1, "timeout_asymmetric_contact": 1, "collision": 0, "out_of_bounds": 0, "non_finite": 1,
+        "timeout": 1, "asymmetric_contact": 1, "collision": 0, "out_of_bounds": 0, "non_finite": 1,
     }  # fmt: skip
     assert summary["energy_j_mean"] == pytest.approx(800.0 / 3)  # the non-finite episode has no energy
     assert summary["power_w_mean"] == pytest.approx((100 / 3 + 20 + 15) / 3)
@@ -278,6 +279,8 @@ class _ClockworkTask:
         self.last_reason = _Host(np.array([END_REASONS.index("collision"), END_REASONS.index("goal")]))
         self.last_energy = _Host(np.array([10.0, 50.0]))
         self.last_length = _Host(np.array([1, 5]))
+        self.last_asymmetric = _Host(np.zeros(2, np.int32))
+        self.level_asymmetry_height = _Host(np.array([0.05], np.float32))
         self.steps = 0
         # wheels: world 0 draws 2 W, world 1 draws 4 W, every step
         self.sim = SimpleNamespace(views=SimpleNamespace(wheel_power=torch.tensor([[1.0, 1.0], [2.0, 2.0]])))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
-from conftest import assert_reproduced
+from conftest import assert_reproduced, quat_axis_angle, quat_matrix, quat_mul
 from dbee.kernels.reward import GOAL, NON_FINITE, TIMEOUT
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
@@ -218,6 +218,55 @@ def test_paper_layout_has_23_values(device, tmp_path):
     assert torch.isfinite(obs).all()
 
 
+def test_a_timeout_with_one_wheel_on_the_step_is_asymmetric_contact(device, tmp_path):
+    """A scripted episode: world 0 placed across the single stair's edge (yawed 90 degrees, rolled so that one
+    wheel rests on the 10 cm step and the other on the floor), world 1 facing the riser with both wheels on the
+    floor against it; both held still until the timeout. World 0 ends as asymmetric contact (the terrain under
+    its wheels differs by 10 cm > half the step), world 1 as a plain timeout."""
+    from dbee.evaluation import end_reason
+
+    height = 0.10
+    cfg = StairTaskConfig(world_count=2, device=device, terrain="single_stair", stair_height=height,
+                          micro_geometry=False, randomization=0.0, episode_length_s=0.06,
+                          terrain_dir=tmp_path)  # fmt: skip
+    task = StairTask(cfg)
+    task.reset()
+    sim = task.sim
+    r = float(sim.robot.wheel_radius[0])
+    yaw = quat_axis_angle((0, 0, 1), np.pi / 2)
+    # Where the base sits relative to the axle's midpoint, in the base frame: read off an upright reset.
+    everyone = wp.full(2, True, dtype=bool, device=sim.device)
+    at = wp.array(np.array([[0.0, 0.0, 1.0]] * 2, np.float32), dtype=wp.vec3, device=sim.device)
+    sim.reset_worlds(everyone, at, wp.array(np.array([yaw] * 2, np.float32), dtype=wp.quat, device=sim.device))
+    q = sim.state.physics.body_q.numpy()
+    base, wheels = sim.index.base_body.numpy(), sim.index.wheel_body.numpy()
+    axle = q[wheels[0], :3]  # (2, 3): the two wheel centres [m]
+    track = float(np.linalg.norm(axle[0] - axle[1]))
+    offset = quat_matrix(yaw).T @ (q[base[0], :3] - axle.mean(axis=0))
+    roll = -np.arcsin(height / track)  # about the base's x: lifts its right (-y) wheel by the step height
+    tilted = quat_mul(yaw, quat_axis_angle((1, 0, 0), roll))
+    facing = quat_axis_angle((0, 0, 1), 0.0)
+    mid = [np.array([1.0, 0.0, r + 0.5 * height]), np.array([1.0 - r - 0.002, 0.0, r])]  # axle midpoints [m]
+    positions = [mid[0] + quat_matrix(tilted) @ offset, mid[1] + quat_matrix(facing) @ offset]
+    sim.reset_worlds(everyone, wp.array(np.array(positions, np.float32), dtype=wp.vec3, device=sim.device),
+                     wp.array(np.array([tilted, facing], np.float32), dtype=wp.quat, device=sim.device))  # fmt: skip
+    centres = sim.state.physics.body_q.numpy()[wheels, :3]  # (world, wheel, 3)
+    lower, upper = np.argsort(centres[0, :, 2])  # world 0: one wheel centre r above the floor, one r above the step
+    np.testing.assert_allclose(centres[0, [lower, upper], 2], [r, r + height], atol=1e-4)
+    assert centres[0, lower, 0] < 1.0 - 0.1 and centres[0, upper, 0] > 1.0 + 0.1  # 0.12 m either side of the edge
+    np.testing.assert_allclose(centres[1, :, 2], r, atol=1e-4)
+    task.episode_statistics(clear=True)
+    still = torch.zeros(2, 6, device=task.obs_t.device)
+    for _ in range(task.max_episode_steps):
+        task.step(still)
+    np.testing.assert_array_equal(task.last_reason.numpy(), [TIMEOUT, TIMEOUT])
+    np.testing.assert_array_equal(task.last_asymmetric.numpy(), [1, 0])
+    assert [end_reason(c, a) for c, a in zip(task.last_reason.numpy(), task.last_asymmetric.numpy(), strict=True)] == [
+        "asymmetric_contact", "timeout"]  # fmt: skip
+    stats = task.episode_statistics()
+    assert stats["timeout_rate"] == 1.0 and stats["asymmetric_contact_rate"] == 0.5
+
+
 def test_progress_target_term_sums_to_the_distance_covered(device, tmp_path):
     """target_term="progress": each step's target term is the planar distance to the goal gained that step over
     progress_speed * control_dt (the first from the spawn's start distance), so driving towards the goal earns
@@ -250,7 +299,8 @@ def test_progress_target_term_sums_to_the_distance_covered(device, tmp_path):
     "field, value",
     [("terrain", "moon"), ("world_count", 0), ("randomization", 1.5), ("supply_voltage", 0.0),
      ("supply_voltage", -11.1), ("supply_voltage", float("nan")), ("supply_voltage", float("inf")),
-     ("supply_voltage", True), ("target_term", "fast"), ("progress_speed", 0.0)],
+     ("supply_voltage", True), ("target_term", "fast"), ("progress_speed", 0.0), ("asymmetry_fraction", 0.0),
+     ("asymmetry_fraction", float("nan"))],
 )  # fmt: skip
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):

@@ -139,7 +139,7 @@ def record_observations(
 
     known = set(StairTaskConfig.__dataclass_fields__)
     values = {k: v for k, v in task_config.items() if k in known}
-    values["scan"] = HeightScanConfig(**values.get("scan", {}))
+    values["scan"] = HeightScanConfig.from_record(values.get("scan", {}))
     values["weights"] = RewardWeights(**values.get("weights", {}))
     values["tilt_gains"] = tuple(values.get("tilt_gains", (3.0, 7.0)))
     values.update(world_count=cfg.record_worlds, device=cfg.device, physics_dt=cfg.record_physics_dt,

@@ -81,7 +81,9 @@ LAYOUTS: dict[str, tuple[ObservationTerm, ...]] = {
     ),
     "paper23": (
         *_COMMON_HEAD,
-        ObservationTerm("terrain_height_ahead", 1, "m", "base height minus terrain height one step ahead along v"),
+        ObservationTerm(
+            "terrain_height_ahead", 1, "m", "base height minus terrain height at the scan point best aligned with v"
+        ),
         _PREVIOUS_ACTION,
     ),
 }

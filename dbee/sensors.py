@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import warp as wp
 
-from dbee.kernels.height_scan import height_ahead, height_scan
+from dbee.kernels.height_scan import height_ahead, height_aligned, height_scan
 from dbee.terrain import Terrain
+
+AHEAD_RULES = ("aligned_point", "fixed_ray")
 
 
 @dataclass(frozen=True)
@@ -21,8 +23,28 @@ class HeightScanConfig:
     ray_start_height: float = 1.0  # [m] above the base, above any step the robot faces
     max_distance: float = 5.0  # [m]
     miss_value: float = 1.0  # [m] reported where no terrain lies under a ray (off the tile)
-    ahead_distance: float = 0.30  # [m] of the single speed-aligned ray (paper's 23-value variant; assumed)
-    ahead_min_speed: float = 0.05  # [m/s] below it the ray follows the heading instead of the velocity
+    # The 23-value observation's single terrain value: "aligned_point", the paper's rule (the scan point best aligned
+    # with the body-frame planar velocity, kernels/height_scan.py::height_aligned), or "fixed_ray", dbee's choice
+    # until 2026-12-25 (one ray ahead_distance along the world-frame horizontal velocity, height_ahead).
+    ahead_rule: str = "aligned_point"
+    ahead_distance: float = 0.30  # [m] of the fixed ray only (assumed: the paper gives no distance)
+    # [m/s] below it the velocity has no usable direction and the heading (+x) stands in (assumed: the paper's
+    # v / |v| is 0/0 at rest; 0.05 m/s is 1 mm per control step)
+    ahead_min_speed: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.ahead_rule not in AHEAD_RULES:
+            raise ValueError(f"HeightScanConfig.ahead_rule = {self.ahead_rule!r}: choose one of {AHEAD_RULES} "
+                             "(aligned_point is the paper's)")  # fmt: skip
+
+    @staticmethod
+    def from_record(values: dict) -> HeightScanConfig:
+        """The config a run or policy record holds (``asdict`` of one); fields it lacks take their defaults, except
+        ``ahead_rule``: a record written before the field existed (2026-12-25) used the fixed ray, so it keeps it."""
+        known = {f.name for f in fields(HeightScanConfig)}
+        values = {k: v for k, v in values.items() if k in known}
+        values.setdefault("ahead_rule", "fixed_ray")
+        return HeightScanConfig(**values)
 
     def offsets(self) -> np.ndarray:
         """Ray offsets in the yaw frame [m], shape (rows*columns, 2), row-major from rear-right to front-left."""
@@ -59,8 +81,18 @@ class HeightScanner:
         return self.values
 
     def ahead(self, body_q: wp.array, body_qd: wp.array, base_body: wp.array) -> wp.array:
-        """The single speed-aligned height [m], shape (world_count, 1)."""
+        """The 23-value observation's terrain value [m], shape (world_count, 1), by ``config.ahead_rule``."""
         c = self.config
+        if c.ahead_rule == "aligned_point":
+            wp.launch(
+                height_aligned,
+                dim=self.ahead_values.shape[0],
+                inputs=[self.mesh.id, body_q, body_qd, base_body, self.offsets, c.ahead_min_speed,
+                        c.ray_start_height, c.max_distance, c.miss_value],
+                outputs=[self.ahead_values],
+                device=self.device,
+            )  # fmt: skip
+            return self.ahead_values
         wp.launch(
             height_ahead,
             dim=self.ahead_values.shape[0],

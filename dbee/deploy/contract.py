@@ -39,7 +39,8 @@ DEPLOY_SOURCES = {
     "contact_margin of the terrain map in the last contact_history cycles (dbee.kernels.contact.wheel_contact)",
     "goal_command": "base pose and the goal in the terrain map (dbee.kernels.goal.goal_command)",
     "height_scan": "base pose and the terrain map, 6x6 downward rays (dbee.kernels.height_scan.height_scan)",
-    "terrain_height_ahead": "base pose, velocity and the terrain map (dbee.kernels.height_scan.height_ahead)",
+    "terrain_height_ahead": "base pose, velocity and the terrain map: the scan point best aligned with the velocity "
+    "(dbee.kernels.height_scan.height_aligned, scan.ahead_rule aligned_point) or one fixed ray (height_ahead)",
     "previous_action": "the action applied in the previous cycle, clipped; zero while neutral commands went out",
 }
 
@@ -87,10 +88,8 @@ class SensingConfig:
 
     @staticmethod
     def from_task_config(task: dict) -> SensingConfig:
-        scan = task.get("scan", {})
-        known = {f.name for f in fields(HeightScanConfig)}
         return SensingConfig(
-            scan=HeightScanConfig(**{k: v for k, v in scan.items() if k in known}),
+            scan=HeightScanConfig.from_record(task.get("scan", {})),
             contact_margin=float(task.get("contact_margin", 0.005)),
             contact_history=int(task.get("contact_history", 3)),
         )
@@ -172,7 +171,7 @@ class PolicyContract:
                     "export the policy again with this version or run the version it was trained with"
                 )
         sensing = dict(obs["sensing"])
-        sensing["scan"] = HeightScanConfig(**sensing["scan"])
+        sensing["scan"] = HeightScanConfig.from_record(sensing["scan"])
         channels = {k: v for k, v in data["commands"]["rc_passthrough"].items() if k in _field_names(PassthroughMap)}
         geometry = obs["geometry"]
         known = {"format", "control_rate_hz", "observation", "action", "commands"}

@@ -1,20 +1,27 @@
 """Record what a controller does in the stair task, step by step, for plots of its behaviour (the paper's
-Fig. sim_run): body-frame velocity, pitch, thrust against body weight, servo tilt, power."""
+Fig. sim_run): body-frame velocity, pitch, thrust against body weight, servo tilt, power, and the height scan
+that :mod:`dbee.behaviour` reads the behaviour sequence from."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+import warp as wp
 
 from dbee.baseline import pitch_from_gravity
-from dbee.evaluation import Controller
-from dbee.kernels.reward import END_REASONS
+from dbee.behaviour import BehaviourConfig, EpisodeBehaviour, episode_behaviour
+from dbee.evaluation import Controller, end_reason
+from dbee.kernels.contact import wheel_riser_rise
 
 if TYPE_CHECKING:  # the task is passed in: dbee never imports dbee.tasks at run time
     from dbee.tasks.stair import StairTask
+
+# [m] beyond the wheel radius, where the riser ray lands ahead of each wheel: the micro-geometry moves step edges by
+# up to 1 cm (dbee.terrain.MicroGeometry.edge_jitter), and 1 cm is about one control step's travel at 0.5 m/s
+RISER_REACH_MARGIN = 0.01
 
 
 @dataclass
@@ -36,6 +43,20 @@ class Rollout:
     weight: float  # robot weight m g [N]
     active: np.ndarray  # bool: the world's first episode is still running at this step
     end_reason: list[str]  # per world; "running" if the episode outlasted the recording
+    # (steps, world_count, rays) the 6x6 height scan at the step's start, base height minus terrain height [m]
+    scan: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    scan_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # (rays, 2) [m] yaw frame
+    step_height: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (world_count,) [m] each world's riser
+    # (steps, world_count, 2) [m] terrain one wheel radius + 1 cm ahead of each wheel minus the terrain under it
+    # (kernels/contact.py::wheel_riser_rise), at the step's start
+    wheel_rise: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
+
+    def behaviour(self, config: BehaviourConfig | None = None) -> list[EpisodeBehaviour]:
+        """The paper's behaviour sequence per world (:func:`dbee.behaviour.episode_behaviour`)."""
+        dt = float(self.time[1] - self.time[0]) if self.time.size > 1 else 0.02
+        return episode_behaviour(self.scan, self.scan_offsets, self.wheel_rise, self.pitch, self.forward_velocity,
+                                 self.tilt, self.thrust, self.active, self.step_height, self.weight, dt,
+                                 config)  # fmt: skip
 
     @property
     def power(self) -> np.ndarray:
@@ -99,9 +120,9 @@ def advance(task: StairTask, controller: Controller, obs: torch.Tensor, running:
         action = controller(obs)
     obs, _, terminated, truncated, _ = task.step(action)
     done = (terminated | truncated).cpu().numpy() & running
-    reasons = task.last_reason.numpy()
+    reasons, asymmetric = task.last_reason.numpy(), task.last_asymmetric.numpy()
     for w in np.flatnonzero(done):
-        end[w] = END_REASONS[int(reasons[w])]
+        end[w] = end_reason(reasons[w], asymmetric[w])
     running &= ~done
     return obs
 
@@ -116,10 +137,13 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
     obs, _ = task.reset()
     n = task.world_count
     names = ("vx", "vz", "pitch", "thrust", "tilt", "rotor_power", "wheel_power", "height", "goal", "active",
-             "wheel_speed", "wheel_contact")  # fmt: skip
+             "wheel_speed", "wheel_contact", "scan", "wheel_rise")  # fmt: skip
     columns: dict[str, list] = {k: [] for k in names}
     running = np.ones(n, bool)
     end = ["running"] * n
+    step_height = np.asarray(task.level_step_height, np.float64)[task.level.numpy()]  # the first episodes' risers
+    rise = wp.zeros((n, 2), dtype=float, device=task.device)
+    radius = wp.array(np.asarray(sim.robot.wheel_radius, np.float32), dtype=float, device=task.device)
     for _ in range(max_steps):
         v = obs[:, slices["base_linear_velocity"]]
         columns["vx"].append(v[:, 0].cpu().numpy().copy())
@@ -133,6 +157,15 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         columns["active"].append(running.copy())
         columns["wheel_speed"].append(views.wheel_speed.cpu().numpy().copy())  # the observation's may be clamped
         columns["wheel_contact"].append(obs[:, slices["wheel_contact"]].cpu().numpy() > 0.5)
+        if "height_scan" in slices:
+            columns["scan"].append(obs[:, slices["height_scan"]].cpu().numpy().copy())
+        else:  # the 23-value layout observes one ray: cast the grid for the record (same state, same kernel)
+            columns["scan"].append(task.scanner.scan(sim.state.physics.body_q, sim.index.base_body).numpy().copy())
+        wp.launch(wheel_riser_rise, dim=(n, 2),
+                  inputs=[task.scanner.mesh.id, sim.state.physics.body_q, sim.index.wheel_body, sim.index.base_body,
+                          radius, RISER_REACH_MARGIN, task.cfg.ground_ray_height, task.cfg.scan.max_distance],
+                  outputs=[rise], device=task.device)  # fmt: skip
+        columns["wheel_rise"].append(rise.numpy().copy())
         obs = advance(task, controller, obs, running, end)
         # The power this step drew (its last physics substep), read after it: an auto-reset at the step's end
         # clears thrust and energy, not these readings (Simulator.reset_worlds), so an episode's last step
@@ -158,4 +191,8 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         weight=sim.robot.total_mass * sim.config.gravity,
         active=np.array(columns["active"]),
         end_reason=end,
+        scan=np.array(columns["scan"]),
+        scan_offsets=task.cfg.scan.offsets(),
+        step_height=step_height,
+        wheel_rise=np.array(columns["wheel_rise"]),
     )

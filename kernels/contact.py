@@ -117,6 +117,35 @@ def wheel_ground_height(
 
 
 @wp.kernel
+def wheel_riser_rise(
+    terrain: wp.uint64,
+    body_q: wp.array(dtype=wp.transform),
+    wheel_body: wp.array2d(dtype=int),
+    base_body: wp.array(dtype=int),
+    wheel_radius: wp.array(dtype=float),
+    reach_margin: float,
+    ray_height: float,
+    max_distance: float,
+    # outputs
+    rise: wp.array2d(dtype=float),
+):
+    """``rise[w, k]`` [m], shape (world_count, 2): terrain height ``wheel_radius[k] + reach_margin`` [m] ahead of
+    wheel k's centre (along the base's heading, horizontal) minus the terrain height straight below the centre;
+    NaN off the tile. A riser of height h >= r touches the wheel when its face is r ahead of the axle, a lower one
+    nearer, sqrt(2 r h - h^2) ahead; so a rise of about h here marks the wheel meeting the riser, at most
+    ``reach_margin`` before the touch for h >= r (r = 5.8 cm, margin 1 cm: 1 cm; at h = 2 cm: 2.4 cm). One thread
+    per (world, wheel)."""
+    w, k = wp.tid()
+    centre = wp.transform_get_translation(body_q[wheel_body[w, k]])
+    heading = wp.quat_rotate(wp.transform_get_rotation(body_q[base_body[w]]), wp.vec3(1.0, 0.0, 0.0))
+    yaw = wp.atan2(heading[1], heading[0])
+    reach = wheel_radius[k] + reach_margin
+    front = centre + wp.vec3(reach * wp.cos(yaw), reach * wp.sin(yaw), 0.0)
+    below = terrain_height_below(terrain, centre, ray_height, max_distance)
+    rise[w, k] = terrain_height_below(terrain, front, ray_height, max_distance) - below
+
+
+@wp.kernel
 def asymmetric_contact(
     ground: wp.array2d(dtype=float),
     time_out: wp.array(dtype=bool),

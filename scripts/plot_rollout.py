@@ -1,8 +1,11 @@
 """Plot a controller's stair traversal (the paper's Fig. sim_run): body-frame v_x and v_z, pitch, thrust
 against body weight, servo tilt, electrical power and distance to the goal over time; report how often
 thrust exceeds the robot's weight, how the episodes ended, how far from the goal each stopped, where the
-slowest episodes spent their time, and how fast the wheels spun (encoder speed, off the ground and in contact,
-against the largest speed reference).
+slowest episodes spent their time, how fast the wheels spun (encoder speed, off the ground and in contact,
+against the largest speed reference), and the paper's behaviour sequence at the first riser of each world's
+episode (dbee.behaviour: lean-back onset after the scan detects the riser, speed gain and servo tilt change at
+contact, post-contact thrust duration, thrust above weight; quartiles over the episodes, one per world: use many
+worlds, e.g. --worlds 256 --device cuda).
 
     python scripts/plot_rollout.py runs/ppo_hybrid/policy.pt --terrain single_stair --worlds 4 --out runs/rollout
     python scripts/plot_rollout.py decoupled --terrain single_stair --stair-height 0.01 --out runs/rollout_dec
@@ -28,6 +31,7 @@ from dbee.tasks.stair import TERRAINS, StairTask, StairTaskConfig
 
 from dbee.actuation import ACTUATION_MODES, ActionMapping
 from dbee.atomic import replaced_atomically, write_text_atomic
+from dbee.behaviour import BehaviourConfig, summarize_behaviour
 from dbee.evaluation import PolicyLoadError, make_controller
 from dbee.provenance import record as provenance
 from dbee.rollout import Rollout, record
@@ -123,11 +127,14 @@ def main(args: Args) -> int:
         "wheel_speed": rollout.wheel_speed_statistics(ActionMapping(mode=args.actuation).wheel_scale),
         "weight_n": rollout.weight,
     }
+    episodes = rollout.behaviour()
+    stats["behaviour"] = summarize_behaviour(episodes, task.control_dt, BehaviourConfig())
     share = 100 * stats["thrust_over_weight_fraction"]
     title = f"{description['name']} on {args.terrain}: thrust > weight {share:.0f} % of steps"
     plot(rollout, out / "rollout.png", title)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
-    report = {**provenance(task.device), "args": config, "controller": description, "task": cfg.to_dict(), **stats}
+    report = {**provenance(task.device), "args": config, "controller": description, "task": cfg.to_dict(), **stats,
+              "behaviour_episodes": [asdict(e) for e in episodes]}  # fmt: skip
     write_text_atomic(out / "rollout.json", json.dumps(report, indent=2))
     print(json.dumps(stats))
     return 0

@@ -50,6 +50,23 @@ class Rollout:
     # (steps, world_count, 2) [m] terrain one wheel radius + 1 cm ahead of each wheel minus the terrain under it
     # (kernels/contact.py::wheel_riser_rise), at the step's start
     wheel_rise: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2)))
+    # (steps, world_count, 3) [rad/s] body-frame angular velocity (roll, pitch, yaw rates) as observed (clamped at
+    # the gyro's range, dbee.observation.SENSOR_LIMITS), at the step's start
+    body_rate: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
+
+    def rate_statistics(self) -> dict:
+        """Quantiles (p50, p90, p99, max) over the active steps of |roll|, |pitch| and |yaw rate| [rad/s] and of the
+        servos' |tilt rate| [rad/s] (finite differences of the measured tilt over a control step): the rates across
+        a rotor's spin axis that its gyroscopic torque would scale with (docs/design.md, stated deviations)."""
+        dt = float(self.time[1] - self.time[0]) if self.time.size > 1 else 0.02
+        out = {}
+        for k, name in enumerate(("roll", "pitch", "yaw")):
+            values = np.abs(self.body_rate[..., k][self.active])
+            out[f"{name}_rate_abs"] = [round(float(q), 2) for q in np.quantile(values, (0.5, 0.9, 0.99, 1.0))]
+        both = self.active[1:] & self.active[:-1]
+        values = (np.abs(np.diff(self.tilt, axis=0)) / dt)[both]
+        out["tilt_rate_abs"] = [round(float(q), 2) for q in np.quantile(values, (0.5, 0.9, 0.99, 1.0))]
+        return out
 
     def behaviour(self, config: BehaviourConfig | None = None) -> list[EpisodeBehaviour]:
         """The paper's behaviour sequence per world (:func:`dbee.behaviour.episode_behaviour`)."""
@@ -137,7 +154,7 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
     obs, _ = task.reset()
     n = task.world_count
     names = ("vx", "vz", "pitch", "thrust", "tilt", "rotor_power", "wheel_power", "height", "goal", "active",
-             "wheel_speed", "wheel_contact", "scan", "wheel_rise")  # fmt: skip
+             "wheel_speed", "wheel_contact", "scan", "wheel_rise", "body_rate")  # fmt: skip
     columns: dict[str, list] = {k: [] for k in names}
     running = np.ones(n, bool)
     end = ["running"] * n
@@ -148,6 +165,7 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         v = obs[:, slices["base_linear_velocity"]]
         columns["vx"].append(v[:, 0].cpu().numpy().copy())
         columns["vz"].append(v[:, 2].cpu().numpy().copy())
+        columns["body_rate"].append(obs[:, slices["base_angular_velocity"]].cpu().numpy().copy())
         columns["pitch"].append(pitch_from_gravity(obs[:, slices["projected_gravity"]]).cpu().numpy().copy())
         columns["thrust"].append(views.thrust.sum(dim=1).cpu().numpy().copy())
         columns["tilt"].append(views.tilt.cpu().numpy().copy())
@@ -195,4 +213,5 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         scan_offsets=task.cfg.scan.offsets(),
         step_height=step_height,
         wheel_rise=np.array(columns["wheel_rise"]),
+        body_rate=np.array(columns["body_rate"]),
     )

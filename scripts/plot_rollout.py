@@ -126,6 +126,7 @@ def main(args: Args) -> int:
         # above the largest reference an action can ask for: overshoot of the wheel loop (docs/notebook/2026-12-24.md)
         "wheel_speed": rollout.wheel_speed_statistics(ActionMapping(mode=args.actuation).wheel_scale),
         "weight_n": rollout.weight,
+        "rates_rad_s": rollout.rate_statistics(),  # |body rates| and |servo tilt rate|: p50, p90, p99, max
     }
     episodes = rollout.behaviour()
     stats["behaviour"] = summarize_behaviour(episodes, task.control_dt, BehaviourConfig())

@@ -47,3 +47,18 @@ def test_slowest_episodes_describe_the_longest_first_episodes():
     assert first["airborne_fraction"] == pytest.approx(0.5) and first["height_m_last_s"] == pytest.approx(0.5)
     assert first["goal_distance_m_last_s"] == [0.3, 0.4] and first["final_goal_distance_m"] == pytest.approx(0.3)
     assert first["tilt_deg_std_last_s"] == pytest.approx(10.0)
+
+
+def test_rate_statistics_skip_finished_steps():
+    """World 0 rolls at 1 rad/s and yaws at -2 rad/s over its 3 active steps, its servos turn 0.02 rad per 0.02 s
+    step (1 rad/s); the 4th step, after the episode ended, spins at 99 rad/s and must not count."""
+    active = np.array([[True], [True], [True], [False]])
+    r = make(np.zeros((4, 1, 2)), np.ones((4, 1, 2), bool), active)
+    r.body_rate = np.zeros((4, 1, 3))
+    r.body_rate[:3, 0] = [1.0, 0.0, -2.0]
+    r.body_rate[3, 0] = 99.0
+    r.tilt = np.zeros((4, 1, 2))
+    r.tilt[:, 0] = np.array([[0.0, 0.02, 0.04, 5.0]]).T
+    stats = r.rate_statistics()
+    assert stats["roll_rate_abs"] == [1.0] * 4 and stats["pitch_rate_abs"] == [0.0] * 4
+    assert stats["yaw_rate_abs"] == [2.0] * 4 and stats["tilt_rate_abs"] == [1.0] * 4

@@ -152,9 +152,6 @@ class StairTaskConfig:
                              "(the default stair is 0.10 m, the pyramid's top level 0.129 m)")  # fmt: skip
         if self.wheel_power not in WHEEL_POWER_SOURCES:
             raise ValueError(f"StairTaskConfig.wheel_power = {self.wheel_power!r}: choose one of {WHEEL_POWER_SOURCES}")
-        if not (math.isfinite(self.asymmetry_fraction) and 0.0 < self.asymmetry_fraction <= 1.0):
-            raise ValueError(f"StairTaskConfig.asymmetry_fraction = {self.asymmetry_fraction}: must lie in (0, 1] "
-                             "(a fraction of the step height; 0.5 is the default)")  # fmt: skip
         if not 0.0 <= self.randomization < 1.0:
             raise ValueError(f"StairTaskConfig.randomization = {self.randomization}: must lie in [0, 1)")
         v = self.supply_voltage
@@ -163,6 +160,9 @@ class StairTaskConfig:
                 f"StairTaskConfig.supply_voltage = {v!r}: must be a positive, finite voltage in V "
                 "(e.g. 10.8 for a loaded 3S LiPo), or None for the rotors' reference voltage"
             )
+        if not (math.isfinite(self.asymmetry_fraction) and 0.0 < self.asymmetry_fraction <= 1.0):
+            raise ValueError(f"StairTaskConfig.asymmetry_fraction = {self.asymmetry_fraction}: must lie in (0, 1] "
+                             "(a fraction of the step height; 0.5 is the default)")  # fmt: skip
         ObservationLayout(self.observation)
         ActionMapping(mode=self.actuation)
 

@@ -13,6 +13,7 @@ import warp as wp
 
 from dbee.baseline import pitch_from_gravity
 from dbee.behaviour import BehaviourConfig, EpisodeBehaviour, episode_behaviour
+from dbee.bridge import to_torch
 from dbee.evaluation import Controller, end_reason
 from dbee.kernels.contact import wheel_riser_rise
 
@@ -152,6 +153,9 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
     views = sim.views
     controller.reset(None)
     obs, _ = task.reset()
+    # The recorded signals are the physical state: the exact observation where the task adds sensing noise to what
+    # the controller reads (its exact_observation), else the observation itself.
+    exact = to_torch(getattr(task, "exact_observation", task.observation))
     n = task.world_count
     names = ("vx", "vz", "pitch", "thrust", "tilt", "rotor_power", "wheel_power", "height", "goal", "active",
              "wheel_speed", "wheel_contact", "scan", "wheel_rise", "body_rate")  # fmt: skip
@@ -162,11 +166,11 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
     rise = wp.zeros((n, 2), dtype=float, device=task.device)
     radius = wp.array(np.asarray(sim.robot.wheel_radius, np.float32), dtype=float, device=task.device)
     for _ in range(max_steps):
-        v = obs[:, slices["base_linear_velocity"]]
+        v = exact[:, slices["base_linear_velocity"]]
         columns["vx"].append(v[:, 0].cpu().numpy().copy())
         columns["vz"].append(v[:, 2].cpu().numpy().copy())
-        columns["body_rate"].append(obs[:, slices["base_angular_velocity"]].cpu().numpy().copy())
-        columns["pitch"].append(pitch_from_gravity(obs[:, slices["projected_gravity"]]).cpu().numpy().copy())
+        columns["body_rate"].append(exact[:, slices["base_angular_velocity"]].cpu().numpy().copy())
+        columns["pitch"].append(pitch_from_gravity(exact[:, slices["projected_gravity"]]).cpu().numpy().copy())
         columns["thrust"].append(views.thrust.sum(dim=1).cpu().numpy().copy())
         columns["tilt"].append(views.tilt.cpu().numpy().copy())
         columns["height"].append(views.body_q[base, 2].cpu().numpy().copy())
@@ -174,9 +178,9 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         columns["goal"].append(np.hypot(to_goal[:, 0], to_goal[:, 1]))
         columns["active"].append(running.copy())
         columns["wheel_speed"].append(views.wheel_speed.cpu().numpy().copy())  # the observation's may be clamped
-        columns["wheel_contact"].append(obs[:, slices["wheel_contact"]].cpu().numpy() > 0.5)
+        columns["wheel_contact"].append(exact[:, slices["wheel_contact"]].cpu().numpy() > 0.5)
         if "height_scan" in slices:
-            columns["scan"].append(obs[:, slices["height_scan"]].cpu().numpy().copy())
+            columns["scan"].append(exact[:, slices["height_scan"]].cpu().numpy().copy())
         else:  # the 23-value layout observes one ray: cast the grid for the record (same state, same kernel)
             columns["scan"].append(task.scanner.scan(sim.state.physics.body_q, sim.index.base_body).numpy().copy())
         wp.launch(wheel_riser_rise, dim=(n, 2),

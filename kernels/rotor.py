@@ -1,5 +1,10 @@
 """Rotor kernels: speed command -> delay -> first-order lag -> PWM -> thrust (-> ground effect) -> wrench on the arm.
 
+The rotor is a lagged speed state, not a spinning body: its angular momentum never precesses, so there is no
+gyroscopic torque (a stated deviation; docs/design.md estimates it at ~0.16 N m per rad/s of body rate across the
+spin axis per rotor, a few per cent of the servo's 5 N m at the task's rates, cancelling between the two
+counter-rotating rotors at equal speeds).
+
 Pure Warp. One thread per (world, rotor). Polynomials are evaluated in the normalised PWM
 ``x = (pwm - pwm_center) / pwm_half_range`` (float32 conditioning; see ``dbee.calibration``).
 """

@@ -1,8 +1,12 @@
 """Geometric contact sensing against the terrain mesh: wheel contact flags and propeller strikes.
 
-The robot has no contact force sensor, so the paper computed its wheel flags on hardware from pose and
-a terrain map; dbee does the same in simulation (one code path for training and deployment): a wheel is
-in contact when its sphere reaches within ``margin`` of the terrain. Pure Warp.
+The paper's contact flags are a force test in its simulator (its commented-out definition: the contact
+force's largest magnitude over a short history above 1 N); on hardware it says only that its height map was
+computed "from the robot states and the known terrain", nothing of the flags. The robot has no contact force
+sensor, so dbee computes the flags geometrically, from pose and the known terrain, in simulation as it would
+on the robot (one code path for training and deployment): a wheel is in contact when its sphere reaches within
+``margin`` of the terrain. The asymmetric-contact failure (the paper's second failure mode: one wheel on the
+upper platform, the other below) is judged from the terrain height under each wheel. Pure Warp.
 """
 
 import warp as wp
@@ -71,6 +75,93 @@ def wheel_contact(
     if bits != 0:
         value = 1.0
     flag[w, k] = value
+
+
+@wp.func
+def terrain_height_below(terrain: wp.uint64, point: wp.vec3, ray_height: float, max_distance: float):
+    """World z [m] of the terrain surface straight below ``point`` (a downward ray cast from ``ray_height`` [m]
+    above it, so a point sunk into the terrain by less than that still finds the surface it is in), NaN where the
+    ray finds nothing within ``max_distance`` [m] (off the tile)."""
+    origin = point + wp.vec3(0.0, 0.0, ray_height)
+    hit = wp.mesh_query_ray(terrain, origin, wp.vec3(0.0, 0.0, -1.0), max_distance)
+    out = wp.nan
+    if hit.result:
+        out = origin[2] - hit.t
+    return out
+
+
+@wp.func
+def is_asymmetric(height_left: float, height_right: float, threshold: float):
+    """True if the terrain under the two wheels, ``height_left`` and ``height_right`` [m], differs by more than
+    ``threshold`` [m]; False where either is NaN (a wheel off the tile) or the threshold is not finite."""
+    return wp.abs(height_left - height_right) > threshold
+
+
+@wp.kernel
+def wheel_ground_height(
+    terrain: wp.uint64,
+    body_q: wp.array(dtype=wp.transform),
+    wheel_body: wp.array2d(dtype=int),
+    ray_height: float,
+    max_distance: float,
+    # outputs
+    ground: wp.array2d(dtype=float),
+):
+    """``ground[w, k]`` [m]: world z of the terrain straight below wheel k's centre, shape (world_count, 2); NaN
+    off the tile. Below the centre, not at the contact point: a wheel pressed against a riser touches the
+    riser's face or edge but stands on the lower tread, which is what the asymmetry test asks. One thread per
+    (world, wheel)."""
+    w, k = wp.tid()
+    centre = wp.transform_get_translation(body_q[wheel_body[w, k]])
+    ground[w, k] = terrain_height_below(terrain, centre, ray_height, max_distance)
+
+
+@wp.kernel
+def wheel_riser_rise(
+    terrain: wp.uint64,
+    body_q: wp.array(dtype=wp.transform),
+    wheel_body: wp.array2d(dtype=int),
+    base_body: wp.array(dtype=int),
+    wheel_radius: wp.array(dtype=float),
+    reach_margin: float,
+    ray_height: float,
+    max_distance: float,
+    # outputs
+    rise: wp.array2d(dtype=float),
+):
+    """``rise[w, k]`` [m], shape (world_count, 2): terrain height ``wheel_radius[k] + reach_margin`` [m] ahead of
+    wheel k's centre (along the base's heading, horizontal) minus the terrain height straight below the centre;
+    NaN off the tile. A riser of height h >= r touches the wheel when its face is r ahead of the axle, a lower one
+    nearer, sqrt(2 r h - h^2) ahead; so a rise of about h here marks the wheel meeting the riser, at most
+    ``reach_margin`` before the touch for h >= r (r = 5.8 cm, margin 1 cm: 1 cm; at h = 2 cm: 2.4 cm). One thread
+    per (world, wheel)."""
+    w, k = wp.tid()
+    centre = wp.transform_get_translation(body_q[wheel_body[w, k]])
+    heading = wp.quat_rotate(wp.transform_get_rotation(body_q[base_body[w]]), wp.vec3(1.0, 0.0, 0.0))
+    yaw = wp.atan2(heading[1], heading[0])
+    reach = wheel_radius[k] + reach_margin
+    front = centre + wp.vec3(reach * wp.cos(yaw), reach * wp.sin(yaw), 0.0)
+    below = terrain_height_below(terrain, centre, ray_height, max_distance)
+    rise[w, k] = terrain_height_below(terrain, front, ray_height, max_distance) - below
+
+
+@wp.kernel
+def asymmetric_contact(
+    ground: wp.array2d(dtype=float),
+    time_out: wp.array(dtype=bool),
+    level: wp.array(dtype=int),
+    level_threshold: wp.array(dtype=float),
+    # outputs
+    asymmetric: wp.array(dtype=int),
+):
+    """``asymmetric[w]`` = 1 if world w's episode ended by timeout (``time_out``) with the terrain under its two
+    wheels (``ground`` (world_count, 2) [m], :func:`wheel_ground_height`) differing by more than the threshold of
+    its difficulty level, ``level_threshold[level[w]]`` [m] (inf: never); else 0. One thread per world."""
+    w = wp.tid()
+    out = int(0)
+    if time_out[w] and is_asymmetric(ground[w, 0], ground[w, 1], level_threshold[level[w]]):
+        out = int(1)
+    asymmetric[w] = out
 
 
 @wp.kernel

@@ -326,7 +326,11 @@ campaigneval)  # the campaign's kept policies (pick_checkpoint.py) on the evalua
     for wp_ in measured_speed load; do
         ev "$best_hybrid" hybrid pyramid 256 hybrid_pyramid_$wp_ --wheel-power $wp_ &
         ev "$best_propellers_only" propellers_only pyramid 256 props_pyramid_$wp_ --wheel-power $wp_ &
-    done; wait
+    done
+    # the paper's behaviour sequence at the first riser, one episode in each of 256 worlds (dbee.behaviour)
+    timeout ${ET:-150} python scripts/plot_rollout.py "$best_hybrid" --terrain single_stair --worlds 256 --max-steps 500 \
+        --randomization 0.2 --device cuda --out "$OUT/rollout_hybrid_single_stair" > "$OUT/rollout_hybrid.log" 2>&1 &
+    wait; tail -25 "$OUT/rollout_hybrid.log"
     ;;
 frictioneval)  # the first session's kept hybrid policy under each friction rule and with/without sensing noise
     K=docs/policies/h100_2026-12-25/ppo_hybrid_00300.pt

@@ -15,6 +15,7 @@ from dbee.deploy.observer import ObservationBuilder, RobotState
 from dbee.deploy.sim_vehicle import SimVehicle, VehicleConfig
 from dbee.deploy.telemetry import TelemetryStore
 from dbee.deploy.vehicle_backend import NewtonBackend
+from dbee.observation import NO_SENSING_NOISE
 from dbee.sim import FIVE_INCH_ASSET
 
 STEPS = 30
@@ -43,6 +44,7 @@ def task():
         # The 5-inch robot: it rests on its wheels through this open-loop drive; the paper's robot, an inverted
         # pendulum, topples and the task restarts the episode halfway through the comparison.
         asset=FIVE_INCH_ASSET,
+        sensing=NO_SENSING_NOISE,  # the runtime builds the exact observation; the task's noise is training's
     )
     return StairTask(cfg)
 

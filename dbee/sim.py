@@ -42,6 +42,7 @@ COMMAND_SIZE = 6
 ROTOR, WHEEL, TILT = 0, 2, 4  # offsets of the three channel pairs in the command
 JOINT_AXIS = (0.0, 1.0, 0.0)
 SOLVERS = ("featherstone", "semi_implicit", "mujoco")
+MUJOCO_BROADPHASES = ("nxn", "sap_tile", "sap_segmented")  # SimConfig.mujoco_broadphase: mujoco_warp BroadphaseType
 WHEEL_POWER_SOURCES = (
     "reference_speed",
     "measured_speed",
@@ -102,6 +103,15 @@ class SimConfig:
     wheel_power: str = "reference_speed"
     ground: bool = True  # a flat ground plane at z = 0, when no terrain is given
     terrain: Path | None = None  # a terrain USD (dbee.terrain.write_usd), static in world -1, replaces the plane
+    # Where the terrain's colliders live: False, static shapes of the shared world -1 (every world collides with all
+    # of them); True, static shapes (body -1) of every world, added to the robot's builder before replicate, all
+    # worlds at the same coordinates (worlds never collide with each other), so the one terrain mesh still serves
+    # the height scan, ground effect and contact flags. MuJoCo-Warp's pair list is the same either way (one tile
+    # in world -1 costs what one tile per world does); what a layout changes is how many boxes a world holds.
+    terrain_per_world: bool = False
+    # MuJoCo-Warp's broadphase (MUJOCO_BROADPHASES): None keeps its own choice (NXN below 250k filtered pairs,
+    # mujoco_warp io.py), else "nxn", "sap_tile" or "sap_segmented" (set on solver.mjw_model.opt after building).
+    mujoco_broadphase: str | None = None
 
     @staticmethod
     def for_gradients(**overrides) -> SimConfig:
@@ -323,6 +333,13 @@ class Simulator:
             raise ValueError(f"SimConfig.wheel_power = {config.wheel_power!r}: choose one of {WHEEL_POWER_SOURCES}")
         if config.solver == "mujoco" and config.requires_grad:
             raise ValueError("SimConfig.solver = 'mujoco' is not differentiable; use SimConfig.for_gradients()")
+        if config.mujoco_broadphase is not None and config.mujoco_broadphase not in MUJOCO_BROADPHASES:
+            raise ValueError(
+                f"SimConfig.mujoco_broadphase = {config.mujoco_broadphase!r}: choose one of {MUJOCO_BROADPHASES} "
+                "or None"
+            )
+        if config.terrain_per_world and config.terrain is None:
+            raise ValueError("SimConfig.terrain_per_world = True needs a terrain USD (SimConfig.terrain)")
 
         robot = newton.ModelBuilder(gravity=(0.0, 0.0, -config.gravity))
         result = robot.add_usd(stage, enable_self_collisions=False, load_visual_shapes=False)
@@ -340,12 +357,14 @@ class Simulator:
             terrain_path = Path(config.terrain)
             if not terrain_path.is_file():
                 raise ValueError(f"SimConfig.terrain = {terrain_path}: file not found (write one with dbee.terrain)")
-            first = len(scene.shape_type)
+            # World -1 (the scene's builder), or every world (the robot's builder, which replicate copies).
+            owner = robot if config.terrain_per_world else scene
+            first = len(owner.shape_type)
             # Colliders only: the render mesh is for viewers (loading it runs a CPU kernel for normals).
-            scene.add_usd(str(terrain_path), load_visual_shapes=False)
-            for i in range(first, len(scene.shape_type)):
+            owner.add_usd(str(terrain_path), load_visual_shapes=False)
+            for i in range(first, len(owner.shape_type)):
                 for key, value in contact.items():
-                    getattr(scene, f"shape_material_{key}")[i] = value
+                    getattr(owner, f"shape_material_{key}")[i] = value
         elif config.ground:
             scene.add_ground_plane(
                 cfg=newton.ModelBuilder.ShapeConfig(mu=robot.shape_material_mu[wheel_shape], **contact)
@@ -386,6 +405,8 @@ class Simulator:
         elif config.solver == "mujoco":
             # MuJoCo-Warp with its own contacts (the non-differentiable peer); body_f is applied as xfrc.
             self.solver = newton.solvers.SolverMuJoCo(self.model, use_mujoco_contacts=True)
+            if config.mujoco_broadphase is not None:
+                set_mujoco_broadphase(self.solver, config.mujoco_broadphase)
         else:
             self.solver = newton.solvers.SolverSemiImplicit(
                 self.model,
@@ -810,6 +831,45 @@ class Simulator:
                 f"simulation diverged in {len(bad)} world(s), first {bad[:8].tolist()}: reduce physics_dt or "
                 "check the asset's gains against docs/design.md"
             )
+
+
+def set_mujoco_broadphase(solver, name: str) -> None:
+    """Switch a SolverMuJoCo's MuJoCo-Warp broadphase to ``name`` (MUJOCO_BROADPHASES). The collision driver reads
+    ``opt.broadphase`` when it launches, so this holds for every later step (and graph capture)."""
+    from mujoco_warp._src.types import BroadphaseType
+
+    if name not in MUJOCO_BROADPHASES:
+        raise ValueError(f"broadphase {name!r}: choose one of {MUJOCO_BROADPHASES}")
+    solver.mjw_model.opt.broadphase = BroadphaseType[name.upper()]
+
+
+def mujoco_contact_pairs(sim: Simulator) -> dict:
+    """What MuJoCo-Warp's broadphase tests per world, read from the solver's model (MuJoCo solver only).
+
+    ``geoms``: MuJoCo geoms per world; ``static_geoms``: those on the world body (a terrain, in world -1 or
+    per world); ``pairs``: ``nxn_geom_pair_filtered``, the candidate pairs the NXN broadphase tests in every
+    world (one thread per (world, pair) per physics step); ``robot_static_pairs``: those between a robot geom and
+    a static one; ``broadphase``: the type in force. Also Newton's side: ``newton_static_shapes_global`` (world
+    -1) and ``newton_static_shapes_per_world`` (static shapes of world 0)."""
+    from mujoco_warp._src.types import BroadphaseType
+
+    if sim.config.solver != "mujoco":
+        raise ValueError(f"mujoco_contact_pairs: the simulator's solver is {sim.config.solver!r}, not 'mujoco'")
+    m = sim.solver.mjw_model
+    pairs = m.nxn_geom_pair_filtered.numpy()
+    body = m.geom_bodyid.numpy()
+    static = body == 0
+    shape_world = sim.model.shape_world.numpy()
+    shape_body = sim.model.shape_body.numpy()
+    return {
+        "geoms": int(m.ngeom),
+        "static_geoms": int(static.sum()),
+        "pairs": int(len(pairs)),
+        "robot_static_pairs": int(np.sum(static[pairs[:, 0]] != static[pairs[:, 1]])),
+        "broadphase": BroadphaseType(int(m.opt.broadphase)).name.lower(),
+        "newton_static_shapes_global": int(np.sum((shape_body < 0) & (shape_world < 0))),
+        "newton_static_shapes_per_world": int(np.sum((shape_body < 0) & (shape_world == 0))),
+    }
 
 
 def active_tape() -> wp.Tape | None:

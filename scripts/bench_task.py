@@ -8,6 +8,17 @@ actuator kernels only), (2) :meth:`StairTask.step` with random actions (physics 
 bookkeeping, resets with domain randomisation, contact flags, height scan, observation), with and without
 the per-step host check that actions are finite. The difference is the task layer's cost.
 
+``--layouts`` (issue 38) replaces those rows with the terrain layouts side by side, per world count: the task on the
+shared pyramid grid in world -1 at each ``--grid-scales`` multiple of its size (terrain_variations x the scale: 1, 2,
+4 give 16, 32, 64 tiles), the task on the per-world pyramid (``StairTaskConfig.terrain_layout = "per_world"``, one
+tile per world), each under every ``--broadphases`` entry (``default``: MuJoCo-Warp's own choice; broadphases other
+than the default only at grid scale 1), and with ``--flat-bare`` the bare simulator on flat ground. Every row names
+its static boxes and MuJoCo-Warp's candidate pairs per world (``dbee.sim.mujoco_contact_pairs``) and ``vs_flat``, its
+cost over the flat bare simulator's (> 1: slower). The issue's GPU rows, one call:
+
+    python scripts/bench_task.py --device cuda --worlds 4096 16384 --layouts shared_grid per_world \
+        --grid-scales 1 2 4 --flat-bare --control-steps 30 --time-budget 8 --json runs/bench_terrain_gpu.json
+
 ``--differentiable-horizon H`` adds the closed-loop differentiable task (``dbee.tasks.differentiable``,
 SemiImplicit at 5e-5 s, single stair): windows of H control steps with a small MLP policy in the loop,
 forward only and forward + backward of the summed reward, per control step, and the device memory the
@@ -31,11 +42,11 @@ from pathlib import Path
 
 import torch
 import warp as wp
-from dbee.tasks.stair import StairTask, StairTaskConfig
+from dbee.tasks.stair import TERRAIN_LAYOUTS, StairTask, StairTaskConfig
 
 from dbee.atomic import write_text_atomic
 from dbee.provenance import gpu_memory_mib, record
-from dbee.sim import SimConfig, Simulator
+from dbee.sim import MUJOCO_BROADPHASES, SimConfig, Simulator, mujoco_contact_pairs
 
 
 @dataclass(frozen=True)
@@ -52,6 +63,10 @@ class Args:
     differentiable_eager: bool = False  # also time the eager (uncaptured) launches, for the speed-up
     task_eager: bool = False  # also time the task stepped eagerly (no CUDA or CPU graph), for the speed-up
     asset: Path | None = None  # the robot (None: the shipped one, the paper's robot); e.g. assets/doublebee_5in/...
+    layouts: tuple[str, ...] = ()  # StairTaskConfig.terrain_layout values to compare (issue 38); (): the rows above
+    grid_scales: tuple[int, ...] = (1,)  # [-] shared grid sizes: terrain_variations times each
+    broadphases: tuple[str, ...] = ("default",)  # "default" (MuJoCo-Warp's choice) or dbee.sim.MUJOCO_BROADPHASES
+    flat_bare: bool = False  # with --layouts: also the bare simulator on flat ground (the issue's reference row)
 
 
 def asset_kw(args: Args) -> dict:
@@ -119,6 +134,59 @@ def run_case(worlds: int, args: Args) -> list[dict]:
     return rows
 
 
+def _timed_row(case: str, worlds: int, step, args: Args, device, memory: float | None, extra: dict) -> dict:
+    seconds, steps, warmup = _time(step, args.control_steps, device, args.time_budget)
+    return dict(case=case, worlds=worlds, s_per_control_step=seconds, world_control_steps_per_s=worlds / seconds,
+                timed_steps=steps, warmup_s=warmup, gpu_mem_MiB=memory, **extra)  # fmt: skip
+
+
+def run_layouts(worlds: int, args: Args) -> list[dict]:
+    """Issue 38's rows at ``worlds``: the task per terrain layout, grid scale and broadphase, and the bare simulator on
+    flat ground; ``vs_flat`` is each row's time per control step over the flat bare simulator's (NaN without it)."""
+    device = wp.get_device(args.device)
+    base = StairTaskConfig()
+    cases = []
+    for broadphase in args.broadphases:
+        for layout in args.layouts:
+            scales = args.grid_scales if layout == "shared_grid" and broadphase == "default" else (1,)
+            cases += [(layout, scale, broadphase) for scale in (scales if layout == "shared_grid" else (1,))]
+    rows = []
+    for layout, scale, broadphase in cases:
+        held = gpu_memory_mib(device)
+        cfg = StairTaskConfig(world_count=worlds, device=args.device, terrain=args.terrain, asset=args.asset,
+                              terrain_layout=layout, terrain_variations=base.terrain_variations * scale,
+                              mujoco_broadphase=None if broadphase == "default" else broadphase)  # fmt: skip
+        task = StairTask(cfg)
+        memory = None if held is None else gpu_memory_mib(device) - held
+        pairs = mujoco_contact_pairs(task.sim)
+        extra = dict(layout=layout, grid_scale=scale if layout == "shared_grid" else None,
+                     broadphase=pairs["broadphase"], boxes_per_world=pairs["static_geoms"],
+                     pairs_per_world=pairs["pairs"])  # fmt: skip
+        generator = torch.Generator(device=task.obs_t.device).manual_seed(0)
+        actions = torch.rand(worlds, 6, generator=generator, device=task.obs_t.device) * 2 - 1
+        for validate in (True, False):
+            task.validate_actions = validate
+            name = f"task {layout}" + (f" x{scale}" if layout == "shared_grid" else "") + f" {pairs['broadphase']}"
+            rows.append(_timed_row(name + ("" if validate else " (no action check)"), worlds,
+                                   functools.partial(task.step, actions), args, device, memory, extra))  # fmt: skip
+        del task
+        gc.collect()
+    if args.flat_bare:
+        held = gpu_memory_mib(device)
+        sim = Simulator(SimConfig(world_count=worlds, device=args.device, **asset_kw(args)))
+        memory = None if held is None else gpu_memory_mib(device) - held
+        pairs = mujoco_contact_pairs(sim)
+        extra = dict(layout="flat", grid_scale=None, broadphase=pairs["broadphase"], boxes_per_world=0,
+                     pairs_per_world=pairs["pairs"])  # fmt: skip
+        rows.append(_timed_row("bare simulator, flat ground", worlds, sim.step, args, device, memory, extra))
+        del sim
+        gc.collect()
+    flat = rows[-1]["s_per_control_step"] if args.flat_bare else math.nan
+    for row in rows:
+        row["vs_bare"] = row["s_per_control_step"] / flat
+    return rows
+
+
 def run_differentiable(worlds: int, args: Args, capture: bool) -> list[dict]:
     """Windows of the closed-loop differentiable task: forward, and forward + backward, per control step,
     with each window step replayed as graphs (``capture``) or launched eagerly."""
@@ -167,7 +235,7 @@ def main(args: Args) -> list[dict]:
     head = record(args.device)
     rows = []
     for worlds in args.worlds:
-        for row in run_case(worlds, args):
+        for row in run_layouts(worlds, args) if args.layouts else run_case(worlds, args):
             rows.append(row)
             print(json.dumps(row), flush=True)
     for worlds in args.differentiable_worlds if args.differentiable_horizon > 0 else ():
@@ -176,13 +244,17 @@ def main(args: Args) -> list[dict]:
                 rows.append(row)
                 print(json.dumps(row), flush=True)
     print(f"\n{head['device']}, {head['date']}, commit {head['commit']}, warp {head['warp']}, terrain {args.terrain}\n")
-    print("| case | worlds | s / control step | world control steps/s | × bare | GPU MiB held |")
-    print("|---|---|---|---|---|---|")
+    versus = "× flat bare" if args.layouts else "× bare"
+    print(
+        f"| case | worlds | boxes / world | pairs / world | s / control step | world control steps/s | {versus} "
+        "| GPU MiB held |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         mem = "-" if r["gpu_mem_MiB"] is None else f"{r['gpu_mem_MiB']:.0f}"
         vs = "-" if math.isnan(r["vs_bare"]) else f"{r['vs_bare']:.2f}"
-        print(f"| {r['case']} | {r['worlds']} | {r['s_per_control_step']:.4g} | "
-              f"{r['world_control_steps_per_s']:.4g} | {vs} | {mem} |")  # fmt: skip
+        print(f"| {r['case']} | {r['worlds']} | {r.get('boxes_per_world', '-')} | {r.get('pairs_per_world', '-')} | "
+              f"{r['s_per_control_step']:.4g} | {r['world_control_steps_per_s']:.4g} | {vs} | {mem} |")  # fmt: skip
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
@@ -205,10 +277,22 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--differentiable-eager", action="store_true", help="also time eager launches (no graphs)")
     p.add_argument("--task-eager", action="store_true", help="also time the task stepped eagerly (no graph)")
     p.add_argument("--asset", type=Path, default=None, help="robot USD (default: the shipped paper's robot)")
+    p.add_argument("--layouts", nargs="*", default=list(d.layouts), choices=TERRAIN_LAYOUTS,
+                   help="compare these terrain layouts (issue 38) instead of the task/bare rows")  # fmt: skip
+    p.add_argument("--grid-scales", type=int, nargs="+", default=list(d.grid_scales),
+                   help="shared grid sizes, terrain_variations times each (1 2 4: 16, 32, 64 tiles)")  # fmt: skip
+    p.add_argument("--broadphases", nargs="+", default=list(d.broadphases), choices=("default", *MUJOCO_BROADPHASES),
+                   help="MuJoCo-Warp broadphases of the layout rows (others than default: grid scale 1)")  # fmt: skip
+    p.add_argument("--flat-bare", action="store_true", help="with --layouts: the bare simulator on flat ground too")
     a = p.parse_args(argv)
+    if min(a.grid_scales) < 1:
+        p.error(f"--grid-scales {a.grid_scales}: each must be a whole multiple >= 1")
+    if (a.flat_bare or a.grid_scales != list(d.grid_scales) or a.broadphases != list(d.broadphases)) and not a.layouts:
+        p.error("--flat-bare, --grid-scales and --broadphases apply to the --layouts rows: name the layouts")
     return Args(a.device, tuple(a.worlds), a.control_steps, a.terrain, a.time_budget, a.json,
                 a.differentiable_horizon, tuple(a.differentiable_worlds), a.differentiable_windows,
-                a.differentiable_eager, a.task_eager, a.asset)  # fmt: skip
+                a.differentiable_eager, a.task_eager, a.asset, tuple(a.layouts), tuple(a.grid_scales),
+                tuple(a.broadphases), a.flat_bare)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import warp as wp
-from dbee.tasks.stair import TERRAINS, StairTask, StairTaskConfig
+from dbee.tasks.stair import TERRAIN_LAYOUTS, TERRAINS, StairTask, StairTaskConfig
 
 from dbee.actuation import ACTUATION_MODES
 from dbee.baseline import PRESETS
@@ -96,6 +96,11 @@ class EvaluateArgs:
         default=None,
         metadata={"help": "ablation: multiply the controller's wheel actions by this factor while both wheels are "
                   "off the ground (0: no wheel references in the air); default off"},
+    )  # fmt: skip
+    terrain_layout: str = field(
+        default="shared_grid",
+        metadata={"help": "shared_grid (the pyramid grid in world -1) or per_world (the paper's one pyramid per world, "
+                  "issue 41); the policy's training layout"},
     )  # fmt: skip
     quiet: bool = field(default=False, metadata={"help": "no progress lines"})
 
@@ -167,6 +172,8 @@ def check(args: EvaluateArgs) -> str | None:
             )
     if args.airborne_wheel_scale is not None and not math.isfinite(args.airborne_wheel_scale):
         return f"--airborne-wheel-scale {args.airborne_wheel_scale}: give a finite factor (0 zeroes the references)"
+    if args.terrain_layout not in TERRAIN_LAYOUTS:
+        return f"--terrain-layout {args.terrain_layout}: choose one of {', '.join(TERRAIN_LAYOUTS)}"
     if args.wheel_power not in WHEEL_POWER_SOURCES:
         return f"--wheel-power {args.wheel_power}: choose one of {', '.join(WHEEL_POWER_SOURCES)}"
     if args.supply_voltage is not None and not (math.isfinite(args.supply_voltage) and args.supply_voltage > 0.0):
@@ -183,7 +190,7 @@ def task_config(args: EvaluateArgs) -> StairTaskConfig:
         episode_length_s=args.episode_length, stair_height=args.stair_height, observation=args.observation,
         actuation=args.actuation, terrain_dir=args.out / "terrain", asset=args.asset,
         supply_voltage=args.supply_voltage,
-        wheel_power=args.wheel_power,
+        wheel_power=args.wheel_power, terrain_layout=args.terrain_layout,
     )  # fmt: skip
 
 

@@ -52,7 +52,7 @@ from pathlib import Path
 
 import warp as wp
 from dbee.tasks.rsl import train_stair
-from dbee.tasks.stair import StairTaskConfig
+from dbee.tasks.stair import TERRAIN_LAYOUTS, StairTaskConfig
 
 from dbee.actuation import ACTION_GROUPS, newly_enabled_actions
 from dbee.learning import distributed
@@ -75,6 +75,9 @@ class Args:
     # [m] the single stair's step (any algo; 0.129 is the pyramid's top level, where refinement on the 0.10 m
     # stair lost episodes: docs/notebook/2026-12-24.md, 2026-12-24)
     stair_height: float = StairTaskConfig().stair_height
+    # ppo: the pyramid's layout (StairTaskConfig.terrain_layout): "shared_grid" (dbee's level grid) or "per_world"
+    # (the paper's one pyramid per world, difficulty by the goal-distance curriculum; issue 41)
+    terrain_layout: str = StairTaskConfig().terrain_layout
     observation: str = "scan6x6"
     # clamp the measured observation terms to the sensor ranges; --no-observation-limits: the ablation
     saturate_observation: bool = True
@@ -196,6 +199,9 @@ def check_ignored_flags(args: Args) -> None:
     if args.target_term != "progress" and args.progress_speed != StairTaskConfig().progress_speed:
         raise ValueError(f"--progress-speed {args.progress_speed} sets the progress target term's pace: add "
                          "--target-term progress, or leave --progress-speed out")  # fmt: skip
+    if args.terrain_layout != StairTaskConfig().terrain_layout and args.algo != "ppo":
+        raise ValueError(f"--terrain-layout {args.terrain_layout} lays out the PPO task's terrain; the differentiable "
+                         "task (--algo shac or refine) builds its own: leave --terrain-layout out")  # fmt: skip
     if args.stair_height != StairTaskConfig().stair_height and terrain_of(args) != "single_stair":
         raise ValueError(f"--stair-height {args.stair_height} sets the single stair's step: add --terrain "
                          f"single_stair, or leave --stair-height out (the terrain is {terrain_of(args)})")  # fmt: skip
@@ -227,7 +233,7 @@ def config(args: Args) -> tuple[StairTaskConfig, TrainConfig]:
                            saturate_observation=args.saturate_observation,
                            progress_speed=args.progress_speed, terrain_dir=args.out / "terrain",
                            asset=args.asset, randomization=args.randomization,
-                           stair_height=args.stair_height)  # fmt: skip
+                           stair_height=args.stair_height, terrain_layout=args.terrain_layout)  # fmt: skip
     if args.asset is not None and not Path(args.asset).is_file():
         raise FileNotFoundError(f"--asset {args.asset}: no such USD file (omit it for the shipped asset)")
     if args.energy_weight is not None:  # a stated departure from SPEC's 0.05, recorded in config.json
@@ -373,6 +379,8 @@ def parse(argv: list[str] | None = None) -> Args:
         help="default: pyramid for ppo, single_stair for shac/refine (fixed-goal tiles only)",
     )
     p.add_argument("--stair-height", type=float, default=d.stair_height, help="[m] the single stair's step")
+    p.add_argument("--terrain-layout", default=d.terrain_layout, choices=list(TERRAIN_LAYOUTS),
+                   help="ppo: the level grid in world -1, or the paper's one pyramid per world (issue 41)")  # fmt: skip
     p.add_argument("--observation", default=d.observation, choices=["scan6x6", "paper23"])
     p.add_argument("--no-observation-limits", dest="saturate_observation", action="store_false",
                    help="no clamping to the sensor ranges (ablation: docs/notebook/2026-12-24.md)")  # fmt: skip

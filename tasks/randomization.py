@@ -46,7 +46,8 @@ class DomainRandomization:
         shape_world = model.shape_world.numpy()
         free = ~np.isin(np.arange(body_world.size), np.asarray(fixed_bodies, dtype=np.int64))
         bodies = np.stack([np.flatnonzero((body_world == w) & free) for w in range(n)])
-        shapes = np.stack([np.flatnonzero(shape_world == w) for w in range(n)])
+        robot_shape = model.shape_body.numpy() >= 0  # a world's static shapes (a terrain of its own) keep theirs
+        shapes = np.stack([np.flatnonzero((shape_world == w) & robot_shape) for w in range(n)])
         self.world_bodies = wp.array(bodies.astype(np.int32), dtype=int, device=dev)
         self.world_shapes = wp.array(shapes.astype(np.int32), dtype=int, device=dev)
         self.nominal_mass = wp.clone(model.body_mass)
@@ -54,7 +55,7 @@ class DomainRandomization:
         self.mujoco = sim.config.solver == "mujoco"
         if self.spread > 0.0:
             mu = model.shape_material_mu.numpy()
-            ground = shape_world == -1
+            ground = ~robot_shape  # the terrain: in world -1 or in every world (SimConfig.terrain_per_world)
             if self.mujoco:
                 mu[ground] = terrain_friction * (1.0 - self.spread)
             else:

@@ -38,6 +38,13 @@ from dbee.sensors import HeightScanConfig, HeightScanner
 from dbee.sim import DEFAULT_ASSET, WHEEL_POWER_SOURCES, SimConfig, Simulator
 
 TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
+# StairTaskConfig.terrain_layout: the level grid in world -1 (dbee's curriculum), or one tile per world (the paper's)
+TERRAIN_LAYOUTS = ("shared_grid", "per_world")
+# [-] the per-world pyramid's difficulty when StairTaskConfig.pyramid_difficulty is None: the top of SPEC §2's range
+# d in [0.01, 0.70] (0.129 m risers). The paper trains on one pyramid (SPEC §6) and gives its range, not the one value
+# its generator drew (Isaac Lab draws one d in the range for a single tile); an assumption: the top is the grid's
+# hardest level, so no riser the paper's tile could have had is taller.
+PAPER_PYRAMID_DIFFICULTY = 0.70
 TARGET_TERMS = ("level", "progress")  # indexed by kernels/reward.py's TARGET_LEVEL, TARGET_PROGRESS
 TERM_NAMES = ("align", "target", "energy", "heading", "tilt", "speed", "terminal")
 TOTALS = (
@@ -80,6 +87,17 @@ class StairTaskConfig:
     bumps_per_tile: int = 8
     initial_max_level: int = 2  # worlds start on levels 0..this (terrain curriculum)
     terrain_curriculum: bool = True
+    # TERRAIN_LAYOUTS (docs/design.md, "Terrain layouts"). "shared_grid": the terrain_levels x terrain_variations grid
+    # of pyramids in world -1 with the level curriculum above. "per_world": the paper's protocol (SPEC §2, §6, issue
+    # 41): one 10 x 10 m pyramid at pyramid_difficulty, a static part of every world at the same coordinates (worlds
+    # never collide with each other), difficulty by the goal-distance curriculum alone; one level, so terrain_levels,
+    # terrain_variations, initial_max_level and terrain_curriculum do not apply. A world's contact cost is then one
+    # tile's boxes, whatever the grid would have been (issue 38). Other terrains: their one tile, in every world.
+    terrain_layout: str = "shared_grid"
+    # [-] difficulty in [0, 1] of the pyramid where one is built: per_world (None: PAPER_PYRAMID_DIFFICULTY), or a
+    # shared grid of terrain_levels = 1 (None: the bottom of TerrainConfig.difficulty_range, as before).
+    pyramid_difficulty: float | None = None
+    mujoco_broadphase: str | None = None  # dbee.sim.SimConfig.mujoco_broadphase; None: MuJoCo-Warp's own choice
     stair_height: float = 0.10  # [m] single_stair's step (gap8 is 0.08 m)
     stair_distance: float = 1.0  # [m] from the spawn to the step, single_stair and gap8
     goal_distance: float | None = None  # [m]; None: the paper's curriculum (pyramid, flat), 2.0 on the stairs
@@ -135,6 +153,16 @@ class StairTaskConfig:
     def __post_init__(self) -> None:
         if self.terrain not in TERRAINS:
             raise ValueError(f"StairTaskConfig.terrain = {self.terrain!r}: choose one of {TERRAINS}")
+        if self.terrain_layout not in TERRAIN_LAYOUTS:
+            raise ValueError(
+                f"StairTaskConfig.terrain_layout = {self.terrain_layout!r}: choose one of {TERRAIN_LAYOUTS}"
+            )
+        d = self.pyramid_difficulty
+        if d is not None and not (isinstance(d, int | float) and not isinstance(d, bool) and 0.0 <= d <= 1.0):
+            raise ValueError(f"StairTaskConfig.pyramid_difficulty = {d!r}: must be a difficulty in [0, 1] or None")
+        if d is not None and self.terrain_layout == "shared_grid" and self.terrain_levels != 1:
+            raise ValueError(f"StairTaskConfig.pyramid_difficulty = {d} sets one tile's difficulty; a shared grid of "
+                             f"{self.terrain_levels} levels spreads its range (use terrain_levels=1)")  # fmt: skip
         if self.world_count < 1:
             raise ValueError(f"StairTaskConfig.world_count = {self.world_count}: need at least one world")
         if self.target_term not in TARGET_TERMS:
@@ -169,8 +197,12 @@ def build_terrain(cfg: StairTaskConfig) -> tuple[terrains.Terrain, np.ndarray, n
     """The task's terrain, its tile origins (levels, variations, 3) [m] and each level's step height [m]."""
     if cfg.terrain == "pyramid":
         micro = terrains.MicroGeometry(bump_count=cfg.bumps_per_tile) if cfg.micro_geometry else None
-        grid = terrains.pyramid_grid(cfg.terrain_levels, cfg.terrain_variations, micro=micro, seed=cfg.seed)
-        heights = np.array([terrains.TerrainConfig().step_height(float(d)) for d in grid.difficulty])
+        levels, variations, d = cfg.terrain_levels, cfg.terrain_variations, cfg.pyramid_difficulty
+        if cfg.terrain_layout == "per_world":  # the paper's one pyramid: one level, one variation
+            levels, variations, d = 1, 1, PAPER_PYRAMID_DIFFICULTY if d is None else d
+        tile = terrains.TerrainConfig() if d is None else terrains.TerrainConfig(difficulty_range=(d, d))
+        grid = terrains.pyramid_grid(levels, variations, tile, micro=micro, seed=cfg.seed)
+        heights = np.array([tile.step_height(float(d)) for d in grid.difficulty])
         return grid.terrain, grid.origins, heights
     if cfg.terrain == "single_stair":
         tile, height = terrains.single_stair(cfg.stair_height, cfg.stair_distance), cfg.stair_height
@@ -205,6 +237,8 @@ class StairTask:
                 solver=cfg.solver,
                 physics_dt=cfg.physics_dt,
                 use_cuda_graph=cfg.use_cuda_graph,
+                terrain_per_world=cfg.terrain_layout == "per_world",
+                mujoco_broadphase=cfg.mujoco_broadphase,
                 terrain=self.terrain_path,
                 asset=Path(cfg.asset) if cfg.asset is not None else DEFAULT_ASSET,
                 wheel_power=cfg.wheel_power,

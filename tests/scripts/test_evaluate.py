@@ -193,6 +193,7 @@ def test_summarize_failure_modes_and_levels():
     [
         (["--controller", "no/such/policy.pt"], "no/such/policy.pt: no such checkpoint file"),
         (["--terrain", "moon"], "unknown terrain"),
+        (["--terrain-layout", "grid"], "--terrain-layout grid: choose one of shared_grid, per_world"),
         (["--worlds", "0"], "--worlds 0: need at least one world"),
         (["--episodes", "0"], "--episodes 0: need at least one episode"),
         (["--decoupled-preset", "3"], "--decoupled-preset 3"),

@@ -281,6 +281,29 @@ def test_bench_task_tiny(tmp_path):
     assert json.loads(out.read_text())["rows"][2]["vs_bare"] == 1.0
 
 
+def test_bench_task_layout_rows(tmp_path):
+    """Issue 38's rows: the task per layout (the shared grid at 1x), the bare simulator on flat ground, each naming its
+    boxes and MuJoCo-Warp pairs per world; the flat row is the reference of vs_bare. Layout flags need --layouts."""
+    rows = bench_task.main(bench_task.parse(["--device", "cpu", "--worlds", "2", "--control-steps", "1",
+                                             "--layouts", "shared_grid", "per_world", "--flat-bare"]))  # fmt: skip
+    assert [r["case"] for r in rows] == [
+        "task shared_grid x1 nxn", "task shared_grid x1 nxn (no action check)", "task per_world nxn",
+        "task per_world nxn (no action check)", "bare simulator, flat ground",
+    ]  # fmt: skip
+    assert [r["pairs_per_world"] for r in rows] == [2000, 2000, 125, 125, 5]
+    assert rows[-1]["vs_bare"] == 1.0 and all(r["world_control_steps_per_s"] > 0 for r in rows)
+    with pytest.raises(SystemExit):
+        bench_task.parse(["--worlds", "2", "--flat-bare"])
+
+
+def test_terrain_layout_flag(tmp_path):
+    """``--terrain-layout per_world`` reaches the PPO task's config; the differentiable task refuses it."""
+    task, _ = train.config(train.parse(["--terrain-layout", "per_world", "--out", str(tmp_path)]))
+    assert task.terrain_layout == "per_world"
+    with pytest.raises(ValueError, match="--terrain-layout per_world"):
+        train.shac_config(train.parse(["--algo", "shac", "--terrain-layout", "per_world", "--out", str(tmp_path)]))
+
+
 def test_gradient_actions_flag(tmp_path):
     """``--gradient-actions`` names action groups; they reach ShacConfig as indices; an unknown group is refused."""
     _, cfg = train.shac_config(train.parse(["--algo", "shac", "--gradient-actions", "wheels", "--out", str(tmp_path)]))

@@ -121,6 +121,23 @@ def inverted_pyramid(difficulty: float, cfg: TerrainConfig = TerrainConfig(), or
     return _terrain(f"pyramid_d{difficulty:.3f}", boxes, (center[0], center[1], top), cfg.friction)
 
 
+def with_skirt(terrain: Terrain, center, extent: float, top: float = 0.0) -> Terrain:
+    """``terrain`` inside a flat frame of four boxes from its outer edge to the half-width ``extent`` [m] about
+    ``center`` (x, y) [m], top at ``top`` [m] (the pyramid's border height), bottom at the terrain's lowest box
+    bottom: a robot that leaves a lone tile drives on flat ground instead of falling off its edge, as it drives
+    onto a neighbour's border in a grid (Isaac Lab's generator frames its terrain with a flat border too)."""
+    lo = (terrain.centers - terrain.half_extents).min(axis=0)
+    hi = (terrain.centers + terrain.half_extents).max(axis=0)
+    c = np.asarray(center, dtype=np.float64)
+    inner = float(np.max(np.abs(np.concatenate([lo[:2] - c, hi[:2] - c]))))
+    if not extent > inner:
+        raise ValueError(f"with_skirt: extent {extent} m must exceed the terrain's half-width {inner:.3f} m")
+    boxes = _ring(c, extent, inner, top, float(lo[2]))
+    skirt = _terrain(terrain.name, boxes, terrain.spawn, terrain.friction)
+    return Terrain(terrain.name, np.vstack([terrain.centers, skirt.centers]),
+                   np.vstack([terrain.half_extents, skirt.half_extents]), terrain.spawn, terrain.friction)  # fmt: skip
+
+
 def single_stair(height: float, distance: float = 1.0, size: float = 10.0, friction: float = 0.8) -> Terrain:
     """Flat ground at z = 0 with one step of ``height`` [m] rising ``distance`` [m] ahead (+x) of the spawn."""
     if not height > 0.0:

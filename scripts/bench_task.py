@@ -13,8 +13,8 @@ shared pyramid grid in world -1 at each ``--grid-scales`` multiple of its size (
 4 give 16, 32, 64 tiles), the task on the per-world pyramid (``StairTaskConfig.terrain_layout = "per_world"``, one
 tile per world), each under every ``--broadphases`` entry (``default``: MuJoCo-Warp's own choice; broadphases other
 than the default only at grid scale 1), and with ``--flat-bare`` the bare simulator on flat ground. Every row names
-its static boxes and MuJoCo-Warp's candidate pairs per world (``dbee.sim.mujoco_contact_pairs``) and ``vs_flat``, its
-cost over the flat bare simulator's (> 1: slower). The issue's GPU rows, one call:
+its static boxes and MuJoCo-Warp's candidate pairs per world (``dbee.sim.mujoco_contact_pairs``) and ``vs_bare``, its
+time per control step over the flat bare simulator's (> 1: slower). The issue's GPU rows, one call:
 
     python scripts/bench_task.py --device cuda --worlds 4096 16384 --layouts shared_grid per_world \
         --grid-scales 1 2 4 --flat-bare --control-steps 30 --time-budget 8 --json runs/bench_terrain_gpu.json
@@ -142,7 +142,7 @@ def _timed_row(case: str, worlds: int, step, args: Args, device, memory: float |
 
 def run_layouts(worlds: int, args: Args) -> list[dict]:
     """Issue 38's rows at ``worlds``: the task per terrain layout, grid scale and broadphase, and the bare simulator on
-    flat ground; ``vs_flat`` is each row's time per control step over the flat bare simulator's (NaN without it)."""
+    flat ground; ``vs_bare`` is each row's time per control step over the flat bare simulator's (NaN without it)."""
     device = wp.get_device(args.device)
     base = StairTaskConfig()
     cases = []

@@ -45,6 +45,9 @@ TERRAIN_LAYOUTS = ("shared_grid", "per_world")
 # its generator drew (Isaac Lab draws one d in the range for a single tile); an assumption: the top is the grid's
 # hardest level, so no riser the paper's tile could have had is taller.
 PAPER_PYRAMID_DIFFICULTY = 0.70
+# [m] the per-world pyramid's flat skirt (dbee.terrain.with_skirt) reaches this far past out_of_bounds_extent, so a
+# world that leaves its lone tile stays on ground until the out-of-bounds termination (the grid's tiles have neighbours)
+PER_WORLD_SKIRT_MARGIN = 0.5
 TARGET_TERMS = ("level", "progress")  # indexed by kernels/reward.py's TARGET_LEVEL, TARGET_PROGRESS
 TERM_NAMES = ("align", "target", "energy", "heading", "tilt", "speed", "terminal")
 TOTALS = (
@@ -89,10 +92,11 @@ class StairTaskConfig:
     terrain_curriculum: bool = True
     # TERRAIN_LAYOUTS (docs/design.md, "Terrain layouts"). "shared_grid": the terrain_levels x terrain_variations grid
     # of pyramids in world -1 with the level curriculum above. "per_world": the paper's protocol (SPEC §2, §6, issue
-    # 41): one 10 x 10 m pyramid at pyramid_difficulty, a static part of every world at the same coordinates (worlds
-    # never collide with each other), difficulty by the goal-distance curriculum alone; one level, so terrain_levels,
-    # terrain_variations, initial_max_level and terrain_curriculum do not apply. A world's contact cost is then one
-    # tile's boxes, whatever the grid would have been (issue 38). Other terrains: their one tile, in every world.
+    # 41): one 10 x 10 m pyramid at pyramid_difficulty in a flat skirt (PER_WORLD_SKIRT_MARGIN), a static part of
+    # every world at the same coordinates (worlds never collide with each other), difficulty by the goal-distance
+    # curriculum alone; one level, so terrain_levels, terrain_variations, initial_max_level and terrain_curriculum do
+    # not apply. A world's contact cost is then one tile's boxes, whatever the grid would have been (issue 38). Other
+    # terrains: their one tile, in every world (no skirt).
     terrain_layout: str = "shared_grid"
     # [-] difficulty in [0, 1] of the pyramid where one is built: per_world (None: PAPER_PYRAMID_DIFFICULTY), or a
     # shared grid of terrain_levels = 1 (None: the bottom of TerrainConfig.difficulty_range, as before).
@@ -203,6 +207,9 @@ def build_terrain(cfg: StairTaskConfig) -> tuple[terrains.Terrain, np.ndarray, n
         tile = terrains.TerrainConfig() if d is None else terrains.TerrainConfig(difficulty_range=(d, d))
         grid = terrains.pyramid_grid(levels, variations, tile, micro=micro, seed=cfg.seed)
         heights = np.array([tile.step_height(float(d)) for d in grid.difficulty])
+        if cfg.terrain_layout == "per_world":  # a lone tile: a flat skirt out to the out-of-bounds limit
+            extent = cfg.out_of_bounds_extent + PER_WORLD_SKIRT_MARGIN
+            return terrains.with_skirt(grid.terrain, grid.origins[0, 0, :2], extent), grid.origins, heights
         return grid.terrain, grid.origins, heights
     if cfg.terrain == "single_stair":
         tile, height = terrains.single_stair(cfg.stair_height, cfg.stair_distance), cfg.stair_height

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dbee.terrain import TerrainConfig, flat, gap8, inverted_pyramid, single_stair, write_usd
+from dbee.terrain import TerrainConfig, flat, gap8, inverted_pyramid, single_stair, with_skirt, write_usd
 
 
 def test_step_height_formula_and_ring_count():
@@ -121,3 +121,17 @@ def test_pyramid_grid_layout():
         h = cfg.step_height(d)
         assert grid.origins[i, 1, 2] == pytest.approx(-4 * h)  # the platform of that level
         assert grid.terrain.height_at(grid.origins[i, 1, :2]) == pytest.approx(-4 * h)
+
+
+def test_skirt_frames_a_lone_tile_with_flat_ground():
+    """The per-world pyramid's skirt: the tile unchanged inside, flat at the border height out to the extent, nothing
+    beyond; an extent inside the tile is refused."""
+    tile = inverted_pyramid(0.7)
+    skirted = with_skirt(tile, (0.0, 0.0), 10.5)
+    assert len(skirted.centers) == len(tile.centers) + 4
+    inside = np.array([[0.0, 0.0], [3.9, 0.0], [-4.5, 4.5]])
+    np.testing.assert_array_equal(skirted.height_at(inside), tile.height_at(inside))
+    np.testing.assert_allclose(skirted.height_at(np.array([[7.0, 0.0], [0.0, -10.4], [10.4, 10.4]])), 0.0)
+    assert np.isneginf(skirted.height_at(np.array([[10.6, 0.0]]))).all()
+    with pytest.raises(ValueError, match="must exceed the terrain's half-width"):
+        with_skirt(tile, (0.0, 0.0), 4.0)

@@ -290,7 +290,7 @@ def test_bench_task_layout_rows(tmp_path):
         "task shared_grid x1 nxn", "task shared_grid x1 nxn (no action check)", "task per_world nxn",
         "task per_world nxn (no action check)", "bare simulator, flat ground",
     ]  # fmt: skip
-    assert [r["pairs_per_world"] for r in rows] == [2000, 2000, 125, 125, 5]
+    assert [r["pairs_per_world"] for r in rows] == [2000, 2000, 145, 145, 5]  # 5 robot geoms x 400, 29 boxes
     assert rows[-1]["vs_bare"] == 1.0 and all(r["world_control_steps_per_s"] > 0 for r in rows)
     with pytest.raises(SystemExit):
         bench_task.parse(["--worlds", "2", "--flat-bare"])

@@ -87,22 +87,24 @@ def layouts(tmp_path_factory):
 
 def test_per_world_terrain_belongs_to_each_world(layouts):
     """Newton: the per-world tile's shapes are static shapes of worlds 0..N-1 (none in world -1), the shared one's
-    all in world -1; MuJoCo-Warp: both models hold the same geoms, so one tile per world costs what a one-tile
-    shared grid costs, 5 robot geoms x 25 boxes."""
+    all in world -1; MuJoCo-Warp tests 5 robot geoms x the boxes of one world in every world (the shared one-tile
+    grid's 21, the per-world tile's 21 + its 4-box skirt), wherever the boxes sit."""
     (shared, shared_pairs, _), (per_world, pairs, _) = layouts["shared_grid"], layouts["per_world"]
     model = per_world.sim.model
     static = model.shape_body.numpy() < 0
     worlds, counts = np.unique(model.shape_world.numpy()[static], return_counts=True)
     boxes = len(per_world.terrain.centers)
+    assert boxes == len(shared.terrain.centers) + 4  # the skirt
     assert worlds.tolist() == list(range(per_world.world_count)) and np.all(counts == boxes)
     shared_static = shared.sim.model.shape_body.numpy() < 0
-    assert np.all(shared.sim.model.shape_world.numpy()[shared_static] == -1) and shared_static.sum() == boxes
-    robot_geoms = pairs["geoms"] - pairs["static_geoms"]
-    assert pairs["static_geoms"] == boxes and pairs["pairs"] == pairs["robot_static_pairs"] == robot_geoms * boxes
-    assert {k: v for k, v in shared_pairs.items() if not k.startswith("newton")} == {
-        k: v for k, v in pairs.items() if not k.startswith("newton")
-    }
+    assert np.all(shared.sim.model.shape_world.numpy()[shared_static] == -1)
+    for task, p in ((shared, shared_pairs), (per_world, pairs)):
+        boxes = len(task.terrain.centers)
+        assert p["geoms"] - p["static_geoms"] == 5 and p["static_geoms"] == boxes and p["broadphase"] == "nxn"
+        assert p["pairs"] == p["robot_static_pairs"] == 5 * boxes
     assert pairs["newton_static_shapes_per_world"] == boxes and pairs["newton_static_shapes_global"] == 0
+    assert shared_pairs["newton_static_shapes_global"] == shared_static.sum() and shared_pairs[
+        "newton_static_shapes_per_world"] == 0  # fmt: skip
 
     # the terrain's friction and each world's randomised robot friction are the same in both layouts
     def friction(task):

@@ -167,8 +167,9 @@ def flat(size: float = 10.0, friction: float = 0.8) -> Terrain:
     return _terrain("flat", [((0.0, 0.0, -0.05), (0.5 * size, 0.5 * size, 0.05))], (0.0, 0.0, 0.0), friction)
 
 
-def write_usd(terrain: Terrain, path: str | Path) -> None:
-    """Write the tile to USD: one Cube collider per box and one render-only triangle Mesh of them all."""
+def write_usd(terrain: Terrain, path: str | Path, surface: Terrain | None = None) -> None:
+    """Write the tile to USD: one Cube collider per box and one render-only triangle Mesh of them all (of
+    ``surface``'s boxes instead where given: the per-world grid's colliders are one tile, its surface every tile)."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
     path = Path(path)
@@ -194,7 +195,7 @@ def write_usd(terrain: Terrain, path: str | Path) -> None:
         UsdShade.MaterialBindingAPI.Apply(cube.GetPrim()).Bind(
             material, UsdShade.Tokens.weakerThanDescendants, "physics"
         )
-    vertices, triangles = terrain.mesh()
+    vertices, triangles = (terrain if surface is None else surface).mesh()
     mesh = UsdGeom.Mesh.Define(stage, "/Terrain/surface")
     mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, v)) for v in vertices]))
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(triangles)))
@@ -249,6 +250,7 @@ class TerrainGrid:
     terrain: Terrain  # all tiles' boxes together
     origins: np.ndarray  # (levels, variations, 3) [m] spawn point of each tile
     difficulty: np.ndarray  # (levels,) [-]
+    tile_boxes: int = 0  # boxes per tile, tile after tile in ``terrain`` (level-major); 0 where tiles differ
 
 
 def pyramid_grid(
@@ -257,8 +259,11 @@ def pyramid_grid(
     cfg: TerrainConfig = TerrainConfig(),
     micro: MicroGeometry | None = MicroGeometry(),
     seed: int = 0,
+    skirt: float | None = None,
 ) -> TerrainGrid:
-    """``levels`` difficulties spread over the configured range × ``variations`` roughened copies each."""
+    """``levels`` difficulties spread over the configured range × ``variations`` roughened copies each; with
+    ``skirt`` [m], each tile framed by flat ground to that half-width (:func:`with_skirt`) and the tiles spaced
+    ``2 skirt`` apart instead of edge to edge."""
     if levels < 1 or variations < 1:
         raise ValueError(f"pyramid_grid needs levels >= 1 and variations >= 1 (got {levels}, {variations})")
     rng = np.random.default_rng(seed)
@@ -266,15 +271,19 @@ def pyramid_grid(
     difficulty = np.linspace(lo, hi, levels) if levels > 1 else np.array([lo])
     centers, halves = [], []
     origins = np.zeros((levels, variations, 3))
+    pitch = cfg.size if skirt is None else 2.0 * skirt
     for i, d in enumerate(difficulty):
         for j in range(variations):
-            origin = ((i - 0.5 * (levels - 1)) * cfg.size, (j - 0.5 * (variations - 1)) * cfg.size)
+            origin = ((i - 0.5 * (levels - 1)) * pitch, (j - 0.5 * (variations - 1)) * pitch)
             tile = inverted_pyramid(float(d), cfg, origin)
             if micro is not None:
                 tile = roughen(tile, rng, micro)
+            if skirt is not None:
+                tile = with_skirt(tile, origin, skirt)
             centers.append(tile.centers)
             halves.append(tile.half_extents)
             origins[i, j] = tile.spawn
     terrain = Terrain(f"pyramid_grid_{levels}x{variations}", np.vstack(centers), np.vstack(halves),
                       origins[0, 0], cfg.friction)  # fmt: skip
-    return TerrainGrid(terrain, origins, difficulty)
+    counts = {len(c) for c in centers}
+    return TerrainGrid(terrain, origins, difficulty, counts.pop() if len(counts) == 1 else 0)

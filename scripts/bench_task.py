@@ -11,12 +11,13 @@ the per-step host check that actions are finite. The difference is the task laye
 ``--layouts`` (issue 38) replaces those rows with the terrain layouts side by side, per world count: the task on the
 shared pyramid grid in world -1 at each ``--grid-scales`` multiple of its size (terrain_variations x the scale: 1, 2,
 4 give 16, 32, 64 tiles), the task on the per-world pyramid (``StairTaskConfig.terrain_layout = "per_world"``, one
-tile per world), each under every ``--broadphases`` entry (``default``: MuJoCo-Warp's own choice; broadphases other
+tile per world), the per-world grid (``"per_world_grid"``: the grid's levels, each world holding its level's tile) at
+each grid scale, each under every ``--broadphases`` entry (``default``: MuJoCo-Warp's own choice; broadphases other
 than the default only at grid scale 1), and with ``--flat-bare`` the bare simulator on flat ground. Every row names
 its static boxes and MuJoCo-Warp's candidate pairs per world (``dbee.sim.mujoco_contact_pairs``) and ``vs_bare``, its
 time per control step over the flat bare simulator's (> 1: slower). The issue's GPU rows, one call:
 
-    python scripts/bench_task.py --device cuda --worlds 4096 16384 --layouts shared_grid per_world \
+    python scripts/bench_task.py --device cuda --worlds 4096 16384 --layouts shared_grid per_world per_world_grid \
         --grid-scales 1 2 4 --flat-bare --control-steps 30 --time-budget 8 --json runs/bench_terrain_gpu.json
 
 ``--differentiable-horizon H`` adds the closed-loop differentiable task (``dbee.tasks.differentiable``,
@@ -147,9 +148,10 @@ def run_layouts(worlds: int, args: Args) -> list[dict]:
     base = StairTaskConfig()
     cases = []
     for broadphase in args.broadphases:
-        for layout in args.layouts:
-            scales = args.grid_scales if layout == "shared_grid" and broadphase == "default" else (1,)
-            cases += [(layout, scale, broadphase) for scale in (scales if layout == "shared_grid" else (1,))]
+        for layout in args.layouts:  # the grids at every scale (default broadphase), the lone tile once
+            grid = layout != "per_world"
+            cases += [(layout, scale, broadphase) for scale in (args.grid_scales if grid and broadphase == "default"
+                                                                else (1,))]  # fmt: skip
     rows = []
     for layout, scale, broadphase in cases:
         held = gpu_memory_mib(device)
@@ -159,14 +161,14 @@ def run_layouts(worlds: int, args: Args) -> list[dict]:
         task = StairTask(cfg)
         memory = None if held is None else gpu_memory_mib(device) - held
         pairs = mujoco_contact_pairs(task.sim)
-        extra = dict(layout=layout, grid_scale=scale if layout == "shared_grid" else None,
+        extra = dict(layout=layout, grid_scale=scale if layout != "per_world" else None,
                      broadphase=pairs["broadphase"], boxes_per_world=pairs["static_geoms"],
                      pairs_per_world=pairs["pairs"])  # fmt: skip
         generator = torch.Generator(device=task.obs_t.device).manual_seed(0)
         actions = torch.rand(worlds, 6, generator=generator, device=task.obs_t.device) * 2 - 1
         for validate in (True, False):
             task.validate_actions = validate
-            name = f"task {layout}" + (f" x{scale}" if layout == "shared_grid" else "") + f" {pairs['broadphase']}"
+            name = f"task {layout}" + (f" x{scale}" if layout != "per_world" else "") + f" {pairs['broadphase']}"
             rows.append(_timed_row(name + ("" if validate else " (no action check)"), worlds,
                                    functools.partial(task.step, actions), args, device, memory, extra))  # fmt: skip
         del task

@@ -3,7 +3,7 @@
 #   . /tmp/dbee-gpu/env.sh && . scripts/gpu_env.sh <c> && bash scripts/gpu_jobs.sh JOB
 # JOB (settings in capitals are environment variables):
 #   robot: issue 36's ablation on the paper's robot (BUDGET, ET); robotbench: bench_task on both robots + decoupled
-#   terrainbench: issue 38's terrain layouts side by side (WORLDS, default "4096 16384"; BP=1 adds the SAP broadphases)
+#   terrainbench: issue 38's terrain layouts side by side (WORLDS, default "4096 16384"; ET; BP=1: SAP broadphases too)
 #   a, b: the 2026-12-15 plan (a: hybrid and propellers-only trainings; b: wheels-only, the evaluations, the
 #     16384-world benchmark); train: the three actuation modes at once (BUDGET, EVAL=1); eval; benchall; bench
 #   refine (RB, RW, EXTRA, START, RESUME=1); refines: several refinements of one policy (START, CONFIGS, RB, RW, RESUME=1)
@@ -290,12 +290,14 @@ robotbench)  # issue 36: bench_task rows for both robots from one call (task and
             > "$OUT/eval_decouple$p.log" 2>&1; tail -1 "$OUT/eval_decouple$p.log"
     done
     ;;
-terrainbench)  # issue 38: the task on the shared grid at 1x, 2x, 4x its tiles, the task per world, the bare simulator
-    # on flat ground, at each world count of WORLDS; BP=1 also times MuJoCo-Warp's SAP broadphases at 1x and per world
+terrainbench)  # issue 38: the task on the shared grid and on the per-world grid at 1x, 2x, 4x its tiles, the task on
+    # the per-world pyramid, the bare simulator on flat ground, at each world count of WORLDS (8 builds per count: if
+    # both counts overrun ET, one call per count); BP=1 also times MuJoCo-Warp's SAP broadphases at 1x
     bp=(); [ "${BP:-0}" = 1 ] && bp=(--broadphases default sap_tile sap_segmented)
     timeout ${ET:-570} python scripts/bench_task.py --device cuda --worlds ${WORLDS:-4096 16384} \
-        --layouts shared_grid per_world --grid-scales 1 2 4 --flat-bare --control-steps 30 --time-budget 8 "${bp[@]}" \
-        --json "$OUT/bench_terrain.json" > "$OUT/bench_terrain.log" 2>&1; tail -30 "$OUT/bench_terrain.log"
+        --layouts shared_grid per_world per_world_grid --grid-scales 1 2 4 --flat-bare --control-steps 30 \
+        --time-budget 8 "${bp[@]}" --json "$OUT/bench_terrain.json" > "$OUT/bench_terrain.log" 2>&1
+    tail -40 "$OUT/bench_terrain.log"
     ;;
 eval)
     for mode in hybrid propellers_only wheels_only; do

@@ -17,6 +17,7 @@ import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import newton
 import numpy as np
 import torch
 import warp as wp
@@ -27,6 +28,7 @@ from dbee.kernels.goal import goal_command
 from dbee.kernels.observation import assemble_observation
 from dbee.kernels.reward import TARGET_LEVEL, TARGET_PROGRESS, TERM_COUNT, task_reward
 from dbee.kernels.statistics import TOTALS_HEAD, accumulate_episodes, store_action
+from dbee.kernels.terrain import place_world_tiles
 from dbee.tasks.randomization import DomainRandomization
 
 from dbee import terrain as terrains
@@ -38,8 +40,9 @@ from dbee.sensors import HeightScanConfig, HeightScanner
 from dbee.sim import DEFAULT_ASSET, WHEEL_POWER_SOURCES, SimConfig, Simulator
 
 TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
-# StairTaskConfig.terrain_layout: the level grid in world -1 (dbee's curriculum), or one tile per world (the paper's)
-TERRAIN_LAYOUTS = ("shared_grid", "per_world")
+# StairTaskConfig.terrain_layout: the level grid in world -1 (dbee's curriculum), one tile per world (the paper's), or
+# the level grid with each world holding only its current level's tile (its boxes rewritten at each episode start)
+TERRAIN_LAYOUTS = ("shared_grid", "per_world", "per_world_grid")
 # [-] the per-world pyramid's difficulty when StairTaskConfig.pyramid_difficulty is None: the top of SPEC §2's range
 # d in [0.01, 0.70] (0.129 m risers). The paper trains on one pyramid (SPEC §6) and gives its range, not the one value
 # its generator drew (Isaac Lab draws one d in the range for a single tile); an assumption: the top is the grid's
@@ -97,6 +100,9 @@ class StairTaskConfig:
     # curriculum alone; one level, so terrain_levels, terrain_variations, initial_max_level and terrain_curriculum do
     # not apply. A world's contact cost is then one tile's boxes, whatever the grid would have been (issue 38). Other
     # terrains: their one tile, in every world (no skirt).
+    # "per_world_grid": the shared grid's levels, variations and curriculum, but every world holds one tile's boxes
+    # (skirt included), rewritten to its level's tile at each episode start (kernels/terrain.py): one tile's contact
+    # cost at any grid size; tiles PER_WORLD_SKIRT_MARGIN past out_of_bounds_extent apart. Pyramid and MuJoCo only.
     terrain_layout: str = "shared_grid"
     # [-] difficulty in [0, 1] of the pyramid where one is built: per_world (None: PAPER_PYRAMID_DIFFICULTY), or a
     # shared grid of terrain_levels = 1 (None: the bottom of TerrainConfig.difficulty_range, as before).
@@ -164,7 +170,10 @@ class StairTaskConfig:
         d = self.pyramid_difficulty
         if d is not None and not (isinstance(d, int | float) and not isinstance(d, bool) and 0.0 <= d <= 1.0):
             raise ValueError(f"StairTaskConfig.pyramid_difficulty = {d!r}: must be a difficulty in [0, 1] or None")
-        if d is not None and self.terrain_layout == "shared_grid" and self.terrain_levels != 1:
+        if self.terrain_layout == "per_world_grid" and (self.terrain != "pyramid" or self.solver != "mujoco"):
+            raise ValueError(f"StairTaskConfig.terrain_layout = 'per_world_grid' lays out the pyramid grid for MuJoCo "
+                             f"(terrain {self.terrain!r}, solver {self.solver!r})")  # fmt: skip
+        if d is not None and self.terrain_layout != "per_world" and self.terrain_levels != 1:
             raise ValueError(f"StairTaskConfig.pyramid_difficulty = {d} sets one tile's difficulty; a shared grid of "
                              f"{self.terrain_levels} levels spreads its range (use terrain_levels=1)")  # fmt: skip
         if self.world_count < 1:
@@ -205,7 +214,8 @@ def build_terrain(cfg: StairTaskConfig) -> tuple[terrains.Terrain, np.ndarray, n
         if cfg.terrain_layout == "per_world":  # the paper's one pyramid: one level, one variation
             levels, variations, d = 1, 1, PAPER_PYRAMID_DIFFICULTY if d is None else d
         tile = terrains.TerrainConfig() if d is None else terrains.TerrainConfig(difficulty_range=(d, d))
-        grid = terrains.pyramid_grid(levels, variations, tile, micro=micro, seed=cfg.seed)
+        skirt = cfg.out_of_bounds_extent + PER_WORLD_SKIRT_MARGIN if cfg.terrain_layout == "per_world_grid" else None
+        grid = terrains.pyramid_grid(levels, variations, tile, micro=micro, seed=cfg.seed, skirt=skirt)
         heights = np.array([tile.step_height(float(d)) for d in grid.difficulty])
         if cfg.terrain_layout == "per_world":  # a lone tile: a flat skirt out to the out-of-bounds limit
             extent = cfg.out_of_bounds_extent + PER_WORLD_SKIRT_MARGIN
@@ -223,6 +233,17 @@ def build_terrain(cfg: StairTaskConfig) -> tuple[terrains.Terrain, np.ndarray, n
     return tile, tile.spawn.reshape(1, 1, 3), np.array([height])
 
 
+def tile_table(terrain: terrains.Terrain, tiles: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A grid's boxes per tile: centres and half extents (levels, variations, boxes, 3) [m], for a grid whose tiles
+    (``tiles`` = (levels, variations), level-major as :func:`dbee.terrain.pyramid_grid` lays them) hold as many boxes
+    each."""
+    count = tiles[0] * tiles[1]
+    if len(terrain.centers) % count:
+        raise ValueError(f"{terrain.name}: {len(terrain.centers)} boxes do not split into {count} equal tiles")
+    shape = (*tiles, len(terrain.centers) // count, 3)
+    return terrain.centers.reshape(shape), terrain.half_extents.reshape(shape)
+
+
 class StairTask:
     """The task in ``world_count`` worlds; observations (N, layout.size), actions (N, 6) in [-1, 1]."""
 
@@ -236,7 +257,16 @@ class StairTask:
         )
         folder.mkdir(parents=True, exist_ok=True)
         self.terrain_path = folder / f"{self.terrain.name}.usda"
-        terrains.write_usd(self.terrain, self.terrain_path)
+        if cfg.terrain_layout == "per_world_grid":  # colliders: one tile per world (moved per episode); surface: all
+            self.tile_boxes = tile_table(self.terrain, origins.shape[:2])
+            reach = np.abs(self.tile_boxes[0][..., :2] - origins[:, :, None, :2]).max()
+            if reach > cfg.out_of_bounds_extent + PER_WORLD_SKIRT_MARGIN:  # a box of another tile in this one's block
+                raise RuntimeError(f"per_world_grid: the tiles of {self.terrain.name} differ in their box counts")
+            first = terrains.Terrain(self.terrain.name, self.tile_boxes[0][0, 0], self.tile_boxes[1][0, 0],
+                                     self.terrain.spawn, self.terrain.friction)  # fmt: skip
+            terrains.write_usd(first, self.terrain_path, surface=self.terrain)
+        else:
+            terrains.write_usd(self.terrain, self.terrain_path)
         self.sim = Simulator(
             SimConfig(
                 world_count=cfg.world_count,
@@ -244,7 +274,7 @@ class StairTask:
                 solver=cfg.solver,
                 physics_dt=cfg.physics_dt,
                 use_cuda_graph=cfg.use_cuda_graph,
-                terrain_per_world=cfg.terrain_layout == "per_world",
+                terrain_per_world=cfg.terrain_layout != "shared_grid",
                 mujoco_broadphase=cfg.mujoco_broadphase,
                 terrain=self.terrain_path,
                 asset=Path(cfg.asset) if cfg.asset is not None else DEFAULT_ASSET,
@@ -313,6 +343,7 @@ class StairTask:
         top = min(cfg.initial_max_level, self.level_count - 1) if cfg.terrain_curriculum else self.level_count - 1
         self.level = wp.array(rng.integers(0, top + 1, n).astype(np.int32), dtype=int, device=dev)
         self.randomizer = DomainRandomization(sim, cfg.randomization, cfg.seed, self.terrain.friction)
+        self._tiles = self._world_tiles() if cfg.terrain_layout == "per_world_grid" else None
         r = sim.robot
         self.wheel_radius = wp.array(np.asarray(r.wheel_radius, np.float32), dtype=float, device=dev)
         self.propeller_radius = wp.array(np.asarray(r.propeller_radius, np.float32), dtype=float, device=dev)
@@ -345,6 +376,24 @@ class StairTask:
     # ------------------------------------------------------------------------------------------------
     # set-up
 
+    def _world_tiles(self) -> tuple[wp.array, wp.array, wp.array]:
+        """The per-world grid's device tables: tile box centres and half extents (levels, variations, boxes) [m], and
+        each world's static shapes (world_count, boxes) in the tile's box order."""
+        model, dev = self.sim.model, self.device
+        static = model.shape_body.numpy() < 0
+        shape_world = model.shape_world.numpy()
+        shapes = np.stack([np.flatnonzero(static & (shape_world == w)) for w in range(self.world_count)])
+        centers, halves = self.tile_boxes
+        if shapes.shape[1] != centers.shape[2]:
+            raise RuntimeError(
+                f"per_world_grid: {shapes.shape[1]} static shapes per world, {centers.shape[2]} tile boxes"
+            )
+
+        def table(a):
+            return wp.array(a.astype(np.float32), dtype=wp.vec3, device=dev)
+
+        return table(centers), table(halves), wp.array(shapes.astype(np.int32), dtype=int, device=dev)
+
     # ------------------------------------------------------------------------------------------------
     # the step, in launch order
 
@@ -366,6 +415,11 @@ class StairTask:
             ],
             device=dev,
         )  # fmt: skip
+        if self._tiles is not None:  # each restarting world's boxes to its (new) level's tile, before it respawns
+            wp.launch(place_world_tiles, dim=self._tiles[2].shape,
+                      inputs=[mask, self.level, self.variation, *self._tiles],
+                      outputs=[sim.model.shape_transform, sim.model.shape_scale], device=dev)  # fmt: skip
+            sim.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES)
         self.randomizer.apply(mask, self.counter)
         sim.reset_worlds(mask, self.spawn_position, self.spawn_orientation)
         wp.copy(self.energy_before, sim.state.actuators.energy)

@@ -284,13 +284,15 @@ def test_bench_task_tiny(tmp_path):
 def test_bench_task_layout_rows(tmp_path):
     """Issue 38's rows: the task per layout (the shared grid at 1x), the bare simulator on flat ground, each naming its
     boxes and MuJoCo-Warp pairs per world; the flat row is the reference of vs_bare. Layout flags need --layouts."""
-    rows = bench_task.main(bench_task.parse(["--device", "cpu", "--worlds", "2", "--control-steps", "1",
-                                             "--layouts", "shared_grid", "per_world", "--flat-bare"]))  # fmt: skip
+    rows = bench_task.main(bench_task.parse(["--device", "cpu", "--worlds", "2", "--control-steps", "1", "--layouts",
+                                             "shared_grid", "per_world", "per_world_grid", "--flat-bare"]))  # fmt: skip
     assert [r["case"] for r in rows] == [
         "task shared_grid x1 nxn", "task shared_grid x1 nxn (no action check)", "task per_world nxn",
-        "task per_world nxn (no action check)", "bare simulator, flat ground",
+        "task per_world nxn (no action check)", "task per_world_grid x1 nxn",
+        "task per_world_grid x1 nxn (no action check)", "bare simulator, flat ground",
     ]  # fmt: skip
-    assert [r["pairs_per_world"] for r in rows] == [2000, 2000, 145, 145, 5]  # 5 robot geoms x 400, 29 boxes
+    # 5 robot geoms x 400 boxes, x 29 (17 + 8 bumps + 4 skirt) per world, x 5 for the flat ground plane
+    assert [r["pairs_per_world"] for r in rows] == [2000, 2000, 145, 145, 145, 145, 5]
     assert rows[-1]["vs_bare"] == 1.0 and all(r["world_control_steps_per_s"] > 0 for r in rows)
     with pytest.raises(SystemExit):
         bench_task.parse(["--worlds", "2", "--flat-bare"])

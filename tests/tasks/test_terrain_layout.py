@@ -197,3 +197,43 @@ def test_bad_layout_config_names_the_field(field, value):
 def test_a_difficulty_on_a_grid_of_levels_is_refused():
     with pytest.raises(ValueError, match="terrain_levels=1"):
         StairTaskConfig(pyramid_difficulty=0.3)
+
+
+def test_per_world_grid_holds_each_worlds_level_tile(tmp_path):
+    """The per-world grid: each world's boxes (one tile and its skirt, whatever the grid's size) are rewritten to its
+    level's tile at each episode start, in Newton's model and in MuJoCo-Warp's per-world geoms; the robots then rest
+    on their own level's platform (wheel centres a wheel radius above it, give or take the 3 mm jitter and 6 mm
+    bumps) with their contact flags up, so the shared scan mesh agrees with what each world collides with."""
+    task = StairTask(StairTaskConfig(world_count=4, device="cpu", terrain_layout="per_world_grid", terrain_levels=4,
+                                     terrain_variations=2, initial_max_level=3, bumps_per_tile=4,
+                                     episode_length_s=0.3, terrain_dir=tmp_path))  # fmt: skip
+    pairs = mujoco_contact_pairs(task.sim)
+    boxes = task.tile_boxes[0].shape[2]
+    assert boxes == 17 + 4 + 4 and pairs["static_geoms"] == boxes and pairs["pairs"] == 5 * boxes
+    assert len(task.terrain.centers) == 8 * boxes  # the scan mesh holds every tile
+    level, variation = task.level.numpy().copy(), task.variation.numpy().copy()  # (a CPU array's numpy() is a view)
+    assert len(set(level.tolist())) > 1, "the test needs worlds on different levels"
+    model, mj = task.sim.model, task.sim.solver.mjw_model
+    static = model.shape_body.numpy() < 0
+    geom_static = mj.geom_bodyid.numpy() == 0
+
+    def assert_tiles_follow_levels(level, variation):
+        for w in range(task.world_count):
+            shapes = np.flatnonzero(static & (model.shape_world.numpy() == w))
+            center, half = task.tile_boxes[0][level[w], variation[w]], task.tile_boxes[1][level[w], variation[w]]
+            np.testing.assert_allclose(model.shape_transform.numpy()[shapes, :3], center, atol=1e-5)
+            np.testing.assert_allclose(mj.geom_pos.numpy()[w, geom_static], center, atol=1e-5)
+            np.testing.assert_allclose(mj.geom_size.numpy()[w, geom_static], half, atol=1e-5)
+
+    assert_tiles_follow_levels(level, variation)
+    for _ in range(10):  # 0.2 s: the 15 mm spawn clearance closes in 0.06 s
+        task.step(torch.zeros(task.world_count, 6))
+    wheels = task.sim.state.physics.body_q.numpy()[task.sim.index.wheel_body.numpy(), 2]
+    rest = wheels - task.tile_origin.numpy()[:, 2:3] - max(task.sim.robot.wheel_radius)
+    assert np.all(np.abs(rest) < 0.01), rest
+    assert np.all(task.wheel_flag.numpy() == 1.0)
+    for _ in range(8):  # the 15-step episodes time out far from their goals: one level down, inside the step's graph
+        task.step(torch.zeros(task.world_count, 6))
+    after = task.level.numpy()
+    np.testing.assert_array_equal(after, np.maximum(level - 1, 0))
+    assert_tiles_follow_levels(after, task.variation.numpy())

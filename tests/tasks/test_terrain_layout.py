@@ -1,12 +1,13 @@
-"""Terrain layouts (issue 38, issue 41's protocol): the per-world pyramid collides per world and behaves as the
-shared grid's same tile does.
+"""Terrain layouts (issue 38, issue 41's protocol): the per-world pyramid collides per world and behaves as the shared
+grid's same tile does.
 
-Both layouts are built on the same tile (one pyramid at ``DIFFICULTY``, the same micro-geometry seed): the shared
-grid of one level in world -1, and the per-world layout's copy in every world. Fixed scripted episodes then run on
-both: a drive into a riser (the decoupled controller, Decouple-1, balancing and driving towards a goal beyond the
-platform's edge), a hop (both rotors at full thrust for ``HOP_STEPS`` control steps, then off) and a propeller
-strike (the wheels driven with no thrust: the wheels' reaction torque topples the inverted-pendulum robot). Riser
-crossings, wheel contact flags and strikes must agree within ``FLAG_TOLERANCE`` and ``STRIKE_TOLERANCE_STEPS``.
+The layouts are built on the same tile (one pyramid at ``DIFFICULTY``, the same micro-geometry seed): the shared
+grid of one level in world -1, the per-world layout's copy in every world, and a per-world grid of one level (the
+same copy, rewritten at every episode start). Fixed scripted episodes then run on each: a drive into a riser (the
+decoupled controller, Decouple-1, balancing and driving towards a goal beyond the platform's edge), a hop (both
+rotors at full thrust for ``HOP_STEPS`` control steps, then off) and a propeller strike (the wheels driven with no
+thrust: the wheels' reaction torque topples the inverted-pendulum robot). Riser crossings, wheel contact flags and
+strikes must agree within ``FLAG_TOLERANCE`` and ``STRIKE_TOLERANCE_STEPS``.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ DRIVE, HOP, STRIKE = 0, 1, 2  # the scripted worlds
 
 
 def make_task(layout: str, device: str, folder) -> StairTask:
-    levels = {"terrain_levels": 1, "terrain_variations": 1} if layout == "shared_grid" else {}
+    levels = {"terrain_levels": 1, "terrain_variations": 1} if layout != "per_world" else {}
     cfg = StairTaskConfig(world_count=3, device=device, terrain_layout=layout, pyramid_difficulty=DIFFICULTY,
                           bumps_per_tile=4, episode_length_s=EPISODE_S, terrain_dir=folder, **levels)  # fmt: skip
     return StairTask(cfg)
@@ -79,7 +80,7 @@ def scripted_episodes(task: StairTask) -> dict[str, np.ndarray]:
 @pytest.fixture(scope="module")
 def layouts(tmp_path_factory):
     out = {}
-    for layout in ("shared_grid", "per_world"):
+    for layout in ("shared_grid", "per_world", "per_world_grid"):
         task = make_task(layout, "cpu", tmp_path_factory.mktemp(layout))
         out[layout] = (task, mujoco_contact_pairs(task.sim), scripted_episodes(task))
     return out
@@ -146,9 +147,12 @@ def test_each_world_collides_with_its_own_terrain_only(tmp_path):
     np.testing.assert_allclose(z[1], radius - drop, atol=5e-3)
 
 
-def test_scripted_episodes_agree_between_layouts(layouts):
-    """Drive into a riser, hop, strike: the same crossings, contact flags within FLAG_TOLERANCE, the same strikes."""
-    (shared, _, a), (per_world, _, b) = layouts["shared_grid"], layouts["per_world"]
+@pytest.mark.parametrize("one, other", [("shared_grid", "per_world"), ("per_world", "per_world_grid")])
+def test_scripted_episodes_agree_between_layouts(layouts, one, other):
+    """Drive into a riser, hop, strike: the same crossings, contact flags within FLAG_TOLERANCE, the same strikes;
+    shared vs per-world on the same tile, and per-world vs a one-tile per-world grid (the same tile and skirt, its
+    boxes rewritten at every episode start)."""
+    (shared, _, a), (per_world, _, b) = layouts[one], layouts[other]
     for world in range(3):
         assert riser_crossings(shared, a["xy"][:, world]) == riser_crossings(per_world, b["xy"][:, world])
     assert riser_crossings(shared, a["xy"][:, DRIVE]) >= 1, "the drive must cross a riser for the test to mean it"

@@ -17,6 +17,7 @@ import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import newton
 import numpy as np
 import torch
 import warp as wp
@@ -27,6 +28,7 @@ from dbee.kernels.goal import goal_command
 from dbee.kernels.observation import assemble_observation, perturb_observation
 from dbee.kernels.reward import TARGET_LEVEL, TARGET_PROGRESS, TERM_COUNT, task_reward
 from dbee.kernels.statistics import TOTALS_HEAD, accumulate_episodes, store_action
+from dbee.kernels.terrain import place_world_tiles
 from dbee.tasks.randomization import DomainRandomization
 
 from dbee import terrain as terrains
@@ -38,6 +40,17 @@ from dbee.sensors import HeightScanConfig, HeightScanner
 from dbee.sim import DEFAULT_ASSET, FRICTION_COMBINATIONS, WHEEL_POWER_SOURCES, SimConfig, Simulator
 
 TERRAINS = ("pyramid", "single_stair", "gap8", "flat")
+# StairTaskConfig.terrain_layout: the level grid in world -1 (dbee's curriculum), one tile per world (the paper's), or
+# the level grid with each world holding only its current level's tile (its boxes rewritten at each episode start)
+TERRAIN_LAYOUTS = ("shared_grid", "per_world", "per_world_grid")
+# [-] the per-world pyramid's difficulty when StairTaskConfig.pyramid_difficulty is None: the top of SPEC §2's range
+# d in [0.01, 0.70] (0.129 m risers). The paper trains on one pyramid (SPEC §6) and gives its range, not the one value
+# its generator drew (Isaac Lab draws one d in the range for a single tile); an assumption: the top is the grid's
+# hardest level, so no riser the paper's tile could have had is taller.
+PAPER_PYRAMID_DIFFICULTY = 0.70
+# [m] the per-world pyramid's flat skirt (dbee.terrain.with_skirt) reaches this far past out_of_bounds_extent, so a
+# world that leaves its lone tile stays on ground until the out-of-bounds termination (the grid's tiles have neighbours)
+PER_WORLD_SKIRT_MARGIN = 0.5
 TARGET_TERMS = ("level", "progress")  # indexed by kernels/reward.py's TARGET_LEVEL, TARGET_PROGRESS
 TERM_NAMES = ("align", "target", "energy", "heading", "tilt", "speed", "terminal")
 TOTALS = (
@@ -80,6 +93,21 @@ class StairTaskConfig:
     bumps_per_tile: int = 8
     initial_max_level: int = 2  # worlds start on levels 0..this (terrain curriculum)
     terrain_curriculum: bool = True
+    # TERRAIN_LAYOUTS (docs/design.md, "Terrain layouts"). "shared_grid": the terrain_levels x terrain_variations grid
+    # of pyramids in world -1 with the level curriculum above. "per_world": the paper's protocol (SPEC §2, §6, issue
+    # 41): one 10 x 10 m pyramid at pyramid_difficulty in a flat skirt (PER_WORLD_SKIRT_MARGIN), a static part of
+    # every world at the same coordinates (worlds never collide with each other), difficulty by the goal-distance
+    # curriculum alone; one level, so terrain_levels, terrain_variations, initial_max_level and terrain_curriculum do
+    # not apply. A world's contact cost is then one tile's boxes, whatever the grid would have been (issue 38). Other
+    # terrains: their one tile, in every world (no skirt).
+    # "per_world_grid": the shared grid's levels, variations and curriculum, but every world holds one tile's boxes
+    # (skirt included), rewritten to its level's tile at each episode start (kernels/terrain.py): one tile's contact
+    # cost at any grid size; tiles PER_WORLD_SKIRT_MARGIN past out_of_bounds_extent apart. Pyramid and MuJoCo only.
+    terrain_layout: str = "shared_grid"
+    # [-] difficulty in [0, 1] of the pyramid where one is built: per_world (None: PAPER_PYRAMID_DIFFICULTY), or a
+    # shared grid of terrain_levels = 1 (None: the bottom of TerrainConfig.difficulty_range, as before).
+    pyramid_difficulty: float | None = None
+    mujoco_broadphase: str | None = None  # dbee.sim.SimConfig.mujoco_broadphase; None: MuJoCo-Warp's own choice
     stair_height: float = 0.10  # [m] single_stair's step (gap8 is 0.08 m)
     stair_distance: float = 1.0  # [m] from the spawn to the step, single_stair and gap8
     goal_distance: float | None = None  # [m]; None: the paper's curriculum (pyramid, flat), 2.0 on the stairs
@@ -149,6 +177,19 @@ class StairTaskConfig:
     def __post_init__(self) -> None:
         if self.terrain not in TERRAINS:
             raise ValueError(f"StairTaskConfig.terrain = {self.terrain!r}: choose one of {TERRAINS}")
+        if self.terrain_layout not in TERRAIN_LAYOUTS:
+            raise ValueError(
+                f"StairTaskConfig.terrain_layout = {self.terrain_layout!r}: choose one of {TERRAIN_LAYOUTS}"
+            )
+        d = self.pyramid_difficulty
+        if d is not None and not (isinstance(d, int | float) and not isinstance(d, bool) and 0.0 <= d <= 1.0):
+            raise ValueError(f"StairTaskConfig.pyramid_difficulty = {d!r}: must be a difficulty in [0, 1] or None")
+        if self.terrain_layout == "per_world_grid" and (self.terrain != "pyramid" or self.solver != "mujoco"):
+            raise ValueError(f"StairTaskConfig.terrain_layout = 'per_world_grid' lays out the pyramid grid for MuJoCo "
+                             f"(terrain {self.terrain!r}, solver {self.solver!r})")  # fmt: skip
+        if d is not None and self.terrain_layout != "per_world" and self.terrain_levels != 1:
+            raise ValueError(f"StairTaskConfig.pyramid_difficulty = {d} sets one tile's difficulty; a shared grid of "
+                             f"{self.terrain_levels} levels spreads its range (use terrain_levels=1)")  # fmt: skip
         if self.world_count < 1:
             raise ValueError(f"StairTaskConfig.world_count = {self.world_count}: need at least one world")
         if self.target_term not in TARGET_TERMS:
@@ -192,8 +233,16 @@ def build_terrain(cfg: StairTaskConfig) -> tuple[terrains.Terrain, np.ndarray, n
     """The task's terrain, its tile origins (levels, variations, 3) [m] and each level's step height [m]."""
     if cfg.terrain == "pyramid":
         micro = terrains.MicroGeometry(bump_count=cfg.bumps_per_tile) if cfg.micro_geometry else None
-        grid = terrains.pyramid_grid(cfg.terrain_levels, cfg.terrain_variations, micro=micro, seed=cfg.seed)
-        heights = np.array([terrains.TerrainConfig().step_height(float(d)) for d in grid.difficulty])
+        levels, variations, d = cfg.terrain_levels, cfg.terrain_variations, cfg.pyramid_difficulty
+        if cfg.terrain_layout == "per_world":  # the paper's one pyramid: one level, one variation
+            levels, variations, d = 1, 1, PAPER_PYRAMID_DIFFICULTY if d is None else d
+        tile = terrains.TerrainConfig() if d is None else terrains.TerrainConfig(difficulty_range=(d, d))
+        skirt = cfg.out_of_bounds_extent + PER_WORLD_SKIRT_MARGIN if cfg.terrain_layout == "per_world_grid" else None
+        grid = terrains.pyramid_grid(levels, variations, tile, micro=micro, seed=cfg.seed, skirt=skirt)
+        heights = np.array([tile.step_height(float(d)) for d in grid.difficulty])
+        if cfg.terrain_layout == "per_world":  # a lone tile: a flat skirt out to the out-of-bounds limit
+            extent = cfg.out_of_bounds_extent + PER_WORLD_SKIRT_MARGIN
+            return terrains.with_skirt(grid.terrain, grid.origins[0, 0, :2], extent), grid.origins, heights
         return grid.terrain, grid.origins, heights
     if cfg.terrain == "single_stair":
         tile, height = terrains.single_stair(cfg.stair_height, cfg.stair_distance), cfg.stair_height
@@ -205,6 +254,17 @@ def build_terrain(cfg: StairTaskConfig) -> tuple[terrains.Terrain, np.ndarray, n
         micro = terrains.MicroGeometry(bump_count=cfg.bumps_per_tile)
         tile = terrains.roughen(tile, np.random.default_rng(cfg.seed), micro)
     return tile, tile.spawn.reshape(1, 1, 3), np.array([height])
+
+
+def tile_table(terrain: terrains.Terrain, tiles: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A grid's boxes per tile: centres and half extents (levels, variations, boxes, 3) [m], for a grid whose tiles
+    (``tiles`` = (levels, variations), level-major as :func:`dbee.terrain.pyramid_grid` lays them) hold as many boxes
+    each."""
+    count = tiles[0] * tiles[1]
+    if len(terrain.centers) % count:
+        raise ValueError(f"{terrain.name}: {len(terrain.centers)} boxes do not split into {count} equal tiles")
+    shape = (*tiles, len(terrain.centers) // count, 3)
+    return terrain.centers.reshape(shape), terrain.half_extents.reshape(shape)
 
 
 class StairTask:
@@ -220,7 +280,16 @@ class StairTask:
         )
         folder.mkdir(parents=True, exist_ok=True)
         self.terrain_path = folder / f"{self.terrain.name}.usda"
-        terrains.write_usd(self.terrain, self.terrain_path)
+        if cfg.terrain_layout == "per_world_grid":  # colliders: one tile per world (moved per episode); surface: all
+            self.tile_boxes = tile_table(self.terrain, origins.shape[:2])
+            reach = np.abs(self.tile_boxes[0][..., :2] - origins[:, :, None, :2]).max()
+            if reach > cfg.out_of_bounds_extent + PER_WORLD_SKIRT_MARGIN:  # a box of another tile in this one's block
+                raise RuntimeError(f"per_world_grid: the tiles of {self.terrain.name} differ in their box counts")
+            first = terrains.Terrain(self.terrain.name, self.tile_boxes[0][0, 0], self.tile_boxes[1][0, 0],
+                                     self.terrain.spawn, self.terrain.friction)  # fmt: skip
+            terrains.write_usd(first, self.terrain_path, surface=self.terrain)
+        else:
+            terrains.write_usd(self.terrain, self.terrain_path)
         self.sim = Simulator(
             SimConfig(
                 world_count=cfg.world_count,
@@ -228,6 +297,8 @@ class StairTask:
                 solver=cfg.solver,
                 physics_dt=cfg.physics_dt,
                 use_cuda_graph=cfg.use_cuda_graph,
+                terrain_per_world=cfg.terrain_layout != "shared_grid",
+                mujoco_broadphase=cfg.mujoco_broadphase,
                 terrain=self.terrain_path,
                 asset=Path(cfg.asset) if cfg.asset is not None else DEFAULT_ASSET,
                 wheel_power=cfg.wheel_power,
@@ -312,6 +383,7 @@ class StairTask:
         top = min(cfg.initial_max_level, self.level_count - 1) if cfg.terrain_curriculum else self.level_count - 1
         self.level = wp.array(rng.integers(0, top + 1, n).astype(np.int32), dtype=int, device=dev)
         self.randomizer = DomainRandomization(sim, cfg.randomization, cfg.seed)
+        self._tiles = self._world_tiles() if cfg.terrain_layout == "per_world_grid" else None
         r = sim.robot
         self.wheel_radius = wp.array(np.asarray(r.wheel_radius, np.float32), dtype=float, device=dev)
         self.propeller_radius = wp.array(np.asarray(r.propeller_radius, np.float32), dtype=float, device=dev)
@@ -344,6 +416,24 @@ class StairTask:
     # ------------------------------------------------------------------------------------------------
     # set-up
 
+    def _world_tiles(self) -> tuple[wp.array, wp.array, wp.array]:
+        """The per-world grid's device tables: tile box centres and half extents (levels, variations, boxes) [m], and
+        each world's static shapes (world_count, boxes) in the tile's box order."""
+        model, dev = self.sim.model, self.device
+        static = model.shape_body.numpy() < 0
+        shape_world = model.shape_world.numpy()
+        shapes = np.stack([np.flatnonzero(static & (shape_world == w)) for w in range(self.world_count)])
+        centers, halves = self.tile_boxes
+        if shapes.shape[1] != centers.shape[2]:
+            raise RuntimeError(
+                f"per_world_grid: {shapes.shape[1]} static shapes per world, {centers.shape[2]} tile boxes"
+            )
+
+        def table(a):
+            return wp.array(a.astype(np.float32), dtype=wp.vec3, device=dev)
+
+        return table(centers), table(halves), wp.array(shapes.astype(np.int32), dtype=int, device=dev)
+
     # ------------------------------------------------------------------------------------------------
     # the step, in launch order
 
@@ -365,6 +455,11 @@ class StairTask:
             ],
             device=dev,
         )  # fmt: skip
+        if self._tiles is not None:  # each restarting world's boxes to its (new) level's tile, before it respawns
+            wp.launch(place_world_tiles, dim=self._tiles[2].shape,
+                      inputs=[mask, self.level, self.variation, *self._tiles],
+                      outputs=[sim.model.shape_transform, sim.model.shape_scale], device=dev)  # fmt: skip
+            sim.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES)
         self.randomizer.apply(mask, self.counter)
         sim.reset_worlds(mask, self.spawn_position, self.spawn_orientation)
         wp.copy(self.energy_before, sim.state.actuators.energy)

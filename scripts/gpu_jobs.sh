@@ -360,7 +360,7 @@ terrainbench)  # issue 38: the task on the shared grid and on the per-world grid
     # both counts overrun ET, one call per count); BP=1 also times MuJoCo-Warp's SAP broadphases at 1x
     bp=(); [ "${BP:-0}" = 1 ] && bp=(--broadphases default sap_tile sap_segmented)
     timeout ${ET:-570} python scripts/bench_task.py --device cuda --worlds ${WORLDS:-4096 16384} \
-        --layouts shared_grid per_world per_world_grid --grid-scales 1 2 4 --flat-bare --control-steps 30 \
+        --layouts shared_grid per_world per_world_grid --grid-scales ${GS:-1 2 4} --flat-bare --control-steps 30 \
         --time-budget 8 "${bp[@]}" --json "$OUT/bench_terrain.json" > "$OUT/bench_terrain.log" 2>&1
     tail -40 "$OUT/bench_terrain.log"
     ;;

@@ -311,19 +311,27 @@ campaigneval)  # the campaign's kept policies (pick_checkpoint.py) on the evalua
     ev() {  # CONTROLLER ACTUATION TERRAIN N NAME [flags]
         timeout ${ET:-150} python scripts/evaluate.py --controller "$1" --actuation "$2" --terrain "$3" --worlds "$4" \
             --episodes "$4" --device cuda --seed 1 --quiet --out "$OUT/eval/$5" "${@:6}" > "$OUT/eval_$5.log" 2>&1
-        echo "$5: $(tail -1 "$OUT/eval_$5.log")"
+        echo "$5: $(tail -2 "$OUT/eval_$5.log" | tr "\n" " ")"
     }
     for run in hybrid propellers_only wheels_only hybrid_exact; do
         best=$(python scripts/pick_checkpoint.py runs/ppo_$run --json "$OUT/pick_$run.json") || best=runs/ppo_$run/policy.pt
         echo "$run -> $best"; mkdir -p "$OUT/kept"; cp "$best" "$OUT/kept/ppo_${run}_$(basename "$best")"
         eval "best_$run=$best"
     done
+    # two rounds of concurrent evaluations: the pyramid ablation and the first session's hybrid policy under each
+    # friction rule with and without sensing noise; then the evaluation terrains, the decoupled presets, the
+    # wheel-power re-pricings and the behaviour sequence
     ev "$best_hybrid" hybrid pyramid 256 hybrid_pyramid & ev "$best_propellers_only" propellers_only pyramid 256 props_pyramid &
     ev "$best_wheels_only" wheels_only pyramid 256 wheels_pyramid & ev "$best_hybrid_exact" hybrid pyramid 256 exact_pyramid &
+    K=docs/policies/h100_2026-12-25/ppo_hybrid_00300.pt
+    for f in product solver; do
+        ev $K hybrid pyramid 256 old_${f}_noise --friction-combination $f &
+        ev $K hybrid pyramid 256 old_${f}_exact --friction-combination $f --no-sensing-noise &
+    done
     wait
     ev "$best_hybrid" hybrid single_stair 128 hybrid_single_stair & ev "$best_hybrid" hybrid gap8 64 hybrid_gap8 &
     ev decoupled hybrid pyramid 256 decouple1_pyramid --decoupled-preset 1 &
-    ev decoupled hybrid pyramid 256 decouple2_pyramid --decoupled-preset 2 & wait
+    ev decoupled hybrid pyramid 256 decouple2_pyramid --decoupled-preset 2 &
     for wp_ in measured_speed load; do
         ev "$best_hybrid" hybrid pyramid 256 hybrid_pyramid_$wp_ --wheel-power $wp_ &
         ev "$best_propellers_only" propellers_only pyramid 256 props_pyramid_$wp_ --wheel-power $wp_ &

@@ -321,6 +321,7 @@ campaigneval)  # the campaign's kept policies (pick_checkpoint.py) on the evalua
     # two rounds of concurrent evaluations: the pyramid ablation and the first session's hybrid policy under each
     # friction rule with and without sensing noise; then the evaluation terrains, the decoupled presets, the
     # wheel-power re-pricings and the behaviour sequence
+    if [ "${ROUND:-all}" != 2 ]; then  # ROUND=1 or 2: one round only
     ev "$best_hybrid" hybrid pyramid 256 hybrid_pyramid & ev "$best_propellers_only" propellers_only pyramid 256 props_pyramid &
     ev "$best_wheels_only" wheels_only pyramid 256 wheels_pyramid & ev "$best_hybrid_exact" hybrid pyramid 256 exact_pyramid &
     K=docs/policies/h100_2026-12-25/ppo_hybrid_00300.pt
@@ -329,6 +330,8 @@ campaigneval)  # the campaign's kept policies (pick_checkpoint.py) on the evalua
         ev $K hybrid pyramid 256 old_${f}_exact --friction-combination $f --no-sensing-noise &
     done
     wait
+    fi
+    [ "${ROUND:-all}" = 1 ] && exit 0
     ev "$best_hybrid" hybrid single_stair 128 hybrid_single_stair & ev "$best_hybrid" hybrid gap8 64 hybrid_gap8 &
     ev decoupled hybrid pyramid 256 decouple1_pyramid --decoupled-preset 1 &
     ev decoupled hybrid pyramid 256 decouple2_pyramid --decoupled-preset 2 &

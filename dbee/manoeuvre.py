@@ -21,7 +21,7 @@ a controller simple enough to search exhaustively:
   next burst can arm: the next riser of the pyramid is one 0.40 m tread ahead.
 
 Every parameter is a tensor of shape (world_count,) so that one batched run searches a grid of them
-(``scripts/riser_manoeuvres.py``). :class:`RiserSchedule` instead chooses the burst by the measured rise,
+(``experiments/riser_cost/riser_manoeuvres.py``). :class:`RiserSchedule` instead chooses the burst by the measured rise,
 from the best grid point per riser height, which is how the same controller runs on the pyramid.
 
 Hardware: like the baseline, this module imports no simulator and no task; it reads the observation only.
@@ -331,11 +331,13 @@ def load_drive_hop(
         schedule = RiserSchedule.from_dict(data["schedule"])
         config = ManoeuvreConfig(**data.get("config", {}))
     except FileNotFoundError:
-        raise ValueError(f"drivehop:{path}: no such file (scripts/riser_manoeuvres.py writes schedule.json)") from None
+        raise ValueError(
+            f"drivehop:{path}: no such file (experiments/riser_cost/riser_manoeuvres.py writes schedule.json)"
+        ) from None
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
         raise ValueError(
             f"drivehop:{path}: not a drive-and-hop schedule ({error}); it needs 'wheel_speed' [rad/s] and "
-            "'schedule' {'heights', 'manoeuvres'}, as scripts/riser_manoeuvres.py writes them"
+            "'schedule' {'heights', 'manoeuvres'}, as experiments/riser_cost/riser_manoeuvres.py writes them"
         ) from None
     first = schedule.manoeuvres[0]
     points = [Manoeuvre(wheel_speed, *(getattr(first, name) for name in BURST_FIELDS))] * world_count

@@ -86,7 +86,7 @@ def change_by_quartile(base: dict, other: dict) -> list[dict]:
 
 
 def failures(row: dict) -> int:
-    """Episodes that did not reach the goal in one row of ``scripts/eval_checkpoints.py``'s table."""
+    """Episodes that did not reach the goal in one row of ``scripts/runs.py eval-checkpoints``'s table."""
     return round((1.0 - row["success_rate"]) * row["episodes"])
 
 

@@ -22,11 +22,11 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import evaluate
-import train
 import warp as wp
+from dbee.tasks import train
 
 from dbee.atomic import replaced_atomically, write_text_atomic
+from dbee.evaluate_process import run_evaluate
 
 REPO = Path(__file__).resolve().parents[1]
 # The H100-trained hybrid policy of the paper's robot kept in the repository (docs/results.md, "Actuation ablation"):
@@ -83,11 +83,10 @@ def main(args: Args) -> int:
                    ("kept", "kept H100 policy", str(KEPT_POLICY)), ("decoupled", "decoupled", "decoupled"))  # fmt: skip
     for key, name, controller in controllers:
         eval_out = out / f"eval_{key}"
-        code = evaluate.main(evaluate.parse_args([
-            "--controller", controller, "--terrain", args.eval_terrain, "--worlds", str(args.eval_worlds),
-            "--episodes", str(args.eval_episodes), "--device", args.device, "--seed", str(args.seed),
-            "--episode-length", str(args.eval_episode_length), "--out", str(eval_out), "--quiet",
-        ]))  # fmt: skip
+        settings = {"controller": controller, "terrain": args.eval_terrain, "worlds": args.eval_worlds,
+                    "episodes": args.eval_episodes, "device": args.device, "seed": args.seed,
+                    "episode_length": args.eval_episode_length, "out": eval_out, "quiet": True}  # fmt: skip
+        code = run_evaluate(settings)  # scripts/evaluate.py, a process of its own
         if code != 0:
             return code
         results[name] = json.loads((eval_out / "summary.json").read_text())

@@ -29,9 +29,9 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import evaluate
 from dbee.tasks.stair import TERRAINS
 
+from dbee.evaluate_process import run_evaluate
 from dbee.evaluation import write_json_atomic
 from dbee.provenance import git_commit
 
@@ -196,8 +196,9 @@ def check(args: LoopArgs) -> str | None:
     return None
 
 
-def evaluate_args(args: LoopArgs, case: str, asset: Path) -> evaluate.EvaluateArgs:
-    return evaluate.EvaluateArgs(
+def evaluate_args(args: LoopArgs, case: str, asset: Path) -> dict:
+    """scripts/evaluate.py's settings for one of the two runs."""
+    return dict(
         controller=args.controller, terrain=args.terrain, worlds=args.worlds, episodes=args.episodes,
         device=args.device, seed=args.seed, out=args.out / case, goal_distance=args.goal_distance,
         randomization=args.randomization, episode_length=args.episode_length, stair_height=args.stair_height,
@@ -293,7 +294,7 @@ def main(args: LoopArgs) -> int:
     # layer that opens Y-up or in centimetres: it is evaluated as written.
     summaries = {}
     for case, asset in zip(CASES, (base, override), strict=True):
-        status = evaluate.main(evaluate_args(args, case, asset))
+        status = run_evaluate(evaluate_args(args, case, asset))  # scripts/evaluate.py, a process
         if status != 0:
             return status
         summaries[case] = json.loads((args.out / case / "summary.json").read_text())

@@ -17,9 +17,7 @@ from __future__ import annotations
 
 import importlib
 import os
-import sys
 import time
-from pathlib import Path
 
 import warp as wp
 
@@ -27,9 +25,9 @@ if os.environ.get("DBEE_WARP_CACHE"):  # the same cache as the suite (tests/conf
     wp.config.kernel_cache_dir = os.environ["DBEE_WARP_CACHE"]
 wp.config.quiet = True
 wp.config.log_level = wp.LOG_WARNING  # module loads are logged at LOG_INFO
+from script_module import load_script  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import gpu_kernels  # noqa: E402  (the same workloads, for the GPU machine's CUDA kernels)
+gpu_kernels = load_script("tools/gpu/gpu_kernels.py")  # the same workloads, for the GPU machine's CUDA kernels
 
 # Newton modules that the viewing and terrain tests reach through Newton's viewers and mesh loading: whole
 # modules, compiled without running them (their kernels take no per-model closures).

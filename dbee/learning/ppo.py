@@ -174,7 +174,7 @@ def export_jit(alg, path: Path) -> None:
 
 def pick_best(out: Path, progress: bool = True) -> dict | None:
     """Every run ends on its best policy as well as its last: the kept policy with the best training success over
-    the 10 iterations before it (dbee.learning.runlog.best_checkpoint, scripts/pick_checkpoint.py's pick), copied
+    the 10 iterations before it (dbee.learning.runlog.best_checkpoint, scripts/runs.py pick-checkpoint's pick), copied
     atomically to ``out/policy_best.pt``. SPEC's reward can pass its best and loiter (docs/notebook/2026-12-24.md,
     "A PPO hybrid run that learned to loiter"): the last policy is then not the one to use. None (and nothing
     written) where no kept policy has a success in its window."""

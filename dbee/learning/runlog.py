@@ -107,5 +107,5 @@ def success_drop(rows: list[dict], window: int = 25, drop: float = 0.2) -> str |
     first, final = found[best_at][0], found[best_at + window - 1][0]
     return (
         f"training-time success fell from {means[best_at]:.2f} (iterations {first}-{final}) to {last:.2f} over "
-        f"the last {window}; the written policy is the last: pick a kept one with scripts/pick_checkpoint.py"
+        f"the last {window}; the written policy is the last: pick a kept one with scripts/runs.py pick-checkpoint"
     )

@@ -1,5 +1,5 @@
 """Screenshots of the viser page in headless Chromium with software WebGL, timed: what the viewer test
-checks (the page draws) and what ``scripts/bench_viser_screenshot.py`` measures (how long that takes).
+checks (the page draws) and what ``benchmarks/bench_viser_screenshot.py`` measures (how long that takes).
 
 Software WebGL renders every frame of ``--virtual-time-budget``, so the time to the screenshot grows with
 the window's pixels: on 2026-12-21 (2 cores, the same page) 1280 x 900 took 7 s once and 99 s to over 200 s

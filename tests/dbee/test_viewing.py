@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import torch
 from dbee.tasks.stair import StairTask, StairTaskConfig
+from script_module import load_script
 
 from dbee.baseline import pitch_from_gravity
 from dbee.evaluation import make_controller
@@ -383,11 +384,10 @@ def test_viser_page_renders_in_headless_chromium(played, tmp_path):
 
 @pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not found (Debian: apt-get install -y chromium)")
 def test_bench_viser_screenshot_tiny(played, tmp_path):
-    """scripts/bench_viser_screenshot.py: one screenshot at the test window and the first budget, its row in the
+    """benchmarks/bench_viser_screenshot.py: one screenshot at the test window and the first budget, its row in the
     JSON; a malformed variant exits 2 with the expected form."""
     pytest.importorskip("viser", reason="--viewer viser needs the viser package (pip install 'viser>=1.1,<1.2')")
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
-    import bench_viser_screenshot as bench
+    bench = load_script("benchmarks/bench_viser_screenshot.py")
 
     out = tmp_path / "bench.json"
     args = bench.parse([str(played["out"] / "recording.json"), "--variants", "640,450:8000", "--repeats", "1",

@@ -13,18 +13,19 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
 sys.path.insert(0, str(REPO / "tests" / "dbee" / "deploy"))
 
-import deploy  # noqa: E402
-import export_policy  # noqa: E402
-import hil_demo  # noqa: E402
+from script_module import load_script  # noqa: E402
 from test_hil import untrained_checkpoint  # noqa: E402
 
 from dbee.deploy.hil import free_udp_port  # noqa: E402
 from dbee.deploy.link import MonotonicClock  # noqa: E402
 from dbee.deploy.sim_vehicle import STREAMS, SimVehicle, VehicleConfig  # noqa: E402
 from dbee.deploy.vehicle_backend import StaticBackend  # noqa: E402
+
+deploy = load_script("scripts/deploy.py")
+export_policy = load_script("scripts/export_policy.py")
+hil_demo = load_script("scripts/hil_demo.py")
 
 
 @pytest.fixture(scope="module")

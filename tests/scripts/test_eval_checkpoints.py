@@ -1,23 +1,20 @@
-"""scripts/eval_checkpoints.py: a run's kept policies evaluated on the base policy's episodes. The same policy
-as the base pairs to a change of exactly zero; the training log's window means match a hand computation; a
-second sweep reuses the evaluations it finds, unless the policy file changed."""
+"""runs.py eval-checkpoints (dbee.runs.eval_checkpoints): a run's kept policies evaluated on the base policy's
+episodes. The same policy as the base pairs to a change of exactly zero; the training log's window means match a
+hand computation; a second sweep reuses the evaluations it finds, unless the policy file changed."""
 
 from __future__ import annotations
 
 import json
 import math
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 
+from dbee.learning.runlog import window_mean
+from dbee.runs import eval_checkpoints
+
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
-
-import eval_checkpoints  # noqa: E402
-
-from dbee.learning.runlog import window_mean  # noqa: E402
 
 KEPT = REPO / "docs" / "policies" / "h100_2026-12-23"
 # The kept policies were trained on the 5-inch robot (their _config.json says so): evaluated on it.

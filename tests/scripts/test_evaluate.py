@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import torch
 from dbee.tasks.stair import StairTaskConfig
+from script_module import load_script
 
 from dbee.actuation import ActionMapping
 from dbee.asset import load_robot_params, open_stage
@@ -33,9 +34,8 @@ from dbee.observation import ObservationLayout
 from dbee.sim import DEFAULT_ASSET
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
 
-import evaluate  # noqa: E402
+evaluate = load_script("scripts/evaluate.py")
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

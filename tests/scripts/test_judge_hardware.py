@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
+from script_module import load_script
+
+from dbee.asset import load_robot_params, open_stage
+
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
 
-import judge_hardware  # noqa: E402
-
-from dbee.asset import load_robot_params, open_stage  # noqa: E402
+judge_hardware = load_script("scripts/judge_hardware.py")
 
 
 def test_judge_hardware_writes_report_and_override(tmp_path, capsys):

@@ -4,24 +4,22 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 from dbee.kernels.reward import TARGET_PROGRESS
+from dbee.tasks import train
 from dbee.tasks.stair import build_terrain
+from script_module import load_script
+
+from dbee.runs import inspect_policy, pick_checkpoint, reward_terms
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
 
-import bench_task  # noqa: E402
-import compare  # noqa: E402
-import inspect_policy  # noqa: E402
-import pick_checkpoint  # noqa: E402
-import plot_rollout  # noqa: E402
-import replay_gap  # noqa: E402
-import reward_terms  # noqa: E402
-import train  # noqa: E402
+bench_task = load_script("benchmarks/bench_task.py")
+compare = load_script("experiments/algorithm_comparison/compare.py")
+plot_rollout = load_script("scripts/plot_rollout.py")
+replay_gap = load_script("experiments/model_gap/replay_gap.py")
 
 
 def test_train_then_plot_the_policy(tmp_path):
@@ -37,7 +35,7 @@ def test_train_then_plot_the_policy(tmp_path):
     report = json.loads((plot_out / "rollout.json").read_text())
     assert 0.0 <= report["thrust_over_weight_fraction"] <= 1.0 and report["weight_n"] > 3.0
     assert (plot_out / "rollout.png").stat().st_size > 10_000
-    # the run kept its one checkpoint's policy, and pick_checkpoint.py names it (a 1-iteration window)
+    # the run kept its one checkpoint's policy, and runs.py pick-checkpoint names it (a 1-iteration window)
     picked = pick_checkpoint.main(pick_checkpoint.parse([str(out), "--metric", "steps_per_s", "--window", "1",
                                                          "--json", str(tmp_path / "pick.json")]))  # fmt: skip
     assert picked == 0
@@ -46,7 +44,7 @@ def test_train_then_plot_the_policy(tmp_path):
 
 
 def test_reward_terms_of_a_run(tmp_path, capsys):
-    """reward_terms.py on a run directory: one row per run with every term per control step (0.02 s, the
+    """runs.py reward-terms on a run directory: one row per run with every term per control step (0.02 s, the
     default asset's 50 Hz); a directory without a log exits 2 and says so."""
     run = tmp_path / "run"
     run.mkdir()
@@ -355,7 +353,7 @@ def test_shac_refine_and_compare(tmp_path):
 
 
 def test_plot_ablation_from_training_logs(tmp_path):
-    import plot_ablation
+    from dbee.runs import plot_ablation
 
     runs = []
     for mode, energy in (("hybrid", 100.0), ("propellers_only", 450.0)):
@@ -453,7 +451,7 @@ def test_paired_change_hand_example(tmp_path, capsys):
     less energy; the pair it failed is left out, so the change is -20 %, lowered in both pairs."""
     import math
 
-    import paired_change
+    from dbee.runs import paired_change
 
     def write(name, rows):
         folder = tmp_path / name
@@ -481,14 +479,14 @@ def test_paired_change_hand_example(tmp_path, capsys):
     assert result["tail_keys"] == [(0, 0), (1, 0)]  # -10 % costs more than -30 %
     assert paired_change.thrust_to_weight(a[(1, 0)]) == pytest.approx(0.75)
     assert math.isnan(paired_change.thrust_to_weight(a[(2, 0)]))  # not recorded
-    assert paired_change.main([str(base), str(other)]) == 0
+    assert paired_change.main(paired_change.parse([str(base), str(other)])) == 0
     out = capsys.readouterr().out
     assert "-20.0 %" in out and "world 1 episode 0: 100.0 -> 70.0 J; its robot's thrust/weight 0.750" in out
-    assert paired_change.main([str(base), str(tmp_path / "missing")]) == 2
+    assert paired_change.main(paired_change.parse([str(base), str(tmp_path / "missing")])) == 2
 
 
 def _sweep(base_success: float, rows: list[tuple[int, float, float]], episodes: int = 4) -> list[dict]:
-    """An eval_checkpoints.py table: its base row, then (iteration, success rate, change) of run "r"."""
+    """An eval-checkpoints table: its base row, then (iteration, success rate, change) of run "r"."""
     table = [{"run": "base", "iteration": None, "policy": "start.pt", "episodes": episodes,
               "success_rate": base_success, "change": 0.0}]  # fmt: skip
     table += [{"run": "r", "iteration": i, "policy": f"r/policy_{i:05d}.pt", "episodes": episodes,
@@ -503,9 +501,8 @@ def test_select_validated_hand_example(tmp_path, capsys):
     iteration; a NaN change is not eligible."""
     import math
 
-    import select_validated
-
     from dbee.paired import select_validated as select
+    from dbee.runs import select_validated
 
     a = _sweep(1.0, [(10, 1.0, -0.10), (20, 0.75, -0.30), (30, 1.0, -0.20)])
     b = _sweep(0.75, [(10, 1.0, -0.05), (20, 0.75, -0.40), (30, 0.5, -0.30)])
@@ -539,7 +536,7 @@ def test_set_gains_writes_an_ablated_copy(tmp_path, capsys):
     """The committed paired-gain policy with its airborne tilt and rotor gains set to 1: the copy's airborne row is
     (kept wheel gain, 1, 1), its contact row untouched, and on an airborne observation its tilt and rotor actions
     are the refined ones divided by their refined gains; bad input names the flag or the file."""
-    import set_gains
+    set_gains = load_script("experiments/gain_ablation/set_gains.py")
     import torch
 
     from dbee.observation import ObservationLayout

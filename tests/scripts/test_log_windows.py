@@ -1,15 +1,11 @@
-"""scripts/log_windows.py: per-window means of a training log against a hand computation."""
+"""runs.py log-windows (dbee.runs.log_windows): per-window means of a training log against a hand computation."""
 
 from __future__ import annotations
 
 import json
 import math
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
-
-from log_windows import Args, main, windows  # noqa: E402
+from dbee.runs.log_windows import Args, main, windows
 
 
 def test_window_means_and_last_values(tmp_path, capsys):

@@ -3,13 +3,13 @@ policy of the paper's robot, the decoupled baseline) and the report."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
+from script_module import load_script
 
-import main  # noqa: E402
+REPO = Path(__file__).resolve().parents[2]
+
+main = load_script("scripts/main.py")
 
 
 def test_main_job_tiny(tmp_path):

@@ -5,17 +5,16 @@ and bad arguments refused with exit status 2 and a message."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from script_module import load_script
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
 
-import play  # noqa: E402
-import render_clip  # noqa: E402
+play = load_script("scripts/play.py")
+render_clip = load_script("scripts/render_clip.py")
 
 STEPS = 4
 

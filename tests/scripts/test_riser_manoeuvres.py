@@ -1,22 +1,21 @@
-"""scripts/riser_manoeuvres.py end to end on a two-point grid (CPU): the driving reference, a riser the wheels
-roll over, the report and schedule it writes, the schedule run by evaluate.py, and its refusals."""
+"""experiments/riser_cost/riser_manoeuvres.py end to end on a two-point grid (CPU): the driving reference, a riser
+the wheels roll over, the report and schedule it writes, the schedule run by evaluate.py, and its refusals."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
+from script_module import load_script
 
 from dbee.manoeuvre import ManoeuvreGrid
 from dbee.sim import FIVE_INCH_ASSET
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
 
-import evaluate  # noqa: E402
-import riser_manoeuvres  # noqa: E402
+evaluate = load_script("scripts/evaluate.py")
+riser_manoeuvres = load_script("experiments/riser_cost/riser_manoeuvres.py")
 
 # Drive only, and drive with a short burst: both cross a 1.2 cm riser (the wheels alone roll over it). On the
 # 5-inch robot: a mechanism test needs a robot that rests on its wheels and whose 0.15 N*m wheels lift it over 1.2 cm;

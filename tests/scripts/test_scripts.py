@@ -11,16 +11,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from script_module import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 ASSET = REPO / "assets" / "doublebee" / "doublebee.usda"
 FIVE_INCH = REPO / "assets" / "doublebee_5in" / "doublebee_5in.usda"
-sys.path.insert(0, str(REPO / "scripts"))
 
-import bench_sim  # noqa: E402
-import build_asset  # noqa: E402
-import demo  # noqa: E402
-import edit_asset  # noqa: E402
+bench_sim = load_script("benchmarks/bench_sim.py")
+build_asset = load_script("scripts/build_asset.py")
+demo = load_script("scripts/demo.py")
+edit_asset = load_script("scripts/edit_asset.py")
 
 # A decimal number with a point or an exponent: the fitted coefficients' digits below ~1e-12 relative depend on
 # the CPU's LAPACK build (two machines differed by up to 2e-13 relative on 2026-12-20), so those compare with rtol.
@@ -170,7 +170,7 @@ def test_bench_sim_gradient_rows_only(tmp_path, monkeypatch):
 
 
 def test_compare_solvers_tiny(tmp_path):
-    import compare_solvers
+    compare_solvers = load_script("benchmarks/compare_solvers.py")
 
     out = tmp_path / "compare.json"
     args = compare_solvers.parse(
@@ -201,7 +201,7 @@ def test_compare_solvers_tiny(tmp_path):
 
 
 def test_gpu_kernels_packs_cuda_binaries_under_the_names_a_cuda_load_looks_for(tmp_path):
-    """scripts/gpu_kernels.py on one small module: NVRTC needs no GPU, and the packed folder carries the
+    """tools/gpu/gpu_kernels.py on one small module: NVRTC needs no GPU, and the packed folder carries the
     module's hash as this process computes it, which a CUDA load on the lent machine computes the same way."""
     import tarfile
 
@@ -213,7 +213,8 @@ def test_gpu_kernels_packs_cuda_binaries_under_the_names_a_cuda_load_looks_for(t
     if 90 not in runtime.nvrtc_supported_archs:
         pytest.skip("this Warp build has no NVRTC for sm_90 (a build without CUDA, e.g. macOS): nothing to test")
     done = subprocess.run(
-        [sys.executable, str(REPO / "scripts" / "gpu_kernels.py"), "--out", str(tmp_path), "--modules", goal.__name__],
+        [sys.executable, str(REPO / "tools" / "gpu" / "gpu_kernels.py"), "--out", str(tmp_path), "--modules",
+         goal.__name__],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]

@@ -7,23 +7,22 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from dbee.tasks.stair import StairTask, StairTaskConfig
+from script_module import load_script
 
 from dbee.actuation import rotor_speed_for_pwm
 from dbee.asset import load_robot_params, open_stage, write_override
 from dbee.sim import DEFAULT_ASSET
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
 
-import evaluate  # noqa: E402
-import sysid_loop  # noqa: E402
+evaluate = load_script("scripts/evaluate.py")
+sysid_loop = load_script("scripts/sysid_loop.py")
 
 THRUST_EXPONENT, POWER_EXPONENT = 1.603, 2.275  # [-] the bench fit of scripts/sysid.py
 # [V] a loaded pack (3.6 V a cell) of the shipped asset's cell count, below its V_ref: 21.6 V of the paper's robot's
@@ -172,9 +171,9 @@ def test_evaluate_refuses_a_layer_without_stage_metadata(tmp_path, capsys):
 
 
 def test_sysid_demo_tiny_run(tmp_path):
-    """scripts/sysid_demo.py end to end on the null case only (2 short flights, CPU-fast step, no bench):
-    the log pair is written, analysed blind, reported, and nothing is proposed."""
-    import sysid_demo
+    """experiments/sysid_blind/sysid_demo.py end to end on the null case only (2 short flights, CPU-fast step, no
+    bench): the log pair is written, analysed blind, reported, and nothing is proposed."""
+    sysid_demo = load_script("experiments/sysid_blind/sysid_demo.py")
 
     out = tmp_path / "demo"
     argv = ["--out", str(out), "--cases", "null", "--flights", "2", "--duration", "0.8", "--physics-dt", "2.5e-3",

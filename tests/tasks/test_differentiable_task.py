@@ -6,6 +6,7 @@ import pytest
 import torch
 from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
 from dbee.tasks.stair import RewardWeights, StairTaskConfig
+from script_module import load_script
 
 from dbee.sim import STATIC_SHAPE_FRICTION
 
@@ -236,11 +237,7 @@ def test_evaluate_differentiable_takes_each_worlds_first_episode(task):
     assert all(r["length"] == 3 and r["length_s"] == pytest.approx(0.06) and r["energy"] > 0.0 for r in records)
     assert result["energy_j_mean"] == pytest.approx(np.mean([r["energy"] for r in records]))
 
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
-    import evaluate_differentiable
+    evaluate_differentiable = load_script("scripts/evaluate_differentiable.py")
 
     assert evaluate_differentiable.main(evaluate_differentiable.parse(["--terrain", "pyramid"])) == 2
     assert evaluate_differentiable.main(evaluate_differentiable.parse(["--friction-scale", "0"])) == 2

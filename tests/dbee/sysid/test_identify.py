@@ -4,14 +4,13 @@ on the thrust-stand data (skipped when the data folder is absent). CPU only, num
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from script_module import load_script
 
 from dbee.sysid.bench import analyse_bench
 from dbee.sysid.effects import (
@@ -35,13 +34,9 @@ ROOT = Path(__file__).resolve().parents[3]
 ASSET = ROOT / "assets" / "doublebee_5in" / "doublebee_5in.usda"
 
 
-def load_script():
-    """scripts/sysid.py as a module (registered first: its frozen dataclass looks its module up)."""
-    spec = importlib.util.spec_from_file_location("sysid_script", ROOT / "scripts" / "sysid.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+def load_sysid():
+    """scripts/sysid.py as a module."""
+    return load_script("scripts/sysid.py")
 
 
 def flights(rng, count=6, duration=3.0, rate=100.0):
@@ -350,7 +345,7 @@ def test_no_effect_when_fitted_and_tested_on_the_same_pack(bench_dir):
 
 
 def test_script_writes_report_summary_plots_and_asset_edits(bench_dir, tmp_path, capsys):
-    script = load_script()
+    script = load_sysid()
     out = tmp_path / "report"
     assert script.main(script.Args(bench_dir, out, asset=ASSET, bootstrap=30)) == 0
     for name in ("report.md", "summary.json", "residual_vs_voltage.png", "predicted_vs_measured.png"):
@@ -369,7 +364,7 @@ def test_script_writes_report_summary_plots_and_asset_edits(bench_dir, tmp_path,
 
 
 def test_script_refuses_junk_flight_logs_and_unsupported_paths(tmp_path, capsys):
-    script = load_script()
+    script = load_sysid()
     log = tmp_path / "flight.bin"
     log.write_bytes(b"\0")
     assert script.main(script.Args(log, tmp_path / "out")) == 2
@@ -449,7 +444,7 @@ def test_export_identity_from_flags_sidecar_or_name(bench_dir, tmp_path):
 
 
 def test_script_on_an_export_with_flags(bench_dir, tmp_path, capsys):
-    script = load_script()
+    script = load_sysid()
     exports = rcbenchmark_exports(bench_dir, tmp_path, sidecars=False)
     (tmp_path / f"{EXPORT_NAMES['c4_7']}.json").write_text('{"motor": "c", "prop": "4", "pack": "7"}')
     args = script.parse([str(exports["c4_11"]), "--out", str(tmp_path / "out"), "--bootstrap", "20", "--motor", "c",

@@ -8,12 +8,12 @@ are shared at module scope; each case's .tlog is analysed blind.
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from script_module import load_script
 
 from dbee.sim import DEFAULT_ASSET
 from dbee.sysid.analysis import analyse_flight
@@ -21,8 +21,6 @@ from dbee.sysid.flight import ReplayError, label_regimes, read_flight
 from dbee.sysid.replay import ReplayConfig, Replayer
 from dbee.sysid.report import write_flight_report
 from dbee.sysid.truth import CASES, TruthConfig, make_logs
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "scripts"))
 
 DT = 2.5e-3  # [s] CPU-fast physics step, the same for the truth and the replay
 
@@ -158,7 +156,7 @@ def test_sysid_cli_on_a_flight_log(logs, analyses, tmp_path, monkeypatch):
     """scripts/sysid.py LOG --asset A --out D on a .bin: exit 0 with report, plots, summary and asset_edits.json
     (the replay itself is the fixture's analysis of the same case, to keep the test fast); a physics step
     above MAX_PHYSICS_DT is a clear error (exit 2) rather than a chattering replay."""
-    import sysid
+    sysid = load_script("scripts/sysid.py")
 
     import dbee.sysid.analysis as analysis
 
@@ -221,7 +219,7 @@ def test_sysid_cli_null_result_on_an_ardupilot_layout_log(logs, replayer, tmp_pa
     wiring; dbee.sysid.truth.write_ardupilot_log) through scripts/sysid.py: exit 0, no effect, finite errors.
     Before issue 39: "no ['BAT', 'IMU', 'XKF1'] in the log", exit 2. The module's replayer is shared with the
     real analyse_log to keep the test fast."""
-    import sysid
+    sysid = load_script("scripts/sysid.py")
 
     import dbee.sysid.analysis as analysis
 

@@ -4,12 +4,12 @@ regime, and the shipped ArduPlane log through scripts/sysid.py. No simulation: t
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from script_module import load_script
 
 from dbee.calibration import DATA_ENV, data_dir
 from dbee.deploy.channels import PassthroughMap
@@ -20,8 +20,6 @@ from dbee.sysid.logs import read_log
 from dbee.sysid.replay import ReplayConfig
 from dbee.sysid.truth import TruthConfig, write_ardupilot_log, write_logs
 from dbee.sysid.vehicle import log_vehicle
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "scripts"))
 
 QUAD = {"FRAME_CLASS": 1.0, "FRAME_TYPE": 1.0, **{f"SERVO{n}_FUNCTION": 32.0 + n for n in range(1, 5)},
         **{f"SERVO{n}_FUNCTION": 0.0 for n in range(5, 17)}}  # fmt: skip
@@ -133,7 +131,7 @@ def test_shipped_arduplane_log_is_refused_with_what_it_is(plane_log):
 
 def test_sysid_script_on_the_shipped_arduplane_log(plane_log, tmp_path, capsys):
     """scripts/sysid.py on the real log, end to end: exit 2, one line naming the vehicle, nothing written."""
-    import sysid
+    sysid = load_script("scripts/sysid.py")
 
     assert sysid.main(sysid.Args(path=plane_log, out=tmp_path / "out")) == 2
     err = capsys.readouterr().err.strip()
@@ -157,7 +155,7 @@ def test_too_short_log_says_so(tmp_path):
 
 
 def test_sysid_script_on_a_too_short_log(tmp_path, capsys):
-    import sysid
+    sysid = load_script("scripts/sysid.py")
 
     path = write_ardupilot_log(hover(15), tmp_path / "short.bin")
     assert sysid.main(sysid.Args(path=path, out=tmp_path / "out")) == 2

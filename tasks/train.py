@@ -7,12 +7,16 @@
     python scripts/train.py --init runs/ppo_hybrid --energy-weight 0.5 --out runs/ppo_hybrid_ew  # PPO warm start
     python scripts/train.py --algo shac --terrain single_stair --device cuda --worlds 1024 --out runs/shac
     python scripts/train.py --algo refine --init runs/ppo_hybrid/policy.pt --terrain single_stair --out runs/refine
+    python scripts/train.py --recipe ppo_gpu --time-budget 400 --out runs/ppo_hybrid   # a named recipe, overridable
     torchrun --nproc_per_node=4 scripts/train.py --device cuda --worlds 4096 --out runs/ppo_4gpu  # 4 x 4096 worlds
 
-Writes ``OUT/config.json`` (the full configuration, commit, device, and these arguments), ``OUT/log.jsonl`` (one
-line per iteration), ``OUT/tensorboard/``, ``OUT/checkpoint.pt`` (atomic, resumable; the one it replaced stays
-as ``OUT/checkpoint_previous.pt``), ``OUT/policy.pt`` (TorchScript: normaliser + network + mean action, for
-scripts/evaluate.py) and ``OUT/summary.json``.
+``--recipe NAME`` starts from a named recipe (``dbee.learning.recipes``: ``default``, ``ppo_gpu``,
+``paired_gains``, ``wheel_gains``); the flags given beside it override it.
+
+Writes ``OUT/config.json`` (the full configuration, commit, device, and these arguments, the recipe's name
+among them), ``OUT/log.jsonl`` (one line per iteration), ``OUT/tensorboard/``, ``OUT/checkpoint.pt`` (atomic,
+resumable; the one it replaced stays as ``OUT/checkpoint_previous.pt``), ``OUT/policy.pt`` (TorchScript:
+normaliser + network + mean action, for scripts/evaluate.py) and ``OUT/summary.json``.
 
 ``--resume`` continues the run in OUT from its checkpoint (``checkpoint_previous.pt`` where ``checkpoint.pt`` is
 damaged), cuts ``log.jsonl`` back to the checkpoint's iteration (rows an interrupted run logged after it, and a
@@ -57,6 +61,7 @@ from dbee.tasks.stair import StairTaskConfig
 from dbee.actuation import ACTION_GROUPS, newly_enabled_actions
 from dbee.learning import distributed
 from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
+from dbee.learning.recipes import RECIPES, settings_of
 from dbee.learning.resume import given_fields, plain_arguments, resumed_arguments
 from dbee.learning.shac import REFINE_PARAMETERS, ShacConfig, ShacTrainConfig, train_shac
 from dbee.observation import NO_SENSING_NOISE, SensingNoise
@@ -110,6 +115,8 @@ class Args:
     yaw_jitter: float | None = None
     friction_scale: float | None = None
     episode_length_s: float | None = None
+    # the named recipe (dbee.learning.recipes) whose arguments these start from; recorded in config.json
+    recipe: str = "default"
     # (0.4: the action std the converged 4096-world hybrid PPO run ended with, runs/ppo_hybrid/log.jsonl)
     # the fields set on the command line (parse fills it); None: those that differ from their defaults. A resume
     # takes every other one from the run (resolve_resume)
@@ -365,6 +372,9 @@ def main(args: Args) -> int:
 def parse(argv: list[str] | None = None) -> Args:
     d = Args()
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--recipe", default=d.recipe, choices=list(RECIPES),
+                   help="a named recipe (dbee.learning.recipes): its arguments replace the defaults, the flags "
+                   "given here override it")  # fmt: skip
     p.add_argument("--algo", default=d.algo, choices=list(ALGOS))
     p.add_argument("--device", default=d.device, help="cpu or cuda (default: Warp's default device)")
     p.add_argument("--worlds", type=int, default=d.worlds, help="worlds per process (per rank under torchrun)")
@@ -458,5 +468,8 @@ def parse(argv: list[str] | None = None) -> Args:
     unset = object()
     namespace = argparse.Namespace(**{name: unset for name in vars(p.parse_args([]))})
     a = vars(p.parse_args(argv, namespace=namespace))
-    given = tuple(sorted(name for name, value in a.items() if value is not unset))
-    return Args(**{name: value for name, value in a.items() if value is not unset}, given=given)
+    chosen = {name: value for name, value in a.items() if value is not unset}
+    # --recipe: its arguments count as given (a resume refuses a recipe whose values differ from the run's)
+    settings = settings_of(chosen.get("recipe"))
+    given = tuple(sorted({*chosen, *settings}))
+    return Args(**{**settings, **chosen}, given=given)

@@ -28,6 +28,7 @@ def test_train_then_plot_the_policy(tmp_path):
                         "--terrain", "flat", "--out", str(out), "--no-tensorboard"])  # fmt: skip
     assert train.main(args) == 0
     assert json.loads((out / "summary.json").read_text())["status"] == "completed"
+    assert json.loads((out / "config.json").read_text())["config"]["arguments"]["recipe"] == "default"
     plot_out = tmp_path / "rollout"
     args = plot_rollout.parse([str(out / "policy.pt"), "--terrain", "flat", "--worlds", "2", "--max-steps", "10",
                                "--out", str(plot_out)])  # fmt: skip

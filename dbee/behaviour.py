@@ -3,7 +3,7 @@
 The paper: "the robot first leans backward and accelerates when the stair is detected (around time step 40) [...].
 At stair contact, the propeller orientation is adjusted [...]. Short post-contact thrust is then applied [...]. The
 learned policy rarely uses thrust exceeding body weight." Each of those is an event or a number per episode here,
-computed with numpy from the arrays :class:`dbee.rollout.Rollout` records (time along axis 0, worlds along axis 1),
+computed with numpy from the arrays :class:`dbee.trace.Trace` records (time along axis 0, worlds along axis 1),
 at the first riser each episode meets. Definitions, with their thresholds (:class:`BehaviourConfig`):
 
 - **rise** of scan ray i [m]: terrain height under ray i minus the terrain under the scan's rear row (the ground

@@ -4,7 +4,7 @@ per-difficulty results over a fixed number of finished episodes; the summary fil
 Controllers share one small protocol (:class:`Controller`): ``reset(mask)`` for the worlds that start a
 new episode and ``__call__(observation) -> action``, observation (N, layout.size), action (N, 6) in
 [-1, 1]. Three kinds exist: the decoupled baseline (:mod:`dbee.baseline`), uniform random actions, and a
-TorchScript policy file (:func:`load_controller`, what ``scripts/train.py`` exports as ``policy.pt``).
+TorchScript policy file (:func:`load_torchscript_policy`, what ``scripts/train.py`` exports as ``policy.pt``).
 """
 
 from __future__ import annotations
@@ -144,7 +144,9 @@ class TorchScriptController:
         return action
 
 
-def load_controller(path: str | Path, layout: ObservationLayout, device: str | torch.device) -> TorchScriptController:
+def load_torchscript_policy(
+    path: str | Path, layout: ObservationLayout, device: str | torch.device
+) -> TorchScriptController:
     """The TorchScript policy in ``path``, on ``device``, checked on one zero observation of ``layout``."""
     path = Path(path)
     if not path.is_file():
@@ -194,9 +196,11 @@ def make_controller(
     seed: int = 0,
     decoupled_preset: int = 1,
 ) -> tuple[Controller, dict]:
-    """A controller by name (``decoupled``, ``random``, ``constant:a1,...,a6``, ``drivehop:SCHEDULE.json``, the
-    scripted drive-and-hop controller of :mod:`dbee.manoeuvre`) or checkpoint path, and its description for
-    records."""
+    """The one loader of the task's controllers: by name (``decoupled``, ``random``, ``constant:a1,...,a6``,
+    ``drivehop:SCHEDULE.json``, the scripted drive-and-hop controller of :mod:`dbee.manoeuvre`), a TorchScript
+    policy path (``policy.pt``) or an exported ``policy.onnx`` (:class:`dbee.export.OnnxController`), and its
+    description for records. (The MAVLink runtime's controllers, numpy and one vehicle, are
+    :func:`dbee.deploy.policy.load_runtime_controller`'s.)"""
     if name == "decoupled":
         if decoupled_preset not in PRESETS:
             raise ValueError(f"decoupled preset {decoupled_preset}: choose one of {sorted(PRESETS)}")
@@ -218,7 +222,14 @@ def make_controller(
         path = Path(name.removeprefix("drivehop:")).resolve()
         controller, data = load_drive_hop(path, layout, world_count, device)
         return controller, {"name": "drivehop", "path": str(path), "sha256": file_sha256(path), **data}
-    controller = load_controller(name, layout, device)
+    if name.endswith(".onnx"):
+        from dbee.export import OnnxController
+
+        path = Path(name)
+        if not path.is_file():
+            raise ValueError(f"{path}: ONNX policy not found (export one with scripts/export_policy.py)")
+        return OnnxController(path, layout, world_count), {"name": "onnx", "path": str(path.resolve())}
+    controller = load_torchscript_policy(name, layout, device)
     path = Path(name).resolve()
     return controller, {"name": "torchscript", "path": str(path), "sha256": file_sha256(path)}
 

@@ -330,3 +330,26 @@ def _dumps(data: dict) -> str:
     import json
 
     return json.dumps(to_jsonable(data), indent=2) + "\n"
+
+
+class OnnxController:
+    """An exported ONNX policy (``policy.onnx`` + ``policy.json``, :class:`dbee.deploy.policy.OnnxPolicy`)
+    for every world: one ONNX Runtime call per world and step (the export has a batch of one)."""
+
+    def __init__(self, path: Path, layout: ObservationLayout, world_count: int):
+        from dbee.deploy.policy import OnnxPolicy
+
+        self.policy = OnnxPolicy(path)
+        if self.policy.layout.variant != layout.variant:
+            wanted = self.policy.layout.variant
+            raise ValueError(f"{path}: the policy reads the {wanted} observation layout; the task builds "
+                             f"{layout.variant} (give --observation {wanted})")  # fmt: skip
+        self.world_count = world_count
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        pass
+
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        obs = observation.detach().cpu().numpy()
+        action = np.stack([self.policy(row) for row in obs])
+        return torch.as_tensor(action, dtype=torch.float32, device=observation.device)

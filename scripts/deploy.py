@@ -26,7 +26,7 @@ from pathlib import Path
 from dbee.atomic import write_text_atomic
 from dbee.deploy.contract import PolicyContract, to_jsonable
 from dbee.deploy.link import MonotonicClock, sigterm_as_interrupt
-from dbee.deploy.policy import load_controller
+from dbee.deploy.policy import load_runtime_controller
 from dbee.deploy.runtime import Runtime, RuntimeConfig
 from dbee.deploy.terrain_map import TERRAIN_NAMES, TerrainSpec
 
@@ -56,7 +56,7 @@ def load_policy(spec: str) -> tuple[PolicyContract, object]:
     names the file (json's and onnxruntime's own errors do not)."""
     if not spec.endswith(".onnx"):
         contract = PolicyContract.for_asset()
-        return contract, load_controller(spec, contract)
+        return contract, load_runtime_controller(spec, contract)
     sidecar = Path(spec).with_name("policy.json")
     try:
         contract = PolicyContract.load(spec)
@@ -70,7 +70,7 @@ def load_policy(spec: str) -> tuple[PolicyContract, object]:
         raise ValueError(f"{sidecar}: not a policy contract this runtime reads ({detail}); export the policy "
                          "again with scripts/export_policy.py") from None  # fmt: skip
     try:
-        return contract, load_controller(spec, contract)
+        return contract, load_runtime_controller(spec, contract)
     except Exception as error:
         if not type(error).__module__.startswith("onnxruntime"):  # ours name the file already
             raise

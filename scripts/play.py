@@ -35,12 +35,18 @@ from pathlib import Path
 import warp as wp
 from dbee.tasks.stair import TERRAINS, StairTask, StairTaskConfig
 
-from dbee.evaluation import DEFAULT_GOAL_DISTANCE, PolicyLoadError, is_builtin_controller, write_json_atomic
+from dbee.evaluation import (
+    DEFAULT_GOAL_DISTANCE,
+    PolicyLoadError,
+    is_builtin_controller,
+    make_controller,
+    write_json_atomic,
+)
 from dbee.observation import LAYOUTS
 from dbee.provenance import record as provenance
+from dbee.viewing.frames import make_scene, run, select_worlds, set_levels
 from dbee.viewing.recording import FileRecorder, replay
 from dbee.viewing.rerun_log import RerunRecorder
-from dbee.viewing.rollout import load_any_controller, make_scene, run, select_worlds, set_levels
 from dbee.viewing.usd import UsdRecorder
 
 VIEWERS = ("usd", "file", "viser", "rerun")
@@ -172,7 +178,9 @@ def main(args: PlayArgs) -> int:
         task = StairTask(cfg)
         try:
             set_levels(task, args.level)
-            controller, description = load_any_controller(args.controller, task, args.seed, args.decoupled_preset)
+            controller, description = make_controller(
+                args.controller, task.layout, task.world_count, task.obs_t.device, args.seed, args.decoupled_preset
+            )
         except (PolicyLoadError, ValueError, FileNotFoundError) as error:
             return fail(str(error))
         info = {"controller": description["name"], "terrain": args.terrain, "level": args.level}

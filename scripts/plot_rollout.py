@@ -34,7 +34,8 @@ from dbee.atomic import replaced_atomically, write_text_atomic
 from dbee.behaviour import BehaviourConfig, summarize_behaviour
 from dbee.evaluation import PolicyLoadError, make_controller
 from dbee.provenance import record as provenance
-from dbee.rollout import Rollout, record
+from dbee.trace import Trace as Rollout  # dbee.rollout until 2026-12-25
+from dbee.trace import record
 
 
 @dataclass(frozen=True)

@@ -23,9 +23,9 @@ from pathlib import Path
 import warp as wp
 from dbee.tasks.stair import TERRAINS, StairTask, StairTaskConfig
 
-from dbee.evaluation import DEFAULT_GOAL_DISTANCE, PolicyLoadError
+from dbee.evaluation import DEFAULT_GOAL_DISTANCE, PolicyLoadError, make_controller
 from dbee.viewing.clip import ClipRecorder, ClipStyle
-from dbee.viewing.rollout import load_any_controller, make_scene, run, set_levels
+from dbee.viewing.frames import make_scene, run, set_levels
 
 LEVEL_NAMES = "pyramid levels 0-7 (step 1.2 to 12.9 cm)"
 
@@ -81,7 +81,9 @@ def main(args: ClipArgs) -> int:
     level = args.level if args.level is not None else task.level_count - 1
     try:
         set_levels(task, level)
-        controller, description = load_any_controller(args.controller, task, args.seed)
+        controller, description = make_controller(
+            args.controller, task.layout, task.world_count, task.obs_t.device, args.seed
+        )
     except (PolicyLoadError, ValueError, FileNotFoundError) as error:
         return fail(str(error))
     height_cm = task.level_step_height[level] * 100

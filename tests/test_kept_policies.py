@@ -13,7 +13,7 @@ import torch
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
 from dbee.asset import load_robot_params, open_stage
-from dbee.evaluation import load_controller
+from dbee.evaluation import load_torchscript_policy
 from dbee.observation import ObservationLayout
 from dbee.sim import DEFAULT_ASSET, FIVE_INCH_ASSET
 
@@ -36,7 +36,7 @@ def test_kept_policy_acts_on_its_layout(path: Path):
     config = kept_config(path)["config"]
     task = config["task"].get("task", config["task"])  # refine configs nest the MuJoCo task config
     layout = ObservationLayout(task["observation"], task["saturate_observation"])
-    controller = load_controller(path, layout, "cpu")
+    controller = load_torchscript_policy(path, layout, "cpu")
     generator = torch.Generator().manual_seed(0)
     observation = torch.randn(8, layout.size, generator=generator)
     with torch.no_grad():
@@ -80,7 +80,7 @@ def test_kept_policy_runs_on_its_robot(path: Path, robot_tasks):
     task = robot_tasks(record["robot"])
     task_config = record["config"]["task"].get("task", record["config"]["task"])
     assert (task_config["observation"], task_config["saturate_observation"]) == ("scan6x6", True)
-    controller = load_controller(path, task.layout, "cpu")
+    controller = load_torchscript_policy(path, task.layout, "cpu")
     observation, _ = task.reset()
     with torch.no_grad():
         for _ in range(3):  # a few control steps of the robot it was trained on

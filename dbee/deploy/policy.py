@@ -86,8 +86,9 @@ class DecoupledPolicy:
         self.controller.reset()
 
 
-def load_controller(spec: str, contract: PolicyContract | None = None) -> Controller:
-    """``decouple1`` / ``decouple2`` (the baseline presets) or a path to ``policy.onnx``."""
+def load_runtime_controller(spec: str, contract: PolicyContract | None = None) -> Controller:
+    """The MAVLink runtime's controller (numpy, one vehicle): ``decouple1`` / ``decouple2`` (the baseline presets) or
+    a path to ``policy.onnx``. (The simulated task's controllers are :func:`dbee.evaluation.make_controller`'s.)"""
     if spec in ("decouple1", "decouple2"):
         layout = contract.layout if contract is not None else ObservationLayout()
         return DecoupledPolicy(int(spec[-1]), layout)

@@ -1,6 +1,6 @@
 """A differentiable rollout of the stair task's dynamics and reward, for gradient-assisted policy refinement.
 
-:class:`DifferentiableRollout` runs ``T`` control steps of a :class:`dbee.sim.Simulator` built with
+:class:`OpenLoopRewards` runs ``T`` control steps of a :class:`dbee.sim.Simulator` built with
 ``SimConfig.for_gradients()`` on one ``wp.Tape``: action -> command (``kernels/actuation.py``'s
 ``action_to_command``, the task's own mapping), the actuator, power/energy and SemiImplicit contact
 dynamics (``Simulator.rollout``), the goal command (``kernels/goal.py``) and the surrogate reward
@@ -76,7 +76,7 @@ def set_contact_stiffness(sim: Simulator, ke: float) -> None:
     sim.model.shape_material_ke.assign(np.full(sim.model.shape_count, ke, dtype=np.float32))
 
 
-class DifferentiableRollout:
+class OpenLoopRewards:
     """``T`` control steps of ``sim`` from its current state, differentiable w.r.t. the actions.
 
     ``sim`` must be built with ``SimConfig.for_gradients(...)``; put it in the start state with
@@ -95,7 +95,7 @@ class DifferentiableRollout:
         mapping = mapping if mapping is not None else ActionMapping()  # the task's default mapping
         reward = reward if reward is not None else SurrogateReward()
         if not sim.config.requires_grad or sim.config.solver != "semi_implicit":
-            raise ValueError("DifferentiableRollout needs a Simulator(SimConfig.for_gradients(...))")
+            raise ValueError("OpenLoopRewards needs a Simulator(SimConfig.for_gradients(...))")
         self.sim, self.mapping, self.reward = sim, mapping, reward
         n, dev = sim.world_count, sim.device
         goal = np.ascontiguousarray(np.broadcast_to(np.asarray(goal, np.float32), (n, 3)))
@@ -154,7 +154,7 @@ class DifferentiableRollout:
 
     def rewards(self, actions: torch.Tensor) -> torch.Tensor:
         """Per-step surrogate rewards (T, N) [-] of ``actions`` (T, N, 6), differentiable in torch."""
-        return _RolloutFunction.apply(actions, self)
+        return _OpenLoopRewardsFunction.apply(actions, self)
 
     def returns(self, actions: torch.Tensor, discount: float = 1.0) -> torch.Tensor:
         """Discounted surrogate return per world, (N,) [-]: sum_t discount^t r_t."""
@@ -165,11 +165,11 @@ class DifferentiableRollout:
     __call__ = returns
 
 
-class _RolloutFunction(torch.autograd.Function):
+class _OpenLoopRewardsFunction(torch.autograd.Function):
     """actions (T, N, 6) -> rewards (T, N); backward = ``tape.backward`` seeded with d(loss)/d(rewards)."""
 
     @staticmethod
-    def forward(ctx, actions: torch.Tensor, rollout: DifferentiableRollout) -> torch.Tensor:
+    def forward(ctx, actions: torch.Tensor, rollout: OpenLoopRewards) -> torch.Tensor:
         # On the simulator's device (a CPU tensor for a CUDA simulator is copied there); a no-op, shared memory,
         # for a float32 contiguous tensor already there.
         a = actions.detach().to(device=to_torch(rollout.sim.command).device, dtype=torch.float32).contiguous()

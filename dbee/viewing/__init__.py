@@ -1,6 +1,6 @@
 """Watching the robot (issue #9): a controller's rollout in the stair task, fed frame by frame to Newton's viewers.
 
-* :mod:`dbee.viewing.rollout` runs a controller and hands each 50 Hz control step, as a :class:`Frame`,
+* :mod:`dbee.viewing.frames` runs a controller and hands each 50 Hz control step, as a :class:`Frame`,
   to the sinks; :class:`Scene` says what is being shown (model, worlds, their bodies, asset and terrain).
 * :mod:`dbee.viewing.usd` writes an animated USD stage through ``newton.viewer.ViewerUSD``: the robot
   asset and the terrain are *referenced*, the bodies carry xform time samples, rotor thrust is drawn as
@@ -12,6 +12,6 @@
 * :mod:`dbee.viewing.clip` renders a GIF without a GPU (matplotlib, painter's algorithm) for the docs.
 """
 
-from dbee.viewing.rollout import Frame, Scene, Sink, make_scene, run
+from dbee.viewing.frames import Frame, Scene, Sink, make_scene, run
 
 __all__ = ["Frame", "Scene", "Sink", "make_scene", "run"]

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from dbee.viewing.rollout import Frame, Scene, thrust_arrows
+from dbee.viewing.frames import Frame, Scene, thrust_arrows
 
 ALL = "all"
 PLOTS = ("pitch [deg]", "thrust [N]", "power [W]")
@@ -41,7 +41,7 @@ def terrain_mesh(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 class ViserView:
-    """A :class:`~dbee.viewing.rollout.Sink` serving ``http://host:port``.
+    """A :class:`~dbee.viewing.frames.Sink` serving ``http://host:port``.
 
     ``speed``: frames are paced to at most ``speed`` x real time (0: as fast as they come); ``linger`` [s]:
     how long the page stays served after the last frame (``inf``: until Ctrl-C). ``thrust_scale`` [m/N].

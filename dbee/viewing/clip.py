@@ -19,7 +19,7 @@ import newton
 import numpy as np
 
 from dbee.atomic import replaced_atomically
-from dbee.viewing.rollout import BODIES, Frame, Scene, pitch_from_quaternion, rotate, thrust_arrows
+from dbee.viewing.frames import BODIES, Frame, Scene, pitch_from_quaternion, rotate, thrust_arrows
 
 LIGHT = np.array([0.35, -0.45, 0.82]) / np.linalg.norm([0.35, -0.45, 0.82])
 BODY_COLORS = {"base": (0.17, 0.34, 0.59), "left_arm": (0.62, 0.66, 0.71), "right_arm": (0.62, 0.66, 0.71),
@@ -151,7 +151,7 @@ def robot_polygons(scene: Scene, world: int) -> list[tuple[int, np.ndarray, np.n
 
 
 class ClipRecorder:
-    """A :class:`~dbee.viewing.rollout.Sink` keeping world ``world``'s frames and rendering them as a GIF
+    """A :class:`~dbee.viewing.frames.Sink` keeping world ``world``'s frames and rendering them as a GIF
     at ``path`` on close (atomically). ``title``: the caption's first line."""
 
     def __init__(self, path: Path, world: int = 0, title: str = "", style: ClipStyle = ClipStyle()):

@@ -19,7 +19,7 @@ import numpy as np
 
 from dbee.evaluation import write_json_atomic
 from dbee.sim import DEFAULT_ASSET
-from dbee.viewing.rollout import Frame, RunResult, Scene, Sink, robot_bodies, serving
+from dbee.viewing.frames import Frame, RunResult, Scene, Sink, robot_bodies, serving
 
 FORMAT = "dbee-recording-1"
 SUFFIXES = (".json", ".bin")
@@ -32,7 +32,7 @@ def sidecar_path(path: Path) -> Path:
 
 
 class FileRecorder:
-    """A :class:`~dbee.viewing.rollout.Sink` recording every frame with ``ViewerFile`` into ``path``
+    """A :class:`~dbee.viewing.frames.Sink` recording every frame with ``ViewerFile`` into ``path``
     (``.json`` or ``.bin``), written atomically on close, with its sidecar."""
 
     def __init__(self, path: Path):

@@ -35,7 +35,7 @@ import numpy as np
 import warp as wp
 
 from dbee.viewing.browser import TERRAIN_COLOR, terrain_mesh
-from dbee.viewing.rollout import BODIES, Frame, Scene, thrust_arrows
+from dbee.viewing.frames import BODIES, Frame, Scene, thrust_arrows
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -92,7 +92,7 @@ def port_is_free(host: str, port: int) -> bool:
 
 
 class RerunRecorder:
-    """A :class:`~dbee.viewing.rollout.Sink` recording ``path`` (``.rrd``), written under a temporary name and
+    """A :class:`~dbee.viewing.frames.Sink` recording ``path`` (``.rrd``), written under a temporary name and
     moved into place on close.
 
     ``serve``: also serve the recording live on ``host`` (localhost by default): the gRPC server on ``grpc_port``

@@ -25,7 +25,7 @@ import newton.viewer
 import numpy as np
 import warp as wp
 
-from dbee.viewing.rollout import BODIES, Frame, Scene, thrust_arrows
+from dbee.viewing.frames import BODIES, Frame, Scene, thrust_arrows
 
 THRUST_COLOR = (1.0, 0.45, 0.0)
 MIN_ARROW = 1.0e-4  # [m] ViewerUSD divides by the arrow length: a zero-thrust arrow stays this long
@@ -38,7 +38,7 @@ def relative_reference(target: Path, stage_dir: Path) -> str:
 
 
 class UsdRecorder:
-    """A :class:`~dbee.viewing.rollout.Sink` writing ``path`` (``.usda`` or ``.usdc``), atomically on close.
+    """A :class:`~dbee.viewing.frames.Sink` writing ``path`` (``.usda`` or ``.usdc``), atomically on close.
 
     ``spacing`` [m]: display offset between shown worlds along y; 0 keeps them where they are, on one
     shared terrain (pyramid worlds sit on their own tiles anyway), > 0 gives each world its own terrain

@@ -28,7 +28,7 @@ from dbee.tasks.stair import StairTask, StairTaskConfig
 from dbee.deploy.frames import quat_to_matrix
 from dbee.evaluation import PolicyLoadError, make_controller, write_json_atomic
 from dbee.provenance import record
-from dbee.viewing.rollout import pitch_from_quaternion
+from dbee.viewing.frames import pitch_from_quaternion
 
 COLUMNS = ("x_m", "z_m", "pitch_deg", "left_wheel_rate_rad_s", "rotor_speed_rad_s", "servo_deg")
 

@@ -30,7 +30,7 @@ import numpy as np
 import warp as wp
 
 from dbee.actuation import ActionMapping, rotor_speed_for_pwm
-from dbee.learning.differentiable import DifferentiableRollout, SurrogateReward, set_contact_stiffness
+from dbee.learning.differentiable import OpenLoopRewards, SurrogateReward, set_contact_stiffness
 from dbee.sim import SimConfig, Simulator
 
 REGIMES = ("drive", "flight_tilt", "flight_rotor")
@@ -95,7 +95,7 @@ def _setup(sim: Simulator, args: Args, regime: str) -> tuple[np.ndarray, np.ndar
     return action, direction, args.eps_rotor, 2
 
 
-def measure(sim: Simulator, rollout: DifferentiableRollout, args: Args, regime: str, steps: int) -> dict:
+def measure(sim: Simulator, rollout: OpenLoopRewards, args: Args, regime: str, steps: int) -> dict:
     """One row: tape and FD directional derivatives of the return and of the final base coordinate."""
     action, direction, eps, axis = _setup(sim, args, regime)
     n, dev = sim.world_count, sim.device
@@ -151,7 +151,7 @@ def main(args: Args) -> int:
             set_contact_stiffness(sim, ke)
             _setup(sim, args, regime)
             start = sim.state.physics.body_q.numpy()[sim.index.base_body.numpy(), :3] * [1.0, 1.0, 0.0]
-            rollout = DifferentiableRollout(sim, goal=goal + start)
+            rollout = OpenLoopRewards(sim, goal=goal + start)
             for steps in args.horizons:
                 r = measure(sim, rollout, args, regime, steps)
                 rows.append(r)

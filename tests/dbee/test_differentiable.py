@@ -17,7 +17,7 @@ from dbee.kernels.reward import TARGET_LEVEL, TARGET_PROGRESS
 from dbee.kernels.surrogate import surrogate_reward
 
 from dbee.actuation import ActionMapping, rotor_speed_for_pwm
-from dbee.learning.differentiable import DifferentiableRollout, SurrogateReward
+from dbee.learning.differentiable import OpenLoopRewards, SurrogateReward
 from dbee.sim import SimConfig, Simulator
 
 
@@ -29,7 +29,7 @@ def flight(device):
     rotor = float(rotor_speed_for_pwm(sim.robot.hover_pwm(), sim.robot)) / scale + 0.02
     sim.reset(base_position=(0.0, 0.0, 0.5), command=np.array([rotor * scale, -rotor * scale, 0, 0, 0, 0]))
     action = np.array([0.04, 0.04, 0.0, 0.0, rotor, rotor])  # wheels spinning (off the |w_ref| kink), in the air
-    return sim, DifferentiableRollout(sim, goal=(2.0, 0.0, 0.0)), action
+    return sim, OpenLoopRewards(sim, goal=(2.0, 0.0, 0.0)), action
 
 
 @pytest.mark.parametrize("target_form", [TARGET_LEVEL, TARGET_PROGRESS])
@@ -118,4 +118,4 @@ def test_rollout_rejects_a_forward_simulator():
         config = SimConfig()
 
     with pytest.raises(ValueError, match="for_gradients"):
-        DifferentiableRollout(Forward(), goal=(1.0, 0.0, 0.0))
+        OpenLoopRewards(Forward(), goal=(1.0, 0.0, 0.0))

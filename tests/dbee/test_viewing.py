@@ -27,9 +27,9 @@ from dbee.baseline import pitch_from_gravity
 from dbee.evaluation import make_controller
 from dbee.sim import DEFAULT_ASSET
 from dbee.viewing.clip import ClipRecorder, ClipStyle
+from dbee.viewing.frames import BODIES, Frame, make_scene, pitch_from_quaternion, rotate, run, thrust_arrows
 from dbee.viewing.recording import Replay, replay, sidecar_path
 from dbee.viewing.rerun_log import PLOTS, RerunRecorder, body_entity, plot_entity, read_rrd
-from dbee.viewing.rollout import BODIES, Frame, make_scene, pitch_from_quaternion, rotate, run, thrust_arrows
 from dbee.viewing.screenshot import (
     CHROMIUM,
     chromium_flags,

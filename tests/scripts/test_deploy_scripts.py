@@ -38,6 +38,25 @@ def policy(tmp_path_factory):
     return root / "deploy" / "policy.onnx"
 
 
+def test_the_one_loader_runs_an_exported_policy_in_the_task(policy):
+    """dbee.evaluation.make_controller takes an exported policy.onnx as it takes a policy.pt (what play.py and
+    render_clip.py run); the MAVLink runtime's loader takes it too, as its own kind of controller."""
+    import torch
+
+    from dbee.deploy.policy import OnnxPolicy, load_runtime_controller
+    from dbee.evaluation import make_controller
+    from dbee.observation import ObservationLayout
+
+    layout = ObservationLayout()
+    controller, described = make_controller(str(policy), layout, 2, "cpu")
+    assert described["name"] == "onnx" and described["path"] == str(policy.resolve())
+    action = controller(torch.zeros(2, layout.size))
+    assert action.shape == (2, 6) and torch.isfinite(action).all()
+    assert isinstance(load_runtime_controller(str(policy)), OnnxPolicy)
+    with pytest.raises(ValueError, match="ONNX policy not found"):
+        make_controller(str(policy.with_name("none.onnx")), layout, 2, "cpu")
+
+
 def test_export_policy_rejects_a_non_checkpoint(tmp_path, capsys):
     bad = tmp_path / "bad.pt"
     bad.write_text("hello")

@@ -27,7 +27,7 @@ from dbee.evaluation import (
     EpisodeRecord,
     PolicyLoadError,
     RandomController,
-    load_controller,
+    load_torchscript_policy,
     summarize,
 )
 from dbee.observation import ObservationLayout
@@ -114,17 +114,17 @@ def test_torchscript_checkpoint_end_to_end(tmp_path, policy_file):
     assert (out / "summary.png").read_bytes()[:8] == PNG_MAGIC
 
 
-def test_load_controller_calls_the_scripted_module(policy_file):
+def test_load_torchscript_policy_calls_the_scripted_module(policy_file):
     layout = ObservationLayout("paper23")
     with pytest.raises(PolicyLoadError, match="fails on an observation of 23 values"):
-        load_controller(policy_file, layout, "cpu")  # scripted for the 58-value layout
-    controller = load_controller(policy_file, ObservationLayout(), "cpu")
+        load_torchscript_policy(policy_file, layout, "cpu")  # scripted for the 58-value layout
+    controller = load_torchscript_policy(policy_file, ObservationLayout(), "cpu")
     action = controller(torch.zeros(5, 58))
     assert action.shape == (5, 6)
     torch.testing.assert_close(action[0], torch.tanh(torch.tensor([0.05, 0.05, 0, 0, 0, 0])))
 
 
-def test_load_controller_rejects_what_is_not_torchscript(tmp_path):
+def test_load_torchscript_policy_rejects_what_is_not_torchscript(tmp_path):
     layout = ObservationLayout()
     state_dict = tmp_path / "weights.pt"
     torch.save(TinyPolicy(layout.size).state_dict(), state_dict)
@@ -132,10 +132,10 @@ def test_load_controller_rejects_what_is_not_torchscript(tmp_path):
     text.write_text("not a policy")
     for path in (state_dict, text):
         with pytest.raises(PolicyLoadError, match="not a TorchScript policy; export one with") as info:
-            load_controller(path, layout, "cpu")
+            load_torchscript_policy(path, layout, "cpu")
         assert str(path) in str(info.value)
     with pytest.raises(PolicyLoadError, match="checkpoint not found"):
-        load_controller(tmp_path / "missing.pt", layout, "cpu")
+        load_torchscript_policy(tmp_path / "missing.pt", layout, "cpu")
 
 
 def test_random_controller_is_seeded_and_in_range():

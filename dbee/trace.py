@@ -1,4 +1,4 @@
-"""Record what a controller does in the stair task, step by step, for plots of its behaviour (the paper's
+"""A trace of what a controller does in the stair task, step by step, for plots of its behaviour (the paper's
 Fig. sim_run): body-frame velocity, pitch, thrust against body weight, servo tilt, power, and the height scan
 that :mod:`dbee.behaviour` reads the behaviour sequence from."""
 
@@ -26,7 +26,7 @@ RISER_REACH_MARGIN = 0.01
 
 
 @dataclass
-class Rollout:
+class Trace:
     """One episode per world, arrays of shape (steps, world_count) unless noted; SI units."""
 
     time: np.ndarray  # (steps,) [s]
@@ -145,7 +145,7 @@ def advance(task: StairTask, controller: Controller, obs: torch.Tensor, running:
     return obs
 
 
-def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
+def record(task: StairTask, controller: Controller, max_steps: int) -> Trace:
     """Reset ``task`` and run ``controller`` until every world's first episode ends (or ``max_steps``)."""
     sim = task.sim
     slices = task.layout.slices()
@@ -197,7 +197,7 @@ def record(task: StairTask, controller: Controller, max_steps: int) -> Rollout:
         if not running.any():
             break
     steps = len(columns["vx"])
-    return Rollout(
+    return Trace(
         time=np.arange(steps) * task.control_dt,
         forward_velocity=np.array(columns["vx"]),
         vertical_velocity=np.array(columns["vz"]),

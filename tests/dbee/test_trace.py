@@ -1,15 +1,15 @@
-"""dbee.rollout's statistics on hand-made recordings (no simulator)."""
+"""dbee.trace's statistics on hand-made recordings (no simulator)."""
 
 import numpy as np
 import pytest
 
-from dbee.rollout import Rollout
+from dbee.trace import Trace
 
 
-def make(speed: np.ndarray, contact: np.ndarray, active: np.ndarray) -> Rollout:
+def make(speed: np.ndarray, contact: np.ndarray, active: np.ndarray) -> Trace:
     steps, worlds = active.shape
     zeros = np.zeros((steps, worlds))
-    return Rollout(time=np.arange(steps) * 0.02, forward_velocity=zeros, vertical_velocity=zeros, pitch=zeros,
+    return Trace(time=np.arange(steps) * 0.02, forward_velocity=zeros, vertical_velocity=zeros, pitch=zeros,
                    thrust=zeros, tilt=np.zeros((steps, worlds, 2)), rotor_power=zeros, wheel_power=zeros,
                    height=zeros, wheel_speed=speed, wheel_contact=contact,
                    goal_distance=zeros, weight=3.73, active=active, end_reason=["running"] * worlds)  # fmt: skip

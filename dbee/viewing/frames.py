@@ -15,11 +15,10 @@ from typing import TYPE_CHECKING, Protocol
 
 import newton
 import numpy as np
-import torch
 import warp as wp
 
-from dbee.evaluation import Controller, make_controller
-from dbee.rollout import advance
+from dbee.evaluation import Controller
+from dbee.trace import advance
 
 if TYPE_CHECKING:  # the task is passed in: dbee never imports dbee.tasks at run time
     from dbee.tasks.stair import StairTask
@@ -135,43 +134,6 @@ def make_scene(task: StairTask, worlds: Sequence[int] | None = None, info: dict 
         weight=float(sim.robot.total_mass * sim.config.gravity),
         info=dict(info or {}),
     )
-
-
-class OnnxController:
-    """An exported ONNX policy (``policy.onnx`` + ``policy.json``, :class:`dbee.deploy.policy.OnnxPolicy`)
-    for every world: one ONNX Runtime call per world and step (the export has a batch of one)."""
-
-    def __init__(self, path: Path, layout, world_count: int):
-        from dbee.deploy.policy import OnnxPolicy
-
-        self.policy = OnnxPolicy(path)
-        if self.policy.layout.variant != layout.variant:
-            wanted = self.policy.layout.variant
-            raise ValueError(f"{path}: the policy reads the {wanted} observation layout; the task builds "
-                             f"{layout.variant} (give --observation {wanted})")  # fmt: skip
-        self.world_count = world_count
-
-    def reset(self, mask: torch.Tensor | None = None) -> None:
-        pass
-
-    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
-        obs = observation.detach().cpu().numpy()
-        action = np.stack([self.policy(row) for row in obs])
-        return torch.as_tensor(action, dtype=torch.float32, device=observation.device)
-
-
-def load_any_controller(
-    name: str, task: StairTask, seed: int = 0, decoupled_preset: int = 1
-) -> tuple[Controller, dict]:
-    """``decoupled`` (``decoupled_preset`` 1 or 2), ``random``, ``constant:a1,...,a6``, a TorchScript
-    ``policy.pt`` or an exported ``policy.onnx``; returns the controller and its description for records."""
-    if name.endswith(".onnx"):
-        path = Path(name)
-        if not path.is_file():
-            raise ValueError(f"{path}: ONNX policy not found (export one with scripts/export_policy.py)")
-        controller = OnnxController(path, task.layout, task.world_count)
-        return controller, {"name": "onnx", "path": str(path.resolve())}
-    return make_controller(name, task.layout, task.world_count, task.obs_t.device, seed, decoupled_preset)
 
 
 def set_levels(task: StairTask, level: int | None) -> None:

@@ -14,7 +14,6 @@ from dbee.asset import (
     BODIES,
     ROOT,
     AssetError,
-    _prim_paths,
     list_parameters,
     load_robot_params,
     open_stage,
@@ -22,6 +21,7 @@ from dbee.asset import (
     validate_stage,
     write_override,
 )
+from dbee.asset.schema import _prim_paths
 from dbee.description import RobotDescription
 from dbee.sim import DEFAULT_ASSET, SimConfig, Simulator
 

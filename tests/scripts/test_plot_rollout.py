@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
+from script_module import load_script
 
-import plot_rollout  # noqa: E402
+plot_rollout = load_script("scripts/plot_rollout.py")
 
 
 def test_the_report_times_the_riser_events(tmp_path):

@@ -251,7 +251,7 @@ train)
     fi
     ;;
 robot)  # issue 36 on the paper's robot: the actuation MODES at once for BUDGET s (PPO defaults), each one's
-    # kept policy with the best training success (pick_checkpoint.py), evaluated on the pyramid (256 episodes),
+    # kept policy with the best training success (runs.py pick-checkpoint), evaluated on the pyramid (256 episodes),
     # the hybrid one on the single stair, the decoupled presets on the pyramid
     B=${BUDGET:-420}
     modes=${MODES:-hybrid propellers_only wheels_only}
@@ -306,14 +306,14 @@ campaign)  # 2026-12-25 (second session): issues 36 and 41 under the paper's fri
         tail -1 "$OUT"/train_${run}*.log
     done
     ;;
-campaigneval)  # the campaign's kept policies (pick_checkpoint.py) on the evaluation terrains, four at a time (ET s each)
+campaigneval)  # the campaign's kept policies (runs.py pick-checkpoint) on the evaluation terrains, four at a time (ET s each)
     ev() {  # CONTROLLER ACTUATION TERRAIN N NAME [flags]
         timeout ${ET:-150} python scripts/evaluate.py --controller "$1" --actuation "$2" --terrain "$3" --worlds "$4" \
             --episodes "$4" --device cuda --seed 1 --quiet --out "$OUT/eval/$5" "${@:6}" > "$OUT/eval_$5.log" 2>&1
         echo "$5: $(tail -1 "$OUT/eval_$5.log")"
     }
     for run in hybrid propellers_only wheels_only hybrid_exact; do
-        best=$(python scripts/pick_checkpoint.py runs/ppo_$run --json "$OUT/pick_$run.json") || best=runs/ppo_$run/policy.pt
+        best=$(python scripts/runs.py pick-checkpoint runs/ppo_$run --json "$OUT/pick_$run.json") || best=runs/ppo_$run/policy.pt
         echo "$run -> $best"; mkdir -p "$OUT/kept"; cp "$best" "$OUT/kept/ppo_${run}_$(basename "$best")"
         eval "best_$run=$best"
     done
@@ -457,7 +457,7 @@ tallrefine)  # the paired-gain refinement of START (default the committed start 
     pick=$(python scripts/runs.py pick-checkpoint "runs/refine_tall_s$s" --metric window_return --window 25 \
         --json "$OUT/pick_refine_tall_s$s.json")
     for c in "start:$start" "tall_s$s:runs/refine_tall_s$s/policy.pt" "tall_s${s}_pick:$pick"; do
-        [ -n "${c#*:}" ] || continue  # no pick (pick_checkpoint.py said why)
+        [ -n "${c#*:}" ] || continue  # no pick (runs.py pick-checkpoint said why)
         [ "${c#*:}" = "$pick" ] && cmp -s "$pick" "runs/refine_tall_s$s/policy.pt" && continue  # the pick is the last
         eval_three "${c#*:}" "${c%%:*}"
     done

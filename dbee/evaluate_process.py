@@ -34,8 +34,12 @@ def evaluate_argv(settings: dict) -> list[str]:
     return argv
 
 
-def run_evaluate(settings: dict, **run) -> int:
-    """evaluate.py on ``settings`` (``out`` among them) in a process; its exit status. ``run``: subprocess.run's
-    keywords (e.g. ``stdout``)."""
-    command = [sys.executable, str(evaluate_script()), *evaluate_argv(settings)]
-    return subprocess.run(command, check=False, **run).returncode
+def start_evaluate(settings: dict, **popen) -> subprocess.Popen:
+    """evaluate.py on ``settings`` (``out`` among them), started in a process of its own; ``popen``:
+    subprocess.Popen's keywords (e.g. ``stdout``)."""
+    return subprocess.Popen([sys.executable, str(evaluate_script()), *evaluate_argv(settings)], **popen)
+
+
+def run_evaluate(settings: dict, **popen) -> int:
+    """:func:`start_evaluate`, waited for: its exit status."""
+    return start_evaluate(settings, **popen).wait()

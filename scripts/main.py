@@ -26,7 +26,7 @@ import warp as wp
 from dbee.tasks import train
 
 from dbee.atomic import replaced_atomically, write_text_atomic
-from dbee.evaluate_process import run_evaluate
+from dbee.evaluate_process import start_evaluate
 
 REPO = Path(__file__).resolve().parents[1]
 # The H100-trained hybrid policy of the paper's robot kept in the repository (docs/results.md, "Actuation ablation"):
@@ -81,14 +81,18 @@ def main(args: Args) -> int:
     # (output folder, report label, controller)
     controllers = (("policy", "policy (this run)", str(run / "policy.pt")),
                    ("kept", "kept H100 policy", str(KEPT_POLICY)), ("decoupled", "decoupled", "decoupled"))  # fmt: skip
+    # scripts/evaluate.py, a process each (a script imports no other script), the three at once: a process pays its
+    # imports and set-up, which in one process the second evaluation did not (dbee.evaluate_process)
+    started = {}
     for key, name, controller in controllers:
-        eval_out = out / f"eval_{key}"
         settings = {"controller": controller, "terrain": args.eval_terrain, "worlds": args.eval_worlds,
                     "episodes": args.eval_episodes, "device": args.device, "seed": args.seed,
-                    "episode_length": args.eval_episode_length, "out": eval_out, "quiet": True}  # fmt: skip
-        code = run_evaluate(settings)  # scripts/evaluate.py, a process of its own
-        if code != 0:
-            return code
+                    "episode_length": args.eval_episode_length, "out": out / f"eval_{key}", "quiet": True}  # fmt: skip
+        started[name] = (start_evaluate(settings), out / f"eval_{key}")
+    codes = {name: process.wait() for name, (process, _) in started.items()}
+    if any(codes.values()):
+        return next(code for code in codes.values() if code)
+    for name, (_, eval_out) in started.items():
         results[name] = json.loads((eval_out / "summary.json").read_text())
     summary = json.loads((run / "summary.json").read_text())
     last = summary["last"]

@@ -13,18 +13,19 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO / "scripts"))
 sys.path.insert(0, str(REPO / "tests" / "dbee" / "deploy"))
 
-import deploy  # noqa: E402
-import export_policy  # noqa: E402
-import hil_demo  # noqa: E402
+from script_module import load_script  # noqa: E402
 from test_hil import untrained_checkpoint  # noqa: E402
 
 from dbee.deploy.hil import free_udp_port  # noqa: E402
 from dbee.deploy.link import MonotonicClock  # noqa: E402
 from dbee.deploy.sim_vehicle import STREAMS, SimVehicle, VehicleConfig  # noqa: E402
 from dbee.deploy.vehicle_backend import StaticBackend  # noqa: E402
+
+deploy = load_script("scripts/deploy.py")
+export_policy = load_script("scripts/export_policy.py")
+hil_demo = load_script("scripts/hil_demo.py")
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +36,25 @@ def policy(tmp_path_factory):
                                 "--random", "200"])  # fmt: skip
     assert export_policy.main(args) == 0
     return root / "deploy" / "policy.onnx"
+
+
+def test_the_one_loader_runs_an_exported_policy_in_the_task(policy):
+    """dbee.evaluation.make_controller takes an exported policy.onnx as it takes a policy.pt (what play.py and
+    render_clip.py run); the MAVLink runtime's loader takes it too, as its own kind of controller."""
+    import torch
+
+    from dbee.deploy.policy import OnnxPolicy, load_runtime_controller
+    from dbee.evaluation import make_controller
+    from dbee.observation import ObservationLayout
+
+    layout = ObservationLayout()
+    controller, described = make_controller(str(policy), layout, 2, "cpu")
+    assert described["name"] == "onnx" and described["path"] == str(policy.resolve())
+    action = controller(torch.zeros(2, layout.size))
+    assert action.shape == (2, 6) and torch.isfinite(action).all()
+    assert isinstance(load_runtime_controller(str(policy)), OnnxPolicy)
+    with pytest.raises(ValueError, match="ONNX policy not found"):
+        make_controller(str(policy.with_name("none.onnx")), layout, 2, "cpu")
 
 
 def test_export_policy_rejects_a_non_checkpoint(tmp_path, capsys):

@@ -135,6 +135,14 @@ RESUME_CHANGEABLE = ("iterations", "time_budget_s", "checkpoint_every", "resume"
 """The settings of a run's configuration that a resume may change: its budget, bookkeeping and device."""
 
 
+def over_time_budget(elapsed_s: float, iteration_s: float, first_of_process: bool, time_budget_s: float) -> bool:
+    """Whether another iteration would end past ``time_budget_s`` [s], ``elapsed_s`` [s] into this process, its
+    last iteration having taken ``iteration_s`` [s]. A process's first iteration also pays the kernel compilation
+    and graph capture (on a fresh GPU machine with four runs at once: 202 s for an iteration that then takes a
+    few seconds, 2026-12-25), so it predicts nothing: after it, stop only once the budget is spent."""
+    return elapsed_s + (0.0 if first_of_process else iteration_s) > time_budget_s
+
+
 def check_budget(iterations: int, checkpoint_every: int, time_budget_s: float) -> None:
     """A run's budget: at least one iteration, a checkpoint interval of at least one, a positive time budget [s]."""
     if not (isinstance(iterations, int) and iterations >= 1):  # 0 would write a summary of a run that did nothing
@@ -410,7 +418,8 @@ def train(cfg: TrainConfig, make_env: Callable[[int], object], task_config: dict
                   f"{row.get('episode/energy_j', nan):7.1f} J | level {row.get('curriculum/level_mean', nan):.2f} "
                   f"| ETA {eta:6.0f} s", flush=True)  # fmt: skip
         finished_all = it + 1 >= cfg.iterations
-        over_budget = ctx.any(time.perf_counter() - started + it_time > cfg.time_budget_s)  # clocks differ: agree
+        over = over_time_budget(time.perf_counter() - started, it_time, it == start_iteration, cfg.time_budget_s)
+        over_budget = ctx.any(over)  # the ranks' clocks differ: agree
         if main and (finished_all or over_budget or (it + 1) % cfg.checkpoint_every == 0):
             # Each rank's task has its own curriculum; only a single process's is carried over a resume.
             curriculum = env.curriculum_state() if hasattr(env, "curriculum_state") and not ctx.is_distributed else None

@@ -44,6 +44,7 @@ from dbee.learning.ppo import (
     check_neutral_actions,
     check_resume_iteration,
     keep_policy,
+    over_time_budget,
     zero_outputs,
 )
 from dbee.learning.resume import CheckpointError, check_resumed_config, load_checkpoint, save_checkpoint
@@ -516,7 +517,7 @@ def train_shac(cfg: ShacTrainConfig, env, task_config: dict, progress: bool = Tr
                   f"{row.get('episode/success_rate', nan):.3f} | energy {row.get('episode/energy_j', nan):7.1f} J "
                   f"| {elapsed:6.0f} s", flush=True)  # fmt: skip
         done = it + 1 >= cfg.iterations
-        over = time.perf_counter() - started + it_time > cfg.time_budget_s
+        over = over_time_budget(time.perf_counter() - started, it_time, it == start_iteration, cfg.time_budget_s)
         if done or over or (it + 1) % cfg.checkpoint_every == 0:
             save_checkpoint({"learner": learner.state_dict(), "env_steps": env_steps,
                              "wall_s": wall_before + time.perf_counter() - started, "config": head["config"]},

@@ -14,7 +14,7 @@ from dbee.tasks.rsl import train_stair
 from dbee.tasks.stair import StairTaskConfig
 from tensordict import TensorDict
 
-from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError
+from dbee.learning.ppo import PPOConfig, TrainConfig, TrainingDivergedError, over_time_budget
 
 GAMMA, LAM = 0.9, 0.8
 
@@ -288,3 +288,13 @@ def test_every_run_ends_on_its_best_kept_policy(tmp_path):
     (tmp_path / "log.jsonl").write_text(json.dumps({"iteration": 0, "steps_per_s": 1.0}) + "\n")
     (tmp_path / "policy_best.pt").unlink()
     assert pick_best(tmp_path, progress=False) is None and not (tmp_path / "policy_best.pt").exists()
+
+
+def test_the_first_iteration_of_a_process_does_not_end_a_time_budget():
+    """A fresh machine's first iteration carries the kernel compilation (202 s for four runs at once, 2026-12-25):
+    it must not predict the next, or a 300 s budget ends after one iteration."""
+    assert not over_time_budget(202.0, 202.0, first_of_process=True, time_budget_s=300.0)
+    assert over_time_budget(202.0, 202.0, first_of_process=False, time_budget_s=300.0)
+    assert not over_time_budget(290.0, 5.0, first_of_process=False, time_budget_s=300.0)
+    assert over_time_budget(296.0, 5.0, first_of_process=False, time_budget_s=300.0)
+    assert over_time_budget(301.0, 0.0, first_of_process=True, time_budget_s=300.0)  # spent: stop whatever

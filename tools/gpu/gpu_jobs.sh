@@ -284,6 +284,10 @@ campaign)  # 2026-12-25 (second session): issues 36 and 41 under the paper's fri
     # PHASE=1 starts them for BUDGET s; PHASE=2 resumes them for BUDGET s; then each run's files go to $OUT.
     B=${BUDGET:-480}
     K=docs/policies/h100_2026-12-25
+    # One process compiles the kernels first: on 2026-12-25 four runs compiling at once on a fresh H200 spent 202 s
+    # in their first iteration (and, before over_time_budget, a 300 s budget stopped each after it).
+    [ "${PHASE:-1}" = 1 ] && timeout 300 python scripts/train.py --device cuda --worlds 256 --iterations 1 \
+        --steps-per-env 4 --no-tensorboard --out runs/warmup > "$OUT/warmup.log" 2>&1
     for run in hybrid propellers_only wheels_only hybrid_exact; do
         case $run in
             hybrid) flags="--actuation hybrid --init $K/ppo_hybrid_00300.pt" ;;

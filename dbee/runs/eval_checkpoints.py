@@ -47,17 +47,33 @@ class Args:
     every: int = 1  # evaluate every k-th kept policy of a run (its last always)
     window: int = 25  # [iterations] of the training log before each policy
     asset: Path | None = None  # the robot USD (evaluate.py's --asset); None: the shipped one
+    # the conditions the policies trained under (evaluate.py's flags): the paper's friction product and sensing noise
+    # by default; "solver" and True for the runs before 2026-12-25's second session
+    friction_combination: str = "product"
+    no_sensing_noise: bool = False
     out: Path = Path("runs/eval_checkpoints")
 
 
-SAME = ("controller", "terrain", "worlds", "episodes", "seed", "device", "asset")  # what must match for reuse
+SAME = (
+    "controller",
+    "terrain",
+    "worlds",
+    "episodes",
+    "seed",
+    "device",
+    "asset",
+    "friction_combination",
+    "no_sensing_noise",
+)  # what must match for reuse
 
 
 def evaluated(policy: Path, out: Path, args: Args) -> dict | None:
     """``policy`` evaluated by ``scripts/evaluate.py`` (a process of its own) into ``out``, reused if done before
     with the same settings; None if it failed."""
     settings = {"controller": str(policy), "terrain": args.terrain, "worlds": args.worlds, "episodes": args.episodes,
-                "seed": args.seed, "device": args.device, "asset": args.asset}  # fmt: skip
+                "seed": args.seed, "device": args.device, "asset": args.asset,
+                "friction_combination": args.friction_combination,
+                "no_sensing_noise": args.no_sensing_noise}  # fmt: skip
     done = out / "summary.json"
     if done.is_file():
         old = json.loads(done.read_text()).get("config", {})
@@ -158,6 +174,10 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--window", type=int, default=d.window, help="training-log iterations before each policy")
     p.add_argument("--asset", type=Path, default=d.asset,
                    help="robot USD every policy runs on (evaluate.py's --asset); default the shipped one")  # fmt: skip
+    p.add_argument("--friction-combination", default=d.friction_combination, choices=["product", "solver"],
+                   help="evaluate.py's: the robot/terrain friction pair the policies trained under")  # fmt: skip
+    p.add_argument("--no-sensing-noise", action="store_true",
+                   help="evaluate.py's: exact observations, for policies trained without sensing noise")  # fmt: skip
     p.add_argument("--out", type=Path, default=d.out, help="output folder")
     a = vars(p.parse_args(argv))
     return Args(**{**a, "runs": tuple(a["runs"])})

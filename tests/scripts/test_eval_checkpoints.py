@@ -43,7 +43,8 @@ def test_window_mean_is_the_rows_before_the_policy():
 def test_sweep_pairs_against_the_base_and_resumes(tmp_path, capsys):
     run = make_run(tmp_path)
     argv = [str(KEPT / "ppo_hybrid_00200.pt"), str(run), "--worlds", "2", "--episodes", "2", "--window", "5",
-            "--asset", str(FIVE_INCH), "--out", str(tmp_path / "sweep")]  # fmt: skip
+            "--asset", str(FIVE_INCH), "--friction-combination", "solver", "--no-sensing-noise",
+            "--out", str(tmp_path / "sweep")]  # fmt: skip  # the conditions the 5-inch policies trained under
     assert eval_checkpoints.main(eval_checkpoints.parse(argv)) == 0
     table = json.loads((tmp_path / "sweep" / "checkpoints.json").read_text())
     base, same, refined = table["rows"]
@@ -71,7 +72,7 @@ def test_sweep_pairs_against_the_base_and_resumes(tmp_path, capsys):
     rows = json.loads((tmp_path / "sweep" / "checkpoints.json").read_text())["rows"]
     assert rows[1]["success_energy_j"] == pytest.approx(rows[2]["success_energy_j"])  # now the refined policy twice
     # an evaluation on another robot is not reused either: the base alone, on the shipped asset
-    on_shipped = [a for a in argv if a not in ("--asset", str(FIVE_INCH))]
+    on_shipped = [a for a in argv if a not in ("--asset", str(FIVE_INCH))]  # reuse needs the same robot too
     assert eval_checkpoints.main(eval_checkpoints.parse(on_shipped)) == 0
     assert capsys.readouterr().out.count(": reused") == 0
 

@@ -25,7 +25,7 @@ from dbee.baseline import (
     load_default_robot,
     pitch_from_gravity,
 )
-from dbee.observation import ObservationLayout
+from dbee.observation import NO_SENSING_NOISE, ObservationLayout
 from dbee.sim import SimConfig, Simulator, read_base
 
 PITCH_TOLERANCE_DEG = 2.0  # [deg] settled band on flat ground
@@ -178,6 +178,9 @@ def climb(tmp_path_factory):
         world_count=2, device="cpu", terrain="single_stair", stair_height=STEP_HEIGHT, stair_distance=STAIR_DISTANCE,
         goal_distance=GOAL_DISTANCE, micro_geometry=False, randomization=0.0, episode_length_s=8.0,
         terrain_dir=tmp_path_factory.mktemp("terrain"),
+        # The control law judged on the pitch it reads: exact, or the gravity term's +-0.05 noise alone is +-3 deg
+        # against the 3 deg tolerance. Under the task's default noise it is evaluated like any controller.
+        sensing=NO_SENSING_NOISE,
     )  # fmt: skip
     task = StairTask(cfg)
     presets = (DECOUPLE_1, DECOUPLE_2)

@@ -127,7 +127,10 @@ class Args:
 
 
 RESUME_CHANGEABLE = ("iterations", "time_budget", "checkpoint_every", "tensorboard", "device", "resume", "out")
-"""The flags a resume may change: the budget, the bookkeeping and the device. The run keeps every other one."""
+"""The flags a resume may change: the budget, the bookkeeping and the device. The run keeps every other one, and
+these too where the resume leaves them out, except RESUME_FRESH."""
+RESUME_FRESH = ("time_budget", "resume", "out", "device")
+"""This invocation's own, whatever the run recorded: its time budget, the resume itself, its folder, its device."""
 FLAGS = {"saturate_observation": "--no-observation-limits", "tensorboard": "--no-tensorboard",
          "episode_length_s": "--episode-length"}  # fmt: skip
 """The flags whose names are not their field's."""
@@ -155,7 +158,8 @@ def resolve_resume(args: Args) -> Args:
     RESUME_CHANGEABLE; a ValueError naming every flag given with a value other than the run's."""
     if not args.resume:
         return args
-    resumed, kept, conflicts = resumed_arguments(args, recorded_arguments(args.out), RESUME_CHANGEABLE)
+    resumed, kept, conflicts = resumed_arguments(args, recorded_arguments(args.out), RESUME_CHANGEABLE,
+                                                 fresh=RESUME_FRESH)  # fmt: skip
     if conflicts:
         listed = ", ".join(f"{flag(name)} {value} (the run's: {theirs})" for name, value, theirs in conflicts)
         raise ValueError(f"--resume: {listed}; a resumed run keeps its configuration ({args.out / 'config.json'}): "

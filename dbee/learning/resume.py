@@ -193,17 +193,21 @@ def _restore(kind: str, value: object) -> object:
 
 
 def resumed_arguments(
-    args: object, recorded: dict | None, changeable: Iterable[str]
+    args: object, recorded: dict | None, changeable: Iterable[str], fresh: Iterable[str] = ()
 ) -> tuple[object, dict[str, object], list[tuple[str, object, object]]]:
-    """``args`` for resuming the run whose arguments ``recorded`` holds (:func:`plain_arguments`): every field
-    outside ``changeable`` that the user did not set (:func:`given_fields`) takes the run's value. Returns the
-    new arguments (their ``given`` set), the fields taken from the run where they differ from ``args``, and the
-    fields the user set to a value other than the run's, ``(name, value, run's value)``: those to refuse.
-    Without a record (None: a run recorded before arguments were) ``args`` comes back unchanged."""
+    """``args`` for resuming the run whose arguments ``recorded`` holds (:func:`plain_arguments`): every field the
+    user did not set (:func:`given_fields`) takes the run's value, except those of ``fresh`` (this invocation's own:
+    its time budget, its output folder); a field outside ``changeable`` that the user set to another value is a
+    conflict. Returns the new arguments (their ``given`` set), the fields taken from the run where they differ from
+    ``args``, and the conflicts ``(name, value, run's value)``: those to refuse. Before 2026-12-25's second
+    session a changeable field left out took the entry point's default, so a resumed run's 3000 planned iterations
+    became 1500 and its checkpoints every 25 every 50. Without a record (None: a run recorded before arguments
+    were) ``args`` comes back unchanged."""
     given = given_fields(args)
     if recorded is None:
         return args, {}, []
-    skip = set(changeable) | {"given"}
+    changeable = set(changeable)
+    skip = set(fresh) | {"given"}
     values: dict[str, object] = {}
     kept: dict[str, object] = {}
     conflicts: list[tuple[str, object, object]] = []
@@ -214,7 +218,8 @@ def resumed_arguments(
         if _plain(mine) == _plain(theirs):
             continue
         if f.name in given:
-            conflicts.append((f.name, mine, theirs))
+            if f.name not in changeable:
+                conflicts.append((f.name, mine, theirs))
         else:
             values[f.name] = _restore(str(f.type), theirs)
             kept[f.name] = theirs

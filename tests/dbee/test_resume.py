@@ -120,3 +120,9 @@ def test_resumed_arguments_keep_the_run_and_refuse_a_given_change():
     _, _, conflicts = resumed_arguments(Flags(actuation="propellers_only"), recorded, ())  # built in code
     assert conflicts == [("actuation", "propellers_only", "wheels_only")]
     assert resumed_arguments(Flags(), None, ()) == (Flags(), {}, [])  # a run that recorded no arguments
+    # a changeable field left out keeps the run's value (its planned iterations); a fresh one keeps this call's
+    resumed, kept, _ = resumed_arguments(Flags(out=Path("runs/y")), recorded, ("iterations",), fresh=("out",))
+    assert resumed.iterations == 5 and resumed.out == Path("runs/y") and "out" not in kept
+    recorded_nine = {**recorded, "iterations": 9}
+    resumed, kept, _ = resumed_arguments(Flags(), recorded_nine, ("iterations",))
+    assert resumed.iterations == 9 and kept["iterations"] == 9

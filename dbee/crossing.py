@@ -2,7 +2,7 @@
 
 Issue 4's 4x target needs a hybrid traversal of the pyramid cheaper than a quarter of the propellers-only
 policy's energy. What a riser must cost at least depends on how it is crossed; two idealisations bracket the
-ways the robot can do it (``scripts/riser_manoeuvres.py`` sets the measured crossings beside them):
+ways the robot can do it (``experiments/riser_cost/riser_manoeuvres.py`` sets the measured crossings beside them):
 
 * **A vertical hop.** Both rotors at one PWM, their thrust at its value at once (no spin-up lag), vertical,
   then ballistic to the apex: a burst of length t at net acceleration a rises a t^2 (1 + a/g) / 2. The PWM

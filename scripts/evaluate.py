@@ -7,7 +7,7 @@
 
 --controller is ``decoupled`` (the paper's baseline, --decoupled-preset 1 or 2), ``random`` (uniform
 actions), ``constant:a1,...,a6`` (one open-loop action, e.g. standing still), ``drivehop:SCHEDULE.json`` (the
-scripted drive-and-hop controller with the bursts scripts/riser_manoeuvres.py chose) or the path of a
+scripted drive-and-hop controller with the bursts experiments/riser_cost/riser_manoeuvres.py chose) or the path of a
 TorchScript policy. --asset evaluates on another robot model (e.g. the override
 layer scripts/sysid.py writes, which adds the identified supply-voltage effect) and --supply-voltage sets
 the battery voltage [V] of every world; the summary records both and the rotor voltage parameters used.

@@ -258,11 +258,16 @@ class EpisodeRecord:
 
 
 def evaluate(
-    task: StairTask, controller: Controller, episodes: int, progress: bool = True, progress_every_s: float = 5.0
+    task: StairTask,
+    controller: Controller,
+    episodes: int,
+    progress: bool = True,
+    progress_every_s: float = 5.0,
+    level: int | None = None,
 ) -> dict:
     """Run ``controller`` in ``task`` until ``episodes`` episodes have finished; returns the summary (see
     :func:`summarize`). Without the terrain curriculum, worlds are spread over the difficulty levels
-    round-robin (the task keeps a world's level between episodes).
+    round-robin (the task keeps a world's level between episodes); ``level`` puts every world on that one level.
 
     Each world contributes a fixed quota of its first episodes (``episodes`` spread evenly over the worlds:
     with as many episodes as worlds, one each). Counting episodes as they end, whichever world they come
@@ -271,8 +276,11 @@ def evaluate(
     if episodes < 1:
         raise ValueError(f"episodes = {episodes}: need at least one")
     n = task.world_count
+    if level is not None and not 0 <= level < task.level_count:
+        raise ValueError(f"level = {level}: the terrain has levels 0..{task.level_count - 1}")
     if not task.cfg.terrain_curriculum and task.level_count > 1:
-        task.level.assign((np.arange(n) % task.level_count).astype(np.int32))
+        levels = np.arange(n) % task.level_count if level is None else np.full(n, level)
+        task.level.assign(levels.astype(np.int32))
     controller.reset(None)
     obs, _ = task.reset()
     robots = task.randomizer.world_factors()  # the running episodes' robots, refreshed after each auto-reset

@@ -111,6 +111,9 @@ class EvaluateArgs:
         metadata={"help": "shared_grid (the pyramid grid in world -1) or per_world (the paper's one pyramid per world, "
                   "issue 41); the policy's training layout"},
     )  # fmt: skip
+    level: int | None = field(
+        default=None, metadata={"help": "pyramid: every world on this difficulty level (0-7); default round-robin"}
+    )
     quiet: bool = field(default=False, metadata={"help": "no progress lines"})
 
 
@@ -121,7 +124,14 @@ def parse_args(argv: list[str] | None = None) -> EvaluateArgs:
         if f.type in (bool, "bool"):
             parser.add_argument(flag, action="store_true", help=f.metadata["help"])
             continue
-        kinds = {"int": int, "float": float, "float | None": float, "Path": Path, "Path | None": Path}
+        kinds = {
+            "int": int,
+            "int | None": int,
+            "float": float,
+            "float | None": float,
+            "Path": Path,
+            "Path | None": Path,
+        }
         kind = kinds.get(str(f.type), str)
         parser.add_argument(flag, type=kind, default=f.default, help=f.metadata["help"])
     return EvaluateArgs(**vars(parser.parse_args(argv)))
@@ -181,6 +191,8 @@ def check(args: EvaluateArgs) -> str | None:
             )
     if args.airborne_wheel_scale is not None and not math.isfinite(args.airborne_wheel_scale):
         return f"--airborne-wheel-scale {args.airborne_wheel_scale}: give a finite factor (0 zeroes the references)"
+    if args.level is not None and (args.terrain != "pyramid" or not 0 <= args.level < 8):
+        return f"--level {args.level}: for --terrain pyramid, one of its levels 0-7"
     if args.terrain_layout not in TERRAIN_LAYOUTS:
         return f"--terrain-layout {args.terrain_layout}: choose one of {', '.join(TERRAIN_LAYOUTS)}"
     if args.wheel_power not in WHEEL_POWER_SOURCES:
@@ -250,7 +262,7 @@ def main(args: EvaluateArgs) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     task = StairTask(cfg)
     try:
-        result = evaluate(task, controller, args.episodes, progress=not args.quiet)
+        result = evaluate(task, controller, args.episodes, progress=not args.quiet, level=args.level)
     except NonFiniteActionError as exc:
         print(f"evaluate.py: error: {args.controller}: {exc}", file=sys.stderr)
         return 3

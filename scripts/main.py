@@ -12,14 +12,14 @@ What it does, in order (progress lines ``[main]`` as it goes):
    process of its own (dbee.evaluate_process: a script imports no other script), and renders a short clip of the
    kept policy with ``scripts/render_clip.py`` (a process too), all started at once;
 2. meanwhile trains a PPO warm start from the kept policy (``train.py --init``: the critic learns alone for
-   ``--critic-warmup`` iterations, then the actor too) on the pyramid with its curricula;
+   ``--critic-warmup`` iterations, then the actor too) on ``--train-terrain`` (the pyramid curriculum by default);
 3. evaluates the warm-started policy on the same two evaluation sets (same seed: the same terrains and robots),
    so the report compares before (the kept policy) and after (the warm start) on paired episodes;
 4. writes ``OUT/report.md`` with a table, ``OUT/training.png`` and ``OUT/clip.gif``.
 
-The CPU default is small (64 training worlds, 8 PPO iterations, 8 evaluation episodes of 6 s): it shows the
-pieces working and how a warm start moves, not the full result; the GPU command above is the full-size run
-(docs/results.md: 758 s of PPO on an H100 reached 0.40 success on the pyramid).
+The CPU default is small (64 training worlds on the pyramid, 8 PPO iterations, 8 evaluation episodes of
+6 s): it shows the pieces working and how a warm start moves, not the full result; the GPU command above is the
+full-size job (docs/results.md: 758 s of PPO on an H100 reached 0.40 success on the pyramid).
 """
 
 from __future__ import annotations
@@ -57,6 +57,9 @@ class Args:
     device: str = "cpu"
     worlds: int = 64  # training worlds
     iterations: int = 8  # PPO iterations of the warm start, the critic's warm-up among them
+    # the pyramid curriculum, the kept policy's own; single_stair steps 2-3x faster on the CPU, but its 16-iteration
+    # warm start fell from 0.50 to 0.19 mean evaluation success where the pyramid's 8 fell by one episode (2026-12-25)
+    train_terrain: str = "pyramid"
     critic_warmup: int = 4  # [iterations] the critic alone, the actor frozen
     eval_worlds: int = 8
     eval_episodes: int = 8
@@ -159,7 +162,8 @@ def main(args: Args) -> int:
     say(f"training: PPO warm start from the kept policy, {args.iterations} iterations on {args.worlds} worlds "
         f"(the first {args.critic_warmup}: the critic alone)", started_at)  # fmt: skip
     code = train.main(train.parse(["--device", args.device, "--worlds", str(args.worlds), "--iterations",
-                                   str(args.iterations), "--seed", str(args.seed), "--init", str(KEPT_POLICY),
+                                   str(args.iterations), "--terrain", args.train_terrain, "--seed", str(args.seed),
+                                   "--init", str(KEPT_POLICY),
                                    "--critic-warmup", str(args.critic_warmup), "--out", str(run)]))  # fmt: skip
     if code != 0:
         return code
@@ -194,6 +198,8 @@ def main(args: Args) -> int:
     s_before = sum(results["kept", t]["success_rate"] for t in ("single_stair", "pyramid")) / 2
     s_after = sum(results["warm", t]["success_rate"] for t in ("single_stair", "pyramid")) / 2
     wall = time.monotonic() - started_at
+    small = abs(s_after - s_before) * args.eval_episodes <= 1.0 + 1e-9  # one episode a terrain or less
+    noise = f": at {args.eval_episodes} episodes a terrain, within noise" if small else ""
     lines = [
         "# dbee main job: the kept policy, the baseline, a warm start",
         "",
@@ -213,13 +219,14 @@ def main(args: Args) -> int:
         f"The kept policy (`{KEPT_POLICY.relative_to(REPO)}`) is 758 s of PPO on one H100 (docs/results.md); it "
         "trained without sensing noise, under MuJoCo's friction rule, and is judged here under both. "
         f"The warm start ran {summary['iterations_done']} PPO iterations ({summary['env_steps']} environment steps) "
-        f"on {args.worlds} worlds of the pyramid curriculum, the critic alone for the first {args.critic_warmup}. "
+        f"on {args.worlds} worlds of `{args.train_terrain}`, the critic alone for the first {args.critic_warmup}. "
         f"Measured before vs after: the training return {return_words(warmup_returns, ret_after)}: "
         f"{ret_before:.1f} on average over the critic's warm-up (the kept policy, its actor frozen) vs "
-        f"{ret_after:.1f} over the last two iterations, while the curriculum moved the worlds to harder levels. "
+        f"{ret_after:.1f} over the last two iterations "
+        "(a finished episode's return: the first iterations see the early failures first). "
         f"The evaluation success {success_words(s_before, s_after, args.eval_episodes)} ({s_before:.2f} before, "
-        f"{s_after:.2f} after, the mean of the two terrains): at {args.eval_episodes} episodes a terrain, within "
-        "noise. The decoupled baseline climbs slowly: a timeout here counts as a failure. "
+        f"{s_after:.2f} after, the mean of the two terrains){noise}. "
+        "The decoupled baseline climbs slowly: a timeout here counts as a failure. "
         "A CPU run of this size cannot train the task from scratch (15 PPO iterations from scratch let the return "
         f"fall, 2026-12-25) nor tell small changes from noise. The full result needs a GPU: `{GPU_TRAINING}` "
         "trains the kept policy's recipe from scratch (0.40 pyramid success after 758 s on an H100), and "

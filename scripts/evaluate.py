@@ -112,7 +112,11 @@ class EvaluateArgs:
                   "issue 41); the policy's training layout"},
     )  # fmt: skip
     level: int | None = field(
-        default=None, metadata={"help": "pyramid: every world on this difficulty level (0-7); default round-robin"}
+        default=None,
+        metadata={
+            "help": f"pyramid: every world on this difficulty level (0-{StairTaskConfig().terrain_levels - 1}); "
+            "default round-robin"
+        },
     )
     quiet: bool = field(default=False, metadata={"help": "no progress lines"})
 
@@ -191,8 +195,9 @@ def check(args: EvaluateArgs) -> str | None:
             )
     if args.airborne_wheel_scale is not None and not math.isfinite(args.airborne_wheel_scale):
         return f"--airborne-wheel-scale {args.airborne_wheel_scale}: give a finite factor (0 zeroes the references)"
-    if args.level is not None and (args.terrain != "pyramid" or not 0 <= args.level < 8):
-        return f"--level {args.level}: for --terrain pyramid, one of its levels 0-7"
+    levels = StairTaskConfig().terrain_levels
+    if args.level is not None and (args.terrain != "pyramid" or not 0 <= args.level < levels):
+        return f"--level {args.level}: for --terrain pyramid, one of its levels 0-{levels - 1}"
     if args.terrain_layout not in TERRAIN_LAYOUTS:
         return f"--terrain-layout {args.terrain_layout}: choose one of {', '.join(TERRAIN_LAYOUTS)}"
     if args.wheel_power not in WHEEL_POWER_SOURCES:

@@ -308,7 +308,7 @@ campaign)  # 2026-12-25 (second session): issues 36 and 41 under the paper's fri
     for run in hybrid propellers_only wheels_only hybrid_exact; do
         mkdir -p "$OUT/ppo_$run"
         cp runs/ppo_$run/{config.json,summary.json,log.jsonl,policy.pt,policy_best.pt,checkpoint.pt} "$OUT/ppo_$run/" 2>/dev/null
-        tail -1 "$OUT"/train_${run}*.log
+        tail -q -n 1 "$OUT"/train_${run}*.log
     done
     ;;
 campaigneval)  # the campaign's kept policies (runs.py pick-checkpoint) on the evaluation terrains, four at a time (ET s each)
@@ -322,17 +322,12 @@ campaigneval)  # the campaign's kept policies (runs.py pick-checkpoint) on the e
         echo "$run -> $best"; mkdir -p "$OUT/kept"; cp "$best" "$OUT/kept/ppo_${run}_$(basename "$best")"
         eval "best_$run=$best"
     done
-    # two rounds of concurrent evaluations: the pyramid ablation and the first session's hybrid policy under each
-    # friction rule with and without sensing noise; then the evaluation terrains, the decoupled presets, the
-    # wheel-power re-pricings and the behaviour sequence
+    # two rounds of concurrent evaluations: the pyramid ablation (the noise ablation's arms among it); then the
+    # evaluation terrains, the decoupled presets, the wheel-power re-pricings and the behaviour sequence (the first
+    # session's policy under each friction rule and noise is the frictioneval job's)
     if [ "${ROUND:-all}" != 2 ]; then  # ROUND=1 or 2: one round only
     ev "$best_hybrid" hybrid pyramid 256 hybrid_pyramid & ev "$best_propellers_only" propellers_only pyramid 256 props_pyramid &
     ev "$best_wheels_only" wheels_only pyramid 256 wheels_pyramid & ev "$best_hybrid_exact" hybrid pyramid 256 exact_pyramid &
-    K=docs/policies/h100_2026-12-25/ppo_hybrid_00300.pt
-    for f in product solver; do
-        ev $K hybrid pyramid 256 old_${f}_noise --friction-combination $f &
-        ev $K hybrid pyramid 256 old_${f}_exact --friction-combination $f --no-sensing-noise &
-    done
     wait
     fi
     [ "${ROUND:-all}" = 1 ] && exit 0
@@ -356,7 +351,7 @@ frictioneval)  # the first session's kept hybrid policy under each friction rule
             --device cuda --seed 1 --quiet --friction-combination $f "${extra[@]}" --out "$OUT/eval/old_${f}_$n" \
             > "$OUT/eval_old_${f}_$n.log" 2>&1 &
     done; done; wait
-    for f in product solver; do for n in noise exact; do echo "old $f $n: $(tail -1 "$OUT/eval_old_${f}_$n.log")"; done; done
+    for f in product solver; do for n in noise exact; do echo "old $f $n: $(tail -2 "$OUT/eval_old_${f}_$n.log" | tr "\n" " ")"; done; done
     ;;
 robotbench)  # issue 36: bench_task rows for both robots from one call (task and bare simulator, 4096 and 16384 worlds)
     for a in assets/doublebee/doublebee.usda assets/doublebee_5in/doublebee_5in.usda; do

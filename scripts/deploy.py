@@ -90,9 +90,9 @@ def main(args: Args) -> int:
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    with sigterm_as_interrupt():  # SIGTERM ends the run as Ctrl-C does: neutral, logs closed, summary written
+    with sigterm_as_interrupt() as stop:  # SIGTERM ends the run as Ctrl-C does: neutral, logs closed, summary
         try:
-            found = runtime.wait_for_autopilot(args.wait, progress=not args.quiet)
+            found = runtime.wait_for_autopilot(args.wait, progress=not args.quiet, stop=stop)
         except KeyboardInterrupt:
             found = None
         if not found:
@@ -105,7 +105,7 @@ def main(args: Args) -> int:
         note = " (dry run: sending nothing)" if args.dry_run else ""
         print(f"autopilot {runtime.store.target_system}/{runtime.store.target_component} on {args.connect}; "
               f"{controller.name} at {contract.control_rate_hz:.0f} Hz{note}", flush=True)  # fmt: skip
-        summary = runtime.run(args.duration, progress=not args.quiet)
+        summary = runtime.run(args.duration, progress=not args.quiet, stop=stop)
     t = summary.timing
     if "jitter_ms_p50" in t:
         print(f"{t['cycles']} cycles | period jitter p50 {t['jitter_ms_p50']:.3f} ms, "

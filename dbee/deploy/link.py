@@ -16,7 +16,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -27,15 +27,23 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402, F401 
 
 
 @contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
+def sigterm_as_interrupt() -> Iterator[Callable[[], bool]]:
     """Inside the block SIGTERM (``kill``, systemd, ``docker stop``) is handled as Ctrl-C: KeyboardInterrupt, so
     the vehicle and the runtime close their logs, rename them from ``.part`` and write their summary as on
-    SIGINT. Signals after the first are ignored, so that a second one cannot cut that closing short. Off the
-    main thread (where Python cannot install handlers) the block runs as it is."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+    SIGINT. Signals after the first are ignored, so that a second one cannot cut that closing short.
+
+    Yields ``stop_requested()``, true once SIGTERM has arrived. Loops must poll it as well: a KeyboardInterrupt
+    raised while the interpreter runs a finaliser (a Warp array's ``__del__``, say) is printed as "Exception
+    ignored" and lost, and a loop that relied on it alone would run on. Off the main thread (where Python cannot
+    install handlers) the block runs as it is and ``stop_requested()`` stays false."""
     received: list[int] = []
+
+    def stop_requested() -> bool:
+        return bool(received)
+
+    if threading.current_thread() is not threading.main_thread():
+        yield stop_requested
+        return
 
     def interrupt(signum, frame) -> None:
         if not received:
@@ -44,7 +52,7 @@ def sigterm_as_interrupt() -> Iterator[None]:
 
     previous = signal.signal(signal.SIGTERM, interrupt)
     try:
-        yield
+        yield stop_requested
     finally:
         signal.signal(signal.SIGTERM, previous)
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -302,11 +303,16 @@ class Runtime:
     # ------------------------------------------------------------------------------------------------
     # real-time loop
 
-    def wait_for_autopilot(self, timeout_s: float = 30.0, progress: bool = True) -> bool:
-        """Poll until the autopilot's HEARTBEAT arrives (real time; lock-step drivers poll themselves)."""
+    def wait_for_autopilot(
+        self, timeout_s: float = 30.0, progress: bool = True, stop: Callable[[], bool] | None = None
+    ) -> bool:
+        """Poll until the autopilot's HEARTBEAT arrives (real time; lock-step drivers poll themselves).
+        ``stop()`` true (a SIGTERM, see ``link.sigterm_as_interrupt``) raises KeyboardInterrupt, as Ctrl-C does."""
         deadline = time.monotonic() + timeout_s
         next_note = time.monotonic()
         while self.store.target_system is None and time.monotonic() < deadline:
+            if stop is not None and stop():
+                raise KeyboardInterrupt("stop requested")
             if not self.cfg.dry_run:
                 self._heartbeat(self.clock.now_us())  # some links (udpout) only learn us from a first packet
             self.link.wait(0.1)
@@ -316,8 +322,11 @@ class Runtime:
                 next_note += 5.0
         return self.store.target_system is not None
 
-    def run(self, duration_s: float = math.inf, progress: bool = True) -> RunSummary:
-        """Cycle on the monotonic schedule t0 + k period until ``duration_s`` [s] (clock time) or Ctrl-C.
+    def run(
+        self, duration_s: float = math.inf, progress: bool = True, stop: Callable[[], bool] | None = None
+    ) -> RunSummary:
+        """Cycle on the monotonic schedule t0 + k period until ``duration_s`` [s] (clock time), Ctrl-C or
+        ``stop()`` true (polled every cycle: a SIGTERM whose KeyboardInterrupt was lost in a finaliser).
 
         A cycle that overruns skips the slots it missed instead of bunching up behind them.
         """
@@ -327,6 +336,8 @@ class Runtime:
         summary = None
         try:
             while self.clock.now_us() < end_us:
+                if stop is not None and stop():
+                    raise KeyboardInterrupt("stop requested")
                 self.clock.sleep_until_us(next_us)
                 record = self.cycle()
                 next_us += self.period_us

@@ -47,9 +47,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg.rates_hz.update({name: a.stream_rate for name in STREAMS})
     vehicle = SimVehicle(cfg, backend, clock)
     print(f"simulated vehicle ({a.backend}) -> {a.connect}, time scale {a.time_scale}", flush=True)
-    with sigterm_as_interrupt():  # a stop by SIGTERM closes the .tlog like Ctrl-C does
+    with sigterm_as_interrupt() as stop:  # a stop by SIGTERM closes the .tlog like Ctrl-C does
         try:
-            vehicle.serve(a.duration)
+            vehicle.serve(a.duration, stop=stop)
         except KeyboardInterrupt:
             pass
         finally:

@@ -41,7 +41,7 @@ FIVE_INCH_ASSET = Path(__file__).resolve().parents[1] / "assets" / "doublebee_5i
 COMMAND_SIZE = 6
 ROTOR, WHEEL, TILT = 0, 2, 4  # offsets of the three channel pairs in the command
 JOINT_AXIS = (0.0, 1.0, 0.0)
-SOLVERS = ("featherstone", "semi_implicit", "mujoco")
+SOLVERS = ("featherstone", "semi_implicit", "mujoco", "fused")
 # SimConfig.friction_combination: "product", the paper's rule (SPEC §2: mu = 0.8 "multiplicatively combined across
 # contact pairs", 0.64 for wheel on ground), or "solver", each solver's own (MuJoCo the larger of the two,
 # Newton's SemiImplicit and Featherstone contacts their mean): every result before 2026-12-25's second session.
@@ -95,7 +95,9 @@ class SimConfig:
     asset: Path = DEFAULT_ASSET
     world_count: int = 1
     device: str | None = None  # None: Warp's default device (CUDA when present)
-    solver: str = "mujoco"  # "mujoco", "featherstone" or "semi_implicit" (measured choice: docs/design.md)
+    # "mujoco", "featherstone", "semi_implicit" (measured choice: docs/design.md) or "fused" (dbee.articulated: the
+    # robot's own reduced-coordinate dynamics, differentiable at 1e-3 s)
+    solver: str = "mujoco"
     physics_dt: float = 1.0e-3  # [s]; the control period must be an even multiple of it
     requires_grad: bool = False
     # The paper applies no rotor torque; a declared, switchable effect (also on where the asset's optional
@@ -432,6 +434,10 @@ class Simulator:
             self.solver = newton.solvers.SolverMuJoCo(self.model, use_mujoco_contacts=True)
             if config.mujoco_broadphase is not None:
                 set_mujoco_broadphase(self.solver, config.mujoco_broadphase)
+        elif config.solver == "fused":
+            from dbee.articulated import FusedSolver
+
+            self.solver = FusedSolver(self.model, config.world_count)
         else:
             self.solver = newton.solvers.SolverSemiImplicit(
                 self.model,
@@ -439,7 +445,7 @@ class Simulator:
                 joint_attach_kd=config.semi_implicit_joint_kd,
                 angular_damping=config.semi_implicit_angular_damping,
             )
-        if config.solver != "mujoco":  # MuJoCo finds its own contacts
+        if config.solver not in ("mujoco", "fused"):  # these find their own contacts
             self.collision = newton.CollisionPipeline(
                 self.model, reduce_contacts=False, requires_grad=config.requires_grad
             )

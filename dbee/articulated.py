@@ -35,7 +35,7 @@ class FusedSolver:
     """The DoubleBee in reduced coordinates: ``step`` reads ``state_in.joint_q/joint_qd/body_f`` and writes
     ``state_out.joint_q/joint_qd/body_q/body_qd``. Arrays are allocated here, once."""
 
-    def __init__(self, model: newton.Model, world_count: int, contact_damping_friction: float | None = None):
+    def __init__(self, model: newton.Model, world_count: int):
         self.model = model
         self.world_count = n = world_count
         dev = model.device
@@ -92,16 +92,12 @@ class FusedSolver:
         rim = [(radius, 0.0, 0.0), (-radius, 0.0, 0.0), (0.0, radius, 0.0), (0.0, -radius, 0.0)]
         self.rotor_rim = wp.array((np.array(rim) + hub).astype(np.float32), dtype=wp.vec3, device=dev)
 
-        mu, ke, kd, kf = (getattr(model, f"shape_material_{k}").numpy() for k in ("mu", "ke", "kd", "kf"))
+        mu = model.shape_material_mu.numpy()
         static = np.flatnonzero(shape_body == -1)
         centres, halves = self._terrain_boxes(static, shape_type, scale, tf, model.shape_world.numpy())
         self.box_centre = wp.array(centres.astype(np.float32), dtype=wp.vec3, device=dev)
         self.box_half = wp.array(halves.astype(np.float32), dtype=wp.vec3, device=dev)
         self.terrain_friction = float(mu[static].max()) if len(static) else 0.0
-        w = wheel_shapes[0, 0]
-        self.stiffness, self.damping = float(ke[w]), float(kd[w])
-        # [N*s/m] viscous friction below the Coulomb limit: the asset's kf, or stiffer where asked (implicit here)
-        self.friction_damping = float(kf[w] if contact_damping_friction is None else contact_damping_friction)
         self.gravity = wp.vec3(*np.asarray(model.gravity.numpy()).ravel()[:3].tolist())
 
     @staticmethod
@@ -148,10 +144,11 @@ class FusedSolver:
             dim=self.world_count,
             inputs=[
                 state_in.joint_q, state_in.joint_qd, state_in.body_f, m.body_mass, m.body_inertia, m.body_com,
-                m.shape_material_mu, self.free_q, self.free_qd, self.joint_q_index, self.joint_qd_index, self.bodies,
+                m.shape_material_mu, m.shape_material_ke, m.shape_material_kd, m.shape_material_kf,
+                self.free_q, self.free_qd, self.joint_q_index, self.joint_qd_index, self.bodies,
                 self.wheel_shapes, self.base_shape, self.rotor_shapes, self.pivot, self.joint_axis,
                 self.box_centre, self.box_half, self.base_corner, self.rotor_rim, self.wheel_radius,
-                self.terrain_friction, self.stiffness, self.damping, self.friction_damping, self.gravity, dt,
+                self.terrain_friction, self.gravity, dt,
             ],
             outputs=[state_out.joint_q, state_out.joint_qd, state_out.body_q, state_out.body_qd],
             device=m.device,

@@ -186,6 +186,62 @@ def deepest_box_for_point(point: wp.vec3, box_centre: wp.array(dtype=wp.vec3), b
 
 
 @wp.func
+def mobility(
+    point_from: wp.vec3,
+    pivot_from: wp.vec3,
+    axis_from: wp.vec3,
+    select_from: wp.vec4,
+    point_to: wp.vec3,
+    pivot_to: wp.vec3,
+    axis_to: wp.vec3,
+    select_to: wp.vec4,
+    base_com: wp.vec3,
+    a_inv: wp.mat33,
+    b_red: wp.mat33,
+    s_inv: wp.mat33,
+    joint_v: mat34,
+    joint_w: mat34,
+    d_inv: wp.vec4,
+):
+    """The 3x3 block J_to M^-1 J_from^T [m/(N*s)]: the acceleration of ``point_to`` per unit force at
+    ``point_from``, each on the body its ``select`` names, built column by column."""
+    zero3 = wp.vec3(0.0)
+    fv, fw, fj = generalized_force(wp.vec3(1.0, 0.0, 0.0), zero3, point_from, base_com, pivot_from, axis_from,
+                                   select_from)  # fmt: skip
+    xv, xw, xj = apply_inverse_mass(a_inv, b_red, s_inv, joint_v, joint_w, d_inv, fv, fw, fj)
+    c0 = point_velocity(xv, xw, xj, point_to, base_com, pivot_to, axis_to, select_to)
+    fv, fw, fj = generalized_force(wp.vec3(0.0, 1.0, 0.0), zero3, point_from, base_com, pivot_from, axis_from,
+                                   select_from)  # fmt: skip
+    xv, xw, xj = apply_inverse_mass(a_inv, b_red, s_inv, joint_v, joint_w, d_inv, fv, fw, fj)
+    c1 = point_velocity(xv, xw, xj, point_to, base_com, pivot_to, axis_to, select_to)
+    fv, fw, fj = generalized_force(wp.vec3(0.0, 0.0, 1.0), zero3, point_from, base_com, pivot_from, axis_from,
+                                   select_from)  # fmt: skip
+    xv, xw, xj = apply_inverse_mass(a_inv, b_red, s_inv, joint_v, joint_w, d_inv, fv, fw, fj)
+    c2 = point_velocity(xv, xw, xj, point_to, base_com, pivot_to, axis_to, select_to)
+    return wp.matrix_from_cols(c0, c1, c2)
+
+
+@wp.func
+def contact_response(normal: wp.vec3, active: float, stiffness: float, damping: float, friction_damping: float,
+                     dt: float):  # fmt: skip
+    """D = (kd + dt ke) n n^T + kf (I - n n^T) [N*s/m], zero for an inactive contact (``active`` 0)."""
+    nn = wp.outer(normal, normal)
+    return active * ((damping + dt * stiffness) * nn + friction_damping * (wp.identity(n=3, dtype=float) - nn))
+
+
+@wp.func
+def friction_cone(force: wp.vec3, normal: wp.vec3, friction: float):
+    """``force`` [N] made to push only (normal part >= 0) and held inside the Coulomb cone of ``friction``."""
+    push = wp.max(wp.dot(force, normal), 0.0)
+    slide = force - wp.dot(force, normal) * normal
+    slide_norm = wp.length(slide)
+    limit = friction * push
+    if slide_norm > limit:
+        slide = slide * (limit / slide_norm)
+    return push * normal + slide
+
+
+@wp.func
 def contact_impulse(
     depth: float,
     normal: wp.vec3,
@@ -209,40 +265,93 @@ def contact_impulse(
     friction_damping: float,
     dt: float,
 ):
-    """One contact, implicit: the force f = ke*depth*n - D v' with D = (kd + dt ke) n n^T + kf (I - n n^T), on the
-    velocity v' = v + dt W f the step ends with, clamped to push only and to the friction cone; returns the
-    generalised velocity after it. ``W`` = J M^-1 J^T, column by column."""
+    """One contact, implicit: the force f = ke*depth*n - D v' (:func:`contact_response`) on the velocity
+    v' = v + dt W f the step ends with (W = J M^-1 J^T), then :func:`friction_cone`; returns the generalised
+    velocity after it."""
     if depth <= 0.0:
         return u_v, u_w, u_j
-    zero3 = wp.vec3(0.0)
-    ex = wp.vec3(1.0, 0.0, 0.0)
-    ey = wp.vec3(0.0, 1.0, 0.0)
-    ez = wp.vec3(0.0, 0.0, 1.0)
-    fv, fw, fj = generalized_force(ex, zero3, point, base_com, pivot, axis, select)
-    xv, xw, xj = apply_inverse_mass(a_inv, b_red, s_inv, joint_v, joint_w, d_inv, fv, fw, fj)
-    w0 = point_velocity(xv, xw, xj, point, base_com, pivot, axis, select)
-    fv, fw, fj = generalized_force(ey, zero3, point, base_com, pivot, axis, select)
-    xv, xw, xj = apply_inverse_mass(a_inv, b_red, s_inv, joint_v, joint_w, d_inv, fv, fw, fj)
-    w1 = point_velocity(xv, xw, xj, point, base_com, pivot, axis, select)
-    fv, fw, fj = generalized_force(ez, zero3, point, base_com, pivot, axis, select)
-    xv, xw, xj = apply_inverse_mass(a_inv, b_red, s_inv, joint_v, joint_w, d_inv, fv, fw, fj)
-    w2 = point_velocity(xv, xw, xj, point, base_com, pivot, axis, select)
-    mobility = wp.matrix_from_cols(w0, w1, w2)
-    nn = wp.outer(normal, normal)
-    tangent = wp.identity(n=3, dtype=float) - nn
-    response = (damping + dt * stiffness) * nn + friction_damping * tangent
+    w = mobility(point, pivot, axis, select, point, pivot, axis, select, base_com, a_inv, b_red, s_inv, joint_v,
+                 joint_w, d_inv)  # fmt: skip
+    response = contact_response(normal, 1.0, stiffness, damping, friction_damping, dt)
     velocity = point_velocity(u_v, u_w, u_j, point, base_com, pivot, axis, select)
-    system = wp.identity(n=3, dtype=float) + dt * response * mobility
-    force = wp.inverse(system) * (stiffness * depth * normal - response * velocity)
-    push = wp.max(wp.dot(force, normal), 0.0)
-    slide = tangent * force
-    slide_norm = wp.length(slide)
-    limit = friction * push
-    if slide_norm > limit:
-        slide = slide * (limit / slide_norm)
-    force = push * normal + slide
-    fv, fw, fj = generalized_force(force, zero3, point, base_com, pivot, axis, select)
+    system = wp.identity(n=3, dtype=float) + dt * response * w
+    force = friction_cone(wp.inverse(system) * (stiffness * depth * normal - response * velocity), normal, friction)
+    fv, fw, fj = generalized_force(force, wp.vec3(0.0), point, base_com, pivot, axis, select)
     xv, xw, xj = apply_inverse_mass(a_inv, b_red, s_inv, joint_v, joint_w, d_inv, fv, fw, fj)
+    return u_v + dt * xv, u_w + dt * xw, u_j + dt * xj
+
+
+@wp.func
+def wheel_pair_impulse(
+    depth_1: float,
+    normal_1: wp.vec3,
+    point_1: wp.vec3,
+    centre_1: wp.vec3,
+    axis_1: wp.vec3,
+    friction_1: float,
+    depth_2: float,
+    normal_2: wp.vec3,
+    point_2: wp.vec3,
+    centre_2: wp.vec3,
+    axis_2: wp.vec3,
+    friction_2: float,
+    u_v: wp.vec3,
+    u_w: wp.vec3,
+    u_j: wp.vec4,
+    base_com: wp.vec3,
+    a_inv: wp.mat33,
+    b_red: wp.mat33,
+    s_inv: wp.mat33,
+    joint_v: mat34,
+    joint_w: mat34,
+    d_inv: wp.vec4,
+    stiffness: float,
+    damping: float,
+    friction_damping: float,
+    dt: float,
+):
+    """The two wheels' deepest contacts solved together, implicitly, as :func:`contact_impulse` solves one: the
+    6x6 system [[I + dt D1 W11, dt D1 W12], [dt D2 W21, I + dt D2 W22]] f = (ke d n - D v), by its 3x3 Schur
+    complement, then each force to its cone. Together, because one after the other would be asymmetric: the first
+    wheel's impulse rolls the body before the second's is found, and a robot standing still crept sideways at
+    1.3 mm/s (left first, rightwards; right first, leftwards). An inactive contact (depth <= 0) contributes none."""
+    active_1 = float(0.0)
+    if depth_1 > 0.0:
+        active_1 = 1.0
+    active_2 = float(0.0)
+    if depth_2 > 0.0:
+        active_2 = 1.0
+    if active_1 + active_2 == 0.0:
+        return u_v, u_w, u_j
+    s1 = wp.vec4(0.0, 0.0, 1.0, 0.0)
+    s2 = wp.vec4(0.0, 0.0, 0.0, 1.0)
+    w11 = mobility(point_1, centre_1, axis_1, s1, point_1, centre_1, axis_1, s1, base_com, a_inv, b_red, s_inv,
+                   joint_v, joint_w, d_inv)  # fmt: skip
+    w21 = mobility(point_1, centre_1, axis_1, s1, point_2, centre_2, axis_2, s2, base_com, a_inv, b_red, s_inv,
+                   joint_v, joint_w, d_inv)  # fmt: skip
+    w12 = mobility(point_2, centre_2, axis_2, s2, point_1, centre_1, axis_1, s1, base_com, a_inv, b_red, s_inv,
+                   joint_v, joint_w, d_inv)  # fmt: skip
+    w22 = mobility(point_2, centre_2, axis_2, s2, point_2, centre_2, axis_2, s2, base_com, a_inv, b_red, s_inv,
+                   joint_v, joint_w, d_inv)  # fmt: skip
+    d1 = contact_response(normal_1, active_1, stiffness, damping, friction_damping, dt)
+    d2 = contact_response(normal_2, active_2, stiffness, damping, friction_damping, dt)
+    r1 = active_1 * stiffness * wp.max(depth_1, 0.0) * normal_1 - d1 * point_velocity(
+        u_v, u_w, u_j, point_1, base_com, centre_1, axis_1, s1
+    )
+    r2 = active_2 * stiffness * wp.max(depth_2, 0.0) * normal_2 - d2 * point_velocity(
+        u_v, u_w, u_j, point_2, base_com, centre_2, axis_2, s2
+    )
+    eye = wp.identity(n=3, dtype=float)
+    p_inv = wp.inverse(eye + dt * d1 * w11)
+    q = dt * d1 * w12
+    r = dt * d2 * w21
+    f2 = wp.inverse(eye + dt * d2 * w22 - r * p_inv * q) * (r2 - r * (p_inv * r1))
+    f1 = p_inv * (r1 - q * f2)
+    f1 = friction_cone(f1, normal_1, friction_1)
+    f2 = friction_cone(f2, normal_2, friction_2)
+    gv1, gw1, gj1 = generalized_force(f1, wp.vec3(0.0), point_1, base_com, centre_1, axis_1, s1)
+    gv2, gw2, gj2 = generalized_force(f2, wp.vec3(0.0), point_2, base_com, centre_2, axis_2, s2)
+    xv, xw, xj = apply_inverse_mass(a_inv, b_red, s_inv, joint_v, joint_w, d_inv, gv1 + gv2, gw1 + gw2, gj1 + gj2)
     return u_v + dt * xv, u_w + dt * xw, u_j + dt * xj
 
 
@@ -270,6 +379,9 @@ def articulated_step(
     body_inertia: wp.array(dtype=wp.mat33),
     body_com: wp.array(dtype=wp.vec3),
     shape_mu: wp.array(dtype=float),
+    shape_ke: wp.array(dtype=float),
+    shape_kd: wp.array(dtype=float),
+    shape_kf: wp.array(dtype=float),
     free_q: wp.array(dtype=int),
     free_qd: wp.array(dtype=int),
     joint_q_index: wp.array2d(dtype=int),
@@ -286,9 +398,6 @@ def articulated_step(
     rotor_rim: wp.array(dtype=wp.vec3),
     wheel_radius: float,
     terrain_friction: float,
-    stiffness: float,
-    damping: float,
-    friction_damping: float,
     gravity: wp.vec3,
     dt: float,
     # outputs
@@ -301,7 +410,9 @@ def articulated_step(
     Euler -> forward kinematics of the five bodies. ``bodies[w]`` = (base, left arm, right arm, left wheel, right
     wheel); joints j = 0..3 in that order after the base, about ``joint_axis[j]`` through ``pivot[j]`` (base frame
     [m]); ``joint_q_index`` / ``joint_qd_index`` (N, 4) locate them in Newton's joint arrays. Pair friction is the
-    mean of the robot shape's and ``terrain_friction`` (the Simulator writes robot shapes for an averaging rule)."""
+    mean of the robot shape's and ``terrain_friction`` (the Simulator writes robot shapes for an averaging rule);
+    stiffness ke [N/m], damping kd [N*s/m] and viscous friction kf [N*s/m] are the robot shape's (the terrain
+    carries the robot's contact material, dbee.sim)."""
     w = wp.tid()
     q0 = free_q[w]
     d0 = free_qd[w]
@@ -400,38 +511,62 @@ def articulated_step(
     u_w = u_w + dt * acc_w
     u_j = u_j + dt * acc_j
 
-    # contacts, one after another on the updated velocity: each wheel's two deepest boxes, then the base's corners
+    # contacts on the updated velocity: the wheels' deepest together, then their second boxes (a riser's edge
+    # beside the tread), the base's corners and the rotor rims one after another
+    centre_1 = position + rot * pivot[2]
+    centre_2 = position + rot * pivot[3]
+    axis_1 = rot * joint_axis[2]
+    axis_2 = rot * joint_axis[3]
+    shape_1 = wheel_shapes[w, 0]
+    shape_2 = wheel_shapes[w, 1]
+    mu_1 = 0.5 * (shape_mu[shape_1] + terrain_friction)
+    mu_2 = 0.5 * (shape_mu[shape_2] + terrain_friction)
+    first_1, second_1 = deepest_boxes(centre_1, wheel_radius, box_centre, box_half)
+    first_2, second_2 = deepest_boxes(centre_2, wheel_radius, box_centre, box_half)
+    depth_1 = float(0.0)
+    depth_2 = float(0.0)
+    normal_1 = wp.vec3(0.0, 0.0, 1.0)
+    normal_2 = wp.vec3(0.0, 0.0, 1.0)
+    if first_1 != NO_BOX:
+        depth_1, normal_1 = sphere_box_penetration(centre_1, wheel_radius, box_centre[first_1], box_half[first_1])
+    if first_2 != NO_BOX:
+        depth_2, normal_2 = sphere_box_penetration(centre_2, wheel_radius, box_centre[first_2], box_half[first_2])
+    # the pair takes the left wheel's material (both wheels carry the asset's one)
+    u_v, u_w, u_j = wheel_pair_impulse(depth_1, normal_1, centre_1 - wheel_radius * normal_1, centre_1, axis_1, mu_1,
+                                       depth_2, normal_2, centre_2 - wheel_radius * normal_2, centre_2, axis_2, mu_2,
+                                       u_v, u_w, u_j, base_com, a_inv, b_red, s_inv, joint_v, joint_w, d_inv,
+                                       shape_ke[shape_1], shape_kd[shape_1], shape_kf[shape_1], dt)  # fmt: skip
     for k in range(2):
         j = k + 2
         axis = rot * joint_axis[j]
         centre = position + rot * pivot[j]
-        mu = 0.5 * (shape_mu[wheel_shapes[w, k]] + terrain_friction)
-        first, second = deepest_boxes(centre, wheel_radius, box_centre, box_half)
-        if first != NO_BOX:
-            depth, normal = sphere_box_penetration(centre, wheel_radius, box_centre[first], box_half[first])
-            u_v, u_w, u_j = contact_impulse(depth, normal, centre - wheel_radius * normal, mu, u_v, u_w, u_j,
-                                            base_com, centre, axis, joint_select(j), a_inv, b_red, s_inv, joint_v,
-                                            joint_w, d_inv, stiffness, damping, friction_damping, dt)  # fmt: skip
+        shape = wheel_shapes[w, k]
+        second = second_1
+        if k == 1:
+            second = second_2
         if second != NO_BOX:
             depth, normal = sphere_box_penetration(centre, wheel_radius, box_centre[second], box_half[second])
-            u_v, u_w, u_j = contact_impulse(depth, normal, centre - wheel_radius * normal, mu, u_v, u_w, u_j,
-                                            base_com, centre, axis, joint_select(j), a_inv, b_red, s_inv, joint_v,
-                                            joint_w, d_inv, stiffness, damping, friction_damping, dt)  # fmt: skip
+            u_v, u_w, u_j = contact_impulse(depth, normal, centre - wheel_radius * normal,
+                                            0.5 * (shape_mu[shape] + terrain_friction), u_v, u_w, u_j, base_com,
+                                            centre, axis, joint_select(j), a_inv, b_red, s_inv, joint_v, joint_w,
+                                            d_inv, shape_ke[shape], shape_kd[shape], shape_kf[shape], dt)  # fmt: skip
     up = wp.vec3(0.0, 0.0, 1.0)
-    mu_base = 0.5 * (shape_mu[base_shape[w]] + terrain_friction)
+    shape = base_shape[w]
+    mu_base = 0.5 * (shape_mu[shape] + terrain_friction)
     for c in range(base_corner.shape[0]):
         corner = position + rot * base_corner[c]
         b = deepest_box_for_point(corner, box_centre, box_half)
         if b != NO_BOX:
             depth, normal = point_box_penetration(corner, box_centre[b], box_half[b])
             u_v, u_w, u_j = contact_impulse(depth, normal, corner, mu_base, u_v, u_w, u_j, base_com, base_com, up,
-                                            wp.vec4(0.0), a_inv, b_red, s_inv, joint_v, joint_w, d_inv, stiffness,
-                                            damping, friction_damping, dt)  # fmt: skip
+                                            wp.vec4(0.0), a_inv, b_red, s_inv, joint_v, joint_w, d_inv,
+                                            shape_ke[shape], shape_kd[shape], shape_kf[shape], dt)  # fmt: skip
     for k in range(2):
         axis = rot * joint_axis[k]
         pivot_w = position + rot * pivot[k]
         arm_rot = rot * wp.quat_to_matrix(wp.quat_from_axis_angle(joint_axis[k], angle[k]))
-        mu = 0.5 * (shape_mu[rotor_shapes[w, k]] + terrain_friction)
+        shape = rotor_shapes[w, k]
+        mu = 0.5 * (shape_mu[shape] + terrain_friction)
         for r in range(rotor_rim.shape[0]):
             rim = pivot_w + arm_rot * rotor_rim[r]
             b = deepest_box_for_point(rim, box_centre, box_half)
@@ -439,7 +574,7 @@ def articulated_step(
                 depth, normal = point_box_penetration(rim, box_centre[b], box_half[b])
                 u_v, u_w, u_j = contact_impulse(depth, normal, rim, mu, u_v, u_w, u_j, base_com, pivot_w, axis,
                                                 joint_select(k), a_inv, b_red, s_inv, joint_v, joint_w, d_inv,
-                                                stiffness, damping, friction_damping, dt)  # fmt: skip
+                                                shape_ke[shape], shape_kd[shape], shape_kf[shape], dt)  # fmt: skip
 
     # semi-implicit Euler: the base's com and attitude, then the joints; positions from the new velocities
     new_com = base_com + dt * u_v

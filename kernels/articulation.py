@@ -42,6 +42,21 @@ def columns4(c0: wp.vec3, c1: wp.vec3, c2: wp.vec3, c3: wp.vec3):
 
 
 @wp.func
+def factor_mass(block_a: wp.mat33, block_b: wp.mat33, block_c: wp.mat33, joint_v: mat34, joint_w: mat34,
+                d_inv: wp.vec4):  # fmt: skip
+    """Factors of M = [[A, B, Jv], [B^T, C, Jw], [Jv^T, Jw^T, diag(d)]] (base rows (v, w), then the joints) for
+    :func:`apply_inverse_mass`: the joint rows eliminated (A' = A - Jv D^-1 Jv^T, and so on), then A'^-1, B' and
+    the inverse of the Schur complement S = C' - B'^T A'^-1 B'."""
+    scaled_v = joint_v * wp.diag(d_inv)
+    scaled_w = joint_w * wp.diag(d_inv)
+    a_inv = wp.inverse(block_a - scaled_v * wp.transpose(joint_v))
+    b_red = block_b - scaled_v * wp.transpose(joint_w)
+    c_red = block_c - scaled_w * wp.transpose(joint_w)
+    s_inv = wp.inverse(c_red - wp.transpose(b_red) * a_inv * b_red)
+    return a_inv, b_red, s_inv
+
+
+@wp.func
 def apply_inverse_mass(
     a_inv: wp.mat33,
     b_red: wp.mat33,
@@ -497,14 +512,8 @@ def articulated_step(
     joint_w = columns4(jw0, jw1, jw2, jw3)
     d_inv = wp.vec4(1.0 / diagonal[0], 1.0 / diagonal[1], 1.0 / diagonal[2], 1.0 / diagonal[3])
 
-    # factor: joint rows eliminated, then the base block's Schur complement
-    scaled_v = joint_v * wp.diag(d_inv)
-    scaled_w = joint_w * wp.diag(d_inv)
-    a_red = total_mass * wp.identity(n=3, dtype=float) - scaled_v * wp.transpose(joint_v)
-    b_red = block_b - scaled_v * wp.transpose(joint_w)
-    c_red = block_c - scaled_w * wp.transpose(joint_w)
-    a_inv = wp.inverse(a_red)
-    s_inv = wp.inverse(c_red - wp.transpose(b_red) * a_inv * b_red)
+    a_inv, b_red, s_inv = factor_mass(total_mass * wp.identity(n=3, dtype=float), block_b, block_c, joint_v,
+                                      joint_w, d_inv)  # fmt: skip
 
     acc_v, acc_w, acc_j = apply_inverse_mass(a_inv, b_red, s_inv, joint_v, joint_w, d_inv, rhs_v, rhs_w, rhs_j)
     u_v = u_v + dt * acc_v

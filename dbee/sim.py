@@ -130,6 +130,10 @@ class SimConfig:
     # the height scan, ground effect and contact flags. MuJoCo-Warp's pair list is the same either way (one tile
     # in world -1 costs what one tile per world does); what a layout changes is how many boxes a world holds.
     terrain_per_world: bool = False
+    # The wheel motors' torque slew limit as a smooth saturation (dbee.kernels.drives.slew_limited) instead of a hard
+    # clamp: for tape gradients through the wheel PI (the differentiable task turns it on); the forward torque then
+    # moves within 1 % of the clamp's below half the limit and at 84-100 % of the limit's rate beyond it.
+    smooth_torque_slew: bool = False
     # MuJoCo-Warp's broadphase (MUJOCO_BROADPHASES): None keeps its own choice (NXN below 250k filtered pairs,
     # mujoco_warp io.py), else "nxn", "sap_tile" or "sap_segmented" (set on solver.mjw_model.opt after building).
     mujoco_broadphase: str | None = None
@@ -737,6 +741,7 @@ class Simulator:
                 0.0,  # [m] the ground plane's height (Newton's add_ground_plane: z = 0)
                 self.terrain_mesh.id if self.terrain_mesh is not None else wp.uint64(0),
                 WHEEL_CONTACT_MARGIN,
+                int(cfg.smooth_torque_slew),
             ],
             outputs=[act_out.wheel_integral, act_out.wheel_torque, act_out.wheel_speed, phys_in.body_f],
             device=self.device,

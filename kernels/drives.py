@@ -115,6 +115,20 @@ def wheel_normal_load(
     return load
 
 
+@wp.func
+def slew_limited(previous: float, demand: float, step: float, smooth: int):
+    """``demand`` reached from ``previous`` by at most ``step`` [N*m]: the hard clamp, or (``smooth`` 1) the C^inf
+    ``previous + step * x / (1 + x^4)^(1/4)``, x = (demand - previous) / step, which moves by the demand within
+    1 % for |x| < 0.5 and by the full step far beyond it (84 % of it at |x| = 1). The hard clamp's slope is 0 or 1
+    step by step; a PI loop riding the limit toggles between them, and a closed-loop return summed over such
+    steps has a tape gradient that jumps from point to point (2026-12-25: 0.11 to 0.93, once -2.2, across a
+    +-1e-3 wheel action; 0.1746 +- 0.0003 with the limit off)."""
+    if smooth == 0:
+        return wp.clamp(demand, previous - step, previous + step)
+    x = (demand - previous) / step
+    return previous + step * x / wp.pow(1.0 + x * x * x * x, 0.25)
+
+
 @wp.kernel
 def wheel_step(
     command: wp.array2d(dtype=float),
@@ -143,13 +157,15 @@ def wheel_step(
     ground_height: float,
     terrain: wp.uint64,
     contact_margin: float,
+    smooth_slew: int,
     # outputs
     integral_out: wp.array2d(dtype=float),
     torque_out: wp.array2d(dtype=float),
     wheel_speed: wp.array2d(dtype=float),
     body_f: wp.array(dtype=wp.spatial_vector),
 ):
-    """PI wheel-speed loop (eq. wheel_speed_pi) with anti-windup, torque saturation and slew limit.
+    """PI wheel-speed loop (eq. wheel_speed_pi) with anti-windup, torque saturation and slew limit
+    (:func:`slew_limited`, hard or, ``smooth_slew`` 1, smooth).
 
     ``command[w, command_offset + k]`` is the wheel speed reference [rad/s]; outputs (world_count, 2):
     the PI integral [rad], the applied motor torque [N·m] and the encoder (relative) wheel speed [rad/s].
@@ -204,7 +220,7 @@ def wheel_step(
     demand = wp.clamp(kp[k] * error + ki[k] * integral, lower, upper)
     step = torque_rate_limit[k] * dt
     previous = torque_in[w, k]
-    torque = wp.clamp(demand, previous - step, previous + step)
+    torque = slew_limited(previous, demand, step, smooth_slew)
     if slope > 0.0:
         # The motor cannot leave the band while the slew limit lags a falling band edge (with the constant
         # limit this clamp is a no-op: demand and previous torque both lie in [-tau_s, tau_s]).

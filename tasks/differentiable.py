@@ -61,8 +61,16 @@ from dbee.observation import ObservationLayout
 from dbee.sensors import HeightScanner
 from dbee.sim import COMMAND_SIZE, STATIC_SHAPE_FRICTION, SimConfig, Simulator
 
+DIFFERENTIABLE_SOLVER_DT = {"fused": 1.0e-3, "semi_implicit": 5.0e-5}
+"""[s] each differentiable solver's physics step: the largest whose trajectories and gradients were measured to hold
+(docs/results.md, "Gradients through ground contact"; SemiImplicit: docs/design.md's solver decision)."""
+
 LINK_FIELDS = ("rotor_speed", "servo_setpoint", "wheel_integral", "wheel_torque", "energy")
-"""Actuator states the next physics step reads (besides body_q, body_qd and the previous command)."""
+"""Actuator states the next physics step reads (besides the physics state and the previous command)."""
+
+PHYSICS_FIELDS = {"semi_implicit": ("body_q", "body_qd"), "fused": ("body_q", "body_qd", "joint_q", "joint_qd")}
+"""The physics arrays that link two control steps, per solver: what it integrates (SemiImplicit the bodies, the
+fused solver the joint coordinates) and the bodies' poses and twists the actuators read at the next step."""
 
 
 @dataclass(frozen=True)
@@ -76,6 +84,11 @@ class DifferentiableTaskConfig:
     # The MuJoCo task spawns on the stair tiles at one point, heading +x (StairTask.spawn_half_width 0); the
     # randomised robots (task.randomization) make the worlds differ. A jitter widens the starts beyond it.
     spawn_jitter: float = 0.0  # [m] half-width of the uniform spawn offset in x and y
+    # [m] spawn height above resting on the wheels; None: the MuJoCo task's (task.spawn_clearance, 15 mm, clear of
+    # micro-geometry bumps). A drop lands within the first window, and the landing's impacts make the return's tape
+    # gradient jump from point to point: over 40 ms from a 15 mm drop, d(base x)/d(wheel action) read 0.0047 to
+    # 0.0116 (once -0.0065) across +-1e-3, against 0.218 to 0.279, smooth, from rest (2026-12-25, fused, CPU).
+    spawn_clearance: float | None = None
     yaw_jitter: float = 0.0  # [rad] half-width of the uniform spawn yaw
     contact_stiffness: float | None = None  # [N/m]; None: the asset's (1e5 on the paper's robot, 1e4 on the 5-inch)
     # [-] every contact friction coefficient times this (before randomisation), a calibration knob against
@@ -84,7 +97,14 @@ class DifferentiableTaskConfig:
     # under SemiImplicit with the asset's 0.8 and at -13 to 14 rad/s with 2x, against -11 to 25 under MuJoCo;
     # closed loop, 16 worlds could not tell 2x from 1x (docs/notebook/2026-12-24.md, 2026-12-22), so 1.
     friction_scale: float = 1.0
-    physics_dt: float = 5.0e-5  # [s] SemiImplicit's stable step (docs/design.md)
+    # "fused" (dbee.articulated: the robot's reduced-coordinate dynamics, one launch per physics step, implicit
+    # contacts, stable at 1e-3 s) or "semi_implicit" (Newton's, whose joint springs need 5e-5 s: the task before
+    # 2026-12-25's third session). physics_dt None: the solver's own (DIFFERENTIABLE_SOLVER_DT).
+    solver: str = "fused"
+    physics_dt: float | None = None  # [s]
+    # The wheel motors' torque slew limit as a smooth saturation (SimConfig.smooth_torque_slew): the hard clamp
+    # made the closed-loop tape gradient jump from point to point (dbee.kernels.drives.slew_limited)
+    smooth_torque_slew: bool = True
     proximity_width: float = 0.05  # [m] sigmoid width of the smooth goal bonus (kernels/surrogate.py)
     tilt_eps: float = 1.0e-3  # [-] smoothing of sqrt|g| in the tilt term
     # [m] sigmoid width of the smooth propeller-strike penalty (kernels/surrogate.py propeller_clearance); None:
@@ -96,6 +116,9 @@ class DifferentiableTaskConfig:
     capture_graphs: bool = True  # replay each window step's forward, backward and zeroing as graphs (CPU and CUDA)
 
     def __post_init__(self) -> None:
+        if self.solver not in DIFFERENTIABLE_SOLVER_DT:
+            raise ValueError(f"DifferentiableTaskConfig.solver = {self.solver!r}: choose one of "
+                             f"{tuple(DIFFERENTIABLE_SOLVER_DT)}")  # fmt: skip
         if self.task.terrain not in ("single_stair", "gap8", "flat"):
             raise ValueError(
                 f"DifferentiableTaskConfig.task.terrain = {self.task.terrain!r}: the differentiable task builds "
@@ -109,6 +132,11 @@ class DifferentiableTaskConfig:
         if self.clearance_width is not None and self.clearance_width <= 0.0:
             raise ValueError(f"DifferentiableTaskConfig.clearance_width = {self.clearance_width}: must be > 0 m "
                              "(None turns the propeller-clearance penalty off)")  # fmt: skip
+
+    @property
+    def step_dt(self) -> float:
+        """[s] the physics step: ``physics_dt``, or the solver's own."""
+        return DIFFERENTIABLE_SOLVER_DT[self.solver] if self.physics_dt is None else self.physics_dt
 
     def surrogate(self, control_dt: float) -> SurrogateReward:
         """The surrogate's settings from the task's; ``control_dt`` [s] turns the progress speed into a step."""
@@ -156,7 +184,8 @@ class DifferentiableStairTask:
         asset = {} if t.asset is None else {"asset": Path(t.asset)}
         self.sim = Simulator(
             SimConfig.for_gradients(
-                world_count=t.world_count, device=t.device, physics_dt=cfg.physics_dt, terrain=path,
+                world_count=t.world_count, device=t.device, solver=cfg.solver, physics_dt=cfg.step_dt, terrain=path,
+                smooth_torque_slew=cfg.smooth_torque_slew,
                 wheel_power=t.wheel_power, friction_combination=t.friction_combination, **asset,
             )
         )  # fmt: skip
@@ -180,7 +209,8 @@ class DifferentiableStairTask:
         self.max_episode_steps = int(round(cfg.episode_length_s / sim.control_dt))
         self.scanner = HeightScanner(self.terrain, n, dev, t.scan)
         q0 = sim.index.free_q_start[0]
-        rest = float(sim.model.joint_q.numpy()[q0 + 2]) + t.spawn_clearance
+        clearance = t.spawn_clearance if cfg.spawn_clearance is None else cfg.spawn_clearance
+        rest = float(sim.model.joint_q.numpy()[q0 + 2]) + clearance
         goal_distance = t.goal_distance if t.goal_distance is not None else 2.0
         self.spawn = np.array([self.terrain.spawn[0], self.terrain.spawn[1], rest], np.float32)
         self.goal_np = self.spawn + np.array([goal_distance, 0.0, 0.0], np.float32)
@@ -203,7 +233,7 @@ class DifferentiableStairTask:
         self.finished: list[dict] = []  # per finished episode: world, success, energy [J], length [steps]
         self.base = sim.index.base_body.numpy()
         self.base_t = torch.as_tensor(self.base, dtype=torch.long, device=tdev)
-        self.body_world = torch.as_tensor(sim.model.body_world.numpy(), dtype=torch.long, device=tdev)  # (bodies,)
+        self.physics_fields = PHYSICS_FIELDS[cfg.solver]
         # (world, control step) gradients cut for a non-finite adjoint (backward_finite) since the last
         # statistics(); a device tensor, read there
         self.gradient_cuts = torch.zeros((), dtype=torch.long, device=tdev)
@@ -358,28 +388,35 @@ class DifferentiableStairTask:
         self.link = self._detached_link()
 
     def _allocate_link(self) -> _Link:
-        state = self.sim.states[0]
-        sources = [state.physics.body_q, state.physics.body_qd]
-        sources += [getattr(state.actuators, name) for name in LINK_FIELDS] + [self.sim.previous_command]
-        arrays = [wp.zeros_like(a, requires_grad=True) for a in sources]
+        arrays = [wp.zeros_like(a, requires_grad=True) for a in self._link_sources(self.sim.states[0])]
         return _Link(arrays, [to_torch(a) for a in arrays])
 
     def _detached_link(self) -> _Link:
         """The simulator's current state copied into the window-start buffers (no graph): a window starts
         from constants."""
-        state = self.sim.states[0]
-        sources = [state.physics.body_q, state.physics.body_qd]
-        sources += [getattr(state.actuators, name) for name in LINK_FIELDS] + [self.sim.previous_command]
         link = self._window_start
-        for dst, src in zip(link.arrays, sources, strict=True):
+        for dst, src in zip(link.arrays, self._link_sources(self.sim.states[0]), strict=True):
             wp.copy(dst, src)
         return _Link(link.arrays, [to_torch(a) for a in link.arrays])
+
+    def _link_sources(self, state, command: wp.array | None = None) -> list[wp.array]:
+        """``state``'s arrays in link order: the physics fields, LINK_FIELDS, then the command (default: the
+        simulator's previous command)."""
+        sources = [getattr(state.physics, name) for name in self.physics_fields]
+        sources += [getattr(state.actuators, name) for name in LINK_FIELDS]
+        return sources + [self.sim.previous_command if command is None else command]
+
+    def _link_index(self, name: str) -> int:
+        """Position of actuator field ``name`` in a link."""
+        return len(self.physics_fields) + LINK_FIELDS.index(name)
 
     def _state_of(self, link: _Link):
         """A SimState whose arrays are ``link``'s (the first physics step of the next control step reads it)."""
         state = self.sim.new_state()
-        state.physics.body_q, state.physics.body_qd = link.arrays[0], link.arrays[1]
-        for name, a in zip(LINK_FIELDS, link.arrays[2:-1], strict=True):
+        count = len(self.physics_fields)
+        for name, a in zip(self.physics_fields, link.arrays[:count], strict=True):
+            setattr(state.physics, name, a)
+        for name, a in zip(LINK_FIELDS, link.arrays[count:-1], strict=True):
             setattr(state.actuators, name, a)
         return state
 
@@ -445,7 +482,7 @@ class DifferentiableStairTask:
         out = (p[:, 2] > t.out_of_bounds_height) | ((p[:, :2] - spawn[:2]).abs() > t.out_of_bounds_extent).any(dim=1)
         out |= ~torch.isfinite(p).all(dim=1)
         goal = d < t.goal_radius
-        energy = self.link.views[2 + LINK_FIELDS.index("energy")].detach()
+        energy = self.link.views[self._link_index("energy")].detach()
         self.episode_energy = torch.where(self.alive, energy, self.episode_energy)
         self.reached |= goal & self.alive
         self.alive &= ~(goal | strike | out)
@@ -486,8 +523,7 @@ class _WindowStep:
         self.buffers = sim.rollout_buffers(1)
         self.start = task._state_of(link)
         after = self.buffers[-1][0]
-        self.out_arrays = [after.physics.body_q, after.physics.body_qd]
-        self.out_arrays += [getattr(after.actuators, name) for name in LINK_FIELDS] + [self.command]
+        self.out_arrays = task._link_sources(after, self.command)
         self.dynamics, self.readout = wp.Tape(), wp.Tape()
         # (N,) bool, set by DifferentiableStairTask.step after each forward: worlds alive before this step with a
         # finite result; the others' gradients are zeroed in backward
@@ -573,35 +609,31 @@ class _ControlStep(torch.autograd.Function):
         step.backward()
         task = step.task
         action_grad = to_torch(step.action.grad)
-        link_grads = [to_torch(x.grad) for x in step.link_arrays]  # body_q, body_qd (rows per body), per world
-        keep = step.grad_mask & backward_finite(action_grad, link_grads, task.body_world)
+        link_grads = [to_torch(x.grad) for x in step.link_arrays]  # each world's rows contiguous (per_world)
+        keep = step.grad_mask & backward_finite(action_grad, link_grads)
         task.gradient_cuts += (step.grad_mask & ~keep).sum()  # a device counter: no sync here
         grad_action = torch.where(keep[:, None], action_grad, 0.0)
-        grad_in = []
-        for i, g in enumerate(link_grads):
-            rows = keep[task.body_world] if i < 2 else keep
-            grad_in.append(torch.where(rows.reshape(-1, *([1] * (g.dim() - 1))), g, 0.0))
+        grad_in = [torch.where(keep[:, None], per_world(g, keep.shape[0]), 0.0).reshape(g.shape) for g in link_grads]
         step.zero()
         return (None, None, grad_action, *grad_in)
 
 
-def backward_finite(
-    action_grad: torch.Tensor, link_grads: list[torch.Tensor], body_world: torch.Tensor
-) -> torch.Tensor:
+def per_world(values: torch.Tensor, world_count: int) -> torch.Tensor:
+    """``values`` as (world_count, -1): every link array holds each world's rows contiguously (bodies and joint
+    coordinates replicated world by world, which ``Simulator`` checks; actuators (N, ...))."""
+    return values.reshape(world_count, -1)
+
+
+def backward_finite(action_grad: torch.Tensor, link_grads: list[torch.Tensor]) -> torch.Tensor:
     """(N,) bool: the worlds whose adjoints out of one control step are all finite.
 
-    ``action_grad`` (N, 6); ``link_grads``: body_q's and body_qd's (bodies, 7 / 6), then per-world arrays (N, ...);
-    ``body_world`` (bodies,) each body's world. A world with a finite forward can still overflow its adjoint
+    ``action_grad`` (N, 6); ``link_grads``: the link arrays' gradients, each world's rows contiguous (bodies
+    (5 N, 7 / 6), joint coordinates (11 N,) / (10 N,), actuators (N, ...)). A world with a finite forward can still overflow its adjoint
     through a stiff penalty contact; one NaN in any world would make the whole parameter gradient NaN (the
     iteration is then skipped: 122 of 137 actor iterations of a 1024-world refinement on 2026-12-21, H100). Cutting
     only that world's gradient at this step keeps the rest: its earlier steps still contribute, as if its
     window ended here."""
     finite = torch.isfinite(action_grad).all(dim=1)
-    for i, g in enumerate(link_grads):
-        rows = torch.isfinite(g.reshape(g.shape[0], -1)).all(dim=1)
-        if i < 2:  # per body: a world is finite where all of its bodies are
-            per_world = torch.ones_like(finite)
-            per_world.index_put_((body_world[~rows],), torch.zeros((), dtype=torch.bool, device=finite.device))
-            rows = per_world
-        finite = finite & rows
+    for g in link_grads:
+        finite = finite & torch.isfinite(per_world(g, finite.shape[0])).all(dim=1)
     return finite

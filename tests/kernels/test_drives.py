@@ -94,6 +94,7 @@ def wheel_inputs(
     body_mass=None,
     ground_mode=GROUND_PLANE,
     terrain=0,
+    smooth_slew=0,
 ):
     """wheel_step's arrays; body_q may carry extra bodies (arms) after the 3 per world of build_bodies. The
     effects default to off; without arm_body the arms are the parents (unused while rolling is 0)."""
@@ -128,6 +129,7 @@ def wheel_inputs(
         0.0,
         wp.uint64(terrain),
         MARGIN,
+        smooth_slew,
     ]
     outputs = [
         farr(np.zeros((n, 2)), device, grad=grad),
@@ -192,6 +194,24 @@ def test_wheel_pi_closed_form(device):
         for k in range(2):
             np.testing.assert_allclose(body_f[3 * w + 1 + k, 3:], axes[w] * torque[w, k], atol=1e-7)
         np.testing.assert_allclose(body_f[3 * w, 3:], -axes[w] * torque[w].sum(), atol=1e-7)
+
+
+def test_smooth_slew_limit_closed_form(device):
+    """smooth_slew 1: torque = previous + step * x / (1 + x^4)^(1/4), x the demanded change over the step: within
+    1 % of the demand below half a step, 2^(-1/4) of a step at one step, the full step far beyond."""
+    body_q, body_qd, _ = build_bodies([IDENTITY] * 4, [[0.0, 0.0]] * 4, [[0, 0, 0]] * 4, [[0.0, 0.0]] * 4)
+    step = RATE[1] * DT  # 5 mN*m, well inside the 0.15 N*m torque limit
+    wanted = np.array([0.25, 1.0, 10.0, -0.5])  # demanded changes in steps (the PI's proportional part only)
+    command = np.zeros((4, 6))
+    command[:, 2] = wanted * step / KP
+    inputs, outputs = wheel_inputs(device, command, np.zeros((4, 2)), np.zeros((4, 2)), body_q, body_qd,
+                                   rate=(RATE[1], RATE[1]), smooth_slew=1)  # fmt: skip
+    inputs[5] = farr(-command[:, 2:4] * DT, device)  # an integral that cancels this step's ki * error * dt
+    wp.launch(wheel_step, dim=(4, 2), inputs=inputs, outputs=outputs, device=device)
+    torque = outputs[1].numpy()[:, 0] / step
+    np.testing.assert_allclose(torque, wanted / (1.0 + wanted**4) ** 0.25, rtol=1e-5)
+    assert abs(torque[0] - 0.25) < 0.01 * 0.25 and torque[1] == pytest.approx(2**-0.25, rel=1e-5)
+    assert torque[2] == pytest.approx(1.0, abs=1e-3)
 
 
 def test_wheel_antiwindup_over_many_steps(device):

@@ -4,7 +4,7 @@ policy's observations against central finite differences."""
 import numpy as np
 import pytest
 import torch
-from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
+from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig, per_world
 from dbee.tasks.stair import RewardWeights, StairTaskConfig
 from script_module import load_script
 
@@ -81,26 +81,36 @@ def test_closed_loop_gradient_matches_finite_differences(task):
     torch.testing.assert_close(replayed, grad, rtol=0.0, atol=0.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 37: on the 3.2 kg robot the closed-loop tape gradient is 58 % off central differences (tape -0.96, "
-    "FD -0.61 at eps 5e-4 and 1e-3; 2026-12-25), not a joint-stiffness effect (1e3-1e5 N*m/rad all miss)",
-)
 def test_closed_loop_gradient_on_the_papers_robot():
-    # Wheel actions 0.003 (1.5 rad/s): the PI (kp 0.15 N*m*s/rad) below its 0.51 N*m clamp, which would make the
-    # finite difference zero; the closed loop's feedback likewise small.
-    task = make_task(None)
-    base = torch.tensor([0.003, 0.003, 0.1, 0.1, 0.3, 0.3])
+    """The closed-loop tape gradient on the 3.2 kg robot against central differences: 0.7 % measured (tape 2.2037,
+    FD 2.1881 at eps 2e-4 and 2.1958 at 1e-4; 2026-12-25, fused solver, CPU).
+
+    Until 2026-12-25 this was a strict xfail, "58 % off", and the cause was not the tape: the return summed over the
+    first two control steps is not smooth at a finite difference's scale. Three things made it rough, each measured
+    by the tape at 11-21 points across +-1e-3 of the wheel action: the wheel motors' hard torque slew clamp (tape
+    0.11 to 0.93, once -2.2; with the limit off 0.1746 +- 0.0003, FD 0.1745), the 15 mm spawn drop's landing
+    (DifferentiableTaskConfig.spawn_clearance), and the tilt term's smoothing eps 1e-3, whose curvature near upright
+    changes the slope by 30 % across the FD step. The task now smooths the slew (smooth_torque_slew); this test
+    starts at rest, smooths the tilt over 0.03, and sits inside a smooth stretch of the action (one kink remains near
+    a wheel action of 0.003: an event the two-step return crosses there)."""
+    cfg = DifferentiableTaskConfig(
+        task=StairTaskConfig(terrain="single_stair", world_count=2, device="cpu", micro_geometry=False,
+                             randomization=0.0),
+        episode_length_s=0.06, tilt_eps=0.03, spawn_clearance=0.0,
+    )  # fmt: skip
+    task = DifferentiableStairTask(cfg)
+    # Wheel actions 0.0024-0.003 (1.2-1.5 rad/s): the PI (kp 0.15 N*m*s/rad) below its 0.51 N*m clamp
+    base = torch.tensor([0.0024, 0.003, 0.1, 0.1, 0.3, 0.3])
     start = base.expand(2, 6).clone()
     _, grad = closed_loop(task, start, grad=True, base=base, feedback=0.002)
-    eps = 0.001
+    eps = 2.0e-4
     delta = torch.zeros_like(start)
     delta[:, 0] = eps
     plus, _ = closed_loop(task, start + delta, grad=False, base=base, feedback=0.002)
     minus, _ = closed_loop(task, start - delta, grad=False, base=base, feedback=0.002)
     fd = (plus - minus) / (2 * eps)
-    assert abs(fd) > 1e-4
-    assert grad[:, 0].sum().item() == pytest.approx(fd, rel=0.05)
+    assert abs(fd) > 0.1
+    assert grad[:, 0].sum().item() == pytest.approx(fd, rel=0.03)
 
 
 def test_time_out_restarts_worlds_at_the_window_boundary(task):
@@ -147,8 +157,9 @@ def test_a_diverged_world_reaches_neither_rewards_nor_gradients(task):
     def one_step(poison: bool):
         task.reset()
         task.cut()
-        if poison:  # world 1's base velocity blown up, as SemiImplicit's contacts do under a violent impact
-            task.link.views[1][task.base_t[1]] = float("nan")
+        if poison:  # world 1's physics state blown up, as SemiImplicit's contacts did under a violent impact
+            for view in task.link.views[: len(task.physics_fields)]:
+                per_world(view, task.world_count)[1] = float("nan")
         action = BASE.expand(2, 6).clone().requires_grad_(True)
         obs, reward, alive = task.step(action)
         reward.sum().backward()
@@ -185,14 +196,13 @@ def test_a_non_finite_adjoint_cuts_only_its_own_world(task):
     assert stats["gradient_cuts"] == 1
     assert (grad[1] == 0.0).all() and torch.isfinite(grad).all()
     torch.testing.assert_close(grad[0], clean[0], rtol=0.0, atol=0.0)
-    # the body rows decide per world: body 2 belongs to world 1
-    body_world = torch.tensor([0, 0, 1, 1])
+    # each world's rows are contiguous: of 2 worlds' 4 bodies, body 2 belongs to world 1, as does joint entry 13
     q = torch.zeros(4, 7)
     q[2, 3] = float("nan")
-    assert backward_finite(torch.zeros(2, 6), [q, torch.zeros(4, 6), torch.zeros(2, 2)], body_world).tolist() == [
-        True,
-        False,
-    ]
+    assert backward_finite(torch.zeros(2, 6), [q, torch.zeros(4, 6), torch.zeros(2, 2)]).tolist() == [True, False]
+    joints = torch.zeros(22)
+    joints[13] = float("inf")
+    assert backward_finite(torch.zeros(2, 6), [torch.zeros(4, 7), joints]).tolist() == [True, False]
 
 
 def test_progress_surrogate_sums_to_the_distance_covered():

@@ -20,14 +20,14 @@ time per control step over the flat bare simulator's (> 1: slower). The issue's 
     python benchmarks/bench_task.py --device cuda --worlds 4096 16384 --layouts shared_grid per_world per_world_grid \
         --grid-scales 1 2 4 --flat-bare --control-steps 30 --time-budget 8 --json runs/bench_terrain_gpu.json
 
-``--differentiable-horizon H`` adds the closed-loop differentiable task (``dbee.tasks.differentiable``,
-SemiImplicit at 5e-5 s, single stair): windows of H control steps with a small MLP policy in the loop,
-forward only and forward + backward of the summed reward, per control step, and the device memory the
+``--differentiable-horizon H`` adds the closed-loop differentiable task (``dbee.tasks.differentiable``, single
+stair) on each of ``--differentiable-solvers`` (fused at 1e-3 s, the default; semi_implicit at 5e-5 s):
+windows of H control steps with a small MLP policy in the loop, forward only and forward + backward of the summed reward, per control step, and the device memory the
 window's tapes hold (what SHAC and refinement pay per iteration). Each window step replays as graphs (the
 task's default); ``--differentiable-eager`` also times eager launches, for the speed-up.
 
-    python benchmarks/bench_task.py --device cuda --worlds --differentiable-horizon 8 --differentiable-worlds 256 1024 \
-        --differentiable-eager
+    python benchmarks/bench_task.py --device cuda --worlds 4096 --differentiable-horizon 8 --differentiable-worlds 1024 4096 \
+        --differentiable-solvers fused semi_implicit
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ from pathlib import Path
 
 import torch
 import warp as wp
+from dbee.tasks.differentiable import DIFFERENTIABLE_SOLVER_DT
 from dbee.tasks.stair import TERRAIN_LAYOUTS, StairTask, StairTaskConfig
 
 from dbee.atomic import write_text_atomic
@@ -68,6 +69,7 @@ class Args:
     grid_scales: tuple[int, ...] = (1,)  # [-] shared grid sizes: terrain_variations times each
     broadphases: tuple[str, ...] = ("default",)  # "default" (MuJoCo-Warp's choice) or dbee.sim.MUJOCO_BROADPHASES
     flat_bare: bool = False  # with --layouts: also the bare simulator on flat ground (the issue's reference row)
+    differentiable_solvers: tuple[str, ...] = ("fused",)  # DifferentiableTaskConfig.solver, each at its own dt
 
 
 def asset_kw(args: Args) -> dict:
@@ -189,15 +191,16 @@ def run_layouts(worlds: int, args: Args) -> list[dict]:
     return rows
 
 
-def run_differentiable(worlds: int, args: Args, capture: bool) -> list[dict]:
-    """Windows of the closed-loop differentiable task: forward, and forward + backward, per control step,
-    with each window step replayed as graphs (``capture``) or launched eagerly."""
+def run_differentiable(worlds: int, args: Args, capture: bool, solver: str) -> list[dict]:
+    """Windows of the closed-loop differentiable task on ``solver`` (DifferentiableTaskConfig.solver, at its own
+    physics step): forward, and forward + backward, per control step, with each window step replayed as graphs
+    (``capture``) or launched eagerly."""
     from dbee.tasks.differentiable import DifferentiableStairTask, DifferentiableTaskConfig
 
     device = wp.get_device(args.device)
     task = DifferentiableStairTask(DifferentiableTaskConfig(
         task=StairTaskConfig(terrain="single_stair", world_count=worlds, device=args.device, asset=args.asset),
-        capture_graphs=capture))  # fmt: skip
+        capture_graphs=capture, solver=solver))  # fmt: skip
     policy = torch.nn.Sequential(torch.nn.Linear(task.observation_size, 64), torch.nn.ELU(),
                                  torch.nn.Linear(64, 6)).to(task.torch_device)  # fmt: skip
     task.reset()
@@ -225,10 +228,11 @@ def run_differentiable(worlds: int, args: Args, capture: bool) -> list[dict]:
         started = time.perf_counter()
         held = [window(backward) for _ in range(args.differentiable_windows)][-1]
         seconds = (time.perf_counter() - started) / (horizon * args.differentiable_windows)
-        name = f"differentiable {'forward+backward' if backward else 'forward'} ({mode})"
+        name = f"differentiable {solver} {'forward+backward' if backward else 'forward'} ({mode})"
         rows.append(dict(case=name, worlds=worlds, s_per_control_step=seconds,
                          world_control_steps_per_s=worlds / seconds, timed_steps=horizon * args.differentiable_windows,
-                         warmup_s=warmup, gpu_mem_MiB=None if held is None else held - before,
+                         warmup_s=warmup, graph_setup_s=task.graph_setup_seconds(), physics_dt=task.cfg.step_dt,
+                         gpu_mem_MiB=None if held is None else held - before,
                          vs_bare=math.nan))  # fmt: skip
     return rows
 
@@ -241,10 +245,11 @@ def main(args: Args) -> list[dict]:
             rows.append(row)
             print(json.dumps(row), flush=True)
     for worlds in args.differentiable_worlds if args.differentiable_horizon > 0 else ():
-        for capture in (True, False) if args.differentiable_eager else (True,):
-            for row in run_differentiable(worlds, args, capture):
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+        for solver in args.differentiable_solvers:
+            for capture in (True, False) if args.differentiable_eager else (True,):
+                for row in run_differentiable(worlds, args, capture, solver):
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
     print(f"\n{head['device']}, {head['date']}, commit {head['commit']}, warp {head['warp']}, terrain {args.terrain}\n")
     versus = "× flat bare" if args.layouts else "× bare"
     print(
@@ -276,6 +281,13 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--differentiable-horizon", type=int, default=d.differentiable_horizon)
     p.add_argument("--differentiable-worlds", type=int, nargs="+", default=list(d.differentiable_worlds))
     p.add_argument("--differentiable-windows", type=int, default=d.differentiable_windows)
+    p.add_argument(
+        "--differentiable-solvers",
+        nargs="+",
+        default=list(d.differentiable_solvers),
+        choices=tuple(DIFFERENTIABLE_SOLVER_DT),
+        help="the differentiable task's solvers, each at its dt",
+    )
     p.add_argument("--differentiable-eager", action="store_true", help="also time eager launches (no graphs)")
     p.add_argument("--task-eager", action="store_true", help="also time the task stepped eagerly (no graph)")
     p.add_argument("--asset", type=Path, default=None, help="robot USD (default: the shipped paper's robot)")
@@ -294,7 +306,7 @@ def parse(argv: list[str] | None = None) -> Args:
     return Args(a.device, tuple(a.worlds), a.control_steps, a.terrain, a.time_budget, a.json,
                 a.differentiable_horizon, tuple(a.differentiable_worlds), a.differentiable_windows,
                 a.differentiable_eager, a.task_eager, a.asset, tuple(a.layouts), tuple(a.grid_scales),
-                tuple(a.broadphases), a.flat_bare)  # fmt: skip
+                tuple(a.broadphases), a.flat_bare, tuple(a.differentiable_solvers))  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -21,13 +21,14 @@ time per control step over the flat bare simulator's (> 1: slower). The issue's 
         --grid-scales 1 2 4 --flat-bare --control-steps 30 --time-budget 8 --json runs/bench_terrain_gpu.json
 
 ``--differentiable-horizon H`` adds the closed-loop differentiable task (``dbee.tasks.differentiable``, single
-stair) on each of ``--differentiable-solvers`` (fused at 1e-3 s, the default; semi_implicit at 5e-5 s):
-windows of H control steps with a small MLP policy in the loop, forward only and forward + backward of the summed reward, per control step, and the device memory the
-window's tapes hold (what SHAC and refinement pay per iteration). Each window step replays as graphs (the
-task's default); ``--differentiable-eager`` also times eager launches, for the speed-up.
+stair) on each of ``--differentiable-solvers`` (fused at 1e-3 s, the default; semi_implicit at 5e-5 s): windows of H
+control steps with a small MLP policy in the loop, forward only and forward + backward of the summed reward, per
+control step, and the device memory the window's tapes hold (what SHAC and refinement pay per iteration). Each
+window step replays as graphs (the task's default); ``--differentiable-eager`` also times eager launches, for the
+speed-up.
 
-    python benchmarks/bench_task.py --device cuda --worlds 4096 --differentiable-horizon 8 --differentiable-worlds 1024 4096 \
-        --differentiable-solvers fused semi_implicit
+    python benchmarks/bench_task.py --device cuda --worlds 4096 --differentiable-horizon 8 \
+        --differentiable-worlds 1024 4096 --differentiable-solvers fused semi_implicit
 """
 
 from __future__ import annotations

@@ -627,11 +627,11 @@ def per_world(values: torch.Tensor, world_count: int) -> torch.Tensor:
 def backward_finite(action_grad: torch.Tensor, link_grads: list[torch.Tensor]) -> torch.Tensor:
     """(N,) bool: the worlds whose adjoints out of one control step are all finite.
 
-    ``action_grad`` (N, 6); ``link_grads``: the link arrays' gradients, each world's rows contiguous
-    (bodies (5 N, 7 / 6), joint coordinates (11 N,) / (10 N,), actuators (N, ...)). A world with a finite
-    forward can still overflow its adjoint through a stiff penalty contact; one NaN in any world would make the whole parameter gradient NaN (the
-    iteration is then skipped: 122 of 137 actor iterations of a 1024-world refinement on 2026-12-21, H100). Cutting
-    only that world's gradient at this step keeps the rest: its earlier steps still contribute, as if its
+    ``action_grad`` (N, 6); ``link_grads``: the link arrays' gradients, each world's rows contiguous (bodies (5 N, 7
+    / 6), joint coordinates (11 N,) / (10 N,), actuators (N, ...)). A world with a finite forward can still overflow
+    its adjoint through a stiff penalty contact; one NaN in any world would make the whole parameter gradient NaN
+    (the iteration is then skipped: 122 of 137 actor iterations of a 1024-world refinement on 2026-12-21, H100).
+    Cutting only that world's gradient at this step keeps the rest: its earlier steps still contribute, as if its
     window ended here."""
     finite = torch.isfinite(action_grad).all(dim=1)
     for g in link_grads:

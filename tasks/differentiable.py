@@ -406,7 +406,7 @@ class DifferentiableStairTask:
         sources += [getattr(state.actuators, name) for name in LINK_FIELDS]
         return sources + [self.sim.previous_command if command is None else command]
 
-    def _link_index(self, name: str) -> int:
+    def link_index(self, name: str) -> int:
         """Position of actuator field ``name`` in a link."""
         return len(self.physics_fields) + LINK_FIELDS.index(name)
 
@@ -482,7 +482,7 @@ class DifferentiableStairTask:
         out = (p[:, 2] > t.out_of_bounds_height) | ((p[:, :2] - spawn[:2]).abs() > t.out_of_bounds_extent).any(dim=1)
         out |= ~torch.isfinite(p).all(dim=1)
         goal = d < t.goal_radius
-        energy = self.link.views[self._link_index("energy")].detach()
+        energy = self.link.views[self.link_index("energy")].detach()
         self.episode_energy = torch.where(self.alive, energy, self.episode_energy)
         self.reached |= goal & self.alive
         self.alive &= ~(goal | strike | out)

@@ -1,8 +1,9 @@
-"""Where the two models part: one MuJoCo rollout of a controller, its actions replayed open loop on the
-differentiable task's SemiImplicit model, control step by control step. Writes OUT/replay_gap.json.
+"""Where the models part: one MuJoCo rollout of a controller, its actions replayed open loop on the
+differentiable task's models (its solvers: fused, semi_implicit), control step by control step. Writes
+OUT/replay_gap.json.
 
-    python experiments/model_gap/replay_gap.py runs/ppo_hybrid/policy.pt --steps 16 --friction-scales 1 2 \\
-        --out runs/replay_gap
+    python experiments/model_gap/replay_gap.py runs/ppo_hybrid/policy.pt --steps 16 --solvers fused semi_implicit \\
+        --friction-scales 1 --out runs/replay_gap
 
 Both run the nominal robot (no randomisation) from the single stair's fixed spawn, world 0. Per control step
 and model: base x and z [m], pitch [deg] (positive leans forward), the left wheel's absolute rate about its
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import warp as wp
-from dbee.tasks.differentiable import LINK_FIELDS, DifferentiableStairTask, DifferentiableTaskConfig
+from dbee.tasks.differentiable import DIFFERENTIABLE_SOLVER_DT, DifferentiableStairTask, DifferentiableTaskConfig
 from dbee.tasks.stair import StairTask, StairTaskConfig
 
 from dbee.deploy.frames import quat_to_matrix
@@ -39,6 +40,7 @@ class Args:
     steps: int = 16  # control steps (0.32 s: spawn drop, landing, take-off)
     seed: int = 0  # the terrain's micro-geometry (both models build the same tile)
     friction_scales: tuple[float, ...] = field(default=(1.0,))  # DifferentiableTaskConfig.friction_scale values
+    solvers: tuple[str, ...] = ("fused", "semi_implicit")  # DifferentiableTaskConfig.solver values
     out: Path = Path("runs/replay_gap")
 
 
@@ -82,12 +84,15 @@ def mujoco_rollout(args: Args, folder: Path) -> tuple[list[dict], np.ndarray]:
     return rows, np.stack(actions)
 
 
-def replay(actions: np.ndarray, friction_scale: float, seed: int, folder: Path) -> list[dict]:
-    """The actions (steps, 1, 6) on the differentiable task, up to its episode's end (a strike, out of bounds)."""
+def replay(actions: np.ndarray, solver: str, friction_scale: float, seed: int, folder: Path) -> list[dict]:
+    """The actions (steps, 1, 6) on the differentiable task on ``solver``, up to its episode's end (a strike, out
+    of bounds)."""
     task_cfg = StairTaskConfig(terrain="single_stair", world_count=1, device="cpu", randomization=0.0, seed=seed,
                                terrain_dir=folder)  # fmt: skip
-    task = DifferentiableStairTask(DifferentiableTaskConfig(task=task_cfg, friction_scale=friction_scale))
-    rotor = 2 + LINK_FIELDS.index("rotor_speed")  # link views: body_q, body_qd, then LINK_FIELDS
+    task = DifferentiableStairTask(
+        DifferentiableTaskConfig(task=task_cfg, friction_scale=friction_scale, solver=solver)
+    )
+    rotor = task.link_index("rotor_speed")
     task.reset()
     rows = []
     with torch.no_grad():
@@ -113,8 +118,12 @@ def main(args: Args) -> int:
     except (PolicyLoadError, ValueError, RuntimeError) as error:
         print(f"replay_gap.py: error: {error}", file=sys.stderr)
         return 2
-    replays = {str(s): replay(actions, s, args.seed, args.out / "terrain_diff") for s in args.friction_scales}
-    print("step  t[s] | mujoco: x z pitch wheel | " + " | ".join(f"semi_implicit friction x{s}" for s in replays))
+    replays = {
+        f"{solver} friction x{s}": replay(actions, solver, s, args.seed, args.out / "terrain_diff")
+        for solver in args.solvers
+        for s in args.friction_scales
+    }
+    print("step  t[s] | mujoco: x z pitch wheel | " + " | ".join(replays))
     for t in range(args.steps):
         cells = [reference[t]] + [rows[t] if t < len(rows) else None for rows in replays.values()]
         text = " | ".join("(episode ended)" if c is None else
@@ -123,7 +132,7 @@ def main(args: Args) -> int:
         print(f"{t + 1:4d} {0.02 * (t + 1):5.2f} | {text}")
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
     report = {**record("cpu"), "args": config, "columns": COLUMNS, "mujoco": reference,
-              "semi_implicit": replays, "actions": actions[:, 0].round(4).tolist()}  # fmt: skip
+              "replays": replays, "actions": actions[:, 0].round(4).tolist()}  # fmt: skip
     write_json_atomic(args.out / "replay_gap.json", report)
     return 0
 
@@ -137,9 +146,12 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--seed", type=int, default=d.seed, help="terrain micro-geometry seed (both models)")
     p.add_argument("--friction-scales", type=float, nargs="+", default=list(d.friction_scales),
                    help="SemiImplicit contact friction x these, one replay each")  # fmt: skip
+    p.add_argument("--solvers", nargs="+", default=list(d.solvers), choices=tuple(DIFFERENTIABLE_SOLVER_DT),
+                   help="the differentiable task's solvers, one replay each")  # fmt: skip
     p.add_argument("--out", type=Path, default=d.out)
     a = vars(p.parse_args(argv))
     a["friction_scales"] = tuple(a["friction_scales"])
+    a["solvers"] = tuple(a["solvers"])
     return Args(**a)
 
 

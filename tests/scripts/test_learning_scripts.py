@@ -459,16 +459,19 @@ def test_train_observation_limits_flag_reaches_the_task_config():
 
 
 def test_replay_gap_tiny(tmp_path):
-    """Three control steps of a constant action on MuJoCo, replayed on SemiImplicit at two friction scales: the
-    report holds every row, and in the first step (the spawn drop, before any contact) the models agree."""
+    """Three control steps of a constant action on MuJoCo, replayed on both differentiable solvers (SemiImplicit at
+    two friction scales): the report holds every row, and in the first step (the spawn drop, before any contact) the
+    models agree."""
     out = tmp_path / "replay"
     argv = ["constant:0.3,0.3,0.2,0.2,0,0", "--steps", "3", "--friction-scales", "1", "2", "--out", str(out)]
     assert replay_gap.main(replay_gap.parse(argv)) == 0
     report = json.loads((out / "replay_gap.json").read_text())
-    assert len(report["mujoco"]) == 3 and sorted(report["semi_implicit"]) == ["1.0", "2.0"]
-    first = report["mujoco"][0], report["semi_implicit"]["1.0"][0]
-    assert abs(first[0]["z_m"] - first[1]["z_m"]) < 1e-3 and abs(first[0]["pitch_deg"] - first[1]["pitch_deg"]) < 1
-    assert first[0]["rotor_speed_rad_s"] == pytest.approx(first[1]["rotor_speed_rad_s"], rel=1e-3)
+    names = ["fused friction x1.0", "fused friction x2.0", "semi_implicit friction x1.0", "semi_implicit friction x2.0"]
+    assert len(report["mujoco"]) == 3 and sorted(report["replays"]) == names
+    for name in names[::2]:
+        first = report["mujoco"][0], report["replays"][name][0]
+        assert abs(first[0]["z_m"] - first[1]["z_m"]) < 1e-3 and abs(first[0]["pitch_deg"] - first[1]["pitch_deg"]) < 1
+        assert first[0]["rotor_speed_rad_s"] == pytest.approx(first[1]["rotor_speed_rad_s"], rel=1e-3)
     assert replay_gap.main(replay_gap.parse(["--friction-scales", "0", "--out", str(out)])) == 2
 
 

@@ -1,7 +1,8 @@
 """The stair task, closed loop and differentiable: observations, dynamics and reward on Warp tapes.
 
 :class:`DifferentiableStairTask` runs the task's fixed-goal terrains (single stair, 8 cm gap, flat) on a
-``SimConfig.for_gradients()`` simulator (SemiImplicit, 5e-5 s). One control step is one
+differentiable simulator: the fused solver at 1e-3 s (``dbee.articulated``, the default) or SemiImplicit at
+5e-5 s (``DifferentiableTaskConfig.solver``). One control step is one
 ``torch.autograd.Function`` (:class:`_ControlStep`): the action (N, 6) and the control-step state in, the
 surrogate reward (N,), the next observation (N, size) and the next state out. Its forward records the
 action mapping, the ``decimation`` physics steps, the goal command, the 6x6 height scan
@@ -11,15 +12,17 @@ gradients and hands back the gradients of the action and the incoming state. Tor
 policy ``a_t = pi(o_t)`` receives d(return)/d(theta) through every observation it saw: two Warp<->torch
 crossings per control step, all zero-copy.
 
-The state that links two control steps is what the next physics step reads: base/body poses and twists
-(``body_q``, ``body_qd``), the rotor speeds, servo setpoints, wheel PI integrals and torques, the energy
+The state that links two control steps is what the next physics step reads: the bodies' poses and twists
+(``body_q``, ``body_qd``; the fused solver's joint coordinates ``joint_q``, ``joint_qd`` too), the rotor speeds, servo setpoints, wheel PI integrals and torques, the energy
 meter, and the previous command (the rotor and servo command delays read it).
 
 What differs from :class:`dbee.tasks.stair.StairTask` (the MuJoCo task that PPO trains on and evaluation
 uses), and why:
 
-- solver: SemiImplicit penalty contacts at 5e-5 s (``docs/design.md``: the one Newton solver whose tape
-  gradients agree with finite differences); MuJoCo's are not differentiable in Newton 1.8;
+- solver: the fused reduced-coordinate dynamics with implicit penalty contacts at 1e-3 s (``docs/design.md``, "The
+  fused solver": within millimetres of MuJoCo's trajectories on the same commands), or Newton's SemiImplicit at
+  5e-5 s; MuJoCo's contacts are not differentiable in Newton 1.8; the wheel motors' torque slew limit is smooth
+  (``smooth_torque_slew``);
 - reward: the surrogate of ``kernels/surrogate.py`` (smooth tilt and goal terms; the collision penalty as a
   smooth propeller-clearance penalty, ``clearance_width``);
 - episode ends are checked per step (goal within ``goal_radius``, a propeller strike, out of bounds: the
@@ -191,7 +194,7 @@ class DifferentiableStairTask:
         )  # fmt: skip
         if cfg.contact_stiffness is not None:
             set_contact_stiffness(self.sim, cfg.contact_stiffness)
-        if cfg.friction_scale != 1.0:  # the pair's value times the scale: SemiImplicit averages robot and ground
+        if cfg.friction_scale != 1.0:  # the pair's value times the scale: both solvers average robot and ground
             model = self.sim.model
             mu, robot = model.shape_material_mu.numpy(), model.shape_body.numpy() >= 0
             mu[robot] = (mu[robot] + STATIC_SHAPE_FRICTION) * cfg.friction_scale - STATIC_SHAPE_FRICTION

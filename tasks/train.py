@@ -26,8 +26,8 @@ with another value is refused by name. Bad flags exit 2 with one line saying whi
 
 ``--algo shac`` (short-horizon actor-critic through the differentiable dynamics) and ``--algo refine`` (the
 same, starting from ``--init POLICY.pt`` with a trust-region anchor) train on
-``dbee.tasks.differentiable`` (SemiImplicit at 5e-5 s, surrogate reward; fixed-goal terrains, default
-single_stair) and write the same files; see ``dbee.learning.shac``.
+``dbee.tasks.differentiable`` (the fused solver at 1e-3 s, ``--differentiable-solver``; surrogate reward;
+fixed-goal terrains, default single_stair) and write the same files; see ``dbee.learning.shac``.
 
 Under torchrun (``WORLD_SIZE`` > 1; several nodes through torchrun's usual rendezvous) every rank simulates its
 own ``--worlds`` worlds (the count is per rank) on its own device: ``cuda:LOCAL_RANK`` over NCCL (NVLink multicast
@@ -118,6 +118,7 @@ class Args:
     yaw_jitter: float | None = None
     friction_scale: float | None = None
     episode_length_s: float | None = None
+    solver: str | None = None  # shac/refine: the differentiable task's solver (DifferentiableTaskConfig: fused)
     # the named recipe (dbee.learning.recipes) whose arguments these start from; recorded in config.json
     recipe: str = "default"
     # (0.4: the action std the converged 4096-world hybrid PPO run ended with, runs/ppo_hybrid/log.jsonl)
@@ -226,6 +227,7 @@ DIFFERENTIABLE_FIELDS = {
     "yaw_jitter": "--yaw-jitter",
     "friction_scale": "--friction-scale",
     "episode_length_s": "--episode-length",
+    "solver": "--differentiable-solver",
 }
 """Args fields that only the differentiable task (shac/refine) reads, with their flags."""
 
@@ -468,7 +470,10 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--spawn-jitter", type=float, default=d.spawn_jitter, help="shac/refine: [m] spawn offset")
     p.add_argument("--yaw-jitter", type=float, default=d.yaw_jitter, help="shac/refine: [rad] spawn yaw")
     p.add_argument("--friction-scale", type=float, default=d.friction_scale,
-                   help="shac/refine: SemiImplicit's contact friction x this (default 1)")  # fmt: skip
+                   help="shac/refine: the differentiable model's contact friction x this (default 1)")  # fmt: skip
+    p.add_argument("--differentiable-solver", dest="solver", choices=["fused", "semi_implicit"], default=d.solver,
+                   help="shac/refine: the differentiable task's solver (default fused, at 1e-3 s; semi_implicit at "
+                        "5e-5 s, the task before 2026-12-25)")  # fmt: skip
     p.add_argument(
         "--episode-length",
         dest="episode_length_s",

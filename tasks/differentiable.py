@@ -13,8 +13,9 @@ policy ``a_t = pi(o_t)`` receives d(return)/d(theta) through every observation i
 crossings per control step, all zero-copy.
 
 The state that links two control steps is what the next physics step reads: the bodies' poses and twists
-(``body_q``, ``body_qd``; the fused solver's joint coordinates ``joint_q``, ``joint_qd`` too), the rotor speeds, servo setpoints, wheel PI integrals and torques, the energy
-meter, and the previous command (the rotor and servo command delays read it).
+(``body_q``, ``body_qd``; the fused solver's joint coordinates ``joint_q``, ``joint_qd`` too), the rotor speeds,
+servo setpoints, wheel PI integrals and torques, the energy meter, and the previous command (the rotor and servo
+command delays read it).
 
 What differs from :class:`dbee.tasks.stair.StairTask` (the MuJoCo task that PPO trains on and evaluation
 uses), and why:

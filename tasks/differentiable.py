@@ -201,9 +201,10 @@ class DifferentiableStairTask:
             mu[robot] = (mu[robot] + STATIC_SHAPE_FRICTION) * cfg.friction_scale - STATIC_SHAPE_FRICTION
             model.shape_material_mu.assign(mu)
         # An offset keeps its robots apart from the MuJoCo task's of the same seed: the same distribution.
-        # The wheels keep their nominal mass and inertia: lighter ones break SemiImplicit (tasks/randomization.py).
-        wheels = self.sim.index.wheel_body.numpy().ravel()
-        self.randomizer = DomainRandomization(self.sim, t.randomization, t.seed + 1, wheels)
+        # On SemiImplicit the wheels keep their nominal mass and inertia: lighter ones break it
+        # (tasks/randomization.py); the fused solver randomises them as the MuJoCo task does.
+        fixed = self.sim.index.wheel_body.numpy().ravel() if cfg.solver == "semi_implicit" else ()
+        self.randomizer = DomainRandomization(self.sim, t.randomization, t.seed + 1, fixed)
         self.episode_starts = wp.zeros(1, dtype=int, device=self.sim.device)  # restarts so far: the stream's index
         sim, n, dev = self.sim, t.world_count, self.sim.device
         self.world_count, self.device = n, dev

@@ -9,7 +9,9 @@ The friction factor acts on the pair robot/terrain: the simulator writes each pa
 shapes and 0 on the static ones (``dbee.sim.Simulator._combine_friction``, under either friction combination), so
 scaling the robot's shapes scales the pair under every solver.
 
-``fixed_bodies`` keep their nominal mass and inertia. The differentiable task fixes the wheels: SemiImplicit at
+``fixed_bodies`` keep their nominal mass and inertia. The differentiable task fixes the wheels on SemiImplicit
+only (the fused solver ran 64 worlds at spread 0.2 and 0.4 for 96 random-action control steps with no non-finite
+state, 2026-12-25): SemiImplicit at
 5e-5 s with the joint attachment of ``SimConfig`` (ke 1e3, kd 10) blows up within the first control steps once
 a wheel's factor is 0.87 or less (a local probe of 2026-12-22: 16 worlds at spread 0.2, the four with a wheel
 at 0.84-0.87 blew up, none with both wheels at 0.90 or more), so the nominal wheel sits only 10-15 % above its

@@ -870,7 +870,8 @@ class Simulator:
                     nxt, contacts = buffers[t * self.decimation + i]
                 else:
                     nxt = self.new_state()
-                    contacts = self.collision.contacts() if self.config.requires_grad else self.contacts
+                    grad = self.config.requires_grad and self.collision is not None  # the fused solver has none
+                    contacts = self.collision.contacts() if grad else self.contacts
                 self.physics_step(states[-1], nxt, command, previous, i, contacts)
                 states.append(nxt)
             previous = command

@@ -94,7 +94,7 @@ class OpenLoopRewards:
     ) -> None:
         mapping = mapping if mapping is not None else ActionMapping()  # the task's default mapping
         reward = reward if reward is not None else SurrogateReward()
-        if not sim.config.requires_grad or sim.config.solver != "semi_implicit":
+        if not sim.config.requires_grad or sim.config.solver not in ("semi_implicit", "fused"):
             raise ValueError("OpenLoopRewards needs a Simulator(SimConfig.for_gradients(...))")
         self.sim, self.mapping, self.reward = sim, mapping, reward
         n, dev = sim.world_count, sim.device

@@ -28,6 +28,11 @@ mat34 = wp.types.matrix(shape=(3, 4), dtype=wp.float32)
 
 NO_BOX = -1
 
+# Loops that carry the generalised velocity from contact to contact have constant bounds (the base box's 8 corners,
+# 4 rim points per rotor), so Warp unrolls them: a loop with a runtime bound that reassigns a variable gets an
+# adjoint that reads the variable's value from before the loop (a repro gave 12 where the true derivative is 72).
+# Only selection loops (deepest_boxes, deepest_box_for_point) run to a runtime bound; their results are indices.
+
 
 @wp.func
 def skew_square(r: wp.vec3):
@@ -562,7 +567,7 @@ def articulated_step(
     up = wp.vec3(0.0, 0.0, 1.0)
     shape = base_shape[w]
     mu_base = 0.5 * (shape_mu[shape] + terrain_friction)
-    for c in range(base_corner.shape[0]):
+    for c in range(8):  # constant bounds: see the note at NO_BOX
         corner = position + rot * base_corner[c]
         b = deepest_box_for_point(corner, box_centre, box_half)
         if b != NO_BOX:
@@ -576,7 +581,7 @@ def articulated_step(
         arm_rot = rot * wp.quat_to_matrix(wp.quat_from_axis_angle(joint_axis[k], angle[k]))
         shape = rotor_shapes[w, k]
         mu = 0.5 * (shape_mu[shape] + terrain_friction)
-        for r in range(rotor_rim.shape[0]):
+        for r in range(4):
             rim = pivot_w + arm_rot * rotor_rim[r]
             b = deepest_box_for_point(rim, box_centre, box_half)
             if b != NO_BOX:

@@ -43,18 +43,14 @@ def joint_angle(body_q: wp.array(dtype=wp.transform), parent: int, child: int, a
 
 
 @wp.func
-def apply_couple(
-    body_f: wp.array(dtype=wp.spatial_vector),
-    body_q: wp.array(dtype=wp.transform),
-    parent: int,
-    child: int,
-    axis_local: wp.vec3,
-    torque: float,
-):
-    axis = wp.transform_vector(body_q[parent], axis_local)
-    couple = axis * torque
-    wp.atomic_add(body_f, child, wp.spatial_vector(wp.vec3(0.0), couple))
-    wp.atomic_sub(body_f, parent, wp.spatial_vector(wp.vec3(0.0), couple))
+def joint_couple(body_q: wp.array(dtype=wp.transform), parent: int, axis_local: wp.vec3, torque: float):
+    """The couple [N*m, world frame] of a joint torque about ``axis_local`` (parent frame): the kernel adds it to the
+    child's ``body_f`` and takes it from the parent's. The kernel, not a function, does the atomics: Warp 1.19 replays
+    a function's ``atomic_add`` when it runs the function's adjoint, so every backward pass added the couples to
+    ``body_f`` once more and a second backward on the same tape read them doubled (measured 2026-12-25: -0.0300
+    against 0.0241 on the first; a 10-line repro leaves f = 4 instead of 2); atomics in a kernel's body are not
+    replayed."""
+    return wp.transform_vector(body_q[parent], axis_local) * torque
 
 
 @wp.func
@@ -226,7 +222,9 @@ def wheel_step(
         # limit this clamp is a no-op: demand and previous torque both lie in [-tau_s, tau_s]).
         torque = wp.clamp(torque, lower, upper)
     torque_out[w, k] = torque
-    apply_couple(body_f, body_q, parent, child, axis_local, torque)
+    couple = joint_couple(body_q, parent, axis_local, torque)
+    wp.atomic_add(body_f, child, wp.spatial_vector(wp.vec3(0.0), couple))
+    wp.atomic_sub(body_f, parent, wp.spatial_vector(wp.vec3(0.0), couple))
 
     c_rr = rolling_resistance[k]
     if c_rr > 0.0:
@@ -300,4 +298,6 @@ def servo_step(
     tilt[w, k] = angle
     limit = torque_limit[k]
     torque = wp.clamp(kp[k] * (setpoint - angle) - kd[k] * rate, -limit, limit)
-    apply_couple(body_f, body_q, parent, child, axis_local, torque)
+    couple = joint_couple(body_q, parent, axis_local, torque)
+    wp.atomic_add(body_f, child, wp.spatial_vector(wp.vec3(0.0), couple))
+    wp.atomic_sub(body_f, parent, wp.spatial_vector(wp.vec3(0.0), couple))

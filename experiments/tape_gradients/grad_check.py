@@ -83,6 +83,7 @@ class Args:
     eps_tilt: float = 1.0e-2  # [-] FD step in servo action (16 mrad)
     eps_rotor: float = 1.0e-2  # [-] FD step in rotor action (5 rad/s)
     eps_ratio: float = 0.25  # the second FD step is eps * eps_ratio
+    smooth_torque_slew: bool = False  # SimConfig.smooth_torque_slew (the differentiable task's setting: True)
     json: Path | None = None
 
 
@@ -97,6 +98,8 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--drive-action", type=float, default=d.drive_action)
     p.add_argument("--riser-distance", type=float, default=d.riser_distance)
     p.add_argument("--eps-ratio", type=float, default=d.eps_ratio)
+    p.add_argument("--smooth-torque-slew", action="store_true",
+                   help="the wheel torque slew limit as the differentiable task has it (smooth)")  # fmt: skip
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     for entry in a.solvers:
@@ -104,7 +107,7 @@ def parse(argv: list[str] | None = None) -> Args:
     return Args(
         horizons=tuple(a.horizons), regimes=tuple(a.regimes), solvers=tuple(a.solvers), stiffness=tuple(a.stiffness),
         device=a.device, drive_action=a.drive_action, riser_distance=a.riser_distance, eps_ratio=a.eps_ratio,
-        json=a.json,
+        smooth_torque_slew=a.smooth_torque_slew, json=a.json,
     )  # fmt: skip
 
 
@@ -293,7 +296,12 @@ def main(args: Args) -> int:
                 if riser not in by_terrain:
                     terrain = _terrain(args, Path(folder)) if riser else None
                     config = SimConfig.for_gradients(
-                        world_count=1, device=args.device, solver=solver, physics_dt=dt, terrain=terrain
+                        world_count=1,
+                        device=args.device,
+                        solver=solver,
+                        physics_dt=dt,
+                        terrain=terrain,
+                        smooth_torque_slew=args.smooth_torque_slew,
                     )
                     by_terrain[riser] = Simulator(config)
                     sims.append(dict(solver=solver, physics_dt=dt, world_count=1, terrain="gap8" if riser else "flat"))

@@ -3,8 +3,8 @@
 Issue 37's bar: within 10 % of central finite differences over eight control steps (0.16 s) on the ground. The
 cases are ``experiments/tape_gradients/grad_check.py``'s ``riser`` and ``drive`` regimes, in command units
 (rad/s) instead of actions: d(final base x)/d(both wheel references). Each rollout records its own tape and runs
-one backward: Warp 1.19 replays the ``atomic_add`` of ``apply_couple`` (kernels/drives.py, a ``@wp.func``) in the
-adjoint pass, so a second backward on one tape differentiates doubled wheel and servo couples.
+one backward (until 2026-12-25 a second backward differentiated doubled wheel and servo couples: Warp 1.19 replays a
+``@wp.func``'s ``atomic_add`` in the adjoint pass; the kernels now do those atomics themselves, kernels/drives.py).
 """
 
 from __future__ import annotations

@@ -130,3 +130,44 @@ def test_penetration_against_hand_values(device):
     assert normal.numpy()[2] == pytest.approx([0.0, 0.0, 1.0], abs=1e-6)
     # a point outside: minus its largest per-axis separation (0.05 above; 0.04 above beats 0.03 beyond the edge)
     assert point_depth.numpy() == pytest.approx([-0.05, -0.04, 0.01], abs=1e-6)
+
+
+@pytest.mark.parametrize("posture", ["frame", "rotors"])
+def test_step_adjoint_through_frame_and_rotor_contacts_matches_finite_differences(device, posture):
+    """articulated_step's adjoint against central differences where the contacts that run in loops carry the load:
+    the base box's bottom corners 2 mm into the ground (the wheels' contact material zeroed, else their deeper
+    spring lifts the frame off), or a rim point of each propeller disc 2 mm in (leaning back 80 degrees, as a fallen
+    robot lies). Those loops carry the generalised velocity from contact to contact, and Warp differentiates such a
+    loop right only with a constant bound (kernels/articulation.py): with the arrays' lengths as bounds the rotor
+    posture's Jacobian of the twist read -29.5 where central differences give -76.9."""
+    from conftest import assert_adjoints_match
+
+    from dbee.kernels.articulation import articulated_step
+    from dbee.sim import SimConfig, Simulator
+
+    sim = Simulator(SimConfig(world_count=1, device=device, solver="fused", requires_grad=True))
+    fused, model = sim.solver, sim.model
+    if posture == "frame":
+        sim.reset(base_position=(0.0, 0.0, 0.018), base_velocity=(0.3, 0.0, -0.2))
+        for name in ("ke", "kd", "kf"):
+            values = getattr(model, f"shape_material_{name}").numpy()
+            values[fused.wheel_shapes.numpy().ravel()] = 0.0
+            getattr(model, f"shape_material_{name}").assign(values)
+    else:
+        leaning = (0.0, -np.sin(np.radians(40.0)), 0.0, np.cos(np.radians(40.0)))  # -80 deg about y
+        sim.reset(base_position=(0.0, 0.0, 0.071), base_orientation=leaning, base_velocity=(0.3, 0.0, -0.2))
+    state, out = sim.states[0].physics, sim.new_state().physics
+    inputs = [
+        state.joint_q, state.joint_qd, state.body_f, model.body_mass, model.body_inertia, model.body_com,
+        model.shape_material_mu, model.shape_material_ke, model.shape_material_kd, model.shape_material_kf,
+        fused.free_q, fused.free_qd, fused.joint_q_index, fused.joint_qd_index, fused.bodies, fused.wheel_shapes,
+        fused.base_shape, fused.rotor_shapes, fused.pivot, fused.joint_axis, fused.box_centre, fused.box_half,
+        fused.base_corner, fused.rotor_rim, fused.wheel_radius, fused.terrain_friction, fused.gravity,
+        sim.config.physics_dt,
+    ]  # fmt: skip
+    outputs = [out.joint_q, out.joint_qd, out.body_q, out.body_qd]
+    wp.launch(articulated_step, 1, inputs=inputs, outputs=outputs, device=device)
+    base_v = out.joint_qd.numpy()[2]
+    assert base_v > -0.2 + 0.01  # the contacts pushed back: the fall's 0.2 m/s slowed within one 1 ms step
+    assert_adjoints_match(articulated_step, 1, inputs, outputs, {"joint_qd": 1e-3, "joint_q": 1e-4},
+                          ("joint_qd_out",), device, atol=0.2)  # fmt: skip

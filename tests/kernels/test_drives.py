@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import warp as wp
 from conftest import assert_adjoints_match, quat_axis_angle, quat_matrix, quat_mul
-from dbee.kernels.drives import apply_couple, joint_rate, servo_step, wheel_step
+from dbee.kernels.drives import joint_couple, joint_rate, servo_step, wheel_step
 
 AXIS = np.array([0.0, 1.0, 0.0])
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
@@ -253,6 +253,31 @@ def test_wheel_gradients(device):
     assert_adjoints_match(wheel_step, (1, 2), inputs, outputs, steps, outs, device, atol=1e-3)
 
 
+def test_backward_leaves_the_couples_as_the_forward_wrote_them(device):
+    """A backward pass must not write ``body_f`` again: with the couple's atomics inside a ``@wp.func``, Warp 1.19
+    replayed them in the adjoint and each backward added the couples once more (2026-12-25), so a second backward
+    on the same tape differentiated doubled torques. Two backwards: body_f unchanged, equal gradients."""
+    body_q, body_qd, _ = build_bodies([IDENTITY], [[0.0, 0.0]], [[0, 0, 0]], [[5.0, -3.0]])
+    command = np.zeros((1, 6))
+    command[0, 2:4] = [6.0, -2.0]
+    inputs, outputs = wheel_inputs(device, command, np.zeros((1, 2)), np.zeros((1, 2)), body_q, body_qd, grad=True,
+                                   rate=(1.0e3, 1.0e3))  # fmt: skip
+    tape = wp.Tape()
+    with tape:
+        wp.launch(wheel_step, dim=(1, 2), inputs=inputs, outputs=outputs, device=device)
+    body_f = outputs[3]
+    written = body_f.numpy().copy()
+    assert np.abs(written[:, 3:]).max() > 1e-4  # the couples are there
+    seed = {body_f: wp.array(np.ones((len(written), 6), np.float32), dtype=wp.spatial_vector, device=device)}
+    grads = []
+    for _ in range(2):
+        tape.backward(grads=seed)
+        grads.append(inputs[0].grad.numpy().copy())
+        np.testing.assert_array_equal(body_f.numpy(), written)
+        tape.zero()
+    np.testing.assert_array_equal(grads[0], grads[1])
+
+
 @wp.kernel
 def declared_wheel_step(
     command: wp.array2d(dtype=float),
@@ -293,7 +318,9 @@ def declared_wheel_step(
     previous = torque_in[w, k]
     torque = wp.clamp(demand, previous - step, previous + step)
     torque_out[w, k] = torque
-    apply_couple(body_f, body_q, parent, child, axis_local, torque)
+    couple = joint_couple(body_q, parent, axis_local, torque)
+    wp.atomic_add(body_f, child, wp.spatial_vector(wp.vec3(0.0), couple))
+    wp.atomic_sub(body_f, parent, wp.spatial_vector(wp.vec3(0.0), couple))
 
 
 def test_wheel_effects_off_are_bit_identical_to_the_declared_kernel(device):

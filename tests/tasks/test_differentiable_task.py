@@ -253,12 +253,16 @@ def test_evaluate_differentiable_takes_each_worlds_first_episode(task):
     assert evaluate_differentiable.main(evaluate_differentiable.parse(["--friction-scale", "0"])) == 2
 
 
-def test_friction_scale_and_randomisation_compose():
-    """friction_scale multiplies the pair's nominal friction and randomisation scales that: each world's
-    SemiImplicit pair (the mean of robot and terrain, the terrain at dbee.sim.STATIC_SHAPE_FRICTION) lies in
-    2 x 0.64 x [0.8, 1.2] (the paper's product 0.8 x 0.8) within 1e-4; the wheels stay nominal."""
+@pytest.mark.parametrize("solver", ["fused", "semi_implicit"])
+def test_friction_scale_and_randomisation_compose(solver):
+    """friction_scale multiplies the pair's nominal friction and randomisation scales that: each world's pair (the
+    mean of robot and terrain, the terrain at dbee.sim.STATIC_SHAPE_FRICTION, under either solver) lies in
+    2 x 0.64 x [0.8, 1.2] (the paper's product 0.8 x 0.8) within 1e-4; the wheels stay nominal on SemiImplicit
+    only (lighter ones break it), and are randomised with the rest on the fused solver."""
     cfg = DifferentiableTaskConfig(
-        task=StairTaskConfig(terrain="flat", world_count=4, device="cpu", randomization=0.2), friction_scale=2.0
+        task=StairTaskConfig(terrain="flat", world_count=4, device="cpu", randomization=0.2),
+        friction_scale=2.0,
+        solver=solver,
     )
     task = DifferentiableStairTask(cfg)
     task.reset()
@@ -268,4 +272,8 @@ def test_friction_scale_and_randomisation_compose():
     pairs = [0.5 * (mu[shape_world == w][0] + STATIC_SHAPE_FRICTION) for w in range(4)]
     assert min(pairs) >= 2 * 0.512 - 2e-4 and max(pairs) <= 2 * 0.768 + 2e-4 and np.ptp(pairs) > 1e-3
     wheels = task.sim.index.wheel_body.numpy().ravel()
-    np.testing.assert_array_equal(model.body_mass.numpy()[wheels], task.randomizer.nominal_mass.numpy()[wheels])
+    mass, nominal = model.body_mass.numpy()[wheels], task.randomizer.nominal_mass.numpy()[wheels]
+    if solver == "semi_implicit":
+        np.testing.assert_array_equal(mass, nominal)
+    else:
+        assert np.ptp(mass / nominal) > 1e-3 and np.all(np.abs(mass / nominal - 1.0) <= 0.2 + 1e-6)

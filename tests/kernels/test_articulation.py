@@ -141,8 +141,8 @@ def test_step_adjoint_through_frame_and_rotor_contacts_matches_finite_difference
     loop right only with a constant bound (kernels/articulation.py): with the arrays' lengths as bounds the rotor
     posture's Jacobian of the twist read -29.5 where central differences give -76.9."""
     from conftest import assert_adjoints_match
-
     from dbee.kernels.articulation import articulated_step
+
     from dbee.sim import SimConfig, Simulator
 
     sim = Simulator(SimConfig(world_count=1, device=device, solver="fused", requires_grad=True))

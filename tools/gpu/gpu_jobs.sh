@@ -26,7 +26,8 @@
 #     Next planned (its start failed on 2026-12-24; a CPU-scale run is in docs/results.md), after the bundle:
 #     RB=170 RW=2.0 GSEEDS=0 bash tools/gpu/gpu_jobs.sh tallrefine
 #   diff: the differentiable-task benchmark with and without graphs, then refine (RB, RW, RH);
-#     diffbench: the benchmark only
+#     diffbench: the benchmark only; gradbench: issue 37's rows (fused at 1024-16384 worlds beside PPO, then both
+#     solvers at 1024)
 #   compare (CB, CT, ALGOS, CINIT: refinement's start, e.g. the policy `peak` picked). Runs with a summary.json
 #     are reused, so ALGOS=ppo, then shac, then refine can fill one comparison over three calls on a warm machine
 #   energy: PPO hybrid at energy weight EW for BUDGET s (INIT=1 warm-started, TARGET=progress, PSPEED, GAMMA),
@@ -548,6 +549,16 @@ props)  # issue 4's ratio under today's randomisation: PPO propellers-only for B
     ;;
 diffbench)  # only the differentiable task's cost per control step, graphs at three sizes and eager at 256 worlds
     diff_bench 170 90
+    ;;
+gradbench)  # issue 37's throughput rows: the fused differentiable task at 1024/4096/16384 worlds (32-step windows)
+    # beside the PPO task at 4096 in the same call, then fused and SemiImplicit side by side at 1024 (4-step windows:
+    # SemiImplicit's 61 MB per world would not fit 4096 worlds at 32 steps)
+    timeout 300 python benchmarks/bench_task.py --device cuda --worlds 4096 --differentiable-horizon 32 \
+        --differentiable-worlds 1024 4096 16384 --differentiable-solvers fused --json "$OUT/bench_grad_fused.json" \
+        > "$OUT/bench_grad_fused.log" 2>&1; tail -8 "$OUT/bench_grad_fused.log"
+    timeout 240 python benchmarks/bench_task.py --device cuda --worlds 4096 --differentiable-horizon 4 \
+        --differentiable-worlds 1024 --differentiable-solvers fused semi_implicit --json "$OUT/bench_grad_pair.json" \
+        > "$OUT/bench_grad_pair.log" 2>&1; tail -8 "$OUT/bench_grad_pair.log"
     ;;
 diff)  # the differentiable task replayed as graphs vs eager, then refinement of the hybrid policy and its evaluation
     diff_bench 150 70

@@ -136,20 +136,24 @@ class FusedSolver:
             centres, halves = [(0.0, 0.0, -1.0e3)], [(1.0, 1.0, 1.0)]  # nothing to touch: one box far below
         return np.array(centres, np.float64).reshape(-1, 3), np.array(halves, np.float64).reshape(-1, 3)
 
+    def kernel_inputs(self, state_in, dt: float) -> list:
+        """``articulated_step``'s inputs for one step from ``state_in`` (the step's, and a gradient check's)."""
+        m = self.model
+        return [
+            state_in.joint_q, state_in.joint_qd, state_in.body_f, m.body_mass, m.body_inertia, m.body_com,
+            m.shape_material_mu, m.shape_material_ke, m.shape_material_kd, m.shape_material_kf,
+            self.free_q, self.free_qd, self.joint_q_index, self.joint_qd_index, self.bodies,
+            self.wheel_shapes, self.base_shape, self.rotor_shapes, self.pivot, self.joint_axis,
+            self.box_centre, self.box_half, self.base_corner, self.rotor_rim, self.wheel_radius,
+            self.terrain_friction, self.gravity, dt,
+        ]  # fmt: skip
+
     def step(self, state_in, state_out, control, contacts, dt: float) -> None:
         """One physics step of every world (``control`` and ``contacts`` unused: forces arrive in body_f)."""
-        m = self.model
         wp.launch(
             articulated_step,
             dim=self.world_count,
-            inputs=[
-                state_in.joint_q, state_in.joint_qd, state_in.body_f, m.body_mass, m.body_inertia, m.body_com,
-                m.shape_material_mu, m.shape_material_ke, m.shape_material_kd, m.shape_material_kf,
-                self.free_q, self.free_qd, self.joint_q_index, self.joint_qd_index, self.bodies,
-                self.wheel_shapes, self.base_shape, self.rotor_shapes, self.pivot, self.joint_axis,
-                self.box_centre, self.box_half, self.base_corner, self.rotor_rim, self.wheel_radius,
-                self.terrain_friction, self.gravity, dt,
-            ],
+            inputs=self.kernel_inputs(state_in, dt),
             outputs=[state_out.joint_q, state_out.joint_qd, state_out.body_q, state_out.body_qd],
-            device=m.device,
-        )  # fmt: skip
+            device=self.model.device,
+        )

@@ -157,14 +157,7 @@ def test_step_adjoint_through_frame_and_rotor_contacts_matches_finite_difference
         leaning = (0.0, -np.sin(np.radians(40.0)), 0.0, np.cos(np.radians(40.0)))  # -80 deg about y
         sim.reset(base_position=(0.0, 0.0, 0.071), base_orientation=leaning, base_velocity=(0.3, 0.0, -0.2))
     state, out = sim.states[0].physics, sim.new_state().physics
-    inputs = [
-        state.joint_q, state.joint_qd, state.body_f, model.body_mass, model.body_inertia, model.body_com,
-        model.shape_material_mu, model.shape_material_ke, model.shape_material_kd, model.shape_material_kf,
-        fused.free_q, fused.free_qd, fused.joint_q_index, fused.joint_qd_index, fused.bodies, fused.wheel_shapes,
-        fused.base_shape, fused.rotor_shapes, fused.pivot, fused.joint_axis, fused.box_centre, fused.box_half,
-        fused.base_corner, fused.rotor_rim, fused.wheel_radius, fused.terrain_friction, fused.gravity,
-        sim.config.physics_dt,
-    ]  # fmt: skip
+    inputs = fused.kernel_inputs(state, sim.config.physics_dt)
     outputs = [out.joint_q, out.joint_qd, out.body_q, out.body_qd]
     wp.launch(articulated_step, 1, inputs=inputs, outputs=outputs, device=device)
     base_v = out.joint_qd.numpy()[2]

@@ -1,4 +1,5 @@
-"""Tape gradients of the differentiable configuration (SimConfig.for_gradients) against finite differences.
+"""Tape gradients of the differentiable simulators (SimConfig.for_gradients) against finite differences, on both
+solvers: SemiImplicit at 5e-5 s (for_gradients' default) and the fused solver at 1e-3 s (the differentiable task's).
 
 SemiImplicit at 5e-5 s needs 400 physics steps per 20 ms control step, each with its own state on the tape,
 so the horizons are kept to three control steps, the simulator is built once for the module, and every rollout
@@ -18,9 +19,14 @@ from dbee.sim import SimConfig, SimulationError, Simulator
 STEPS = 3  # [control steps] of every rollout here: 60 ms
 
 
-@pytest.fixture(scope="module")
-def grad_sim(device):
-    return Simulator(SimConfig.for_gradients(world_count=1, device=device))
+SOLVER_DT = {"semi_implicit": 5.0e-5, "fused": 1.0e-3}
+"""The differentiable solvers, each at its step: SimConfig.for_gradients()'s default and the differentiable task's."""
+
+
+@pytest.fixture(scope="module", params=list(SOLVER_DT))
+def grad_sim(device, request):
+    solver = request.param
+    return Simulator(SimConfig.for_gradients(world_count=1, device=device, solver=solver, physics_dt=SOLVER_DT[solver]))
 
 
 @pytest.fixture(scope="module")
@@ -118,8 +124,12 @@ def test_initial_state_gradient_is_the_ballistic_lever(grad_sim, buffers):
     # The solver's per-step scopes are forgotten (Simulator.physics_step), the caller's kept
     assert [name for _, name, _ in tape.scopes] == ["caller", None]
     tape.backward(loss)
-    # A rigid translation moves every body's COM velocity alike: the directional derivative sums them.
-    grad = float(start.physics.body_qd.grad.numpy()[:, 2].sum())
+    # A rigid translation moves every body's COM velocity alike: the directional derivative sums them (SemiImplicit
+    # integrates the bodies); the fused solver integrates joint coordinates, where it is the base's own rate alone.
+    if grad_sim.config.solver == "fused":
+        grad = float(start.physics.joint_qd.grad.numpy()[grad_sim.index.free_qd_start[0] + 2])
+    else:
+        grad = float(start.physics.body_qd.grad.numpy()[:, 2].sum())
     tape.zero()
     eps = 0.05  # [m/s]
     z = []

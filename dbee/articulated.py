@@ -7,9 +7,9 @@ one launch. It has the interface of a Newton solver (``step(state_in, state_out,
 reads everything from the Newton model the asset built (masses, inertias, centres of mass, joint frames, shape
 sizes and friction, the terrain's boxes), so the USD asset stays the one source and domain randomisation's writes
 to the model reach it. What it leaves out against MuJoCo (the judge): the tilt joints' range limits (the servo
-setpoints are clamped inside them), rotor and upper-body colliders (touching the terrain with them ends an
-episode), and the contact model itself (penalty springs with implicit friction, not MuJoCo's soft constraints):
-``tests/dbee/test_articulated.py`` measures the trajectory gap on the same commands.
+setpoints are clamped inside them), colliders beyond wheel spheres, the base box's corners and points on the
+propeller rims, and the contact model itself (penalty springs with implicit friction, not MuJoCo's soft
+constraints): ``tests/dbee/test_articulated.py`` measures the trajectory gap on the same commands.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import newton
 import numpy as np
 import warp as wp
 
-from dbee.kernels.articulation import articulated_step
+from dbee.kernels.articulation import BASE_CORNERS, RIM_POINTS, articulated_step
 
 JOINT_ORDER = ("left_tilt_joint", "right_tilt_joint", "left_wheel_joint", "right_wheel_joint")
 """The solver's joint order j = 0..3; its bodies are the base then these joints' children."""
@@ -87,9 +87,11 @@ class FusedSolver:
         half, centre = scale[base_shape[0]], tf[base_shape[0], :3]
         signs = [(sx, sy, sz) for sz in (-1, 1) for sx in (-1, 1) for sy in (-1, 1)]
         corners = np.array(signs) * half + centre
+        assert len(corners) == BASE_CORNERS  # the kernel's unrolled loop
         self.base_corner = wp.array(corners.astype(np.float32), dtype=wp.vec3, device=dev)
         radius, hub = float(scale[rotor_shapes[0, 0], 0]), tf[rotor_shapes[0, 0], :3]
         rim = [(radius, 0.0, 0.0), (-radius, 0.0, 0.0), (0.0, radius, 0.0), (0.0, -radius, 0.0)]
+        assert len(rim) == RIM_POINTS  # the kernel's unrolled loop
         self.rotor_rim = wp.array((np.array(rim) + hub).astype(np.float32), dtype=wp.vec3, device=dev)
 
         mu = model.shape_material_mu.numpy()

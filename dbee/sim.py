@@ -844,11 +844,14 @@ class Simulator:
 
     def rollout_buffers(self, control_steps: int) -> list[tuple[SimState, newton.Contacts | None]]:
         """Per-physics-step state and contact buffers for :meth:`rollout`, to reuse once their tape is done."""
-        grad = self.config.requires_grad
-        return [
-            (self.new_state(), self.collision.contacts() if grad and self.collision is not None else self.contacts)
-            for _ in range(control_steps * self.decimation)
-        ]
+        return [(self.new_state(), self._step_contacts()) for _ in range(control_steps * self.decimation)]
+
+    def _step_contacts(self) -> newton.Contacts | None:
+        """A physics step's contact buffer on a tape: its own where Newton's pipeline collides (each step's
+        contacts must survive until the backward), the shared one otherwise (MuJoCo; the fused solver has none)."""
+        if self.config.requires_grad and self.collision is not None:
+            return self.collision.contacts()
+        return self.contacts
 
     def rollout(
         self,
@@ -874,9 +877,7 @@ class Simulator:
                 if buffers is not None:
                     nxt, contacts = buffers[t * self.decimation + i]
                 else:
-                    nxt = self.new_state()
-                    grad = self.config.requires_grad and self.collision is not None  # the fused solver has none
-                    contacts = self.collision.contacts() if grad else self.contacts
+                    nxt, contacts = self.new_state(), self._step_contacts()
                 self.physics_step(states[-1], nxt, command, previous, i, contacts)
                 states.append(nxt)
             previous = command

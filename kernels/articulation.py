@@ -12,7 +12,8 @@ couples from the actuator kernels) plus gravity; Coriolis and gyroscopic terms a
 at zero acceleration (:func:`bias_wrench`). Contacts are penalty springs against axis-aligned terrain boxes (the
 task's own colliders), solved implicitly per contact: each contact's spring, damper and viscous friction act on the
 velocity the step ends with, through the contact's effective inverse mass ``W = J M^-1 J^T``, and the result is
-clamped to the friction cone; contacts are taken one after another (one Gauss-Seidel sweep). The implicit friction
+clamped to the friction cone. The two wheels' deepest contacts are solved together (:func:`wheel_pair_impulse`), the
+others one after another (one Gauss-Seidel sweep). The implicit friction
 is what allows millisecond steps: explicit viscous friction on a wheel, whose contact point weighs only
 I_wheel / r^2 (about 0.05 kg), is stable only below 1e-4 s.
 
@@ -27,11 +28,16 @@ mat34 = wp.types.matrix(shape=(3, 4), dtype=wp.float32)
 """Four 3-vectors as columns: the joints' coupling to the base's linear or angular rows."""
 
 NO_BOX = -1
+BASE_CORNERS = wp.constant(8)
+"""Contact points of the base box: its corners."""
+RIM_POINTS = wp.constant(4)
+"""Contact points per propeller disc, on its rim."""
 
-# Loops that carry the generalised velocity from contact to contact have constant bounds (the base box's 8 corners,
-# 4 rim points per rotor), so Warp unrolls them: a loop with a runtime bound that reassigns a variable gets an
-# adjoint that reads the variable's value from before the loop (a repro gave 12 where the true derivative is 72).
-# Only selection loops (deepest_boxes, deepest_box_for_point) run to a runtime bound; their results are indices.
+# Loops that carry the generalised velocity from contact to contact have constant bounds (BASE_CORNERS,
+# RIM_POINTS; dbee.articulated builds its arrays to these sizes), so Warp unrolls them: a loop with a runtime bound
+# that reassigns a variable gets an adjoint that reads the variable's value from before the loop (a repro gave
+# d y / d a = [288, 48, 4] for [12, 8, 6]). Only the selection loops (deepest_boxes, deepest_box_for_point) run to a
+# runtime bound; their results are indices.
 
 
 @wp.func
@@ -567,7 +573,7 @@ def articulated_step(
     up = wp.vec3(0.0, 0.0, 1.0)
     shape = base_shape[w]
     mu_base = 0.5 * (shape_mu[shape] + terrain_friction)
-    for c in range(8):  # constant bounds: see the note at NO_BOX
+    for c in range(BASE_CORNERS):  # constant bounds: see the note at NO_BOX
         corner = position + rot * base_corner[c]
         b = deepest_box_for_point(corner, box_centre, box_half)
         if b != NO_BOX:
@@ -581,7 +587,7 @@ def articulated_step(
         arm_rot = rot * wp.quat_to_matrix(wp.quat_from_axis_angle(joint_axis[k], angle[k]))
         shape = rotor_shapes[w, k]
         mu = 0.5 * (shape_mu[shape] + terrain_friction)
-        for r in range(4):
+        for r in range(RIM_POINTS):
             rim = pivot_w + arm_rot * rotor_rim[r]
             b = deepest_box_for_point(rim, box_centre, box_half)
             if b != NO_BOX:
